@@ -29,3 +29,23 @@ def test_bench_rejects_unknown_cases(tmp_path, capsys):
 
     assert main(["--cases", "nope", "--workdir", str(tmp_path)]) == 2
     assert "unknown case" in capsys.readouterr().err
+
+
+def test_evaluate_points_reports_each_vertex_group_inside_and_outside():
+    import numpy as np
+
+    from vggtface.plugins.solve.bench import evaluate_points
+    from vggtface.plugins.template.procedural import face_surface
+
+    verts, faces = face_surface()[:2]
+    gt = np.asarray(verts, dtype=np.float64)
+    group = np.zeros(len(gt), bool)
+    group[:40] = True
+    moved = gt.copy()
+    moved[group, 2] += 0.002  # 2 mm along z inside the group only
+    keep = np.ones(len(gt), bool)
+    row = evaluate_points(moved, gt, np.asarray(faces), keep, {"g": group}, samples=2000)
+    assert row["g_vertices"] == 40
+    # the similarity fit spreads the offset a little; the group keeps nearly all of it
+    assert 1.6 < row["g_per_vertex_mm"] < 2.05
+    assert row["g_rest_per_vertex_mm"] < 0.25

@@ -3,12 +3,15 @@
 Cases: the FLAME face template (subdivided once) rendered as synthetic captures
 (vggtface.synth), levels none/low/typical/hard at 16 views, typical at 8 views, and typical
 with strong UV outliers around the eyes (30 % of the eye-region tracks moved 10-40 px, as a
-UV network that confuses the eyes would). The upstream stages (template, frames, geometry and
-uv oracles, tracks, fusion) run once per case through the pipeline (cached in ``--workdir``);
-then each solver runs on the same SolveProblem. Evaluation against the capture's ground truth
-(similarity-aligned on the vertices, mouth interior removed as the mesh stage does):
-per-vertex error mean, chamfer mean/median/std in mm (vggtface.evaluation), the error of
-vertices seen by fewer than two views and of the others, reprojection RMSE px, seconds.
+UV network that confuses the eyes would), and typical with a 2 cm cheek patch that only one
+view sees (a hand or hair in the others; the patch fused again from that view). The upstream
+stages (template, frames, geometry and uv oracles, tracks, fusion) run once per case through
+the pipeline (cached in ``--workdir``); then each solver runs on the same SolveProblem.
+Evaluation against the capture's ground truth (similarity-aligned on the vertices, mouth
+interior removed as the mesh stage does): per-vertex error mean, chamfer mean/median/std in mm
+(vggtface.evaluation), the error of the vertices seen by fewer than two views and of the
+others, the same for the vertices with fewer than two tracks within the reference's gate,
+reprojection RMSE px, seconds.
 ``--quick``: a small offline smoke subset on self-made problems (no template needed).
 """
 
@@ -26,14 +29,15 @@ import numpy as np
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 
-# (name, level, views, eye outliers)
+# name -> (level, views, modification of the problem: None, "eyes" or "occluded")
 CASES = {
-    "none-16": ("none", 16, False),
-    "low-16": ("low", 16, False),
-    "typical-16": ("typical", 16, False),
-    "hard-16": ("hard", 16, False),
-    "typical-8": ("typical", 8, False),
-    "typical-16-eyes": ("typical", 16, True),
+    "none-16": ("none", 16, None),
+    "low-16": ("low", 16, None),
+    "typical-16": ("typical", 16, None),
+    "hard-16": ("hard", 16, None),
+    "typical-8": ("typical", 8, None),
+    "typical-16-eyes": ("typical", 16, "eyes"),
+    "typical-16-occluded": ("typical", 16, "occluded"),
 }
 
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
@@ -83,8 +87,10 @@ def _solver(name: str) -> tuple[Callable, type]:
 
 
 # ------------------------------------------------------------------------------- evaluation
-def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, weak: np.ndarray, samples: int) -> dict[str, float]:
-    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m)."""
+def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int) -> dict[str, float]:
+    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m);
+    for each named vertex group (bool [N]), its size and the mean per-vertex error inside
+    (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
     from vggtface.evaluation import chamfer_mm, similarity_transform
 
     from vggtface.geometry import apply_similarity
@@ -94,17 +100,28 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
     fk = faces[keep[faces].all(1)]
     ch = chamfer_mm(aligned, fk, gt, fk, samples=samples, seed=0)
-    weak_k = weak & keep
-    well_k = ~weak & keep
-    return {
+    out = {
         "per_vertex_mm": float(err[keep].mean()),
         "chamfer_mean_mm": float(ch["mean"]),
         "chamfer_median_mm": float(ch["median"]),
         "chamfer_std_mm": float(ch["std"]),
-        "weak_vertices": int(weak_k.sum()),
-        "weak_per_vertex_mm": float(err[weak_k].mean()) if weak_k.any() else float("nan"),
-        "well_per_vertex_mm": float(err[well_k].mean()) if well_k.any() else float("nan"),
     }
+    for name, mask in groups.items():
+        inside, outside = mask & keep, ~mask & keep
+        out[f"{name}_vertices"] = int(inside.sum())
+        out[f"{name}_per_vertex_mm"] = float(err[inside].mean()) if inside.any() else float("nan")
+        out[f"{name}_rest_per_vertex_mm"] = float(err[outside].mean()) if outside.any() else float("nan")
+    return out
+
+
+def sparse_groups(problem) -> dict[str, np.ndarray]:
+    """The bench's weakly-seen vertex groups: ``unseen2`` = seen by fewer than two views (the
+    issue's definition); ``gated2`` = fewer than two tracks within the reference's 8 px gate of
+    the start (seen, but the data that survives is thin: mostly lips and eyes)."""
+    from .problem import reject_tracks
+
+    gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
+    return {"unseen2": problem.visible.sum(0) < 2, "gated2": gate.sum(0) < 2}
 
 
 # ------------------------------------------------------------------------------- cases
@@ -135,6 +152,34 @@ def _eye_outliers(problem, regions: dict[str, np.ndarray], seed: int = 0):
     return problem.with_(tracks=tracks), int(hit.sum())
 
 
+def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
+    """A cheek patch (radius 0.3 x the eye distance, about 2 cm, on the template) that only one
+    view sees, as a hand or hair hides it in the others: its tracks are removed from every view
+    but the one that sees most of the patch, and the patch is fused again from what is left
+    (min-reprojection; a vertex then seen by no view is filled from the aligned template)."""
+    from vggtface.geometry import fill_from_template
+
+    from vggtface.plugins.fusion.fusion import min_reprojection_fusion
+
+    tv = problem.template
+    eye_r, eye_l, mouth = (tv[regions[k]].mean(0) for k in ("right_eye", "left_eye", "mouth"))
+    eyes = 0.5 * (eye_r + eye_l)
+    cheek = mouth + 1.3 * (eye_r - eyes) + 0.35 * (eyes - mouth)
+    centre = int(np.argmin(np.linalg.norm(tv - cheek, axis=1)))
+    patch = np.linalg.norm(tv - tv[centre], axis=1) < 0.3 * np.linalg.norm(eye_r - eye_l)
+    keep_view = int(np.argmax(problem.visible[:, patch].sum(1)))
+    visible = problem.visible.copy()
+    visible[:, patch] = False
+    visible[keep_view, patch] = problem.visible[keep_view, patch]
+    fused, seen = min_reprojection_fusion(candidates, visible, problem.tracks, problem.intrinsic, problem.extrinsic)
+    points = problem.points.copy()
+    points[patch] = fused[patch]
+    seen_all = problem.seen.copy()
+    seen_all[patch] = seen[patch]
+    points = fill_from_template(points, seen_all, tv)
+    return problem.with_(visible=visible, points=points, seen=seen_all), int(patch.sum())
+
+
 def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean"):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case."""
     from vggtface.pipeline import Pipeline
@@ -142,7 +187,7 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
 
     from .problem import from_inputs
 
-    level, views, eyes = CASES[name]
+    level, views, change = CASES[name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
     cap_dir = workdir / f"capture-{level}-{views}-{seed}"
@@ -162,9 +207,12 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
     inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template")}
     problem = from_inputs(inputs)
     info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
-    if eyes:
+    if change == "eyes":
         problem, n_bad = _eye_outliers(problem, regions, seed)
         info["eye_outlier_tracks"] = n_bad
+    elif change == "occluded":
+        problem, n_patch = _occlusion(problem, np.asarray(inputs["tracks"]["points"], dtype=np.float64), regions)
+        info["occluded_vertices"] = n_patch
     keep = np.ones(problem.num_points, bool)
     for rname in ("mouth_interior",):
         if rname in regions:
@@ -194,12 +242,8 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     sol = fn(problem, p)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    from .problem import reject_tracks
-
-    gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
-    weak = gate.sum(0) < 2  # vertices with fewer than two tracks passing the reference's gate
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, weak, samples))
+    row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem), samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     return row
@@ -213,14 +257,17 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_mean_mm", "{:.3f}"),
         ("chamfer_median_mm", "{:.3f}"),
         ("chamfer_std_mm", "{:.3f}"),
-        ("weak_vertices", "{}"),
-        ("weak_per_vertex_mm", "{:.3f}"),
-        ("well_per_vertex_mm", "{:.3f}"),
+        ("unseen2_vertices", "{}"),
+        ("unseen2_per_vertex_mm", "{:.3f}"),
+        ("unseen2_rest_per_vertex_mm", "{:.3f}"),
+        ("gated2_vertices", "{}"),
+        ("gated2_per_vertex_mm", "{:.3f}"),
+        ("gated2_rest_per_vertex_mm", "{:.3f}"),
         ("rmse_px", "{:.3f}"),
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 tracks", "<2 tracks", ">=2 tracks", "RMSE px", "s", "cpu s"]
+    head = ["case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", ">=2 views", "n <2 inl.", "<2 inl.", ">=2 inl.", "RMSE px", "s", "cpu s"]
     cells = [head]
     for r in rows:
         cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])

@@ -5,8 +5,10 @@ E = 1/2 sum_{ij used} rho(||pi(K_i, R_i, t_i, p_j) - q_ij||^2)           (px^2)
   + 1/2 sum_g ((f_g - f0_g) / sigma_g)^2                                   (focal prior, optional)
 over the cameras of the active views (SIMPLE_PINHOLE: one focal, principal point fixed) and all
 template vertices. Used tracks: the reference's gate (problem.reject_tracks) on vertices with
-at least two inliers (a single track is not used: colmap's BA needs two, and both solvers must
-minimise the same function). Gauge: colmap's TWO_CAMS_FROM_WORLD (colmap_model.gauge_of).
+at least two inliers. A single track is not used: colmap's BA needs two, and on the benchmark
+it does not help even where it is all there is (typical-16-occluded, vertices only one view
+sees: 0.714 mm with their one track, 0.694 mm held by the Laplacian alone), nor as the lone
+inlier of a vertex seen more often (typical per-vertex 0.853 -> 0.868 mm). Gauge: colmap's TWO_CAMS_FROM_WORLD (colmap_model.gauge_of).
 """
 
 from __future__ import annotations
