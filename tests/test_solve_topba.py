@@ -122,3 +122,21 @@ def test_plugins_run_validate_and_reject_bad_params(exact):
         JointLMParams(lam=-1.0)
     with pytest.raises(ValidationError, match="linear_solver"):
         CeresTopBAParams(linear_solver="DENSE_SCHUR")
+
+
+def test_patch_matrices_are_the_laplacian_rows_on_their_column_union():
+    from vggtface.plugins.solve.ceres_topba import patch_matrices
+    from vggtface.plugins.solve.laplacian import laplacian_matrix, row_clusters
+    from vggtface.plugins.template.procedural import face_surface
+
+    verts, faces = face_surface()[:2]
+    lap = laplacian_matrix(np.asarray(faces), len(verts)).tocsr()
+    clusters = row_clusters(lap, 4)
+    got = patch_matrices(lap, clusters, 2.5)
+    assert len(got) == len(clusters)
+    covered = np.concatenate([rows for rows, _, _ in got])
+    np.testing.assert_array_equal(np.sort(covered), np.arange(len(verts)))
+    for rows, cols, dense in got[:: max(1, len(got) // 50)]:
+        union = np.unique(lap[rows].indices)
+        np.testing.assert_array_equal(cols, union)
+        np.testing.assert_allclose(dense, 2.5 * lap[rows][:, cols].toarray(), rtol=0, atol=1e-15)

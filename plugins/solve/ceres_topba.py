@@ -61,6 +61,36 @@ def _laplacian_cost_class():
     return PatchLaplacian
 
 
+def patch_matrices(lap, clusters: list[np.ndarray], scale: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """For each row cluster of L: (rows [R], cols [U] = the union of the rows' patterns, sorted,
+    dense scale * L[rows][:, cols] [R, U]); assembled for all clusters at once."""
+    lap = lap.tocsr()
+    n = lap.shape[0]
+    sizes = np.array([len(c) for c in clusters])
+    order = np.concatenate(clusters)
+    cluster_of = np.empty(n, dtype=np.int64)
+    cluster_of[order] = np.repeat(np.arange(len(clusters)), sizes)
+    local_row = np.empty(n, dtype=np.int64)
+    local_row[order] = np.arange(n) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    coo = lap.tocoo()
+    key = cluster_of[coo.row] * n + coo.col
+    ukeys = np.unique(key)
+    ucluster = ukeys // n
+    col_start = np.searchsorted(ucluster, np.arange(len(clusters)))
+    col_count = np.diff(np.append(col_start, len(ukeys)))
+    local_col = np.searchsorted(ukeys, key) - col_start[cluster_of[coo.row]]
+    block_size = sizes * col_count
+    block_start = np.cumsum(block_size) - block_size
+    flat = np.zeros(int(block_size.sum()))
+    c = cluster_of[coo.row]
+    flat[block_start[c] + local_row[coo.row] * col_count[c] + local_col] = scale * coo.data
+    cols_all = ukeys % n
+    return [
+        (clusters[k], cols_all[col_start[k] : col_start[k] + col_count[k]], flat[block_start[k] : block_start[k] + block_size[k]].reshape(sizes[k], col_count[k]))
+        for k in range(len(clusters))
+    ]
+
+
 class LaplacianBlocks:
     """The Laplacian residual blocks of one round added to a CeresBundle's problem."""
 
@@ -70,24 +100,16 @@ class LaplacianBlocks:
         cls = _laplacian_cost_class()
         self.bundle = bundle
         self.own = np.array(points, dtype=np.float64, copy=True)  # blocks of vertices outside the BA
-        lap = obj.lap.tocsr()
         root = np.sqrt(obj.mu)
         in_ba = bundle.in_ba
         blocks = [bundle.point_block(j) if in_ba[j] else self.own[j] for j in range(len(points))]
         self.costs = []
-        indptr, indices, data = lap.indptr, lap.indices, lap.data
         eye = np.eye(3)
-        for rows in row_clusters(lap, block_size):
-            counts = indptr[rows + 1] - indptr[rows]
-            take = np.concatenate([np.arange(indptr[r], indptr[r + 1]) for r in rows])
-            idx = indices[take]
-            cols = np.unique(idx)
-            dense = np.zeros((len(rows), len(cols)))
-            dense[np.repeat(np.arange(len(rows)), counts), np.searchsorted(cols, idx)] = root * data[take]
+        target = root * obj.target
+        for rows, cols, dense in patch_matrices(obj.lap, row_clusters(obj.lap, block_size), root):
             # d residual[3r+d] / d p_k[e] = dense[r, k] * delta(d, e), row-major per block
-            jall = dense.T[:, :, None, None] * eye[None, None]  # [U, R, 3, 3]
-            jac = list(jall.reshape(len(cols), -1))
-            cost = cls(dense, root * obj.target[rows], jac, root)
+            jac = list((dense.T[:, :, None, None] * eye).reshape(len(cols), -1))
+            cost = cls(dense, target[rows], jac, root)
             self.costs.append(cost)
             bundle.problem.add_residual_block(cost, None, [blocks[k] for k in cols])
         self.blocks = blocks

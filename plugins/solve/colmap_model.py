@@ -93,11 +93,16 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
         e = extrinsic[i]
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(e[:, :3]), e[:, 3]))
     point_ids = np.full(n, -1, dtype=np.int64)
-    for j in np.flatnonzero(use.any(0)):
+    vert, view = np.nonzero(use.T)  # observations grouped by vertex
+    starts = np.searchsorted(vert, np.arange(n + 1))
+    image_ids = (view + 1).tolist()
+    point2d = pos[view, vert].tolist()
+    xyz = np.asarray(points, dtype=np.float64)
+    for j in np.flatnonzero(np.diff(starts) > 0).tolist():
         track = pycolmap.Track()
-        for i in np.flatnonzero(use[:, j]):
-            track.add_element(i + 1, int(pos[i, j]))
-        point_ids[j] = rec.add_point3D(points[j].astype(np.float64), track)
+        for k in range(starts[j], starts[j + 1]):
+            track.add_element(image_ids[k], point2d[k])
+        point_ids[j] = rec.add_point3D(xyz[j], track)
 
     opts = pycolmap.BundleAdjustmentOptions()
     opts.print_summary = False
