@@ -66,12 +66,19 @@ def colmap_text_model(
         image = pycolmap.Image(name=names[i], keypoints=uv, camera_id=i + 1, image_id=i + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(ext[i]))
     if pts is not None:
-        for j in range(len(pts)):
-            elements = []
-            if obs is not None:
-                views = np.nonzero(obs[:, j])[0]
-                elements = [pycolmap.TrackElement(int(v) + 1, int(point2d_index[v, j])) for v in views]
-            rec.add_point3D(pts[j], pycolmap.Track(elements))
+        m = len(pts)
+        if obs is not None:
+            vert, view = np.nonzero(obs.T)  # observations grouped by point
+            starts = np.searchsorted(vert, np.arange(m + 1)).tolist()
+            image_ids = (view + 1).tolist()
+            point2d = point2d_index[view, vert].tolist()
+        else:
+            starts = [0] * (m + 1)
+        for j in range(m):
+            track = pycolmap.Track()
+            for k in range(starts[j], starts[j + 1]):
+                track.add_element(image_ids[k], point2d[k])
+            rec.add_point3D(pts[j], track)
     with tempfile.TemporaryDirectory(prefix="vggtface-colmap-") as tmp:
         rec.write_text(tmp)
         out = {}
