@@ -1,11 +1,12 @@
 """Pipeline benchmark: seconds per stage, store overhead, cached re-run, workspace size, errors.
 
     python benchmarks/bench_pipeline.py [--template flame-face|procedural] [--views 16]
-        [--level typical] [--solve ceres-ba] [--out /tmp/vggtface-bench-pipeline]
+        [--level typical] [--solve ceres-topba] [--out /tmp/vggtface-bench-pipeline] [--repeat 3]
 
 Runs the synthetic capture through the whole pipeline (oracle backbone and UV, real geometry
 stages), then measures for every artifact the time to write it again to a fresh store and to
-read all its arrays back, then a fully cached re-run of the pipeline through the CLI (a new
+read all its arrays back, the median of ``--repeat`` forced re-runs of the geometry half
+(tracks through mesh), then a fully cached re-run of the pipeline through the CLI (a new
 process, as a user would run it), and prints a table.
 """
 
@@ -29,8 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--template", default="flame-face")
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--level", default="typical")
-    ap.add_argument("--solve", default="ceres-ba")
+    ap.add_argument("--solve", default="ceres-topba")
     ap.add_argument("--out", default="/tmp/vggtface-bench-pipeline")
+    ap.add_argument("--repeat", type=int, default=3, help="re-runs of the geometry half (tracks..mesh, forced) whose median is reported")
     args = ap.parse_args(argv)
 
     from vggtface.artifacts import Workspace
@@ -81,11 +83,21 @@ def main(argv: list[str] | None = None) -> int:
     cached_s = time.perf_counter() - t
     all_cached = proc.returncode == 0 and proc.stdout.count("cached") == len(ORDER)
 
+    half = ["tracks", "fusion", "solve", "mesh"]
+    runs: dict[str, list[float]] = {st: [o.seconds] for o in outcomes for st in half if o.stage == st}
+    for _ in range(max(args.repeat - 1, 0)):
+        for o in pipe.run(half, force=set(half)):
+            if o.stage in runs:
+                runs[o.stage].append(o.seconds)
+    import statistics
+
     errs = errors_mm(ws, capture)
     print(f"synthetic capture ({args.template}, {args.views} views): {synth_s:.2f} s")
     print(f"{'stage':<10}{'plugin':<16}{'run s':>8}{'write s':>9}{'read s':>8}{'size MB':>9}")
     for stage, plugin, run_s, write_s, read_s, size in rows:
         print(f"{stage:<10}{plugin:<16}{run_s:>8.3f}{write_s:>9.3f}{read_s:>8.3f}{size / 1e6:>9.2f}")
+    med = {st: statistics.median(v) for st, v in runs.items()}
+    print(f"geometry half, median of {len(runs['solve'])} runs: " + " + ".join(f"{st} {med[st]:.3f}" for st in half) + f" = {sum(med.values()):.3f} s")
     print(f"fully cached re-run (new process, CLI): {cached_s:.2f} s, all stages cached: {all_cached}")
     print(f"workspace size on disk: {_du(out / 'workspace') / 1e6:.1f} MB")
     for key, value in errs.items():

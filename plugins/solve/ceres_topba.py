@@ -3,8 +3,10 @@
 Minimises the TopBA objective (objective.py) over the cameras and all template vertices:
 colmap's C++ reprojection costs (pycolmap's bundle adjuster problem) plus the Laplacian term as
 *batched* Python cost functions: the rows of L are grouped into compact patches of about
-``block_size`` vertices (default 4: fewer Python calls than one block per vertex, and
-still a sparse normal matrix; larger patches couple more vertices and slow the Cholesky); one residual block per patch holds the 3 x |patch| residuals
+``block_size`` vertices (default 3; on FLAME typical-16 the Ceres time is 1.29 s with one
+block per vertex (Python calls dominate), 1.13 s with 3, 1.17 s with 4 and 1.16 s with 8
+(larger patches couple more vertices and slow the Cholesky)); one residual block per patch
+holds the 3 x |patch| residuals
 sqrt(mu) ((L p)_j - b_j) over the patch's 1-ring union, with a constant Jacobian
 sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is exactly the
 paper's squared-umbrella energy (or its template-delta form), with about N / block_size Python
@@ -31,7 +33,7 @@ from .rounds import solve_rounds
 
 
 class CeresTopBAParams(TopBAParams):
-    block_size: int = Field(4, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
+    block_size: int = Field(3, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
     linear_solver: str = Field("SPARSE_NORMAL_CHOLESKY", pattern="^(SPARSE_NORMAL_CHOLESKY|SPARSE_SCHUR|ITERATIVE_SCHUR|CGNR)$", description="Ceres linear solver")
 
 

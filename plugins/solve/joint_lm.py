@@ -175,7 +175,7 @@ class _System:
         dd[:, [0, 1, 2], [0, 1, 2]] += damp_p.reshape(n, 3)
         dd[~free] = np.eye(3)
         self.free = np.repeat(free, 3)
-        self.b = np.where(self.free[:, None], b, 0.0)
+        self.b = np.asfortranarray(np.where(self.free[:, None], b, 0.0))  # column-major: faster B x and B^T x
         self.damp_p = damp_p
         self.d = d
         self.dinv = np.linalg.inv(dd)  # [N,3,3]
@@ -327,17 +327,18 @@ class JointLMSolver:
         a *= w[..., None, None]
         rp = x - st.trans[:, None, :]
         jc = np.empty((v, n, 2, 7))
-        jc[..., :3] = -np.einsum("vnij,vnjk->vnik", a, _skew(rp))
+        jc[..., :3] = -(a @ _skew(rp))
         jc[..., 3:6] = a
         jc[..., 6] = uv * w[..., None]
-        jp = np.einsum("vnij,vjk->vnik", a, st.rot)
+        jp = a @ st.rot[:, None]
         rw = res * w[..., None]
-        c_loc = np.einsum("vnra,vnrb->vab", jc, jc)  # [V,7,7]
+        jc_flat = jc.reshape(v, -1, 7)
+        c_loc = np.transpose(jc_flat, (0, 2, 1)) @ jc_flat  # [V,7,7]
         cbd = np.zeros((7 * v, 7 * v))
         for i in range(v):
             cbd[7 * i : 7 * i + 7, 7 * i : 7 * i + 7] = c_loc[i]
         c = lay.g.T @ cbd @ lay.g
-        b4 = np.einsum("vnra,vnrb->navb", jp, jc).reshape(3 * n, 7 * v)
+        b4 = np.ascontiguousarray((np.swapaxes(jp, 2, 3) @ jc).transpose(1, 2, 0, 3)).reshape(3 * n, 7 * v)
         b = b4 @ lay.g
         d = np.einsum("vnra,vnrb->nab", jp, jp)
         gc = lay.g.T @ np.einsum("vnra,vnr->va", jc, rw).reshape(-1)
