@@ -50,6 +50,16 @@ def test_bad_parameter_value_and_name(capsys, tmp_path):
     one_sentence_error(capsys, ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry.dept=1"], "Unknown parameter geometry.dept")
 
 
+def test_a_rule_over_two_parameters_names_both(capsys, tmp_path):
+    pytest.importorskip("pyceres")
+    err = one_sentence_error(
+        capsys,
+        ["stage", "run", "solve", "-w", str(tmp_path), "--set", "solve.linear_solver=CGNR"],
+        "Invalid parameters for the solve plugin 'ceres-topba'",
+    )
+    assert "solve.trust_region=levenberg-marquardt" in err
+
+
 def test_stage_run_without_upstream(capsys, tmp_path):
     (tmp_path / "ws").mkdir()
     one_sentence_error(capsys, ["stage", "run", "tracks", "-w", str(tmp_path / "ws")], "needs the 'template' artifact")

@@ -90,8 +90,11 @@ def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> str:
             f"Unknown parameter {stage}.{loc} for the {stage} plugin '{plugin.name}'; "
             f"its parameters are: {', '.join(fields) or 'none'}."
         )
+    msg = str(first.get("msg", "invalid"))
+    if not first.get("loc"):  # a rule over several parameters: its message names them
+        return f"Invalid parameters for the {stage} plugin '{plugin.name}': {msg.removeprefix('Value error, ')}."
     given = first.get("input")
-    return f"Invalid value {given!r} for {stage}.{loc} (plugin '{plugin.name}'): {first.get('msg', 'invalid')}."
+    return f"Invalid value {given!r} for {stage}.{loc} (plugin '{plugin.name}'): {msg}."
 
 
 def make_params(stage: str, plugin: Plugin, values: Mapping[str, Any]) -> Params:

@@ -10,8 +10,8 @@ the pipeline (cached in ``--workdir``); then each solver runs on the same SolveP
 Evaluation against the capture's ground truth (similarity-aligned on the vertices, mouth
 interior removed as the mesh stage does): per-vertex error mean, chamfer mean/median/std in mm
 (vggtface.evaluation), the error of the vertices seen by fewer than two views and of the
-others, the same for the vertices with fewer than two tracks within the reference's gate,
-reprojection RMSE px, seconds.
+others and of their 1-ring neighbours, the same for the vertices with fewer than two tracks
+within the reference's gate, reprojection RMSE px, seconds.
 ``--quick``: a small offline smoke subset on self-made problems (no template needed).
 """
 
@@ -117,11 +117,18 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
 def sparse_groups(problem) -> dict[str, np.ndarray]:
     """The bench's weakly-seen vertex groups: ``unseen2`` = seen by fewer than two views (the
     issue's definition); ``gated2`` = fewer than two tracks within the reference's 8 px gate of
-    the start (seen, but the data that survives is thin: mostly lips and eyes)."""
+    the start (seen, but the data that survives is thin: mostly lips and eyes); and for each,
+    ``<group>_ring`` = the other vertices of its 1-ring (what the Laplacian fills it from)."""
+    from .laplacian import adjacency
     from .problem import reject_tracks
 
     gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
-    return {"unseen2": problem.visible.sum(0) < 2, "gated2": gate.sum(0) < 2}
+    groups = {"unseen2": problem.visible.sum(0) < 2, "gated2": gate.sum(0) < 2}
+    adj = adjacency(problem.faces, problem.num_points)
+    for name in list(groups):
+        mask = groups[name]
+        groups[f"{name}_ring"] = (adj @ mask.astype(np.float64) > 0) & ~mask
+    return groups
 
 
 # ------------------------------------------------------------------------------- cases
@@ -259,15 +266,17 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_std_mm", "{:.3f}"),
         ("unseen2_vertices", "{}"),
         ("unseen2_per_vertex_mm", "{:.3f}"),
+        ("unseen2_ring_per_vertex_mm", "{:.3f}"),
         ("unseen2_rest_per_vertex_mm", "{:.3f}"),
         ("gated2_vertices", "{}"),
         ("gated2_per_vertex_mm", "{:.3f}"),
+        ("gated2_ring_per_vertex_mm", "{:.3f}"),
         ("gated2_rest_per_vertex_mm", "{:.3f}"),
         ("rmse_px", "{:.3f}"),
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", ">=2 views", "n <2 inl.", "<2 inl.", ">=2 inl.", "RMSE px", "s", "cpu s"]
+    head = ["case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
     cells = [head]
     for r in rows:
         cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])

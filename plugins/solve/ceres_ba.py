@@ -17,12 +17,12 @@ from pydantic import Field
 
 from vggtface.plugin import Plugin, Result, UserError
 
-from .params import BundleParams
+from .params import BundleParams, CeresOptions
 from .problem import Solution, SolveProblem, from_inputs
 from .rounds import solve_rounds
 
 
-class CeresBAParams(BundleParams):
+class CeresBAParams(BundleParams, CeresOptions):
     adaptive_gate: float = Field(
         2.0,
         ge=0.0,
@@ -39,14 +39,21 @@ def ceres_availability() -> str | None:
     return None
 
 
-def ceres_backend(image_size: tuple[int, int], linear_solver: str = "SPARSE_SCHUR", threads: int = 1, max_iterations: int = 100, tolerance: float = 1e-10):
+def ceres_backend(
+    image_size: tuple[int, int],
+    linear_solver: str = "SPARSE_SCHUR",
+    threads: int = 1,
+    max_iterations: int = 100,
+    tolerance: float = 1e-10,
+    trust_region: str = "dogleg",
+):
     """A rounds backend: colmap's reprojection costs (+ focal prior) solved by pyceres; vertices
     outside the BA keep their start."""
     from .colmap_model import build_bundle, run_solver, solver_options
 
     def solve(obj, pts, ext, intr):
         bundle = build_bundle(obj, pts, ext, intr, image_size)
-        info = run_solver(bundle, solver_options(max_iterations, tolerance, linear_solver, threads))
+        info = run_solver(bundle, solver_options(max_iterations, tolerance, linear_solver, threads, trust_region))
         ext2, intr2 = bundle.cameras(ext, intr)
         return bundle.points(pts), ext2, intr2, info
 
@@ -55,7 +62,7 @@ def ceres_backend(image_size: tuple[int, int], linear_solver: str = "SPARSE_SCHU
 
 def ceres_ba(problem: SolveProblem, params: CeresBAParams) -> Solution:
     """The w/o-Laplacian bundle adjustment (see the module doc)."""
-    backend = ceres_backend(problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance)
+    backend = ceres_backend(problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance, params.trust_region)
     return solve_rounds(problem, params, "ceres-ba", backend)
 
 

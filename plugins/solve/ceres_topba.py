@@ -12,7 +12,7 @@ sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is
 paper's squared-umbrella energy (or its template-delta form), with about N / block_size Python
 calls per evaluation instead of N. Solved by ``pyceres.solve`` (releases the GIL; the
 multithreaded ``CeresBundleAdjuster.solve`` deadlocks with Python costs) with
-SPARSE_NORMAL_CHOLESKY (points are coupled, so colmap's automatic DENSE_SCHUR would explode).
+SPARSE_NORMAL_CHOLESKY (points are coupled, so colmap's automatic DENSE_SCHUR would explode) and a dogleg trust region (colmap_model.solver_options).
 Vertices with fewer than two used tracks are parameters too, held by the Laplacian alone.
 """
 
@@ -21,20 +21,31 @@ from __future__ import annotations
 from typing import Mapping
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import ceres_availability
 from .joint_lm import TopBAParams
+from .params import CeresOptions
 from .objective import Objective
 from .problem import Solution, SolveProblem, from_inputs
 from .rounds import solve_rounds
 
 
-class CeresTopBAParams(TopBAParams):
+class CeresTopBAParams(TopBAParams, CeresOptions):
     block_size: int = Field(3, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
-    linear_solver: str = Field("SPARSE_NORMAL_CHOLESKY", pattern="^(SPARSE_NORMAL_CHOLESKY|SPARSE_SCHUR|ITERATIVE_SCHUR|CGNR)$", description="Ceres linear solver")
+    linear_solver: str = Field(
+        "SPARSE_NORMAL_CHOLESKY",
+        pattern="^(SPARSE_NORMAL_CHOLESKY|SPARSE_SCHUR|ITERATIVE_SCHUR|CGNR)$",
+        description="Ceres linear solver (ITERATIVE_SCHUR and CGNR need trust_region=levenberg-marquardt)",
+    )
+
+    @model_validator(mode="after")
+    def _iterative_needs_lm(self) -> "CeresTopBAParams":
+        if self.linear_solver in ("ITERATIVE_SCHUR", "CGNR") and self.trust_region == "dogleg":
+            raise ValueError(f"solve.linear_solver={self.linear_solver} needs solve.trust_region=levenberg-marquardt; dogleg needs a factorising solver")
+        return self
 
 
 def _laplacian_cost_class():
@@ -131,7 +142,7 @@ def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
         bundle = build_bundle(obj, pts, ext, intr, image_size)
         terms = LaplacianBlocks(bundle, obj, pts, params.block_size) if obj.lap is not None else None
         with blas_threads(1):
-            info = run_solver(bundle, solver_options(params.max_iterations, params.tolerance, params.linear_solver, 1))
+            info = run_solver(bundle, solver_options(params.max_iterations, params.tolerance, params.linear_solver, 1, params.trust_region))
         out = bundle.points(pts)
         if terms is not None:
             out = terms.points(out)

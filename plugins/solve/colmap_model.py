@@ -133,8 +133,14 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
     return bundle
 
 
-def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "SPARSE_SCHUR", threads: int = 1):
-    """pyceres.SolverOptions for our problems (never DENSE_SCHUR; single thread by default)."""
+def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "SPARSE_SCHUR", threads: int = 1, trust_region: str = "dogleg"):
+    """pyceres.SolverOptions for our problems (never DENSE_SCHUR; single thread by default).
+
+    ``trust_region``: ``dogleg`` (traditional dogleg, initial radius 1e5: after a rejected step
+    it shrinks the radius and reuses the Gauss-Newton and Cauchy steps, so it costs no
+    factorisation) or ``levenberg-marquardt`` (initial radius 1e8, close to Gauss-Newton; every
+    rejected step costs a factorisation). The iterative linear solvers only work with the latter.
+    """
     import pyceres
 
     so = pyceres.SolverOptions()
@@ -146,7 +152,15 @@ def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "
     so.parameter_tolerance = 1e-12
     # start close to Gauss-Newton and allow non-monotonic steps: a face BA starts near its
     # optimum, and the focal/distance valley is crossed in far fewer iterations
-    so.initial_trust_region_radius = 1e8
+    if trust_region == "dogleg":
+        so.trust_region_strategy_type = pyceres.TrustRegionStrategyType.DOGLEG
+        so.dogleg_type = pyceres.DoglegType.TRADITIONAL_DOGLEG
+        so.initial_trust_region_radius = 1e5
+    elif trust_region == "levenberg-marquardt":
+        so.trust_region_strategy_type = pyceres.TrustRegionStrategyType.LEVENBERG_MARQUARDT
+        so.initial_trust_region_radius = 1e8
+    else:
+        raise ValueError(f"unknown trust region strategy {trust_region!r}")
     so.use_nonmonotonic_steps = True
     so.minimizer_progress_to_stdout = False
     so.logging_type = pyceres.LoggingType.SILENT

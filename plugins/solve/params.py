@@ -41,3 +41,12 @@ class BundleParams(RejectionParams):
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="maximum solver iterations per round")
     tolerance: float = Field(1e-10, gt=0.0, description="relative cost change at which the solver stops")
+
+
+class CeresOptions(Params):
+    """Options of the Ceres minimiser (ceres-ba, ceres-topba)."""
+
+    trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
+        "dogleg",
+        description="Ceres trust-region strategy: dogleg (default; a rejected step costs no new factorisation: FLAME hard-16 TopBA 2.7 -> 1.4 s, the other cases unchanged) or levenberg-marquardt",
+    )
