@@ -140,3 +140,20 @@ def test_patch_matrices_are_the_laplacian_rows_on_their_column_union():
         union = np.unique(lap[rows].indices)
         np.testing.assert_array_equal(cols, union)
         np.testing.assert_allclose(dense, 2.5 * lap[rows][:, cols].toarray(), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("solver", ["ceres-topba", "joint-lm"])
+def test_dogleg_and_levenberg_marquardt_reach_the_same_optimum(noisy, solver):
+    fn, pcls = (ceres_topba, CeresTopBAParams) if solver == "ceres-topba" else (joint_lm, JointLMParams)
+    kw = dict(**COMMON, lam=0.3, tolerance=1e-10)
+    a = fn(noisy.problem, pcls(**kw, trust_region="dogleg"))
+    b = fn(noisy.problem, pcls(**kw, trust_region="levenberg-marquardt"))
+    fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
+    assert abs(fa - fb) <= 1e-6 * fb
+    assert np.abs(a.points - b.points).max() * 1000 <= 0.05  # mm
+
+
+def test_iterative_linear_solvers_need_levenberg_marquardt():
+    with pytest.raises(ValidationError, match="trust_region=levenberg-marquardt"):
+        CeresTopBAParams(linear_solver="CGNR")
+    assert CeresTopBAParams(linear_solver="CGNR", trust_region="levenberg-marquardt").linear_solver == "CGNR"

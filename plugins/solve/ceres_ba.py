@@ -71,7 +71,7 @@ class CeresBA(Plugin):
 
     stage = "solve"
     name = "ceres-ba"
-    version = "1"
+    version = "2"
     Params = CeresBAParams
     summary = "pycolmap bundle adjustment of cameras and seen vertices (w/o Laplacian ablation)"
 

@@ -171,7 +171,7 @@ class CeresTopBA(Plugin):
 
     stage = "solve"
     name = "ceres-topba"
-    version = "1"
+    version = "2"
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 

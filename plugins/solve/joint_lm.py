@@ -1,11 +1,15 @@
-"""solve=joint-lm: an independent numpy/scipy Levenberg-Marquardt solver of the TopBA objective.
+"""solve=joint-lm: an independent numpy/scipy trust-region (dogleg or Levenberg-Marquardt) solver of the TopBA objective.
 
 Same objective, gate, gauge and camera model as ceres-topba (objective.py), different code: the
 Jacobian is assembled analytically and vectorised (pinhole projection, left-multiplied
 rotation increments R <- exp([w]x) R), the normal equations H = J^T J are assembled from
-per-observation blocks plus the constant Laplacian block mu (L^T L) (x) I3, and each damped step
-(H + D / radius) dx = -g (D = diag H, Ceres' LM rule) is solved with a sparse direct solver
-(SuperLU through scipy). Robust losses use iteratively reweighted residuals (the weights
+per-observation blocks plus the constant Laplacian block mu (L^T L) (x) I3. Each linearisation
+gives one Gauss-Newton step (H + 1e-8 D) dx = -g (D = diag H), solved by conjugate gradients
+preconditioned with a sparse LU (SuperLU through scipy) of the Laplacian block and the exact
+camera Schur complement of the block diagonal, and the Cauchy step; a dogleg trust region in
+the D-scaled norm blends them (Ceres' radius rules: x0.5 on a rejected or poor step, up to
+3x the step on a good one), so a rejected step costs no new solve (``trust_region=
+levenberg-marquardt``: damped steps (H + D / radius) dx = -g instead). Robust losses use iteratively reweighted residuals (the weights
 rho'(s)), which has the same stationary points. It is a user-selectable solver and the test
 oracle of ceres-topba.
 """
@@ -56,7 +60,10 @@ class TopBAParams(BundleParams):
 
 
 class JointLMParams(TopBAParams):
-    pass
+    trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
+        "dogleg",
+        description="trust-region strategy: dogleg (default; a rejected step costs no new solve: FLAME hard-16 9.3 -> 3.1 s, the same optimum) or levenberg-marquardt",
+    )
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -258,11 +265,14 @@ class _System:
 
 
 class JointLMSolver:
-    """Levenberg-Marquardt on one Objective (see the module doc)."""
+    """Dogleg or Levenberg-Marquardt trust-region minimisation of one Objective (see the module doc)."""
 
-    def __init__(self, obj: Objective, max_iterations: int = 100, tolerance: float = 1e-10):
+    def __init__(self, obj: Objective, max_iterations: int = 100, tolerance: float = 1e-10, trust_region: str = "dogleg"):
         import scipy.sparse as sp
 
+        if trust_region not in ("dogleg", "levenberg-marquardt"):
+            raise ValueError(f"unknown trust region strategy {trust_region!r}")
+        self.trust_region = trust_region
         self.obj = obj
         self.max_iterations = max_iterations
         self.tolerance = tolerance
@@ -369,6 +379,70 @@ class JointLMSolver:
         return out
 
     def solve(self, st: _State) -> tuple[_State, dict]:
+        """Minimise from ``st`` with the chosen trust-region strategy; (state, info)."""
+        if self.trust_region == "levenberg-marquardt":
+            return self._solve_lm(st)
+        return self._solve_dogleg(st)
+
+    def _solve_dogleg(self, st: _State) -> tuple[_State, dict]:
+        """Dogleg trust region in the Jacobi-scaled norm ||x||_D = sqrt(sum diag(H) x^2): per
+        linearisation one Gauss-Newton step (PCG, damping diag(H) * 1e-8) and the Cauchy step;
+        a rejected step shrinks the region and blends the two again without a new solve."""
+        c, b, d, gc, gp, cost = self.linearise(st)
+        n = d.shape[0]
+        iterations, successful = 0, 0
+        termination = "NO_CONVERGENCE: maximum iterations reached"
+        free3 = np.repeat(self.free, 3)
+        delta = None
+        cache = None
+        for iterations in range(1, self.max_iterations + 1):
+            if cache is None:
+                gpf = np.where(free3, gp, 0.0)
+                gmax = max(np.max(np.abs(gc)) if gc.size else 0.0, np.max(np.abs(gpf)))
+                if gmax <= 1e-12:
+                    termination = "CONVERGENCE: gradient tolerance reached"
+                    break
+                cache = self._steps(c, b, d, gc, gpf)
+                if delta is None:
+                    delta = cache["gn_norm"]
+            xc, xp, hc, hp = self._dogleg(cache, delta)
+            step_norm = np.sqrt(np.sum(cache["dc"] * xc * xc) + np.sum(cache["dp"] * xp * xp))
+            x_norm = np.sqrt(np.sum(st.points**2))
+            if np.sqrt(xc @ xc + xp @ xp) <= 1e-12 * (x_norm + 1e-12):
+                termination = "CONVERGENCE: parameter tolerance reached"
+                break
+            model = -(gc @ xc + cache["gpf"] @ xp + 0.5 * (xc @ hc + xp @ hp))
+            cand = self.step(st, xc, xp)
+            new_cost = self.cost(cand)
+            rho = (cost - new_cost) / model if model > 0 else -1.0
+            if np.isfinite(new_cost) and rho > 1e-3:
+                successful += 1
+                rel = (cost - new_cost) / max(cost, 1e-300)
+                st = cand
+                if rho < 0.25:
+                    delta = 0.5 * delta
+                elif rho > 0.75:
+                    delta = max(delta, 3.0 * step_norm)
+                c, b, d, gc, gp, cost = self.linearise(st)
+                cache = None
+                if rel <= self.tolerance:
+                    termination = f"CONVERGENCE: |cost_change|/cost {rel:.3e} <= {self.tolerance:.1e}"
+                    break
+            else:
+                delta = 0.5 * delta
+                if delta < 1e-32:
+                    termination = "CONVERGENCE: trust region radius too small"
+                    break
+        return st, {
+            "iterations": iterations,
+            "successful_steps": successful,
+            "linear_iterations": self.linear_iterations,
+            "termination": termination,
+        }
+
+    def _solve_lm(self, st: _State) -> tuple[_State, dict]:
+        """Levenberg-Marquardt: each damped step (H + D / radius) dx = -g (D = diag H, Ceres'
+        rule), a rejected step costs a new solve."""
         radius, decrease = 1e8, 2.0  # start near Gauss-Newton (as ceres-topba does)
         c, b, d, gc, gp, cost = self.linearise(st)
         n = d.shape[0]
@@ -425,8 +499,58 @@ class JointLMSolver:
             "termination": termination,
         }
 
+    def _steps(self, c, b, d, gc, gpf) -> dict:
+        """The Gauss-Newton and Cauchy steps of one linearisation, their H-products and norms."""
+        n = d.shape[0]
+        dc = np.clip(np.diag(c), 1e-6, 1e32)
+        hp_diag = d[:, [0, 1, 2], [0, 1, 2]].reshape(-1) + (self.k3.diagonal() if self.k3 is not None else 0.0)
+        dp = np.where(np.repeat(self.free, 3), np.clip(hp_diag, 1e-6, 1e32), 1.0)
+        system = _System(c, b, d, self.k3, dc * 1e-8, dp * 1e-8, self.free, self.k_scalar)
+        # near-exact steps: a looser forcing term costs more iterations than it saves
+        gn_c, gn_p, lin_it = system.solve(gc, gpf, rtol=1e-7)
+        self.linear_iterations += lin_it
+        undamped = _System.__new__(_System)
+        undamped.c, undamped.b, undamped.d, undamped.k3 = c, system.b, d, self.k3
+        undamped.damp_p, undamped.free = np.zeros(3 * n), system.free
+        h_gn = undamped.matvec(gn_c, gn_p)
+        # Cauchy point along the scaled steepest descent -D^-1 g
+        sc, sp_ = -gc / dc, -gpf / dp
+        h_s = undamped.matvec(sc, sp_)
+        curv = sc @ h_s[0] + sp_ @ h_s[1]
+        alpha = -(gc @ sc + gpf @ sp_) / curv if curv > 0 else 1.0
+        cauchy = (alpha * sc, alpha * sp_)
+        h_cauchy = (alpha * h_s[0], alpha * h_s[1])
 
-def lm_backend(max_iterations: int, tolerance: float):
+        def norm(xc, xp):
+            return float(np.sqrt(np.sum(dc * xc * xc) + np.sum(dp * xp * xp)))
+
+        return {
+            "dc": dc, "dp": dp, "gpf": gpf,
+            "gn": (gn_c, gn_p), "h_gn": h_gn, "gn_norm": norm(gn_c, gn_p),
+            "cauchy": cauchy, "h_cauchy": h_cauchy, "cauchy_norm": norm(*cauchy),
+        }
+
+    @staticmethod
+    def _dogleg(cache: dict, delta: float):
+        """(xc, xp, H xc-part, H xp-part) of the dogleg step for radius ``delta``."""
+        (gc_, gp_), (hgc, hgp) = cache["gn"], cache["h_gn"]
+        (cc, cp), (hcc, hcp) = cache["cauchy"], cache["h_cauchy"]
+        if cache["gn_norm"] <= delta:
+            return gc_, gp_, hgc, hgp
+        if cache["cauchy_norm"] >= delta:
+            f = delta / cache["cauchy_norm"]
+            return f * cc, f * cp, f * hcc, f * hcp
+        # ||c + t (g - c)||_D = delta, t in (0, 1)
+        dc, dp = cache["dc"], cache["dp"]
+        ec, ep = gc_ - cc, gp_ - cp
+        a = np.sum(dc * ec * ec) + np.sum(dp * ep * ep)
+        bb = 2.0 * (np.sum(dc * cc * ec) + np.sum(dp * cp * ep))
+        cq = cache["cauchy_norm"] ** 2 - delta * delta
+        t = (-bb + np.sqrt(max(bb * bb - 4.0 * a * cq, 0.0))) / (2.0 * a)
+        return cc + t * ec, cp + t * ep, hcc + t * (hgc - hcc), hcp + t * (hgp - hcp)
+
+
+def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "dogleg"):
     """A rounds backend running JointLMSolver on the round's objective."""
 
     from .threads import blas_threads
@@ -434,7 +558,7 @@ def lm_backend(max_iterations: int, tolerance: float):
     def solve(obj: Objective, pts, ext, intr):
         k0 = start_intrinsics(intr, obj.active, obj.shared_intrinsics)
         st = _State(pts.astype(np.float64).copy(), ext[:, :, :3].copy(), ext[:, :, 3].copy(), focal_of(k0), k0[:, :2, 2].copy())
-        solver = JointLMSolver(obj, max_iterations, tolerance)
+        solver = JointLMSolver(obj, max_iterations, tolerance, trust_region)
         with blas_threads(1):
             st, info = solver.solve(st)
         e, k = st.extrinsic(), st.intrinsic()
@@ -453,7 +577,7 @@ def joint_lm(problem: SolveProblem, params: JointLMParams) -> Solution:
         problem,
         params,
         "joint-lm",
-        lm_backend(params.max_iterations, params.tolerance),
+        lm_backend(params.max_iterations, params.tolerance, params.trust_region),
         lam=params.lam,
         laplacian=params.laplacian,
         weights=params.weights,
@@ -462,13 +586,13 @@ def joint_lm(problem: SolveProblem, params: JointLMParams) -> Solution:
 
 
 class JointLM(Plugin):
-    """TopBA objective minimised by an independent numpy/scipy Levenberg-Marquardt."""
+    """TopBA objective minimised by an independent numpy/scipy trust-region solver (dogleg or Levenberg-Marquardt)."""
 
     stage = "solve"
     name = "joint-lm"
-    version = "1"
+    version = "2"
     Params = JointLMParams
-    summary = "TopBA objective by a numpy/scipy sparse Levenberg-Marquardt (independent of Ceres)"
+    summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
 
     def run(self, inputs: Mapping[str, object], params: JointLMParams) -> Result:
         problem = from_inputs(inputs)
