@@ -157,3 +157,16 @@ def test_iterative_linear_solvers_need_levenberg_marquardt():
     with pytest.raises(ValidationError, match="trust_region=levenberg-marquardt"):
         CeresTopBAParams(linear_solver="CGNR")
     assert CeresTopBAParams(linear_solver="CGNR", trust_region="levenberg-marquardt").linear_solver == "CGNR"
+
+
+def test_topba_paper_is_ceres_topba_with_the_papers_two_settings(noisy):
+    from vggtface.plugins.solve.ceres_topba import PaperTopBAParams
+    from vggtface.registry import load
+
+    plugin = load("solve", "topba-paper")
+    assert plugin.Params is PaperTopBAParams
+    p = PaperTopBAParams(min_inliers=50)
+    assert (p.laplacian, p.shared_intrinsics) == ("uniform", False)
+    a = ceres_topba(noisy.problem, p)
+    b = ceres_topba(noisy.problem, CeresTopBAParams(min_inliers=50, laplacian="uniform", shared_intrinsics=False))
+    np.testing.assert_array_equal(a.points, b.points)

@@ -43,7 +43,7 @@ CASES = {
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
 # template-delta, uniform weights, lam 1, loss none, shared intrinsics, 1 round, adaptive gate 2
 VARIANTS: dict[str, tuple[str, dict]] = {
-    "topba-paper": ("ceres-topba", {"laplacian": "uniform", "shared_intrinsics": False}),
+    "topba-paper": ("topba-paper", {}),
     "topba-uniform": ("ceres-topba", {"laplacian": "uniform"}),
     "topba-cot": ("ceres-topba", {"weights": "cotangent"}),
     "topba-lam0.1": ("ceres-topba", {"lam": 0.1}),
@@ -75,6 +75,10 @@ def _solver(name: str) -> tuple[Callable, type]:
         from .ceres_topba import CeresTopBAParams, ceres_topba
 
         return ceres_topba, CeresTopBAParams
+    if name == "topba-paper":
+        from .ceres_topba import PaperTopBAParams, ceres_topba
+
+        return ceres_topba, PaperTopBAParams
     if name == "joint-lm":
         from .joint_lm import JointLMParams, joint_lm
 
@@ -114,20 +118,22 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
     return out
 
 
-def sparse_groups(problem) -> dict[str, np.ndarray]:
+def sparse_groups(problem, keep: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The bench's weakly-seen vertex groups: ``unseen2`` = seen by fewer than two views (the
     issue's definition); ``gated2`` = fewer than two tracks within the reference's 8 px gate of
     the start (seen, but the data that survives is thin: mostly lips and eyes); and for each,
-    ``<group>_ring`` = the other vertices of its 1-ring (what the Laplacian fills it from)."""
+    ``<group>_ring`` = the other vertices of its 1-ring (what the Laplacian fills it from).
+    ``keep`` (bool [N]): the evaluated vertices; groups and rings are restricted to them."""
     from .laplacian import adjacency
     from .problem import reject_tracks
 
     gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
-    groups = {"unseen2": problem.visible.sum(0) < 2, "gated2": gate.sum(0) < 2}
+    keep = np.ones(problem.num_points, bool) if keep is None else np.asarray(keep, bool)
+    groups = {"unseen2": (problem.visible.sum(0) < 2) & keep, "gated2": (gate.sum(0) < 2) & keep}
     adj = adjacency(problem.faces, problem.num_points)
     for name in list(groups):
         mask = groups[name]
-        groups[f"{name}_ring"] = (adj @ mask.astype(np.float64) > 0) & ~mask
+        groups[f"{name}_ring"] = (adj @ mask.astype(np.float64) > 0) & ~mask & keep
     return groups
 
 
@@ -250,7 +256,7 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem), samples))
+    row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem, keep), samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     return row

@@ -18,7 +18,7 @@ Vertices with fewer than two used tracks are parameters too, held by the Laplaci
 
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Literal, Mapping
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -181,3 +181,18 @@ class CeresTopBA(Plugin):
     def run(self, inputs: Mapping[str, object], params: CeresTopBAParams) -> Result:
         problem = from_inputs(inputs)
         return ceres_topba(problem, params).to_result(problem)
+
+
+class PaperTopBAParams(CeresTopBAParams):
+    """ceres-topba's parameters with the paper's formulation as the defaults."""
+
+    laplacian: Literal["uniform", "template-delta"] = Field("uniform", description="uniform: p_j minus its 1-ring mean (the paper)")
+    shared_intrinsics: bool = Field(False, description="false: a focal per view, as the reference refines them")
+
+
+class PaperTopBA(CeresTopBA):
+    """TopBA as the paper formulates it: the umbrella Laplacian of the positions, a focal per view."""
+
+    name = "topba-paper"
+    Params = PaperTopBAParams
+    summary = "TopBA (Ceres) with the paper's formulation: uniform Laplacian of the positions, one focal per view"
