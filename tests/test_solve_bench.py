@@ -49,3 +49,19 @@ def test_evaluate_points_reports_each_vertex_group_inside_and_outside():
     # the similarity fit spreads the offset a little; the group keeps nearly all of it
     assert 1.6 < row["g_per_vertex_mm"] < 2.05
     assert row["g_rest_per_vertex_mm"] < 0.25
+
+
+def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
+    """The issue's target on FLAME: vertices seen by fewer than two views within 1.5x of the
+    rest with TopBA, far better than the w/o-Laplacian ablation leaves them."""
+    from vggtface.plugins.solve.bench import build_case, run_solver
+
+    ply = shared("data", "flame_face", "flame_face_template.ply")
+    problem, gt, faces, keep, info = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection")
+    assert info["occluded_vertices"] > 80
+    topba = run_solver("ceres-topba", problem, gt, faces, keep, 5000, {})
+    ba = run_solver("ceres-ba", problem, gt, faces, keep, 5000, {})
+    assert topba["unseen2_vertices"] > 80
+    assert topba["unseen2_per_vertex_mm"] <= 1.5 * topba["unseen2_rest_per_vertex_mm"]
+    assert topba["unseen2_per_vertex_mm"] < 0.7 * ba["unseen2_per_vertex_mm"]
+    assert topba["chamfer_mean_mm"] < ba["chamfer_mean_mm"]
