@@ -7,8 +7,8 @@ per-observation blocks plus the constant Laplacian block mu (L^T L) (x) I3. Each
 gives one Gauss-Newton step (H + 1e-8 D) dx = -g (D = diag H), solved by conjugate gradients
 preconditioned with a sparse LU (SuperLU through scipy) of the Laplacian block and the exact
 camera Schur complement of the block diagonal, and the Cauchy step; a dogleg trust region in
-the D-scaled norm blends them (Ceres' radius rules: x0.5 on a rejected or poor step, up to
-3x the step on a good one), so a rejected step costs no new solve (``trust_region=
+the D-scaled norm blends them (radius: half the step on a rejected or poor step, up to 3x
+the step on a good one), so a rejected step costs no new solve (``trust_region=
 levenberg-marquardt``: damped steps (H + D / radius) dx = -g instead). Robust losses use iteratively reweighted residuals (the weights
 rho'(s)), which has the same stationary points. It is a user-selectable solver and the test
 oracle of ceres-topba.
@@ -389,7 +389,6 @@ class JointLMSolver:
         linearisation one Gauss-Newton step (PCG, damping diag(H) * 1e-8) and the Cauchy step;
         a rejected step shrinks the region and blends the two again without a new solve."""
         c, b, d, gc, gp, cost = self.linearise(st)
-        n = d.shape[0]
         iterations, successful = 0, 0
         termination = "NO_CONVERGENCE: maximum iterations reached"
         free3 = np.repeat(self.free, 3)
@@ -407,20 +406,16 @@ class JointLMSolver:
                     delta = cache["gn_norm"]
             xc, xp, hc, hp = self._dogleg(cache, delta)
             step_norm = np.sqrt(np.sum(cache["dc"] * xc * xc) + np.sum(cache["dp"] * xp * xp))
-            x_norm = np.sqrt(np.sum(st.points**2))
-            if np.sqrt(xc @ xc + xp @ xp) <= 1e-12 * (x_norm + 1e-12):
+            if self._negligible(st, xc, xp):
                 termination = "CONVERGENCE: parameter tolerance reached"
                 break
-            model = -(gc @ xc + cache["gpf"] @ xp + 0.5 * (xc @ hc + xp @ hp))
-            cand = self.step(st, xc, xp)
-            new_cost = self.cost(cand)
-            rho = (cost - new_cost) / model if model > 0 else -1.0
-            if np.isfinite(new_cost) and rho > 1e-3:
+            cand, new_cost, rho = self._trial(st, cost, gc, cache["gpf"], xc, xp, hc, hp)
+            if rho > 1e-3:
                 successful += 1
                 rel = (cost - new_cost) / max(cost, 1e-300)
                 st = cand
                 if rho < 0.25:
-                    delta = 0.5 * delta
+                    delta = 0.5 * min(delta, step_norm)
                 elif rho > 0.75:
                     delta = max(delta, 3.0 * step_norm)
                 c, b, d, gc, gp, cost = self.linearise(st)
@@ -429,16 +424,11 @@ class JointLMSolver:
                     termination = f"CONVERGENCE: |cost_change|/cost {rel:.3e} <= {self.tolerance:.1e}"
                     break
             else:
-                delta = 0.5 * delta
+                delta = 0.5 * min(delta, step_norm)  # a region still holding the rejected step would repeat it
                 if delta < 1e-32:
                     termination = "CONVERGENCE: trust region radius too small"
                     break
-        return st, {
-            "iterations": iterations,
-            "successful_steps": successful,
-            "linear_iterations": self.linear_iterations,
-            "termination": termination,
-        }
+        return st, self._info(iterations, successful, termination)
 
     def _solve_lm(self, st: _State) -> tuple[_State, dict]:
         """Levenberg-Marquardt: each damped step (H + D / radius) dx = -g (D = diag H, Ceres'
@@ -466,17 +456,11 @@ class JointLMSolver:
             undamped.c, undamped.b, undamped.d, undamped.k3 = c, system.b, d, self.k3
             undamped.damp_p, undamped.free = np.zeros(3 * n), system.free
             hc, hp = undamped.matvec(xc, xp)
-            step_norm = np.sqrt(xc @ xc + xp @ xp)
-            x_norm = np.sqrt(np.sum(st.points**2))
-            if step_norm <= 1e-12 * (x_norm + 1e-12):
+            if self._negligible(st, xc, xp):
                 termination = "CONVERGENCE: parameter tolerance reached"
                 break
-            gpf = np.where(system.free, gp, 0.0)
-            model = -(gc @ xc + gpf @ xp + 0.5 * (xc @ hc + xp @ hp))
-            cand = self.step(st, xc, xp)
-            new_cost = self.cost(cand)
-            rho = (cost - new_cost) / model if model > 0 else -1.0
-            if np.isfinite(new_cost) and rho > 1e-3:
+            cand, new_cost, rho = self._trial(st, cost, gc, np.where(system.free, gp, 0.0), xc, xp, hc, hp)
+            if rho > 1e-3:
                 successful += 1
                 rel = (cost - new_cost) / max(cost, 1e-300)
                 st = cand
@@ -492,12 +476,23 @@ class JointLMSolver:
                 if radius < 1e-32:
                     termination = "CONVERGENCE: trust region radius too small"
                     break
-        return st, {
-            "iterations": iterations,
-            "successful_steps": successful,
-            "linear_iterations": self.linear_iterations,
-            "termination": termination,
-        }
+        return st, self._info(iterations, successful, termination)
+
+    def _negligible(self, st: _State, xc: np.ndarray, xp: np.ndarray) -> bool:
+        """The step is below the parameter tolerance (1e-12 relative to the points)."""
+        return bool(np.sqrt(xc @ xc + xp @ xp) <= 1e-12 * (np.sqrt(np.sum(st.points**2)) + 1e-12))
+
+    def _trial(self, st: _State, cost: float, gc, gpf, xc, xp, hc, hp) -> tuple[_State, float, float]:
+        """(candidate state, its cost, gain ratio rho against the quadratic model) of a step
+        (xc, xp) whose H-products are (hc, hp); rho = -1 where the cost is not finite."""
+        model = -(gc @ xc + gpf @ xp + 0.5 * (xc @ hc + xp @ hp))
+        cand = self.step(st, xc, xp)
+        new_cost = self.cost(cand)
+        rho = (cost - new_cost) / model if model > 0 else -1.0
+        return cand, new_cost, (rho if np.isfinite(new_cost) else -1.0)
+
+    def _info(self, iterations: int, successful: int, termination: str) -> dict:
+        return {"iterations": iterations, "successful_steps": successful, "linear_iterations": self.linear_iterations, "termination": termination}
 
     def _steps(self, c, b, d, gc, gpf) -> dict:
         """The Gauss-Newton and Cauchy steps of one linearisation, their H-products and norms."""
