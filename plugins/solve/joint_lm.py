@@ -501,8 +501,9 @@ class JointLMSolver:
         hp_diag = d[:, [0, 1, 2], [0, 1, 2]].reshape(-1) + (self.k3.diagonal() if self.k3 is not None else 0.0)
         dp = np.where(np.repeat(self.free, 3), np.clip(hp_diag, 1e-6, 1e32), 1.0)
         system = _System(c, b, d, self.k3, dc * 1e-8, dp * 1e-8, self.free, self.k_scalar)
-        # near-exact steps: a looser forcing term costs more iterations than it saves
-        gn_c, gn_p, lin_it = system.solve(gc, gpf, rtol=1e-7)
+        # forcing term 1e-5: on the bench the same steps and optimum as 1e-7 with 18 % fewer CG
+        # iterations; 1e-4 costs more trust-region iterations than it saves
+        gn_c, gn_p, lin_it = system.solve(gc, gpf, rtol=1e-5)
         self.linear_iterations += lin_it
         undamped = _System.__new__(_System)
         undamped.c, undamped.b, undamped.d, undamped.k3 = c, system.b, d, self.k3
