@@ -12,7 +12,8 @@ sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is
 paper's squared-umbrella energy (or its template-delta form), with about N / block_size Python
 calls per evaluation instead of N. Solved by ``pyceres.solve`` (releases the GIL; the
 multithreaded ``CeresBundleAdjuster.solve`` deadlocks with Python costs) with
-SPARSE_NORMAL_CHOLESKY (points are coupled, so colmap's automatic DENSE_SCHUR would explode) and a dogleg trust region (colmap_model.solver_options).
+SPARSE_NORMAL_CHOLESKY (points are coupled, so colmap's automatic DENSE_SCHUR would explode)
+and a dogleg trust region (colmap_model.solver_options).
 Vertices with fewer than two used tracks are parameters too, held by the Laplacian alone.
 """
 
@@ -92,14 +93,18 @@ def patch_matrices(lap, clusters: list[np.ndarray], scale: float) -> list[tuple[
     col_start = np.searchsorted(ucluster, np.arange(len(clusters)))
     col_count = np.diff(np.append(col_start, len(ukeys)))
     local_col = np.searchsorted(ukeys, key) - col_start[cluster_of[coo.row]]
-    block_size = sizes * col_count
-    block_start = np.cumsum(block_size) - block_size
-    flat = np.zeros(int(block_size.sum()))
+    cells = sizes * col_count  # entries of each dense patch matrix
+    cell_start = np.cumsum(cells) - cells
+    flat = np.zeros(int(cells.sum()))
     c = cluster_of[coo.row]
-    flat[block_start[c] + local_row[coo.row] * col_count[c] + local_col] = scale * coo.data
+    flat[cell_start[c] + local_row[coo.row] * col_count[c] + local_col] = scale * coo.data
     cols_all = ukeys % n
     return [
-        (clusters[k], cols_all[col_start[k] : col_start[k] + col_count[k]], flat[block_start[k] : block_start[k] + block_size[k]].reshape(sizes[k], col_count[k]))
+        (
+            clusters[k],
+            cols_all[col_start[k] : col_start[k] + col_count[k]],
+            flat[cell_start[k] : cell_start[k] + cells[k]].reshape(sizes[k], col_count[k]),
+        )
         for k in range(len(clusters))
     ]
 
