@@ -150,8 +150,8 @@ def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "
     so.function_tolerance = float(tolerance)
     so.gradient_tolerance = 1e-12
     so.parameter_tolerance = 1e-12
-    # start close to Gauss-Newton and allow non-monotonic steps: a face BA starts near its
-    # optimum, and the focal/distance valley is crossed in far fewer iterations
+    # large initial regions (close to Gauss-Newton) and non-monotonic steps: a face BA starts
+    # near its optimum, and the focal/distance valley is crossed in far fewer iterations
     if trust_region == "dogleg":
         so.trust_region_strategy_type = pyceres.TrustRegionStrategyType.DOGLEG
         so.dogleg_type = pyceres.DoglegType.TRADITIONAL_DOGLEG
