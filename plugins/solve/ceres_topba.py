@@ -27,11 +27,10 @@ from pydantic import Field, model_validator
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import ceres_availability
-from .joint_lm import TopBAParams
+from .joint_lm import TopBAParams, solve_topba_rounds
 from .params import CeresOptions
 from .objective import Objective
 from .problem import Solution, SolveProblem, from_inputs
-from .rounds import solve_rounds
 
 
 class CeresTopBAParams(TopBAParams, CeresOptions):
@@ -159,16 +158,7 @@ def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
 
 def ceres_topba(problem: SolveProblem, params: CeresTopBAParams) -> Solution:
     """TopBA with Ceres (see the module doc)."""
-    return solve_rounds(
-        problem,
-        params,
-        "ceres-topba",
-        topba_backend(problem.image_size, params),
-        lam=params.lam,
-        laplacian=params.laplacian,
-        weights=params.weights,
-        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
-    )
+    return solve_topba_rounds(problem, params, "ceres-topba", topba_backend(problem.image_size, params))
 
 
 class CeresTopBA(Plugin):

@@ -59,6 +59,21 @@ class TopBAParams(BundleParams):
     )
 
 
+def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend) -> Solution:
+    """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
+    report records; shared by every solver of that objective."""
+    return solve_rounds(
+        problem,
+        params,
+        solver_name,
+        backend,
+        lam=params.lam,
+        laplacian=params.laplacian,
+        weights=params.weights,
+        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
+    )
+
+
 class JointLMParams(TopBAParams):
     trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
         "dogleg",
@@ -568,17 +583,8 @@ def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "dogle
 
 
 def joint_lm(problem: SolveProblem, params: JointLMParams) -> Solution:
-    """Minimise the TopBA objective with the numpy/scipy LM (see the module doc)."""
-    return solve_rounds(
-        problem,
-        params,
-        "joint-lm",
-        lm_backend(params.max_iterations, params.tolerance, params.trust_region),
-        lam=params.lam,
-        laplacian=params.laplacian,
-        weights=params.weights,
-        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
-    )
+    """Minimise the TopBA objective with the numpy/scipy trust-region solver (see the module doc)."""
+    return solve_topba_rounds(problem, params, "joint-lm", lm_backend(params.max_iterations, params.tolerance, params.trust_region))
 
 
 class JointLM(Plugin):
