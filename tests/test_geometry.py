@@ -93,3 +93,22 @@ def test_quaternion_is_xyzw():
     a = 0.3
     r = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     np.testing.assert_allclose(rotation_to_quaternion_xyzw(r), [0, 0, np.sin(a / 2), np.cos(a / 2)], atol=1e-12)
+
+
+def test_rotation_from_vector_is_rodrigues_batched_and_exact_at_zero():
+    from vggtface.geometry import rotation_from_vector, skew
+
+    rng = np.random.default_rng(5)
+    w = rng.normal(size=(20, 3))
+    r = rotation_from_vector(w)
+    np.testing.assert_allclose(r @ np.swapaxes(r, 1, 2), np.broadcast_to(np.eye(3), r.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(r), 1.0, atol=1e-12)
+    # the axis is fixed, the angle is |w|
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", r, w), w, atol=1e-12)
+    cos = (np.trace(r, axis1=1, axis2=2) - 1) / 2
+    np.testing.assert_allclose(np.arccos(np.clip(cos, -1, 1)), np.minimum(np.linalg.norm(w, axis=1), 2 * np.pi - np.linalg.norm(w, axis=1)) % (2 * np.pi), atol=1e-9)
+    # a quarter turn about z
+    np.testing.assert_allclose(rotation_from_vector([0, 0, np.pi / 2]), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    np.testing.assert_array_equal(rotation_from_vector(np.zeros(3)), np.eye(3))
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    np.testing.assert_allclose(skew(a) @ b, np.cross(a, b), atol=1e-15)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, umeyama
+from vggtface.geometry import apply_similarity, rotation_from_vector, umeyama
 from vggtface.plugin import UserError
 
 Similarity = tuple[float, np.ndarray, np.ndarray]
@@ -246,15 +246,6 @@ def _rotation_starts(src: np.ndarray, dst: np.ndarray) -> list[Similarity]:
     return out
 
 
-def _rodrigues(w: np.ndarray) -> np.ndarray:
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = w / theta
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
-
-
 def icp_align(
     pred_points: np.ndarray,
     gt_vertices: np.ndarray,
@@ -305,7 +296,7 @@ def icp_align(
             cols = [np.cross(x, n)] + ([np.einsum("ij,ij->i", x, n)[:, None]] if joint else []) + [n]
             step = np.linalg.lstsq(np.concatenate(cols, axis=1), -np.einsum("ij,ij->i", moved - target, n), rcond=None)[0]
             ds = 1.0 + step[3] if joint else 1.0
-            r_inc = _rodrigues(step[:3])
+            r_inc = rotation_from_vector(step[:3])
             s, r, t = ds * s, r_inc @ r, ds * r_inc @ (t - c) + c + step[-3:]
         return (s, r, t), rms
 

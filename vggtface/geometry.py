@@ -163,6 +163,33 @@ def rotation_to_quaternion_xyzw(r: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [...,3,3] of vectors [...,3]: skew(a) @ b == cross(a, b)."""
+    v = np.asarray(v, dtype=np.float64)
+    z = np.zeros(v.shape[:-1])
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], -1),
+            np.stack([v[..., 2], z, -v[..., 0]], -1),
+            np.stack([-v[..., 1], v[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def rotation_from_vector(w: np.ndarray) -> np.ndarray:
+    """Rotation matrices [...,3,3] of rotation vectors [...,3] (axis times angle in radians,
+    Rodrigues); below 1e-12 rad the second-order series I + [w]x + [w]x^2 / 2."""
+    w = np.asarray(w, dtype=np.float64)
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    k = skew(w)
+    small = th < 1e-12
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / (ths * ths))
+    return np.eye(3) + a * k + b * (k @ k)
+
+
 def look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, -1.0, 0.0])) -> np.ndarray:
     """OpenCV camera-from-world [3,4] of a camera at ``center`` looking at ``target``.
 

@@ -21,6 +21,7 @@ from typing import Literal, Mapping
 import numpy as np
 from pydantic import Field
 
+from vggtface.geometry import rotation_from_vector, skew
 from vggtface.plugin import Plugin, Result
 
 from .cameras import focal_of, start_intrinsics
@@ -79,29 +80,6 @@ class JointLMParams(TopBAParams):
         "dogleg",
         description="trust-region strategy: dogleg (default; a rejected step costs no new solve: FLAME hard-16 9.3 -> 3.1 s, the same optimum) or levenberg-marquardt",
     )
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    z = np.zeros(v.shape[:-1])
-    return np.stack(
-        [
-            np.stack([z, -v[..., 2], v[..., 1]], -1),
-            np.stack([v[..., 2], z, -v[..., 0]], -1),
-            np.stack([-v[..., 1], v[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
-def _expm_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotation matrices [...,3,3] of rotation vectors [...,3]."""
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    k = _skew(w)
-    small = th < 1e-12
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / (ths * ths))
-    return np.eye(3) + a * k + b * (k @ k)
 
 
 def _rho_weights(s: np.ndarray, loss: str, scale: float) -> np.ndarray:
@@ -352,7 +330,7 @@ class JointLMSolver:
         a *= w[..., None, None]
         rp = x - st.trans[:, None, :]
         jc = np.empty((v, n, 2, 7))
-        jc[..., :3] = -(a @ _skew(rp))
+        jc[..., :3] = -(a @ skew(rp))
         jc[..., 3:6] = a
         jc[..., 6] = uv * w[..., None]
         jp = a @ st.rot[:, None]
@@ -387,7 +365,7 @@ class JointLMSolver:
         v = len(st.focal)
         loc = (lay.g @ xc).reshape(v, 7) if lay.n_cam else np.zeros((v, 7))
         out = st.copy()
-        out.rot = _expm_so3(loc[:, :3]) @ st.rot
+        out.rot = rotation_from_vector(loc[:, :3]) @ st.rot
         out.trans = st.trans + loc[:, 3:6]
         out.focal = st.focal + loc[:, 6]
         out.points = st.points + np.where(self.free[:, None], xp.reshape(-1, 3), 0.0)

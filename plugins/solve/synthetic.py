@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, look_at, project_views, umeyama
+from vggtface.geometry import apply_similarity, look_at, project_views, rotation_from_vector, umeyama
 
 from .problem import SolveProblem
 
@@ -44,13 +44,6 @@ def face_surface(rows: int = 24, cols: int = 20, width: float = 0.15) -> tuple[n
     verts = np.stack([x * width / 2, y * height / 2, z], axis=1)
     faces = Delaunay(np.stack([x, y], axis=1)).simplices.astype(np.int32)
     return verts, faces
-
-
-def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
 def make_case(
@@ -128,7 +121,8 @@ def make_case(
     # perturbed start: view 0 exact (world = view 0), others perturbed
     ext0 = ext.copy()
     for i in range(1, views):
-        dr = _rotation(rng.normal(size=3), np.deg2rad(start_rot_deg) * rng.normal())
+        axis = rng.normal(size=3)
+        dr = rotation_from_vector(axis / np.linalg.norm(axis) * np.deg2rad(start_rot_deg) * rng.normal())
         ext0[i, :, :3] = dr @ ext[i, :, :3]
         ext0[i, :, 3] = dr @ ext[i, :, 3] + rng.normal(0, start_trans, 3)
     intr0 = intr.copy()

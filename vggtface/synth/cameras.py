@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import look_at
+from vggtface.geometry import look_at, rotation_from_vector
 
 from .face import FaceFrame
 
@@ -31,13 +31,6 @@ def scale_intrinsic(k: np.ndarray, factor: float) -> np.ndarray:
     out = np.array(k, dtype=np.float64)
     out[:2] *= factor
     return out
-
-
-def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
 
 
 def phone_cameras(frame: FaceFrame, views: int, rng: np.random.Generator, yaw_range: float = 70.0,
@@ -65,7 +58,7 @@ def phone_cameras(frame: FaceFrame, views: int, rng: np.random.Generator, yaw_ra
         direction = np.cos(b) * (np.cos(a) * frame.front + np.sin(a) * frame.right) + np.sin(b) * frame.up
         center = frame.center + dist[i] * direction
         target = frame.center + aim[i]
-        up = _axis_rotation(direction, np.deg2rad(roll[i])) @ frame.up
+        up = rotation_from_vector(direction / np.linalg.norm(direction) * np.deg2rad(roll[i])) @ frame.up
         ext[i] = look_at(center, target, up=up)
     return ext, {"yaw": yaw, "pitch": pitch, "roll": roll, "distance": dist}
 

@@ -78,7 +78,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.geometry import pixel_centers, project, unproject_depths, unproject_pixels
+from vggtface.geometry import pixel_centers, project, rotation_from_vector, unproject_depths, unproject_pixels
 
 from .cameras import rebase
 from .fields import fourier_field, image_field, uv_field_lookup
@@ -140,15 +140,6 @@ def _rng(capture, level: str, seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(capture.seed), LEVEL_NAMES.index(level), stream])
 
 
-def _rotation(w: np.ndarray) -> np.ndarray:
-    theta = float(np.linalg.norm(w))
-    if theta < 1e-15:
-        return np.eye(3)
-    a = w / theta
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * k @ k
-
-
 def _project(k: np.ndarray, r: np.ndarray, t: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Pixels of world points with rotation r and translation t (vggtface.geometry.project)."""
     return project(pts, k, np.concatenate([r, np.asarray(t).reshape(3, 1)], axis=1))[0]
@@ -168,10 +159,10 @@ def fit_pose(k: np.ndarray, extrinsic: np.ndarray, points: np.ndarray, pixels: n
         for j in range(6):
             d = np.zeros(6)
             d[j] = steps[j]
-            rj, tj = _rotation(d[:3]) @ r, _rotation(d[:3]) @ t + d[3:]
+            rj, tj = rotation_from_vector(d[:3]) @ r, rotation_from_vector(d[:3]) @ t + d[3:]
             jac[:, j] = ((_project(k, rj, tj, points) - pixels).ravel() - res0) / steps[j]
         delta = np.linalg.solve(jac.T @ jac + 1e-12 * np.eye(6), -jac.T @ res0)
-        dr = _rotation(delta[:3])
+        dr = rotation_from_vector(delta[:3])
         r, t = dr @ r, dr @ t + delta[3:]
         if np.max(np.abs(delta / steps)) < 1e-3:
             break
@@ -255,7 +246,7 @@ def geometry_observation(capture, level: str = "typical", seed: int = 0, return_
         if lv.rot_deg > 0 or lv.trans > 0:
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
-            dr = _rotation(axis * np.deg2rad(lv.rot_deg * rng.normal()))
+            dr = rotation_from_vector(axis * np.deg2rad(lv.rot_deg * rng.normal()))
             e_i = np.concatenate([dr @ e_i[:, :3], (dr @ e_i[:, 3] + lv.trans * rng.normal(size=3))[:, None]], axis=1)
         if lv.depth_smooth > 0:
             d_i *= 1.0 + lv.depth_smooth * image_field(rng, size, size, 0.6, terms=8)
