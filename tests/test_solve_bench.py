@@ -65,3 +65,27 @@ def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
     assert topba["unseen2_per_vertex_mm"] <= 1.5 * topba["unseen2_rest_per_vertex_mm"]
     assert topba["unseen2_per_vertex_mm"] < 0.7 * ba["unseen2_per_vertex_mm"]
     assert topba["chamfer_mean_mm"] < ba["chamfer_mean_mm"]
+
+
+def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
+    import numpy as np
+
+    from vggtface.plugins.solve.bench import sparse_groups
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.synthetic import make_case
+
+    problem = make_case(views=8, rows=14, cols=12, seed=2).problem
+    visible = problem.visible.copy()
+    visible[1:, 40] = False  # vertex 40: one view left
+    visible[:, 41] = False  # vertex 41: none
+    problem = problem.with_(visible=visible)
+    keep = np.ones(problem.num_points, bool)
+    keep[41] = False
+    groups = sparse_groups(problem, keep)
+    expected = (visible.sum(0) < 2) & keep
+    np.testing.assert_array_equal(groups["unseen2"], expected)
+    assert groups["unseen2"][40] and not groups["unseen2"][41]
+    adj = adjacency(problem.faces, problem.num_points)
+    ring = (adj @ expected.astype(float) > 0) & ~expected & keep
+    np.testing.assert_array_equal(groups["unseen2_ring"], ring)
+    assert not (groups["gated2_ring"] & groups["gated2"]).any() and not groups["gated2_ring"][~keep].any()
