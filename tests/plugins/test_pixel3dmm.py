@@ -14,7 +14,7 @@ from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
 from vggtface.plugins.pixel3dmm.preprocess import network_input
 from vggtface.stages.uv import CONTRACT
 
-DOUBLES = Path(__file__).parent / "doubles"
+DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
 
 
 def _purge(prefix: str) -> None:

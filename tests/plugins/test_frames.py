@@ -1,4 +1,4 @@
-"""frames plugins: photos, video, auto, input identity (crops geometry: test_crop.py)."""
+"""frames plugins: photos, video, auto, input identity (crops geometry: test_frames_crop.py)."""
 
 from __future__ import annotations
 

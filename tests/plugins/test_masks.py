@@ -16,7 +16,7 @@ from vggtface.plugins.masks.files import read_mask_folder
 from vggtface.plugins.masks.labels import CELEBM_LABELS, keep_indices
 from vggtface.plugins.masks.params import MaskParams
 
-DOUBLES = Path(__file__).parent / "doubles"
+DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
 
 
 def _purge(prefix: str) -> None:
