@@ -5,7 +5,7 @@
 
 import sys
 
-from vggtface.plugins.vggt.bench import main
+from vggtface.bench.vggt import main
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

@@ -7,7 +7,8 @@ import pytest
 from pydantic import ValidationError
 
 from vggtface.plugins.solve.alternating import Alternating, AlternatingParams, alternating, combinatorial_laplacian, largesteps_fit
-from vggtface.plugins.solve.synthetic import aligned_error_mm, face_surface, inputs_from_problem, make_case
+from vggtface.bench.problems import aligned_error_mm, face_surface, make_case
+from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
 pytest.importorskip("pycolmap")

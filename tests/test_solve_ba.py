@@ -7,12 +7,13 @@ import pytest
 from pydantic import ValidationError
 
 from vggtface.geometry import apply_similarity, umeyama
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.solve.ceres_ba import CeresBA, CeresBAParams, ceres_ba
 from vggtface.plugins.solve.colmap_model import gauge_of
 from vggtface.plugins.solve.none import NoSolve, no_solve
 from vggtface.plugins.solve.problem import reprojection_errors
-from vggtface.plugins.solve.synthetic import aligned_error_mm, inputs_from_problem, make_case
+from vggtface.bench.problems import aligned_error_mm, make_case
+from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
 pytest.importorskip("pycolmap")

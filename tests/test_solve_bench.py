@@ -10,7 +10,7 @@ pytest.importorskip("pycolmap")
 
 
 def test_bench_quick_writes_rows_and_orders_the_solvers(tmp_path, capsys):
-    from vggtface.plugins.solve.bench import main
+    from vggtface.bench.synthetic import main
 
     out = tmp_path / "rows.json"
     assert main(["--quick", "--solvers", "none", "ceres-ba", "ceres-topba", "--json", str(out), "--samples", "3000"]) == 0
@@ -25,7 +25,7 @@ def test_bench_quick_writes_rows_and_orders_the_solvers(tmp_path, capsys):
 
 
 def test_bench_rejects_unknown_cases(tmp_path, capsys):
-    from vggtface.plugins.solve.bench import main
+    from vggtface.bench.synthetic import main
 
     assert main(["--cases", "nope", "--workdir", str(tmp_path)]) == 2
     assert "unknown case" in capsys.readouterr().err
@@ -34,7 +34,7 @@ def test_bench_rejects_unknown_cases(tmp_path, capsys):
 def test_evaluate_points_reports_each_vertex_group_inside_and_outside():
     import numpy as np
 
-    from vggtface.plugins.solve.bench import evaluate_points
+    from vggtface.bench.synthetic import evaluate_points
     from vggtface.plugins.template.procedural import face_surface
 
     verts, faces = face_surface()[:2]
@@ -54,7 +54,7 @@ def test_evaluate_points_reports_each_vertex_group_inside_and_outside():
 def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
     """The issue's target on FLAME: vertices seen by fewer than two views within 1.5x of the
     rest with TopBA, far better than the w/o-Laplacian ablation leaves them."""
-    from vggtface.plugins.solve.bench import build_case, run_solver
+    from vggtface.bench.synthetic import build_case, run_solver
 
     ply = shared("data", "flame_face", "flame_face_template.ply")
     problem, gt, faces, keep, info = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection")
@@ -70,9 +70,9 @@ def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
 def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
     import numpy as np
 
-    from vggtface.plugins.solve.bench import sparse_groups
+    from vggtface.bench.synthetic import sparse_groups
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.plugins.solve.synthetic import make_case
+    from vggtface.bench.problems import make_case
 
     problem = make_case(views=8, rows=14, cols=12, seed=2).problem
     visible = problem.visible.copy()

@@ -10,7 +10,8 @@ from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 from vggtface.plugins.solve.ceres_topba import CeresTopBA, CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.joint_lm import JointLM, JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import laplacian_matrix, row_clusters
-from vggtface.plugins.solve.synthetic import aligned_error_mm, inputs_from_problem, make_case
+from vggtface.bench.problems import aligned_error_mm, make_case
+from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
 pytest.importorskip("pycolmap")

@@ -88,13 +88,15 @@ def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, views: int = 16,
                  level: str = "typical", seed: int = 0, size: int = 518, uv_size: int = 512,
-                 regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None) -> SyntheticCapture:
+                 regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None,
+                 shape_scale: float = 1.0) -> SyntheticCapture:
     """Deform a template into a ground-truth face, place ``views`` phone cameras and render.
 
     vertices [N,3] (any unit: rescaled to a 15 cm wide face unless already 11-21 cm wide),
     faces [F,3], uvs [N,2] (template UV layout, v growing downwards), regions: optional named
     vertex index arrays (eye/mouth ones mark where UV errors grow), up: optional template up
-    direction. ``level`` is recorded as the capture's default noise level; ``seed`` fixes the
+    direction, shape_scale: how far the person departs from the template (1 = the usual 3 %
+    stretch and 2 mm RMS of smooth change; 2 = twice as far). ``level`` is recorded as the capture's default noise level; ``seed`` fixes the
     face change, the cameras and the background.
     """
     if level not in LEVELS:
@@ -111,7 +113,7 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
     s = metric_scale(frame)
     frame_m = type(frame)(frame.center * s, frame.right, frame.up, frame.front, frame.width * s, frame.height * s)
     template_m = v0 * s
-    gt_m = person_deformation(template_m, frame_m, rng)
+    gt_m = person_deformation(template_m, frame_m, rng, stretch=0.03 * shape_scale, amplitude=0.002 * shape_scale)
     ext_t, _ = phone_cameras(frame_m, views, rng)
     extrinsic, gt = rebase(ext_t, gt_m)
     _, template_w = rebase(ext_t, template_m)

@@ -51,9 +51,9 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """Measure one configuration in this process; returns a row of the table."""
     import torch
 
-    from .config import resolve_config
-    from .model import build_model, init_random_
-    from .runtime import pick_device
+    from vggtface.plugins.vggt.config import resolve_config
+    from vggtface.plugins.vggt.model import build_model, init_random_
+    from vggtface.plugins.vggt.runtime import pick_device
 
     cfg = resolve_config(spec["preset"])
     device = pick_device(spec["device"])
@@ -120,7 +120,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
 
 def _run_subprocess(spec: dict[str, Any], timeout: float | None) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "vggtface.plugins.vggt.bench", "--worker", json.dumps(spec)]
+    cmd = [sys.executable, "-m", "vggtface.bench.vggt", "--worker", json.dumps(spec)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:

@@ -64,27 +64,27 @@ def _solver(name: str) -> tuple[Callable, type]:
     if name == "none":
         from vggtface.plugin import Params
 
-        from .none import no_solve
+        from vggtface.plugins.solve.none import no_solve
 
         return (lambda problem, params: no_solve(problem)), Params
     if name == "ceres-ba":
-        from .ceres_ba import CeresBAParams, ceres_ba
+        from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 
         return ceres_ba, CeresBAParams
     if name == "ceres-topba":
-        from .ceres_topba import CeresTopBAParams, ceres_topba
+        from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 
         return ceres_topba, CeresTopBAParams
     if name == "topba-paper":
-        from .ceres_topba import PaperTopBAParams, ceres_topba
+        from vggtface.plugins.solve.ceres_topba import PaperTopBAParams, ceres_topba
 
         return ceres_topba, PaperTopBAParams
     if name == "joint-lm":
-        from .joint_lm import JointLMParams, joint_lm
+        from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
 
         return joint_lm, JointLMParams
     if name == "alternating":
-        from .alternating import AlternatingParams, alternating
+        from vggtface.plugins.solve.alternating import AlternatingParams, alternating
 
         return alternating, AlternatingParams
     raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(SOLVERS)} or a variant: {', '.join(VARIANTS)}")
@@ -124,8 +124,8 @@ def sparse_groups(problem, keep: np.ndarray | None = None) -> dict[str, np.ndarr
     the start (seen, but the data that survives is thin: mostly lips and eyes); and for each,
     ``<group>_ring`` = the other vertices of its 1-ring (what the Laplacian fills it from).
     ``keep`` (bool [N]): the evaluated vertices; groups and rings are restricted to them."""
-    from .laplacian import adjacency
-    from .problem import reject_tracks
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.problem import reject_tracks
 
     gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
     keep = np.ones(problem.num_points, bool) if keep is None else np.asarray(keep, bool)
@@ -198,7 +198,7 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
     from vggtface.pipeline import Pipeline
     from vggtface.synth.capture import load_capture, make_capture, write_capture
 
-    from .problem import from_inputs
+    from vggtface.plugins.solve.problem import from_inputs
 
     level, views, change = CASES[name]
     tpl, tpl_cfg = _template(template_path, workdir)
@@ -235,7 +235,7 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
 
 def quick_cases():
     """Self-made problems (no template, no pipeline): for --quick."""
-    from .synthetic import make_case
+    from .problems import make_case
 
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():

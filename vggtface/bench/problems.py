@@ -13,7 +13,7 @@ import numpy as np
 
 from vggtface.geometry import apply_similarity, look_at, project_views, rotation_from_vector, umeyama
 
-from .problem import SolveProblem
+from vggtface.plugins.solve.problem import SolveProblem
 
 
 @dataclass
@@ -144,57 +144,6 @@ def make_case(
         image_size=(size, size),
     )
     return SyntheticCase(problem, pts, ext, intr, outliers)
-
-
-
-class FakeArtifact:
-    """A dict-backed stand-in for vggtface.artifacts.Artifact (read-only view)."""
-
-    def __init__(self, arrays: dict, attrs: dict | None = None):
-        self._arrays = {k: np.asarray(v) for k, v in arrays.items()}
-        self.attrs = dict(attrs or {})
-
-    def __getitem__(self, name):
-        return self._arrays[name]
-
-    def __contains__(self, name):
-        return name in self._arrays
-
-    def names(self):
-        return list(self._arrays)
-
-    def shape(self, name):
-        return tuple(self._arrays[name].shape)
-
-
-def inputs_from_problem(problem, template_uvs=None) -> dict:
-    """Stage inputs (tracks, fusion, geometry, template) carrying a SolveProblem."""
-    v, n = problem.visible.shape
-    w, h = problem.image_size
-    uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
-    tracks = FakeArtifact(
-        {
-            "tracks": problem.tracks.astype(np.float32),
-            "visible": problem.visible,
-            "uv_distance": np.zeros((v, n), np.float32),
-            "points": np.repeat(problem.points[None].astype(np.float32), v, 0),
-            "template/vertices": problem.template.astype(np.float32),
-            "template/faces": problem.faces.astype(np.int32),
-            "template/uvs": uvs.astype(np.float32),
-        }
-    )
-    fusion = FakeArtifact({"points": problem.points.astype(np.float32), "seen": problem.seen})
-    geometry = FakeArtifact(
-        {
-            "extrinsic": problem.extrinsic.astype(np.float32),
-            "intrinsic": problem.intrinsic.astype(np.float32),
-            "depth": np.ones((v, h, w), np.float32),
-        }
-    )
-    template = FakeArtifact(
-        {"vertices": problem.template.astype(np.float32), "faces": problem.faces.astype(np.int32), "uvs": uvs.astype(np.float32)}
-    )
-    return {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
 
 
 def aligned_error_mm(points: np.ndarray, truth: np.ndarray, fit: np.ndarray | None = None) -> np.ndarray:

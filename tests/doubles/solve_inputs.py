@@ -1,0 +1,34 @@
+"""TEST DOUBLE inputs of the solve stage: ArtifactDouble views carrying a SolveProblem."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tests.doubles.artifact_double import ArtifactDouble
+
+
+def inputs_from_problem(problem, template_uvs=None) -> dict:
+    """Stage inputs (tracks, fusion, geometry, template) carrying a SolveProblem."""
+    v, n = problem.visible.shape
+    w, h = problem.image_size
+    uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
+    tracks = ArtifactDouble(
+        {
+            "tracks": problem.tracks.astype(np.float32),
+            "visible": problem.visible,
+            "uv_distance": np.zeros((v, n), np.float32),
+            "points": np.repeat(problem.points[None].astype(np.float32), v, 0),
+        }
+    )
+    fusion = ArtifactDouble({"points": problem.points.astype(np.float32), "seen": problem.seen})
+    geometry = ArtifactDouble(
+        {
+            "extrinsic": problem.extrinsic.astype(np.float32),
+            "intrinsic": problem.intrinsic.astype(np.float32),
+            "depth": np.ones((v, h, w), np.float32),
+        }
+    )
+    template = ArtifactDouble(
+        {"vertices": problem.template.astype(np.float32), "faces": problem.faces.astype(np.int32), "uvs": uvs.astype(np.float32)}
+    )
+    return {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
