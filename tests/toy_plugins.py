@@ -6,6 +6,7 @@ A call counter per class shows whether a stage really ran or was served from the
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -70,7 +71,8 @@ class ToyGeometry(Plugin):
 
     def run(self, inputs, params):
         _count("geometry")
-        time.sleep(params.sleep)
+        # VGGTFACE_TOY_SLEEP: a delay outside the params, so a forced re-run keeps the fingerprint
+        time.sleep(params.sleep + float(os.environ.get("VGGTFACE_TOY_SLEEP", "0")))
         v = inputs["frames"].shape("images")[0] - (1 if params.bad_views else 0)
         scale = float(inputs["frames"]["images"].mean())
         depth = np.full((v, 4, 4), params.depth * scale, np.float32)

@@ -96,12 +96,14 @@ class Pipeline:
         """Run ``stages`` (default: all, in order) and whatever they need that is not current.
 
         Upstream stages not listed are taken from the workspace's current artifacts when they
-        exist and match this configuration; otherwise they run too.
+        exist and match this configuration; otherwise they run too. A stage in ``force`` runs
+        even if cached, and so does every needed stage downstream of it (nothing upstream).
         """
         from vggtface.stages import ORDER, upstream_closure
 
         wanted = stages or ORDER
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
+        force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
         resolved = {s: self.resolve(s) for s in needed}
         outcomes: dict[str, StageOutcome] = {}
         with self.workspace.lock():
