@@ -19,7 +19,7 @@ from vggtface.evaluation import (
     similarity_align,
     similarity_transform,
 )
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.mesh.mesh_files import obj_bytes, ply_bytes
 from vggtface.plugins.mesh.template_mesh import remove_vertices
 from vggtface.plugins.template.procedural import ProceduralParams, ProceduralTemplate

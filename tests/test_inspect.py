@@ -9,7 +9,8 @@ from PIL import Image
 from vggtface import export as ex
 from vggtface import inspect as insp
 from vggtface.artifacts import Workspace
-from vggtface.plugin import Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Result
 
 V, S, H, W, HU, N = 3, 64, 40, 40, 32, 12
 BG = (10, 20, 30)

@@ -11,7 +11,7 @@ import pytest
 from vggtface.artifacts import Workspace
 from vggtface.config import merge
 from vggtface.pipeline import Pipeline
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 from tests import toy_plugins as toy
 

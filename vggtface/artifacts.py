@@ -25,7 +25,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from vggtface.plugin import Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Result
 
 LOCK_NAME = ".vggtface.lock"
 

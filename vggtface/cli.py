@@ -13,7 +13,7 @@ from typing import List, Optional
 
 import typer
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 app = typer.Typer(
     add_completion=False,

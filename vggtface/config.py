@@ -26,7 +26,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 StageConfig = dict[str, Any]
 Config = dict[str, StageConfig]

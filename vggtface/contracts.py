@@ -14,7 +14,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from vggtface.plugin import Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Result
 
 
 @dataclass(frozen=True)

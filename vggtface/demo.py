@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 
 def _template_config(template: str, sets: Iterable[str]) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from vggtface.geometry import apply_similarity, rotation_from_vector, umeyama
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 Similarity = tuple[float, np.ndarray, np.ndarray]
 

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 
 from vggtface.inspect import check_stages, input_fingerprints
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 if TYPE_CHECKING:  # pragma: no cover
     from vggtface.artifacts import Artifact, Workspace

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Iterable
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 if TYPE_CHECKING:  # pragma: no cover
     from vggtface.artifacts import Artifact, Workspace

@@ -18,7 +18,8 @@ from typing import Any, Callable, Mapping
 from vggtface import __version__
 from vggtface.artifacts import Artifact, Workspace, to_jsonable
 from vggtface.config import Config, defaults, merge
-from vggtface.plugin import Params, Plugin, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Params, Plugin
 from vggtface.registry import load, make_params
 
 CONFIG_FILE = "config.json"

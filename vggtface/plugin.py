@@ -7,18 +7,22 @@ A plugin module must import quickly: torch, pycolmap and model code are imported
 A plugin never touches the store. ``run`` receives the upstream artifacts (read-only) and
 its validated params and returns a :class:`Result`; the runner validates it against the
 stage contract (``vggtface.stages``) and writes it atomically.
+
+``UserError`` lives in :mod:`vggtface.errors`; it is re-exported here for plugins written
+against ``from vggtface.plugin import UserError``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Mapping
+from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-if TYPE_CHECKING:  # pragma: no cover
-    from vggtface.artifacts import Artifact
+from vggtface.errors import UserError
+
+__all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError"]
 
 
 class Params(BaseModel):
@@ -28,6 +32,30 @@ class Params(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=True)
+
+
+@runtime_checkable
+class ArtifactView(Protocol):
+    """What a plugin may read of one upstream artifact (read-only): its arrays by name (a name
+    with ``/`` reads inside a sub-group, ``template/vertices``), their shapes without reading
+    them, and the artifact's attrs (the plugin's attrs plus the runner's ``plugin``, ``params``,
+    ``inputs`` ...). :class:`vggtface.artifacts.Artifact` is one; tests use a dict-backed double.
+    """
+
+    attrs: Mapping[str, Any]
+
+    def __getitem__(self, name: str) -> np.ndarray: ...
+
+    def __contains__(self, name: str) -> bool: ...
+
+    def shape(self, name: str) -> tuple[int, ...]: ...
+
+    def names(self) -> list[str]: ...
+
+
+Inputs = Mapping[str, ArtifactView]
+"""What ``Plugin.run`` receives: stage name -> artifact, one per input its stage's contract
+declares (the runner guarantees each is present and passed that stage's contract)."""
 
 
 @dataclass
@@ -55,8 +83,12 @@ class Plugin:
     summary: ClassVar[str] = ""
     licence: ClassVar[str | None] = None
     """Licence of the model weights or assets a plugin runs (shown by ``vggtface plugins``)."""
+    location_params: ClassVar[tuple[str, ...]] = ()
+    """Params that only say where external files are (a folder, a PLY, a cache directory).
+    They are left out of the fingerprint: the files' contents enter it through
+    :meth:`resources`, so moving the files or naming them another way reuses the cache."""
 
-    def availability(self, params: Params | None = None) -> str | None:
+    def availability(self, params: Params) -> str | None:
         """Why this plugin cannot run here (missing package, weights) and the command that fixes
         it, or ``None`` when it can. Must be cheap: check with ``importlib.util.find_spec`` and
         file existence, never by importing heavy modules or loading weights."""
@@ -67,14 +99,8 @@ class Plugin:
         the fingerprint, e.g. ``{"weights": "sha256:..."}``. Default: none."""
         return {}
 
-    def run(self, inputs: Mapping[str, "Artifact"], params: Params) -> Result:
-        """Compute this stage's arrays from the upstream artifacts (keyed by stage name)."""
+    def run(self, inputs: Inputs, params: Params) -> Result:
+        """Compute this stage's arrays from the upstream artifacts (keyed by stage name).
+
+        ``params`` is an instance of this plugin's ``Params``, already validated."""
         raise NotImplementedError
-
-
-class UserError(Exception):
-    """A mistake the user can fix (bad file, bad parameter, missing weights).
-
-    The message must be one sentence naming the file or parameter at fault and what to do;
-    the CLI prints it without a traceback and exits non-zero.
-    """

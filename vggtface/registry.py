@@ -12,7 +12,8 @@ from typing import Any, Mapping
 
 from pydantic import ValidationError
 
-from vggtface.plugin import Params, Plugin, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Params, Plugin
 
 GROUP_PREFIX = "vggtface."
 _LOCAL: dict[tuple[str, str], type[Plugin]] = {}

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import ClassVar, Mapping
+from typing import ClassVar
 
-from vggtface.plugin import Plugin, Result
+from vggtface.plugin import Inputs, Plugin, Result
 
 from .detect import LICENCE as HAAR_LICENCE
 from .params import VideoFramesParams
@@ -31,7 +31,7 @@ class AutoFrames(Plugin):
             return FolderFrames().resources(FolderFrames.Params(input=params.input))
         return {"input": input_identity(params.input), "kind": kind}
 
-    def run(self, inputs: Mapping[str, object], params: VideoFramesParams) -> Result:
+    def run(self, inputs: Inputs, params: VideoFramesParams) -> Result:
         from .sources import input_kind
 
         kind = input_kind(params.input)

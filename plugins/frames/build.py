@@ -7,7 +7,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from vggtface.plugin import Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Result
 
 from .crop import center_square, extract_crops, face_squares
 from .params import FramesParams

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 LICENCE = (
     "crop=face uses OpenCV's bundled Haar cascades (Intel License Agreement for OpenCV, BSD-style, "

@@ -9,11 +9,12 @@ them, since the original photos are not part of the layout.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar, Mapping, Union
+from typing import ClassVar, Union
 
 from pydantic import Field
 
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class FolderFramesParams(Params):
@@ -70,7 +71,7 @@ class FolderFrames(Plugin):
                 out[sub] = folder_identity(images.parent / sub)
         return out
 
-    def run(self, inputs: Mapping[str, object], params: FolderFramesParams) -> Result:
+    def run(self, inputs: Inputs, params: FolderFramesParams) -> Result:
         return run_folder(params.input, params.views)
 
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import ClassVar, Mapping
+from typing import ClassVar
 
-from vggtface.plugin import Plugin, Result
+from vggtface.plugin import Inputs, Plugin, Result
 
 from .detect import LICENCE as HAAR_LICENCE
 from .params import FramesParams
@@ -25,7 +25,7 @@ class ImageFrames(Plugin):
 
         return {"input": input_identity(params.input)}
 
-    def run(self, inputs: Mapping[str, object], params: FramesParams) -> Result:
+    def run(self, inputs: Inputs, params: FramesParams) -> Result:
         return run_photos(params)
 
 

@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 
 @dataclass

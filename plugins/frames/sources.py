@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Sequence, Union
 
 from vggtface.identity import files_identity, folder_identity
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff")
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v")

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import ClassVar, Mapping
+from typing import ClassVar
 
-from vggtface.plugin import Plugin, Result
+from vggtface.plugin import Inputs, Plugin, Result
 
 from .detect import LICENCE as HAAR_LICENCE
 from .params import VideoFramesParams
@@ -27,7 +27,7 @@ class VideoFrames(Plugin):
 
         return {"input": files_identity([video_path(params.input)])}
 
-    def run(self, inputs: Mapping[str, object], params: VideoFramesParams) -> Result:
+    def run(self, inputs: Inputs, params: VideoFramesParams) -> Result:
         return run_video(params)
 
 

@@ -15,7 +15,8 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.geometry import fill_from_template, project_views
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Params, Plugin, Result
 
 
 def mean_fusion(candidates: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

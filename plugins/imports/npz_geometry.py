@@ -13,12 +13,13 @@ principal point is shifted by +0.5 into the project's convention (centres at +0.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar, Literal, Mapping
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class NpzGeometryParams(Params):
@@ -42,8 +43,8 @@ def _drop_batch(name: str, arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _views(inputs: Mapping[str, object]) -> int | None:
-    frames = inputs.get("frames") if hasattr(inputs, "get") else None
+def _views(inputs: Inputs) -> int | None:
+    frames = inputs.get("frames")
     if frames is None:
         return None
     try:
@@ -117,10 +118,10 @@ class NpzGeometry(Plugin):
     summary: ClassVar[str] = "import depth, cameras (and points) from an .npz"
     licence: ClassVar[str | None] = None
 
-    def availability(self, params: NpzGeometryParams | None = None) -> str | None:
-        if params is not None and not params.path:
+    def availability(self, params: NpzGeometryParams) -> str | None:
+        if not params.path:
             return "geometry=npz needs geometry.path, an .npz with depth, extrinsic and intrinsic arrays."
-        if params is not None and not Path(params.path).expanduser().is_file():
+        if not Path(params.path).expanduser().is_file():
             return f"the geometry file {params.path} does not exist: set geometry.path to an .npz."
         return None
 
@@ -132,7 +133,7 @@ class NpzGeometry(Plugin):
             return {"npz": "missing"}  # availability() stops the run with the reason
         return {"npz": files_identity([path])}
 
-    def run(self, inputs: Mapping[str, object], params: NpzGeometryParams) -> Result:
+    def run(self, inputs: Inputs, params: NpzGeometryParams) -> Result:
         if not params.path:
             raise UserError("geometry=npz needs geometry.path, an .npz with depth, extrinsic and intrinsic arrays.")
         path = Path(params.path).expanduser()

@@ -10,12 +10,13 @@ does, and resized to the UV resolution (both cover the same square crop).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import ClassVar, Literal, Mapping
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Plugin, Result
 from vggtface.plugins.masks.params import MaskParams
 
 
@@ -78,9 +79,7 @@ class FolderUV(Plugin):
         "Pixel3DMM, CC BY-NC 4.0; pyfacer's FaRL parser, trained on CelebAMask-HQ, non-commercial)"
     )
 
-    def availability(self, params: FolderUVParams | None = None) -> str | None:
-        if params is None:
-            return None
+    def availability(self, params: FolderUVParams) -> str | None:
         if params.path and not (Path(params.path).expanduser() / "uv").is_dir():
             return f"the folder {params.path} has no uv/ subfolder: set uv.path to the output folder of the official preprocess.py."
         if params.mask != "file" or params.mask_path:
@@ -103,11 +102,11 @@ class FolderUV(Plugin):
             out.update(mask_resources(params))
         return out
 
-    def run(self, inputs: Mapping[str, object], params: FolderUVParams) -> Result:
+    def run(self, inputs: Inputs, params: FolderUVParams) -> Result:
         from vggtface.plugins.masks.choose import make_masks, view_stems
         from vggtface.plugins.masks.files import read_mask_folder
 
-        frames = inputs.get("frames") if hasattr(inputs, "get") else None
+        frames = inputs.get("frames")
         folder = layout_folder(params, frames)
         if frames is not None and getattr(frames, "attrs", {}).get("crop_mode") == "face":
             raise UserError(

@@ -7,7 +7,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 from .params import MaskParams
 

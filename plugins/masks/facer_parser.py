@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 from .labels import keep_indices
 

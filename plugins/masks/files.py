@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 MASK_EXTS = (".npy", ".png", ".jpg", ".jpeg", ".webp", ".tif", ".tiff", ".bmp")
 

@@ -14,7 +14,8 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class TemplateMeshParams(Params):
@@ -57,7 +58,7 @@ class TemplateMesh(Plugin):
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
-    def run(self, inputs: Mapping[str, Any], params: TemplateMeshParams) -> Result:
+    def run(self, inputs: Inputs, params: TemplateMeshParams) -> Result:
         from .colmap_export import colmap_text_model
         from .mesh_files import mtl_bytes, obj_bytes, ply_bytes
 

@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 REPO = "https://github.com/SimonGiebenhain/pixel3dmm"
 INSTALL = (

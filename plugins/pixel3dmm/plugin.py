@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import ClassVar, Mapping
+from typing import ClassVar
 
 from pydantic import Field
 
-from vggtface.plugin import Plugin, Result, UserError
+from vggtface.plugin import Inputs, Plugin, Result
 from vggtface.plugins.masks.params import MaskParams
 
 LICENCE = (
@@ -55,12 +55,11 @@ class Pixel3DMMUV(Plugin):
     summary: ClassVar[str] = "Pixel3DMM UV predictor (official package + uv.ckpt) with a face-parser mask"
     licence: ClassVar[str | None] = LICENCE
 
-    def availability(self, params: Pixel3DMMParams | None = None) -> str | None:
+    def availability(self, params: Pixel3DMMParams) -> str | None:
         from vggtface.plugins.masks.choose import mask_availability
 
         from .loader import availability
 
-        params = params or Pixel3DMMParams()
         net, mask = availability(params.checkpoint), mask_availability(params)
         if net and mask:
             return net[:-1] + "; also, " + mask[0].lower() + mask[1:]
@@ -76,7 +75,7 @@ class Pixel3DMMUV(Plugin):
             return {"checkpoint": "missing"}  # availability() stops the run with the reason
         return {"checkpoint": quick_identity(checkpoint_path(params.checkpoint)), **mask_resources(params)}
 
-    def run(self, inputs: Mapping[str, object], params: Pixel3DMMParams) -> Result:
+    def run(self, inputs: Inputs, params: Pixel3DMMParams) -> Result:
         from vggtface.plugins.masks.choose import make_masks
 
         from .ensemble import predict_uv
@@ -86,9 +85,6 @@ class Pixel3DMMUV(Plugin):
         frames = inputs["frames"]
         images = frames["images"]
         sources = list(getattr(frames, "attrs", {}).get("sources", []))
-        why = self.availability(params)
-        if why:
-            raise UserError(why)
         device = resolve_device(params.device)
         ckpt = checkpoint_path(params.checkpoint)
         net = load_network(ckpt, device, params.trust_checkpoint)

@@ -15,7 +15,8 @@ from typing import Mapping
 
 from pydantic import Field
 
-from vggtface.plugin import Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Plugin, Result
 
 from .params import BundleParams, CeresOptions
 from .problem import Solution, SolveProblem, from_inputs

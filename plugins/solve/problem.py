@@ -11,7 +11,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 
 @dataclass

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import zipfile
 from pathlib import Path
-from typing import Literal, Mapping
+from typing import Literal
 
 from pydantic import Field
 
 from vggtface.identity import file_sha256
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 Level = Literal["none", "low", "typical", "hard", "stress"]
 
@@ -27,11 +28,11 @@ class OracleParams(Params):
     capture: str | None = Field(None, description="Folder with synthetic.npz (default: the folder the frames stage read).")
 
 
-def _capture_folder(inputs: Mapping[str, object], params: OracleParams) -> Path:
+def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
     if params.capture:
         folder = Path(params.capture).expanduser()
     else:
-        frames = inputs.get("frames") if hasattr(inputs, "get") else None
+        frames = inputs.get("frames")
         given = (getattr(frames, "attrs", None) or {}).get("input") if frames is not None else None
         if isinstance(given, (list, tuple)):
             given = str(Path(given[0]).parent) if given else None
@@ -45,7 +46,7 @@ def _capture_folder(inputs: Mapping[str, object], params: OracleParams) -> Path:
     return folder
 
 
-def _load(inputs: Mapping[str, object], params: OracleParams):
+def _load(inputs: Inputs, params: OracleParams):
     from vggtface.synth import load_capture
 
     folder = _capture_folder(inputs, params)
@@ -53,8 +54,8 @@ def _load(inputs: Mapping[str, object], params: OracleParams):
         capture = load_capture(folder, images=False)
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise UserError(f"{folder / 'synthetic.npz'} is not a readable synthetic capture ({exc}); write it again with `vggtface synth`.") from None
-    frames = inputs.get("frames") if hasattr(inputs, "get") else None
-    if frames is not None and hasattr(frames, "shape"):
+    frames = inputs.get("frames")
+    if frames is not None:
         n = int(frames.shape("images")[0])
         if n != capture.views:
             raise UserError(f"The frames stage has {n} views but {folder / 'synthetic.npz'} has {capture.views}: run on the capture folder with all its views (frames.max_views or a selection changed the count).")
@@ -80,7 +81,7 @@ class OracleGeometry(_Oracle):
     name = "oracle"
     summary = "synthetic capture's cameras and depth with a seeded VGGT-like noise model"
 
-    def run(self, inputs: Mapping[str, object], params: OracleParams) -> Result:
+    def run(self, inputs: Inputs, params: OracleParams) -> Result:
         from vggtface.synth import geometry_observation
 
         folder, capture = _load(inputs, params)
@@ -97,7 +98,7 @@ class OracleUV(_Oracle):
     name = "oracle"
     summary = "synthetic capture's UV maps and soft face masks with a seeded Pixel3DMM-like noise model"
 
-    def run(self, inputs: Mapping[str, object], params: OracleParams) -> Result:
+    def run(self, inputs: Inputs, params: OracleParams) -> Result:
         from vggtface.synth import uv_observation
 
         folder, capture = _load(inputs, params)

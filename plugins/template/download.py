@@ -14,7 +14,7 @@ import uuid
 from pathlib import Path
 
 from vggtface.identity import file_sha256
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 REFERENCE_REPO = "grignarder/vggtface"
 REFERENCE_COMMIT = "ef3c7119bbf22acfed7ea9407107d09ea94668fa"

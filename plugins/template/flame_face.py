@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 from pydantic import Field
 
 from vggtface.identity import file_sha256
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 from . import download as _dl
 
@@ -160,8 +160,7 @@ class FlameFaceTemplate(Plugin):
     summary = "FLAME face-region template (official VGGTFace PLY + UVs), midpoint-subdivided, with named regions"
     licence = "derived from the FLAME model (FLAME licence, flame.is.tue.mpg.de); files from the VGGTFace repository"
 
-    def availability(self, params: FlameFaceParams | None = None) -> str | None:
-        params = params or FlameFaceParams()
+    def availability(self, params: FlameFaceParams) -> str | None:
         try:
             resolve_files(params, fetch=False)  # a missing download is fetched on first run
         except UserError as exc:
@@ -180,7 +179,7 @@ class FlameFaceTemplate(Plugin):
                 out[key] = "sha256:" + file_sha256(path)
         return out
 
-    def run(self, inputs: Mapping[str, object], params: FlameFaceParams) -> Result:
+    def run(self, inputs: Inputs, params: FlameFaceParams) -> Result:
         from .build import build_template
 
         files = resolve_files(params, fetch=True)

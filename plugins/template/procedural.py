@@ -9,12 +9,11 @@ planar (x, y) position mapped into [0.05, 0.95]. Fully deterministic.
 
 from __future__ import annotations
 
-from typing import Mapping
 
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Params, Plugin, Result
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class ProceduralParams(Params):
@@ -103,7 +102,7 @@ class ProceduralTemplate(Plugin):
     Params = ProceduralParams
     summary = "built-in face-like open surface (eye and mouth holes, planar UVs); no files needed"
 
-    def run(self, inputs: Mapping[str, object], params: ProceduralParams) -> Result:
+    def run(self, inputs: Inputs, params: ProceduralParams) -> Result:
         from .build import build_template
 
         v, f, uv = face_surface(params.width, params.spacing)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 from .subdivide import lift_region
 

@@ -15,17 +15,18 @@ hidden just behind a silhouette; requiring the K-th distance below a multiple of
 
 from __future__ import annotations
 
-from typing import Literal, Mapping
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class KnnUVParams(Params):
     k: int = Field(5, ge=1, le=64, description="Nearest masked pixels blended per vertex and view.")
-    percentile: float = Field(70.0, gt=0.0, le=100.0, description="Visible when the K-th UV distance is below this percentile of the view's distances.")
+    percentile: float = Field(90.0, gt=0.0, le=100.0, description="Visible when the K-th UV distance is below this percentile of the view's distances.")
     mask_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="Pixels with a face mask above this are used.")
     eps: float = Field(1e-6, gt=0.0, description="Added to UV distances before inverting them into weights.")
     max_distance_factor: float = Field(
@@ -121,7 +122,7 @@ class KnnUVTracks(Plugin):
     Params = KnnUVParams
     summary = "K nearest masked pixels in UV space, inverse-distance blended (the reference's tracks)"
 
-    def run(self, inputs: Mapping[str, object], params: KnnUVParams) -> Result:
+    def run(self, inputs: Inputs, params: KnnUVParams) -> Result:
         template, geometry, uvart = inputs["template"], inputs["geometry"], inputs["uv"]
         points = geometry["points"]
         _, h, w, _ = points.shape

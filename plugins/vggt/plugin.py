@@ -15,12 +15,13 @@ from __future__ import annotations
 import importlib.util
 import os
 from pathlib import Path
-from typing import ClassVar, Literal, Mapping
+from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Inputs, Params, Plugin, Result
 
 from .config import PRESETS, resolve_config
 
@@ -91,8 +92,8 @@ class VGGTGeometry(Plugin):
     licence: ClassVar[str | None] = _LICENCE
     use_point_head: ClassVar[bool] = False
 
-    def availability(self, params: Params | None = None) -> str | None:
-        p = params if isinstance(params, VGGTParams) else VGGTParams()
+    def availability(self, params: VGGTParams) -> str | None:
+        p = params
         for module, package in (("torch", "torch"), ("safetensors", "safetensors"), ("huggingface_hub", "huggingface-hub")):
             if importlib.util.find_spec(module) is None:
                 return f"the package {package} is missing: run `pip install {package}`"
@@ -117,10 +118,10 @@ class VGGTGeometry(Plugin):
             f"fetch them on a machine with internet with `{source.download_hint()}`, or set geometry.weights=/path/to/model.safetensors"
         )
 
-    def resources(self, params: Params) -> dict[str, str]:
+    def resources(self, params: VGGTParams) -> dict[str, str]:
         from .weights import source_identity
 
-        p = params if isinstance(params, VGGTParams) else VGGTParams()
+        p = params
         res = {"weights": source_identity(_source(p)), "preset": p.preset}
         if p.preset not in PRESETS:
             from vggtface.identity import file_sha256
@@ -128,18 +129,13 @@ class VGGTGeometry(Plugin):
             res["preset"] = f"config sha256:{file_sha256(Path(p.preset).expanduser())}"
         return res
 
-    def run(self, inputs: Mapping[str, object], params: Params) -> Result:
+    def run(self, inputs: Inputs, params: VGGTParams) -> Result:
         from .preprocess import prepare_images
         from .runtime import load_model, pick_device, pick_precision, predict, to_project_intrinsics
         from .weights import resolve_file, source_identity
 
-        p = params if isinstance(params, VGGTParams) else VGGTParams()
-        frames = inputs.get("frames") if hasattr(inputs, "get") else inputs["frames"]
-        if frames is None:
-            raise UserError("The geometry stage needs the frames artifact: run the frames stage first.")
-        images = np.asarray(frames["images"])
-        if images.ndim != 4 or images.shape[-1] != 3 or images.shape[0] < 1:
-            raise UserError(f"The frames artifact holds images of shape {list(images.shape)}, expected [V,S,S,3].")
+        p = params
+        images = np.asarray(inputs["frames"]["images"])  # u8 [V,S,S,3]: the frames contract holds
         cfg = _config(p)
         if self.use_point_head and cfg.point_head is None:
             raise UserError(f"Preset '{p.preset}' has no point head: use geometry=vggt.")

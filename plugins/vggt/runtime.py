@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 from .config import VGGTConfig
 

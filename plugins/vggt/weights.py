@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Iterable, Mapping
 
 from vggtface.identity import file_sha256
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch

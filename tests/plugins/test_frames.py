@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.frames.auto import AutoFrames
 from vggtface.plugins.frames.images import ImageFrames
 from vggtface.plugins.frames.readers import read_photo, spread_indices, window_middles

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.frames.build import build_frames
 from vggtface.plugins.frames.crop import center_square, crop_to_source, cut_square, extract_crops, face_squares
 from vggtface.plugins.frames.detect import FaceBox, choose_faces, temporal_check

@@ -7,7 +7,7 @@ import pytest
 from PIL import Image
 
 from tests.doubles.artifact_double import ArtifactDouble
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.frames.auto import AutoFrames
 from vggtface.plugins.frames.folder import FolderFrames
 from vggtface.plugins.imports.npz_geometry import NpzGeometry

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.masks.choose import make_masks, view_stems
 from vggtface.plugins.masks.facer_parser import availability, best_face_per_image, normalise_by_max
 from vggtface.plugins.masks.files import read_mask_folder

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vggtface.geometry import look_at
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.mesh.colmap_export import camera_params, colmap_text_model
 from vggtface.plugins.mesh.template_mesh import TemplateMesh, TemplateMeshParams, remove_vertices
 from vggtface.plugins.template.procedural import ProceduralParams, ProceduralTemplate

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.pixel3dmm.ensemble import MIRROR_U_OFFSET, predict_uv
 from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
 from vggtface.plugins.pixel3dmm.preprocess import network_input

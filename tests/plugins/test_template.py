@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vggtface.identity import file_sha256
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.template import download
 from vggtface.plugins.template.flame_face import FlameFaceParams, FlameFaceTemplate
 from vggtface.plugins.template.procedural import ProceduralParams, ProceduralTemplate, face_surface

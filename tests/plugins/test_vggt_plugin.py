@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 
 from vggtface.geometry import project_views, unproject_depth, unproject_depths
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.vggt import plugin as P
 from vggtface.plugins.vggt.preprocess import target_size
 from vggtface.plugins.vggt.runtime import to_project_intrinsics

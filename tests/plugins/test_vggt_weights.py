@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 from safetensors.torch import save_file  # noqa: E402
 
-from vggtface.plugin import UserError  # noqa: E402
+from vggtface.errors import UserError  # noqa: E402
 from vggtface.plugins.vggt import weights as W  # noqa: E402
 from vggtface.plugins.vggt.config import PRESETS  # noqa: E402
 from vggtface.plugins.vggt.model import build_model, init_random_  # noqa: E402

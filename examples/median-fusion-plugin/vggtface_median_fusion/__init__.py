@@ -6,7 +6,8 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.geometry import fill_from_template
-from vggtface.plugin import Params, Plugin, Result, UserError
+from vggtface.errors import UserError
+from vggtface.plugin import Params, Plugin, Result
 
 
 class MedianParams(Params):
