@@ -26,7 +26,7 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 class KnnUVParams(Params):
     k: int = Field(5, ge=1, le=64, description="Nearest masked pixels blended per vertex and view.")
-    percentile: float = Field(90.0, gt=0.0, le=100.0, description="Visible when the K-th UV distance is below this percentile of the view's distances.")
+    percentile: float = Field(70.0, gt=0.0, le=100.0, description="Visible when the K-th UV distance is below this percentile of the view's distances.")
     mask_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="Pixels with a face mask above this are used.")
     eps: float = Field(1e-6, gt=0.0, description="Added to UV distances before inverting them into weights.")
     max_distance_factor: float = Field(
