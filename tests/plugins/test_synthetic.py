@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from vggtface.errors import UserError
+from vggtface.plugin import UserError
 from vggtface.plugins.synthetic.oracle import OracleGeometry, OracleUV
-from vggtface.synth import geometry_observation, load_capture, make_capture, uv_observation, write_capture
+from vggtface.synth import make_capture, write_capture
 from vggtface.synth.shapes import half_ellipsoid
 
 
@@ -49,18 +49,46 @@ def test_run_reads_the_frames_input_folder(folder):
     from vggtface.stages.uv import CONTRACT as UV
 
     inputs = {"frames": FakeArtifact(4, 96, {"input": str(folder)})}
+    with np.load(folder / "synthetic.npz") as npz:  # the ground truth, read without the product's loader
+        gt = {k: npz[k] for k in ("extrinsic", "intrinsic", "depth", "mask", "uv", "coverage")}
     plugin = OracleGeometry()
-    params = plugin.Params(level="low", seed=3)
-    res = plugin.run(inputs, params)
+    exact = plugin.run(inputs, plugin.Params(level="none"))
+    GEOMETRY.validate(exact, inputs, "oracle")
+    unit = exact.attrs["metres_per_unit"]
+    assert unit > 0
+    # level none: the true cameras in the frame of view 0 (translations in backbone units), the true depth
+    world0 = np.linalg.inv(np.vstack([gt["extrinsic"][0], [0, 0, 0, 1]]))
+    for i in range(4):
+        rel = (np.vstack([gt["extrinsic"][i], [0, 0, 0, 1]]) @ world0)[:3]
+        np.testing.assert_allclose(exact.arrays["extrinsic"][i][:, :3], rel[:, :3], atol=1e-6)
+        np.testing.assert_allclose(exact.arrays["extrinsic"][i][:, 3], rel[:, 3] / unit, atol=1e-6)
+    np.testing.assert_allclose(exact.arrays["intrinsic"], gt["intrinsic"], rtol=1e-6)
+    np.testing.assert_allclose(exact.arrays["depth"][gt["mask"]], gt["depth"][gt["mask"]] / unit, rtol=1e-5)
+
+    res = plugin.run(inputs, plugin.Params(level="low", seed=3))
     GEOMETRY.validate(res, inputs, "oracle")
-    expected = geometry_observation(load_capture(folder, images=False), "low", 3)
-    assert all(np.array_equal(res.arrays[k], expected[k]) for k in expected)
-    assert res.attrs["level"] == "low" and res.attrs["metres_per_unit"] > 0
+    assert res.attrs["level"] == "low"
+    focal = res.arrays["intrinsic"][:, 0, 0] / exact.arrays["intrinsic"][:, 0, 0]
+    assert np.all(np.abs(focal - 1) > 1e-4) and np.all(np.abs(focal - 1) < 0.03)  # VGGT-like focal errors
+    for i in range(1, 4):
+        r = res.arrays["extrinsic"][i][:, :3] @ exact.arrays["extrinsic"][i][:, :3].T
+        angle = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
+        assert 1e-3 < angle < 2.0
+    again = plugin.run(inputs, plugin.Params(level="low", seed=3))
+    other = plugin.run(inputs, plugin.Params(level="low", seed=4))
+    assert all(np.array_equal(res.arrays[k], again.arrays[k]) for k in res.arrays)  # seeded
+    assert not np.array_equal(res.arrays["extrinsic"], other.arrays["extrinsic"])
+
     uvp = OracleUV()
-    ures = uvp.run(inputs, uvp.Params())
+    cov = gt["coverage"]
+    none = uvp.run(inputs, uvp.Params(level="none"))
+    np.testing.assert_array_equal(none.arrays["uv"][cov], gt["uv"][cov])
+    np.testing.assert_array_equal(none.arrays["mask"] > 0.5, cov)
+    ures = uvp.run(inputs, uvp.Params())  # default: typical
     UV.validate(ures, inputs, "oracle")
-    ref = uv_observation(load_capture(folder, images=False), "typical", 0)
-    assert np.array_equal(ures.arrays["uv"], ref["uv"]) and np.array_equal(ures.arrays["mask"], ref["mask"])
+    err = np.linalg.norm(ures.arrays["uv"][cov] - gt["uv"][cov], axis=-1)
+    assert 1e-4 < np.median(err) < 0.01  # perturbed like Pixel3DMM, not replaced
+    assert ((ures.arrays["mask"] > 0.5) == cov).mean() > 0.98
 
 
 def test_list_of_image_files_and_explicit_capture(folder):

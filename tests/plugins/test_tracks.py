@@ -56,9 +56,40 @@ def test_view_with_too_few_masked_pixels_sees_nothing():
     uv = linear_uv(8, 8)[None].repeat(2, 0)
     mask = np.ones((2, 8, 8), np.float32)
     mask[1] = 0.0
-    out = knn_uv_tracks(np.array([[0.5, 0.5]]), uv, mask, np.zeros((2, 8, 8, 3), np.float32), KnnUVParams(percentile=100))
+    mask[1, 3, 2:5] = 1.0  # 3 face pixels, fewer than k = 5
+    q = np.random.default_rng(3).uniform(0.05, 0.95, size=(40, 2))
+    out = knn_uv_tracks(q, uv, mask, np.zeros((2, 8, 8, 3), np.float32), KnnUVParams(k=5, percentile=100))
+    assert out["visible"][0].sum() == 39  # the full view: all but the farthest (strictly below the maximum)
     assert not out["visible"][1].any()
     assert np.isfinite(out["uv_distance"]).all()
+    assert np.all(out["uv_distance"][1] == np.finfo(np.float32).max)
+
+
+def test_default_percentile_70_keeps_70_percent_of_a_view():
+    assert KnnUVParams().percentile == 70.0  # the reference's visibility rule
+    h, w = 32, 32
+    uv = linear_uv(h, w)[None]
+    mask = np.ones((1, h, w), np.float32)
+    q = np.random.default_rng(4).uniform(0.02, 0.98, size=(500, 2))
+    out = knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32))
+    d = out["uv_distance"][0]
+    np.testing.assert_array_equal(out["visible"][0], d < np.percentile(d, 70))
+    assert out["visible"][0].sum() == 350  # distinct distances: exactly 70 % of 500
+    assert knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32), KnnUVParams(percentile=90))["visible"].sum() == 450
+
+
+def test_plugin_refuses_uv_and_geometry_with_different_view_counts():
+    from vggtface.plugin import UserError
+    from vggtface.plugins.tracks.knn_uv import KnnUVTracks
+
+    verts = np.zeros((4, 3), np.float32)
+    inputs = {
+        "template": {"vertices": verts, "faces": np.array([[0, 1, 2]], np.int32), "uvs": np.full((4, 2), 0.5, np.float32)},
+        "geometry": {"points": np.zeros((4, 16, 16, 3), np.float32)},
+        "uv": {"uv": linear_uv(16, 16)[None].repeat(3, 0), "mask": np.ones((3, 16, 16), np.float32)},
+    }
+    with pytest.raises(UserError, match="The uv artifact has 3 views but the geometry artifact has 4; re-run both stages on the same frames"):
+        KnnUVTracks().run(inputs, KnnUVParams())
 
 
 def test_resample_512_to_518_keeps_a_linear_uv_map_in_the_interior():
