@@ -15,6 +15,7 @@ SIGKILL) leaves nothing a later run will trust.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import socket
@@ -51,8 +52,33 @@ def _chunks(arr: np.ndarray) -> tuple[int, ...]:
     return tuple(max(1, s) for s in arr.shape) or (1,)
 
 
+def crc32c(data: bytes | memoryview | np.ndarray) -> str:
+    """``crc32c:<8 hex>`` of raw bytes or of an array's C-order bytes (hardware CRC, GB/s)."""
+    import google_crc32c
+
+    if isinstance(data, np.ndarray):
+        arr = np.ascontiguousarray(data)
+        data = memoryview(arr).cast("B") if arr.size else b""
+    return f"crc32c:{google_crc32c.value(data):08x}"
+
+
+class ArtifactDamaged(UserError):
+    """A complete store whose arrays or files no longer match the checksums of its commit."""
+
+    def __init__(self, stage: str, fingerprint: str, path: str, what: str):
+        self.stage, self.fingerprint, self.what = stage, fingerprint, what
+        super().__init__(f"The {stage} artifact {path} is damaged ({what}); it is recomputed by the next run (`vggtface verify WS` checks a whole workspace).")
+
+
 class Artifact:
-    """Read-only view of one complete stage store."""
+    """Read-only view of one complete stage store.
+
+    Stores committed by this version carry ``attrs["integrity"]``: per array a crc32c of its
+    C-order bytes and the number and total size of its chunk files, per file a crc32c.
+    :meth:`quick_check` compares the chunk inventory (one listing, no reads); every full
+    array read (``art[name]``) and :meth:`read_file` verify the checksum and raise
+    :class:`ArtifactDamaged` on a mismatch; :meth:`verify` does both for everything.
+    """
 
     def __init__(self, workspace: "Workspace", stage: str, fingerprint: str):
         self.workspace = workspace
@@ -82,10 +108,61 @@ class Artifact:
         try:
             node = self._group[name]
         except KeyError:
+            if name in self._integrity().get("arrays", {}):
+                raise self._damaged(f"array '{name}' is missing") from None
             raise UserError(
                 f"The {self.stage} artifact {self.path} has no array '{name}' (it has: {', '.join(self.names())})."
             ) from None
-        return np.asarray(node[...])
+        try:
+            data = np.asarray(node[...])
+        except Exception as exc:  # an unreadable chunk (truncated, wrong codec bytes)
+            raise self._damaged(f"array '{name}' cannot be read: {type(exc).__name__}") from None
+        expected = self._integrity().get("arrays", {}).get(name, {}).get("crc32c")
+        if expected is not None and crc32c(data) != expected:
+            raise self._damaged(f"array '{name}' does not match its checksum")
+        return data
+
+    # integrity -----------------------------------------------------------------------------
+    def _integrity(self) -> dict[str, Any]:
+        value = self.attrs.get("integrity")
+        return value if isinstance(value, dict) else {}
+
+    def _damaged(self, what: str) -> ArtifactDamaged:
+        return ArtifactDamaged(self.stage, self.fingerprint, self.workspace.display(self.path), what)
+
+    def quick_check(self) -> str | None:
+        """What is wrong with the chunk files (missing, added, resized), or None; lists the
+        store once and reads no data. Stores without integrity records pass."""
+        record = self._integrity()
+        if not record:
+            return None
+        found = _inventory(self.workspace.fs, self.path)
+        for name, rec in record.get("arrays", {}).items():
+            have = found.get(name, (0, 0))
+            if have != (rec.get("chunks"), rec.get("bytes")):
+                return f"array '{name}' has {have[0]} chunk files of {have[1]} bytes, {rec.get('chunks')} of {rec.get('bytes')} at commit"
+        for name in record.get("files", {}):
+            if not self.workspace.fs.exists(f"{self.path}/files/{name}"):
+                return f"file '{name}' is missing"
+        return None
+
+    def verify(self) -> list[str]:
+        """Every problem found by reading all arrays and files against their checksums."""
+        problems: list[str] = []
+        quick = self.quick_check()
+        if quick:
+            problems.append(quick)
+        for name in self._integrity().get("arrays", {}):
+            try:
+                self[name]
+            except ArtifactDamaged as exc:
+                problems.append(exc.what)
+        for name in self._integrity().get("files", {}):
+            try:
+                self.read_file(name)
+            except ArtifactDamaged as exc:
+                problems.append(exc.what)
+        return list(dict.fromkeys(problems))
 
     def get(self, name: str, default: np.ndarray | None = None) -> np.ndarray | None:
         return self[name] if name in self else default
@@ -128,11 +205,46 @@ class Artifact:
         return sorted(p[len(base) + 1 :] for p in fs.find(base))
 
     def read_file(self, name: str) -> bytes:
-        return self.workspace.fs.cat_file(self.path + "/files/" + name)
+        expected = self._integrity().get("files", {}).get(name)
+        try:
+            data = self.workspace.fs.cat_file(self.path + "/files/" + name)
+        except FileNotFoundError:
+            if expected is not None:
+                raise self._damaged(f"file '{name}' is missing") from None
+            raise
+        if expected is not None and crc32c(data) != expected:
+            raise self._damaged(f"file '{name}' does not match its checksum")
+        return data
 
     def file_path(self, name: str) -> str:
         """Path (local) or URL of a stored file, for users and log lines."""
         return self.workspace.display(self.path + "/files/" + name)
+
+
+def _inventory(fs, store: str) -> dict[str, tuple[int, int]]:
+    """Array name -> (number of chunk files, their total bytes) of a store, from one listing.
+
+    A chunk file is any file below ``<store>/<array>/c`` (zarr v3 default chunk keys); an
+    array's name is the path of the folder holding its ``zarr.json``.
+    """
+    out: dict[str, list[int]] = {}
+    base = store.rstrip("/") + "/"
+    listing = fs.find(store, detail=True)
+    arrays = set()
+    for path, info in listing.items():
+        rel = path[len(base):] if path.startswith(base) else path
+        if rel.endswith("/zarr.json"):
+            arrays.add(rel[: -len("/zarr.json")])
+    for path, info in listing.items():
+        parts = (path[len(base):] if path.startswith(base) else path).split("/")
+        for i, part in enumerate(parts):
+            head = "/".join(parts[:i])
+            if part == "c" and head in arrays:
+                entry = out.setdefault(head, [0, 0])
+                entry[0] += 1
+                entry[1] += int(info.get("size") or 0)
+                break
+    return {k: (v[0], v[1]) for k, v in out.items()}
 
 
 class Workspace:
@@ -148,6 +260,17 @@ class Workspace:
         self.is_local = "file" in (self.fs.protocol if isinstance(self.fs.protocol, tuple) else (self.fs.protocol,))
         if self.is_local:
             self.root = os.path.abspath(self.root)
+            self._check_local_path()
+
+    def _check_local_path(self) -> None:
+        """A local workspace must be a directory or not exist yet, below directories only."""
+        if os.path.exists(self.root) and not os.path.isdir(self.root):
+            raise UserError(f"The workspace {self.root} is a file, not a directory; give a directory path to -w.")
+        parent = os.path.dirname(self.root)
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if parent and not os.path.isdir(parent):
+            raise UserError(f"The workspace {self.root} lies under the file {parent}; give a directory path to -w.")
 
     def __repr__(self) -> str:
         return f"Workspace({self.url!r})"
@@ -192,11 +315,23 @@ class Workspace:
         return Artifact(self, stage, fingerprint)
 
     def current_record(self, stage: str) -> dict[str, Any] | None:
+        """The parsed ``<stage>/current.json`` (None when absent); a file that is not a JSON
+        object naming a fingerprint raises a UserError naming it."""
         path = self.stage_dir(stage) + "/current.json"
         try:
-            return json.loads(self.fs.cat_file(path))
-        except (FileNotFoundError, OSError, ValueError):
+            raw = self.fs.cat_file(path)
+        except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
             return None
+        try:
+            rec = json.loads(raw)
+        except ValueError:
+            rec = None
+        if not isinstance(rec, dict) or not isinstance(rec.get("fingerprint"), str):
+            raise UserError(
+                f"The file {self.display(path)} is damaged (it must be a JSON object naming a fingerprint); "
+                f"delete it and re-run the {stage} stage."
+            )
+        return rec
 
     def current(self, stage: str) -> Artifact | None:
         """The artifact named by ``<stage>/current.json``, if it is complete."""
@@ -256,11 +391,10 @@ class Workspace:
 
         self.fs.makedirs(self.stage_dir(stage), exist_ok=True)
         tmp = f"{self.stage_dir(stage)}/.tmp-{fingerprint}-{uuid.uuid4().hex[:8]}.zarr"
-        group = zarr.open_group(self.zarr_url(tmp), mode="w", zarr_format=3)
-        group.attrs.update(to_jsonable({**attrs, "complete": False}))
-        pending = PendingStore(self, stage, fingerprint, tmp, group)
-        try:
-            yield pending
+        try:  # the temporary is removed even when the interrupt lands while it is created
+            group = zarr.open_group(self.zarr_url(tmp), mode="w", zarr_format=3)
+            group.attrs.update(to_jsonable({**attrs, "complete": False}))
+            yield PendingStore(self, stage, fingerprint, tmp, group)
         except BaseException:
             if self.fs.exists(tmp):
                 self.fs.rm(tmp, recursive=True)
@@ -275,19 +409,40 @@ class Workspace:
             if not self.fs.isdir(stage_dir):
                 continue
             for entry in self.fs.ls(stage_dir, detail=False):
-                if entry.rstrip("/").rsplit("/", 1)[-1].startswith(".tmp-"):
-                    self.fs.rm(entry, recursive=True)
-                    removed += 1
+                name = entry.rstrip("/").rsplit("/", 1)[-1]
+                if not name.startswith(".tmp-"):
+                    continue
+                if name.startswith(".tmp-old-") and name.endswith(".zarr"):
+                    # a commit killed between its two renames: the old complete store goes back
+                    final = f"{stage_dir.rstrip('/')}/{name[len('.tmp-old-'):].rsplit('-', 1)[0]}.zarr"
+                    if not self.fs.exists(final):
+                        self._rename(entry, final)
+                        continue
+                self.fs.rm(entry, recursive=True)
+                removed += 1
         return removed
+
+    def _rename(self, src: str, dst: str) -> None:
+        if self.is_local:
+            os.rename(src, dst)
+        else:
+            self.fs.mv(src, dst, recursive=True)
 
     # lock ----------------------------------------------------------------------------------
     @contextmanager
     def lock(self) -> Iterator[None]:
         """Hold the one-writer lock of this workspace; a second writer gets a UserError."""
         path = f"{self.root}/{LOCK_NAME}"
-        self.fs.makedirs(self.root, exist_ok=True)
         me = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
-        self._acquire(path, me)
+        try:
+            self.fs.makedirs(self.root, exist_ok=True)
+            self._acquire(path, me)
+        except OSError as exc:
+            if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+                raise
+            raise UserError(
+                f"The workspace {self.display(self.root)} is not writable; make it writable or give another -w (a fully cached run only reads)."
+            ) from None
         try:
             yield
         finally:
@@ -372,16 +527,36 @@ class PendingStore:
             target = f"{self.tmp}/files/{rel}"
             fs.makedirs(target.rsplit("/", 1)[0], exist_ok=True)
             fs.pipe_file(target, data)
-        self.group.attrs.update(to_jsonable({**attrs, **result.attrs}))
+        inventory = _inventory(fs, self.tmp)
+        integrity = {
+            "arrays": {
+                name: {
+                    "crc32c": crc32c(np.ascontiguousarray(value)),
+                    "chunks": inventory.get(name, (0, 0))[0],
+                    "bytes": inventory.get(name, (0, 0))[1],
+                }
+                for name, value in result.arrays.items()
+            },
+            "files": {rel: crc32c(bytes(data)) for rel, data in result.files.items()},
+        }
+        self.group.attrs.update(to_jsonable({**attrs, **result.attrs, "integrity": integrity}))
 
     def commit(self) -> None:
-        """Mark complete (the last attribute written), then move into place."""
+        """Mark complete (the last attribute written), then move into place.
+
+        An existing store of the same fingerprint (``--force``, a damaged store) is first
+        renamed aside to ``.tmp-old-<fingerprint>-<id>.zarr``, so at every instant the final
+        path holds the whole old store, nothing, or the whole new one; after a kill between
+        the two renames the next writer's :meth:`Workspace.clean_temporaries` renames the old
+        store back.
+        """
         self.group.attrs["complete"] = True
         final = self.workspace.store_path(self.stage, self.fingerprint)
         fs = self.workspace.fs
+        aside = None
         if fs.exists(final):
-            fs.rm(final, recursive=True)
-        if self.workspace.is_local:
-            os.rename(self.tmp, final)
-        else:
-            fs.mv(self.tmp, final, recursive=True)
+            aside = f"{self.workspace.stage_dir(self.stage)}/.tmp-old-{self.fingerprint}-{uuid.uuid4().hex[:8]}.zarr"
+            self.workspace._rename(final, aside)
+        self.workspace._rename(self.tmp, final)
+        if aside is not None:
+            fs.rm(aside, recursive=True)

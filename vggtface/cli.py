@@ -41,8 +41,23 @@ def _config(config: Optional[Path], sets: List[str]) -> dict:
     return merge({}, *layers)
 
 
-def _printer(verbose: bool = True):
+_PROGRESS: dict = {"workspace": None, "done": [], "running": None}
+"""What the current command has done, for the one line printed on Ctrl-C."""
+
+
+def _printer(verbose: bool = True, workspace: str | None = None):
+    _PROGRESS.update(workspace=workspace, done=[], running=None)
+
     def on_event(stage: str, outcome, message: str) -> None:
+        if outcome is None and message.startswith("warning:"):
+            typer.echo(f"Warning: {message[len('warning:'):].strip()}", err=True)
+            return
+        if outcome is None:
+            _PROGRESS["running"] = stage
+        else:
+            _PROGRESS["running"] = None
+            if stage not in _PROGRESS["done"]:
+                _PROGRESS["done"].append(stage)
         if not verbose:
             return
         if outcome is None:
@@ -66,12 +81,25 @@ def _input_path(input: str) -> str:
     return str(path.resolve())
 
 
-def _report_outputs(workspace) -> None:
-    mesh = workspace.current("mesh")
-    if mesh is not None:
-        for name in mesh.files():
-            if name.startswith("mesh."):
-                _echo(f"  output: {mesh.file_path(name)}")
+def _report_outputs(outcomes) -> None:
+    """The outputs of the last stage this command ran or verified (never another run's mesh)."""
+    if not outcomes:
+        return
+    last = outcomes[-1]
+    art = last.artifact
+    names = [n for n in art.files() if n.startswith("mesh.")] if last.stage == "mesh" else []
+    for name in names:
+        _echo(f"  output: {art.file_path(name)}")
+    if not names:
+        _echo(f"  output: {art.workspace.display(art.path)}")
+
+
+def _check_stages(names: List[str], option: str) -> None:
+    from vggtface.stages import ORDER
+
+    bad = [n for n in names if n not in ORDER]
+    if bad:
+        raise UserError(f"{option} {', '.join(bad)}: unknown stage; stages are: {', '.join(ORDER)}.")
 
 
 @app.command()
@@ -82,17 +110,24 @@ def run(
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP),
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
     force: List[str] = typer.Option([], help="Re-run this stage even if cached (repeatable)."),
+    fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
 ) -> None:
-    """Run the whole pipeline on INPUT; cached stages are reused."""
+    """Run the whole pipeline on INPUT; cached stages are reused.
+
+    On an existing workspace the configuration starts from its config.json (the last
+    successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
+    from vggtface.artifacts import Workspace
     from vggtface.config import merge
     from vggtface.pipeline import Pipeline
     from vggtface.stages import ORDER
 
-    cfg = merge(_config(config, set_), {"frames": {"input": _input_path(input)}})
+    _check_stages(force, "--force")
     stages = ORDER if until is None else ORDER[: _stage_index(until) + 1]
-    pipe = Pipeline(workspace, cfg, on_event=_printer())
-    pipe.run(stages, force=set(force))
-    _report_outputs(pipe.workspace)
+    cfg = merge(_config(config, set_), {"frames": {"input": _input_path(input)}})
+    ws = Workspace(workspace)
+    printer = _printer(workspace=workspace)
+    pipe = Pipeline(ws, cfg, on_event=printer) if fresh else Pipeline.from_workspace(ws, cfg, on_event=printer)
+    _report_outputs(pipe.run(stages, force=set(force)))
 
 
 def _stage_index(stage: str) -> int:
@@ -120,10 +155,16 @@ def stage_run(
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    sets = [s if "." in s.split("=", 1)[0] or "=" not in s else f"{stage}.{s}" for s in set_]
+    from vggtface.stages import ORDER
+
+    def qualified(item: str) -> str:  # bare param=value applies to STAGE; stage=plugin and stage.param stay
+        key = item.split("=", 1)[0].strip()
+        return item if "=" not in item or "." in key or key in ORDER else f"{stage}.{item}"
+
+    sets = [qualified(s) for s in set_]
     if plugin:
         sets = [f"{stage}={plugin}"] + sets
-    pipe = Pipeline.from_workspace(ws, _config(config, sets), on_event=_printer())
+    pipe = Pipeline.from_workspace(ws, _config(config, sets), on_event=_printer(workspace=workspace))
     pipe.run_stage(stage, force=force)
 
 
@@ -137,9 +178,62 @@ def stage_list(workspace: str = typer.Option(..., "-w", "--workspace", help="Wor
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
     _echo(f"{'stage':<10}{'status':<10}{'plugin':<18}{'fingerprint':<18}{'seconds':>9}{'runs':>6}")
-    for row in stage_table(ws):
+    rows = stage_table(ws)
+    for row in rows:
         secs = "" if row["seconds"] is None else f"{row['seconds']:.2f}"
-        _echo(f"{row['stage']:<10}{row['status']:<10}{row['plugin']:<18}{row['fingerprint']:<18}{secs:>9}{row['runs']:>6}")
+        note = f"  ({row['stale']})" if row["stale"] else ""
+        _echo(f"{row['stage']:<10}{row['status']:<10}{row['plugin']:<18}{row['fingerprint']:<18}{secs:>9}{row['runs']:>6}{note}")
+    stale = [row["stage"] for row in rows if row["status"] == "stale"]
+    if stale:
+        _echo(f"stale (built from inputs that changed since): {', '.join(stale)}; `vggtface stage run {stale[-1]} -w {workspace}` rebuilds them.")
+
+
+@app.command("config")
+def config_(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
+    """The workspace's effective configuration (every stage's plugin and params) as TOML for --config."""
+    from vggtface.artifacts import Workspace
+    from vggtface.config import to_toml
+    from vggtface.pipeline import CONFIG_FILE, Pipeline
+
+    ws = Workspace(workspace)
+    if not ws.exists():
+        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    pipe = Pipeline.from_workspace(ws)
+    effective = {}
+    for stage, entry in pipe.config.items():
+        try:
+            rs = pipe.resolve(stage)
+        except UserError:  # a plugin that no longer loads: show what was saved
+            effective[stage] = dict(entry)
+            continue
+        effective[stage] = {"plugin": rs.plugin.name, **rs.params_json}
+    source = "its config.json" if ws.read_json(CONFIG_FILE) else "the defaults (no config.json yet)"
+    _echo(f"# effective configuration of {workspace}, from {source}")
+    _echo(to_toml(effective))
+
+
+@app.command()
+def verify(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
+    """Check every stored artifact against the checksums recorded when it was committed."""
+    from vggtface.artifacts import Workspace
+    from vggtface.stages import ORDER
+
+    ws = Workspace(workspace)
+    if not ws.exists():
+        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    checked, damaged = 0, []
+    for stage in ORDER:
+        for fp in ws.runs(stage):
+            art = ws.open(stage, fp)
+            problems = art.verify()
+            checked += 1
+            unchecked = "" if art.attrs.get("integrity") else "  (no checksums: stored by an older version)"
+            _echo(f"  {stage:<9} {fp}  {'damaged: ' + '; '.join(problems) if problems else 'ok'}{unchecked}")
+            if problems:
+                damaged.append(f"{stage}/{fp}")
+    if damaged:
+        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); the next run recomputes them.")
+    _echo(f"{checked} stores ok")
 
 
 @app.command()
@@ -207,6 +301,10 @@ def synth(
     (their `level` param chooses the noise: none, low, typical, hard, stress)."""
     from vggtface.demo import make_synthetic_capture
 
+    if views < 2:
+        raise UserError(f"--views {views}: a capture needs at least 2 views.")
+    if size < 32:
+        raise UserError(f"--size {size}: images need at least 32 pixels a side.")
     make_synthetic_capture(out, template=template, template_sets=set_, views=views, seed=seed, size=size)
     _echo(f"wrote synthetic capture to {out}")
 
@@ -253,6 +351,12 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
     from importlib.metadata import entry_points
 
     eps = {ep.name: ep for ep in entry_points(group="vggtface.bench")}
+    if name in ("--help", "-h", "help"):
+        _echo("Usage: vggtface bench NAME [ARGS]...\n")
+        _echo("Benchmark tables; `vggtface bench NAME --help` lists the arguments of one.\n")
+        for ep_name in sorted(eps):
+            _echo(f"  {ep_name:<12} {ep_name == 'synthetic' and 'solvers on synthetic captures (mm, px, s)' or ep_name == 'vggt' and 'VGGT speed and memory' or ep_name}")
+        return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")
     code = eps[name].load()(list(ctx.args))
@@ -262,9 +366,18 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: user mistakes print one sentence and exit 2, no traceback."""
     import click
+    import signal
+    import threading
 
+    previous = None
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        previous = signal.signal(signal.SIGINT, _on_sigint)  # typer would turn KeyboardInterrupt into a silent Exit(130)
     try:
-        app(args=argv, prog_name="vggtface", standalone_mode=False)
+        code = app(args=argv, prog_name="vggtface", standalone_mode=False)
+        return code if isinstance(code, int) else 0
+    except _Interrupted:
+        typer.echo(_interrupt_line(), err=True)
+        return 130
     except UserError as err:
         typer.echo(f"Error: {err}", err=True)
         return 2
@@ -277,9 +390,31 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo("Aborted.", err=True)
         return 130
     except KeyboardInterrupt:
-        typer.echo("Interrupted; completed stages are kept, re-run to resume.", err=True)
+        typer.echo(_interrupt_line(), err=True)
         return 130
-    return 0
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+class _Interrupted(BaseException):
+    """Ctrl-C, raised by our SIGINT handler (not a KeyboardInterrupt, which typer swallows)."""
+
+
+def _on_sigint(signum, frame) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the clean-up
+    raise _Interrupted()
+
+
+def _interrupt_line() -> str:
+    """One line: what was interrupted and what was kept."""
+    done, running, ws = _PROGRESS["done"], _PROGRESS["running"], _PROGRESS["workspace"]
+    kept = f"kept the complete stages {', '.join(done)}" if done else "no stage had completed"
+    where = f" in {ws}" if ws else ""
+    during = f" during stage {running} (its partial store was removed)" if running else ""
+    return f"Interrupted{during}; {kept}{where}; re-run to resume."
 
 
 if __name__ == "__main__":  # pragma: no cover

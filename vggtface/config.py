@@ -116,3 +116,38 @@ def merge(base: Mapping[str, StageConfig], *layers: Mapping[str, StageConfig]) -
                 out[stage] = current
             current.update({k: v for k, v in entry.items() if k != "plugin"})
     return out
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if value != value:
+            return "nan"
+        if value in (float("inf"), float("-inf")):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items() if v is not None) + "}"
+    raise UserError(f"The configuration value {value!r} cannot be written as TOML.")
+
+
+def to_toml(config: Mapping[str, Mapping[str, Any]]) -> str:
+    """A configuration as TOML that :func:`load_toml` (``--config``) reads back to the same
+    mapping; a ``None`` value (no TOML null) is written as a comment and takes the default."""
+    lines: list[str] = []
+    for stage, entry in config.items():
+        lines.append(f"[{stage}]")
+        for key, value in entry.items():
+            if value is None:
+                lines.append(f"# {key}: none (the default applies)")
+            else:
+                lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)

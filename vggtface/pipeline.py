@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 from vggtface import __version__
-from vggtface.artifacts import Artifact, Workspace, to_jsonable
+from vggtface.artifacts import Artifact, ArtifactDamaged, Workspace, to_jsonable
 from vggtface.config import Config, defaults, merge
 from vggtface.errors import UserError
 from vggtface.plugin import Params, Plugin
@@ -47,12 +47,18 @@ class ResolvedStage:
 
 
 def fingerprint(stage: str, resolved: ResolvedStage, inputs: Mapping[str, str], resources: Mapping[str, str]) -> str:
-    """Content address of a stage run (16 hex digits of a sha256)."""
+    """Content address of a stage run (16 hex digits of a sha256).
+
+    Params the plugin lists in ``location_params`` (where its external files are) are left
+    out: those files enter by content through ``resources``, so moving a capture folder or
+    naming the same template by another path keeps the fingerprint.
+    """
+    skip = set(getattr(resolved.plugin, "location_params", ()))
     doc = {
         "stage": stage,
         "plugin": resolved.plugin.name,
         "plugin_version": resolved.plugin.version,
-        "params": resolved.params_json,
+        "params": {k: v for k, v in resolved.params_json.items() if k not in skip},
         "inputs": dict(sorted(inputs.items())),
         "resources": dict(sorted(resources.items())),
     }
@@ -100,40 +106,112 @@ class Pipeline:
         exist and match this configuration; otherwise they run too. A stage in ``force`` runs
         even if cached, and so does every needed stage downstream of it (nothing upstream).
         """
-        from vggtface.stages import ORDER, upstream_closure
+        from vggtface.stages import ORDER, downstream_of, upstream_closure
 
         wanted = stages or ORDER
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
         resolved = {s: self.resolve(s) for s in needed}
+        cached = None if force else self._all_cached(needed, resolved)
+        if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
+            for outcome in cached:
+                self._emit(outcome.stage, outcome, "cached")
+            return cached
         outcomes: dict[str, StageOutcome] = {}
         with self.workspace.lock():
             self.workspace.clean_temporaries()
-            self.workspace.write_json(CONFIG_FILE, self.config)
-            for stage in needed:
-                outcomes[stage] = self._run_one(resolved[stage], outcomes, force=stage in force)
+            for _ in range(len(needed) + 1):
+                try:
+                    for stage in needed:
+                        if stage not in outcomes:
+                            outcomes[stage] = self._run_one(resolved[stage], outcomes, force=stage in force)
+                    break
+                except ArtifactDamaged as exc:  # a downstream plugin read a damaged upstream array
+                    self._discard(exc)
+                    dropped = [exc.stage, *downstream_of(exc.stage)]
+                    outcomes = {k: v for k, v in outcomes.items() if k not in dropped}
+            self.workspace.write_json(CONFIG_FILE, self.config)  # only once every stage succeeded
         return [outcomes[s] for s in needed]
 
-    def run_stage(self, stage: str, force: bool = False) -> StageOutcome:
-        """Run one stage on the workspace's current upstream artifacts (``stage run``)."""
+    def _all_cached(self, needed: list[str], resolved: Mapping[str, ResolvedStage]) -> list[StageOutcome] | None:
+        """The outcomes when every needed stage is stored, current and intact and the saved
+        configuration is this one; else None (then the run takes the lock)."""
+        ws = self.workspace
+        fps: dict[str, str] = {}
+        out = []
         from vggtface.stages import STAGES
 
+        for stage in needed:
+            rs = resolved[stage]
+            fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+            fps[stage] = fp
+            try:
+                rec = ws.current_record(stage)
+            except UserError:
+                return None
+            if rec is None or rec.get("fingerprint") != fp or not ws.is_complete(stage, fp):
+                return None
+            art = ws.open(stage, fp)
+            if art.quick_check() is not None:
+                return None
+            out.append(StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art))
+        if to_jsonable(ws.read_json(CONFIG_FILE)) != to_jsonable(self.config):
+            return None
+        return out
+
+    def _discard(self, exc: ArtifactDamaged) -> None:
+        """Warn about a damaged store and remove it, so that its stage runs again."""
+        ws = self.workspace
+        self._emit(exc.stage, None, f"warning: {exc.stage} store {exc.fingerprint} is damaged ({exc.what}); recomputing it")
+        path = ws.store_path(exc.stage, exc.fingerprint)
+        if ws.fs.exists(path):
+            ws.fs.rm(path, recursive=True)
+
+    def run_stage(self, stage: str, force: bool = False) -> StageOutcome:
+        """Run one stage on the workspace's current upstream artifacts (``stage run``).
+
+        Upstream stages are taken as they are current, except a stale one (built from inputs
+        that are no longer current, see :func:`stale_reasons`) or a damaged one: those are
+        rebuilt first with this configuration, so the stage never mixes results of two
+        configurations.
+        """
+        from vggtface.stages import STAGES, upstream_closure
+
         resolved = self.resolve(stage)
-        upstream: dict[str, StageOutcome] = {}
-        for name in STAGES[stage].inputs:
-            art = self.workspace.current(name)
-            if art is None:
+        chain = upstream_closure(stage)[:-1]
+        for name in chain:
+            if self.workspace.current(name) is None:
                 raise UserError(
                     f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "
-                    f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w {self.workspace.url}` first."
+                    f"run `vggtface run INPUT -w {self.workspace.url}` first."
                 )
-            upstream[name] = StageOutcome(name, art.attrs.get("plugin", "?"), art.fingerprint, "current", 0.0, art)
         with self.workspace.lock():
             self.workspace.clean_temporaries()
+            for _ in range(len(chain) + 2):
+                try:
+                    upstream: dict[str, StageOutcome] = {}
+                    for name in chain:
+                        art = self.workspace.current(name)
+                        recorded = art.attrs.get("inputs") if art is not None else None
+                        changed = art is None or art.quick_check() is not None or (
+                            isinstance(recorded, dict) and any(recorded.get(i) != upstream[i].fingerprint for i in STAGES[name].inputs)
+                        )
+                        if changed:  # stale or damaged: rebuild it on the current upstream
+                            upstream[name] = self._run_one(self.resolve(name), upstream, force=False)
+                        else:
+                            upstream[name] = StageOutcome(name, art.attrs.get("plugin", "?"), art.fingerprint, "current", 0.0, art)
+                    outcome = self._run_one(resolved, upstream, force=force)
+                    break
+                except ArtifactDamaged as exc:
+                    self._discard(exc)
+            else:  # pragma: no cover - a store damaged again at every attempt
+                raise UserError(f"The stores of workspace {self.workspace.url} keep failing their checksums; check the disk.")
             saved = self.workspace.read_json(CONFIG_FILE) or {}
-            saved[stage] = self.config[stage]
+            for name in [*chain, stage]:
+                if upstream.get(name) is None or upstream[name].status != "current":
+                    saved[name] = self.config[name]
             self.workspace.write_json(CONFIG_FILE, saved)
-            return self._run_one(resolved, upstream, force=force)
+            return outcome
 
     def _run_one(self, rs: ResolvedStage, upstream: Mapping[str, StageOutcome], force: bool) -> StageOutcome:
         from vggtface.stages import STAGES
@@ -147,6 +225,10 @@ class Pipeline:
         ws = self.workspace
         if not force and ws.is_complete(stage, fp):
             art = ws.open(stage, fp)
+            damage = art.quick_check()
+            if damage is not None:
+                self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
+        if not force and ws.is_complete(stage, fp):
             ws.set_current(stage, fp, rs.plugin.name)
             outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
             self._emit(stage, outcome, "cached")
@@ -183,21 +265,52 @@ class Pipeline:
             self.on_event(stage, outcome, message)
 
 
+def stale_reasons(workspace: Workspace) -> dict[str, str]:
+    """Stage -> why its current artifact is stale: it was built from an input artifact that is
+    no longer that input's current one ("tracks changed"), or from a stale one ("fusion is
+    stale"), or an input has no current artifact. Stores without recorded inputs (made by
+    hand) are never stale."""
+    from vggtface.stages import ORDER, STAGES
+
+    current = {s: workspace.current(s) for s in ORDER}
+    out: dict[str, str] = {}
+    for stage in ORDER:
+        art = current[stage]
+        recorded = art.attrs.get("inputs") if art is not None else None
+        if not isinstance(recorded, dict):
+            continue
+        why = []
+        for name in STAGES[stage].inputs:
+            have = current.get(name)
+            if have is None:
+                why.append(f"{name} missing")
+            elif recorded.get(name) != have.fingerprint:
+                why.append(f"{name} changed")
+            elif name in out:
+                why.append(f"{name} is stale")
+        if why:
+            out[stage] = ", ".join(why)
+    return out
+
+
 def stage_table(workspace: Workspace) -> list[dict[str, Any]]:
-    """One row per stage: status, plugin, fingerprint, seconds, number of stored runs."""
+    """One row per stage: status ("complete", "stale", "not run"), why stale, plugin,
+    fingerprint, seconds, number of stored runs."""
     from vggtface.stages import ORDER
 
+    stale = stale_reasons(workspace)
     rows = []
     for stage in ORDER:
         art = workspace.current(stage)
         runs = workspace.runs(stage)
         if art is None:
-            rows.append({"stage": stage, "status": "not run", "plugin": "", "fingerprint": "", "seconds": None, "runs": len(runs)})
+            rows.append({"stage": stage, "status": "not run", "stale": "", "plugin": "", "fingerprint": "", "seconds": None, "runs": len(runs)})
         else:
             rows.append(
                 {
                     "stage": stage,
-                    "status": "complete",
+                    "status": "stale" if stage in stale else "complete",
+                    "stale": stale.get(stage, ""),
                     "plugin": art.attrs.get("plugin", ""),
                     "fingerprint": art.fingerprint,
                     "seconds": art.attrs.get("seconds"),
