@@ -8,13 +8,13 @@ from vggtface.contracts import ArraySpec, StageContract
 
 
 def _bind(inputs):
-    t = inputs.get("tracks")
-    return {"N": int(t.shape("visible")[1])} if t is not None else {}
+    t = inputs.get("template")
+    return {"N": int(t.shape("vertices")[0])} if t is not None else {}
 
 
 CONTRACT = StageContract(
     name="fusion",
-    inputs=("tracks", "geometry"),
+    inputs=("template", "tracks", "geometry"),
     summary="initial per-vertex points",
     bind=_bind,
     arrays={

@@ -2,7 +2,7 @@
 
 Arrays: tracks f4 [V,N,2] (pixels at the backbone resolution h x w, centres at +0.5),
 visible bool [V,N], uv_distance f4 [V,N], points f4 [V,N,3] (backbone world points at the
-track), template/vertices f4 [N,3], template/faces i4 [F,3], template/uvs f4 [N,2].
+track). The template itself is not copied: stages that need it declare it as an input.
 """
 
 from vggtface.contracts import ArraySpec, StageContract
@@ -27,8 +27,5 @@ CONTRACT = StageContract(
         "visible": ArraySpec("bool", "V,N"),
         "uv_distance": ArraySpec("float32", "V,N"),
         "points": ArraySpec("float32", "V,N,3"),
-        "template/vertices": ArraySpec("float32", "N,3"),
-        "template/faces": ArraySpec("int32", "F,3"),
-        "template/uvs": ArraySpec("float32", "N,2"),
     },
 )

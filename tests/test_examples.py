@@ -23,10 +23,9 @@ def _workspace_with_tracks(path):
         "visible": vis,
         "uv_distance": np.zeros((v, n), np.float32),
         "points": cand,
-        "template/vertices": (2.0 * truth).astype(np.float32),
-        "template/faces": np.array([[0, 1, 2]], np.int32),
-        "template/uvs": np.zeros((n, 2), np.float32),
     }
+    template = {"vertices": (2.0 * truth).astype(np.float32), "faces": np.array([[0, 1, 2]], np.int32), "uvs": np.zeros((n, 2), np.float32)}
+    write_artifact(ws, "template", "p0", template)
     write_artifact(ws, "tracks", "t0", tracks)
     geometry = {"extrinsic": np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1)), "intrinsic": np.tile(np.eye(3, dtype=np.float32), (v, 1, 1))}
     write_artifact(ws, "geometry", "g0", geometry)

@@ -86,10 +86,9 @@ def build_workspace(path) -> tuple[Workspace, dict]:
     _put(w, "geometry", "g1", geo, plugin="oracle", inputs={"frames": "f0"})
     _put(w, "uv", "u0", {"uv": d["uv"], "mask": d["mask"]}, inputs={"frames": "f0"})
     _put(w, "tracks", "k0", {"tracks": d["tracks"], "visible": d["visible"],
-                             "uv_distance": np.full((V, N), 0.01, np.float32), "points": d["points"][:, 0, :N],
-                             "template/vertices": d["verts"], "template/faces": d["faces"], "template/uvs": d["uvs"]},
+                             "uv_distance": np.full((V, N), 0.01, np.float32), "points": d["points"][:, 0, :N]},
          inputs={"template": "t0", "geometry": "g1", "uv": "u0"})
-    _put(w, "fusion", "fu0", {"points": d["verts"], "seen": d["seen"]}, inputs={"tracks": "k0", "geometry": "g1"})
+    _put(w, "fusion", "fu0", {"points": d["verts"], "seen": d["seen"]}, inputs={"template": "t0", "tracks": "k0", "geometry": "g1"})
     report = {"iterations": 7, "rmse_px": {"before": 3.25, "after": 0.5}, "termination": "CONVERGENCE"}
     _put(w, "solve", "s0", {"points": d["verts"] + 1, "extrinsic": d["ext"], "intrinsic": d["K"],
                             "inliers": d["visible"]}, plugin="ceres-ba",
@@ -126,7 +125,7 @@ def test_summary_shapes_ranges_and_not_run(ws):
     tracks = _block(text, "tracks")
     vis = next(line for line in tracks.splitlines() if line.strip().startswith("visible"))
     assert f"true {int(d['visible'].sum())}/{V * N}" in vis
-    assert "template/uvs" in tracks and "template/faces" in tracks
+    assert "uv_distance" in tracks and "[3,12,3]" in tracks  # every array with its shape
     assert "regions/mouth_interior" in _block(text, "template")
     solve = _block(text, "solve")
     assert '"iterations": 7' in solve and '"after": 0.5' in solve and "CONVERGENCE" in solve

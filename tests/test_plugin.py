@@ -18,12 +18,12 @@ def test_user_error_has_its_own_module_and_the_old_import_still_works():
 
 def test_a_stored_artifact_and_the_test_double_both_offer_what_a_plugin_may_read(tmp_path):
     ws = Workspace(tmp_path / "ws")
-    write_artifact(ws, "tracks", "t0", {"visible": np.ones((2, 3), bool), "template/uvs": np.zeros((3, 2), np.float32)}, {"k": 1})
+    write_artifact(ws, "tracks", "t0", {"visible": np.ones((2, 3), bool), "regions/eyes": np.zeros((3, 2), np.float32)}, {"k": 1})
     stored = ws.current("tracks")
-    double = ArtifactDouble({"visible": np.ones((2, 3), bool), "template/uvs": np.zeros((3, 2), np.float32)}, {"k": 1})
+    double = ArtifactDouble({"visible": np.ones((2, 3), bool), "regions/eyes": np.zeros((3, 2), np.float32)}, {"k": 1})
     for art in (stored, double):
         assert isinstance(art, ArtifactView)
-        assert art.shape("visible") == (2, 3) and "template/uvs" in art and "nothing" not in art
-        assert art.names() == ["template/uvs", "visible"]
+        assert art.shape("visible") == (2, 3) and "regions/eyes" in art and "nothing" not in art
+        assert art.names() == ["regions/eyes", "visible"]
         assert art["visible"].dtype == bool and art.attrs["k"] == 1
     assert not isinstance(object(), ArtifactView)

@@ -264,14 +264,10 @@ class _Context:
         return self.ws.current("frames")
 
     def vertex_uvs(self, art: "Artifact") -> np.ndarray | None:
-        """Per-vertex template UVs [N,2] for a tracks / fusion / solve artifact."""
-        if "template/uvs" in art:
-            return art["template/uvs"]
-        tracks = self.upstream(art, "tracks")
-        if tracks is not None and "template/uvs" in tracks:
-            return tracks["template/uvs"]
+        """Per-vertex template UVs [N,2] for a tracks / fusion / solve artifact: those of the
+        template it was computed from (each of these stages declares the template an input)."""
         template = self.upstream(art, "template")
-        return template["uvs"] if template is not None and "uvs" in template else None
+        return template["uvs"] if template is not None else None
 
 
 def _vertex_colors(uvs: np.ndarray | None, n: int, seen: np.ndarray | None = None) -> np.ndarray:

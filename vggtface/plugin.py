@@ -37,7 +37,7 @@ class Params(BaseModel):
 @runtime_checkable
 class ArtifactView(Protocol):
     """What a plugin may read of one upstream artifact (read-only): its arrays by name (a name
-    with ``/`` reads inside a sub-group, ``template/vertices``), their shapes without reading
+    with ``/`` reads inside a sub-group, ``regions/mouth_interior``), their shapes without reading
     them, and the artifact's attrs (the plugin's attrs plus the runner's ``plugin``, ``params``,
     ``inputs`` ...). :class:`vggtface.artifacts.Artifact` is one; tests use a dict-backed double.
     """
@@ -63,7 +63,7 @@ class Result:
     """What a plugin returns.
 
     arrays: name -> array; a name with ``/`` is written inside a sub-group
-        (``template/vertices``).
+        (``regions/mouth_interior``).
     attrs: JSON-serialisable values merged into the artifact's group attrs.
     files: relative file name -> bytes, written beside the arrays (``mesh.ply``).
     """

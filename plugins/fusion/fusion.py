@@ -66,7 +66,7 @@ class _FusionBase(Plugin):
 
     def run(self, inputs: Mapping[str, object], params: Params) -> Result:
         fused, seen = self.fuse(inputs, params)
-        template_vertices = inputs["tracks"]["template/vertices"].astype(np.float64)
+        template_vertices = inputs["template"]["vertices"].astype(np.float64)
         if seen.sum() < 3:
             raise UserError(
                 f"Only {int(seen.sum())} template vertices were seen by any view, too few to place the template; check the uv masks (vggtface inspect WS uv --export DIR) or lower tracks.mask_threshold."

@@ -7,11 +7,12 @@ cameras OpenCV camera-from-world, world = view 0; lengths in the backbone's scal
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.plugin import Inputs
 
 
 @dataclass
@@ -62,20 +63,11 @@ class SolveProblem:
         return replace(self, **changes)
 
 
-def from_inputs(inputs: Mapping[str, Any]) -> SolveProblem:
-    """Assemble the problem from the stage inputs (tracks, fusion, geometry, template)."""
-    for stage in ("tracks", "fusion", "geometry"):
-        if stage not in inputs or inputs[stage] is None:
-            raise UserError(f"The solve stage needs the '{stage}' artifact; run `vggtface stage run {stage}` first.")
-    tr, fu, ge = inputs["tracks"], inputs["fusion"], inputs["geometry"]
-    tmpl = inputs.get("template") if hasattr(inputs, "get") else None
-    if "template/vertices" in tr:
-        template = tr["template/vertices"]
-        faces = tr["template/faces"]
-    elif tmpl is not None:
-        template, faces = tmpl["vertices"], tmpl["faces"]
-    else:
-        raise UserError("The tracks artifact has no 'template/vertices'; re-run the tracks stage.")
+def from_inputs(inputs: Inputs) -> SolveProblem:
+    """Assemble the problem from the stage inputs (tracks, fusion, geometry, template); the
+    runner guarantees each is present."""
+    tr, fu, ge, tmpl = inputs["tracks"], inputs["fusion"], inputs["geometry"], inputs["template"]
+    template, faces = tmpl["vertices"], tmpl["faces"]
     depth_shape = ge.shape("depth")
     h, w = int(depth_shape[-2]), int(depth_shape[-1])
     seen = fu["seen"] if "seen" in fu else tr["visible"].any(0)

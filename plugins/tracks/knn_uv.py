@@ -118,7 +118,7 @@ def knn_uv_tracks(
 class KnnUVTracks(Plugin):
     stage = "tracks"
     name = "knn-uv"
-    version = "1"
+    version = "2"  # 2: no copy of the template in the artifact (fusion and solve read the template stage)
     Params = KnnUVParams
     summary = "K nearest masked pixels in UV space, inverse-distance blended (the reference's tracks)"
 
@@ -134,9 +134,6 @@ class KnnUVTracks(Plugin):
             raise UserError(f"The uv artifact has {uv.shape[0]} views but the geometry artifact has {points.shape[0]}; re-run both stages on the same frames.")
         out = knn_uv_tracks(template["uvs"], uv, mask, points, params)
         seen = out["visible"].any(axis=0)
-        out["template/vertices"] = template["vertices"].astype(np.float32)
-        out["template/faces"] = template["faces"].astype(np.int32)
-        out["template/uvs"] = template["uvs"].astype(np.float32)
         attrs = {
             "image_size": [int(w), int(h)],
             "visible_per_view": out["visible"].sum(axis=1).tolist(),

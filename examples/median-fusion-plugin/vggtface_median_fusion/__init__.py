@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from vggtface.geometry import fill_from_template
 from vggtface.errors import UserError
+from vggtface.geometry import fill_from_template
 from vggtface.plugin import Params, Plugin, Result
 
 
@@ -17,7 +17,7 @@ class MedianParams(Params):
 class MedianFusion(Plugin):
     stage = "fusion"
     name = "median"
-    version = "0.1.0"
+    version = "0.2.0"  # 0.2.0: the template comes from the template stage (a fusion input), not the tracks
     Params = MedianParams
     summary = "per-vertex median of the visible per-view candidates (example third-party plugin)"
 
@@ -32,5 +32,5 @@ class MedianFusion(Plugin):
         med[~seen] = 0.0
         if seen.sum() < 3:
             raise UserError(f"Only {int(seen.sum())} vertices are seen by at least fusion.min_views={params.min_views} views; lower fusion.min_views.")
-        points = fill_from_template(med, seen, tracks["template/vertices"].astype(np.float64))
+        points = fill_from_template(med, seen, inputs["template"]["vertices"].astype(np.float64))
         return Result(arrays={"points": points.astype(np.float32), "seen": seen}, attrs={"vertices_seen": int(seen.sum())})
