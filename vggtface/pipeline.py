@@ -66,6 +66,38 @@ def fingerprint(stage: str, resolved: ResolvedStage, inputs: Mapping[str, str], 
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def relocate(art: Artifact, resolved: ResolvedStage) -> None:
+    """Point a cached artifact's attrs (in memory only) at the current location of its external
+    files: the fingerprint ignores ``location_params``, so the store may come from a run where
+    the capture folder (or template) had another path; every string attr starting with the
+    old value is read as starting with the new one (``input``, ``sources`` ...)."""
+    stored = art.attrs.get("params")
+    if not isinstance(stored, dict):
+        return
+    current = resolved.params_json
+    moves = [
+        (stored[k], current[k])
+        for k in getattr(resolved.plugin, "location_params", ())
+        if isinstance(stored.get(k), str) and isinstance(current.get(k), str) and stored[k] and stored[k] != current[k]
+    ]
+    if not moves:
+        return
+
+    def move(value: Any) -> Any:
+        if isinstance(value, str):
+            for old, new in moves:
+                if value == old or value.startswith(old.rstrip("/") + "/"):
+                    return new + value[len(old):]
+            return value
+        if isinstance(value, list):
+            return [move(v) for v in value]
+        if isinstance(value, dict):
+            return {k: move(v) for k, v in value.items()}
+        return value
+
+    art.attrs = {k: (v if k in ("fingerprint", "inputs", "resources") else move(v)) for k, v in art.attrs.items()}
+
+
 EventHook = Callable[[str, StageOutcome | None, str], None]
 
 
@@ -154,6 +186,7 @@ class Pipeline:
             art = ws.open(stage, fp)
             if art.quick_check() is not None:
                 return None
+            relocate(art, rs)
             out.append(StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art))
         if to_jsonable(ws.read_json(CONFIG_FILE)) != to_jsonable(self.config):
             return None
@@ -230,8 +263,10 @@ class Pipeline:
                 self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
         if not force and ws.is_complete(stage, fp):
             ws.set_current(stage, fp, rs.plugin.name)
+            relocate(art, rs)
             outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
             self._emit(stage, outcome, "cached")
+            self._emit_warnings(stage, art)
             return outcome
         reason = rs.plugin.availability(rs.params)
         if reason:
@@ -258,7 +293,14 @@ class Pipeline:
         ws.set_current(stage, fp, rs.plugin.name)
         outcome = StageOutcome(stage, rs.plugin.name, fp, "ran", seconds, ws.open(stage, fp))
         self._emit(stage, outcome, "ran")
+        self._emit_warnings(stage, outcome.artifact)
         return outcome
+
+    def _emit_warnings(self, stage: str, art) -> None:
+        """Re-tell the warnings a plugin recorded in its artifact (``attrs['warnings']``, a list
+        of sentences) each time the stage runs or is read from the cache."""
+        for text in art.attrs.get("warnings", None) or []:
+            self._emit(stage, None, f"warning: {stage}: {text}")
 
     def _emit(self, stage: str, outcome: StageOutcome | None, message: str) -> None:
         if self.on_event is not None:

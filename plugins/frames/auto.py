@@ -18,6 +18,7 @@ class AutoFrames(Plugin):
     name: ClassVar[str] = "auto"
     version: ClassVar[str] = "1"
     Params = VideoFramesParams
+    location_params = ("input",)  # the files enter the fingerprint by content (resources)
     summary: ClassVar[str] = "photos or video, chosen from the input"
     licence: ClassVar[str | None] = HAAR_LICENCE
 

@@ -56,6 +56,7 @@ class FolderFrames(Plugin):
     name: ClassVar[str] = "folder"
     version: ClassVar[str] = "1"
     Params = FolderFramesParams
+    location_params = ("input",)  # the files enter the fingerprint by content (resources)
     summary: ClassVar[str] = "images of the official VGGTFace preprocessed layout (mv_image/)"
     licence: ClassVar[str | None] = None
 

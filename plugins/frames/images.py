@@ -17,6 +17,7 @@ class ImageFrames(Plugin):
     name: ClassVar[str] = "images"
     version: ClassVar[str] = "1"
     Params = FramesParams
+    location_params = ("input",)  # the files enter the fingerprint by content (resources)
     summary: ClassVar[str] = "photos (folder, list file or paths), centre or face-detected square crops"
     licence: ClassVar[str | None] = HAAR_LICENCE
 

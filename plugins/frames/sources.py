@@ -128,7 +128,7 @@ def input_identity(value: InputValue) -> str:
     _require_input(value)
     if not isinstance(value, str):
         paths = photo_paths(value)
-        return files_identity(paths, [str(p) for p in paths])
+        return files_identity(paths, [f"{i}:{p.name}" for i, p in enumerate(paths)])  # order + names + bytes, not where
     path = Path(value).expanduser()
     if path.is_dir():
         return folder_identity(path)
@@ -136,5 +136,5 @@ def input_identity(value: InputValue) -> str:
         raise UserError(f"The input {path} does not exist: give a folder of photos, a photo list or a video.")
     if path.suffix.lower() in LIST_EXTS:
         listed = photo_paths(value)
-        return files_identity([path, *listed], [path.name, *[str(p) for p in listed]])
+        return files_identity([path, *listed], [path.name, *[f"{i}:{p.name}" for i, p in enumerate(listed)]])
     return files_identity([path])

@@ -17,6 +17,7 @@ class VideoFrames(Plugin):
     name: ClassVar[str] = "video"
     version: ClassVar[str] = "1"
     Params = VideoFramesParams
+    location_params = ("input",)  # the file enters the fingerprint by content (resources)
     summary: ClassVar[str] = "V frames spread uniformly over a video (or the sharpest of each window)"
     licence: ClassVar[str | None] = HAAR_LICENCE
 

@@ -115,6 +115,7 @@ class NpzGeometry(Plugin):
     name: ClassVar[str] = "npz"
     version: ClassVar[str] = "1"
     Params = NpzGeometryParams
+    location_params = ("path",)  # the npz enters the fingerprint by content (resources)
     summary: ClassVar[str] = "import depth, cameras (and points) from an .npz"
     licence: ClassVar[str | None] = None
 

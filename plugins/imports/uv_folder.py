@@ -73,6 +73,7 @@ class FolderUV(Plugin):
     name: ClassVar[str] = "folder"
     version: ClassVar[str] = "1"
     Params = FolderUVParams
+    location_params = ("path", "mask_path")  # the files enter the fingerprint by content (resources)
     summary: ClassVar[str] = "import UV maps + masks of the official VGGTFace preprocessed layout (uv/, mask/)"
     licence: ClassVar[str | None] = (
         "imported UV maps and masks keep the terms of the models that made them (the official scripts: "

@@ -64,6 +64,7 @@ def _load(inputs: Inputs, params: OracleParams):
 
 class _Oracle(Plugin):
     Params = OracleParams
+    location_params = ("capture",)  # synthetic.npz enters the fingerprint by content (resources)
     version = "1"
     licence = "MIT (synthetic data)"
 

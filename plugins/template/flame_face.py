@@ -157,6 +157,9 @@ class FlameFaceTemplate(Plugin):
     name = "flame-face"
     version = "1"
     Params = FlameFaceParams
+    # where the files are found; their contents enter the fingerprint (resources), so template.path
+    # and $VGGTFACE_TEMPLATE naming the same files give the same fingerprint
+    location_params = ("path", "uvs", "regions", "cache_dir", "download", "base_url")
     summary = "FLAME face-region template (official VGGTFace PLY + UVs), midpoint-subdivided, with named regions"
     licence = "derived from the FLAME model (FLAME licence, flame.is.tue.mpg.de); files from the VGGTFace repository"
 
