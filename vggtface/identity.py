@@ -1,7 +1,8 @@
 """Content identities of external files (inputs, weights, templates) for fingerprints.
 
 One sha256 of a file's bytes, memoised per (path, size, mtime) so that a cached re-run does
-not hash gigabytes of weights or a video again.
+not hash gigabytes of weights or a video again; :func:`quick_identity` hashes only the size and
+the first and last 8 MiB of a checkpoint.
 """
 
 from __future__ import annotations
@@ -40,3 +41,27 @@ def folder_identity(folder: Path) -> str:
     """Identity of every regular file directly in ``folder`` (photos and sidecar files alike)."""
     files = sorted((p for p in Path(folder).iterdir() if p.is_file()), key=lambda p: p.name)
     return files_identity(files)
+
+
+QUICK_CHUNK = 8 << 20
+
+
+def quick_identity(path: Path) -> str:
+    """``size:<bytes>:sha256:<hex>`` of the file's size and its first and last 8 MiB.
+
+    Hashing a multi-GB checkpoint on every run would be slow; re-saved or replaced weights change
+    these bytes. ``missing`` when the file does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return "missing"
+    size = path.stat().st_size
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        h.update(f.read(QUICK_CHUNK))
+        if size > 2 * QUICK_CHUNK:
+            f.seek(size - QUICK_CHUNK)
+            h.update(f.read(QUICK_CHUNK))
+        elif size > QUICK_CHUNK:
+            h.update(f.read())
+    return f"size:{size}:sha256:{h.hexdigest()}"

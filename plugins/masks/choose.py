@@ -7,7 +7,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from vggtface.device import pick_device
 from vggtface.errors import UserError
+from vggtface.identity import quick_identity
+from vggtface.imaging import resize_squares
 
 from .params import MaskParams
 
@@ -41,8 +44,6 @@ def mask_availability(params: MaskParams) -> str | None:
 
 def mask_resources(params: MaskParams) -> dict[str, str]:
     """Identities of the files the mask reads (facer weights or the mask folder)."""
-    from vggtface.plugins.pixel3dmm.identity import quick_identity
-
     if params.mask == "facer":
         from .facer_parser import weight_files
 
@@ -70,17 +71,11 @@ def make_masks(
 
         masks, used = read_mask_folder(Path(params.mask_path).expanduser(), view_stems(sources, v), size)
         return masks, {"mask": "file", "mask_files": used}
-    from vggtface.plugins.pixel3dmm.preprocess import resize_images
-
     from .facer_parser import FacerMasker
 
-    if device == "auto":
-        from vggtface.plugins.pixel3dmm.plugin import resolve_device
-
-        device = resolve_device(device)
-
+    device = pick_device(device)
     masker = FacerMasker(device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale)
-    masks, found = masker.masks(resize_images(images, size))
+    masks, found = masker.masks(resize_squares(images, size))
     missing = [i for i, f in enumerate(found) if not f]
     if missing:
         import logging

@@ -6,6 +6,8 @@ from typing import ClassVar
 
 from pydantic import Field
 
+from vggtface.device import pick_device
+from vggtface.identity import quick_identity
 from vggtface.plugin import Inputs, Plugin, Result
 from vggtface.plugins.masks.params import MaskParams
 
@@ -32,19 +34,6 @@ class Pixel3DMMParams(MaskParams):
     )
 
 
-def resolve_device(name: str) -> str:
-    """``auto`` -> cuda, else mps, else cpu; other names as given."""
-    if name != "auto":
-        return name
-    import torch
-
-    if torch.cuda.is_available():
-        return "cuda"
-    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-        return "mps"
-    return "cpu"
-
-
 class Pixel3DMMUV(Plugin):
     """Pixel3DMM UV maps (512 x 512, mirror ensemble, [0,1]) of the square crops, and a soft face mask."""
 
@@ -68,7 +57,6 @@ class Pixel3DMMUV(Plugin):
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:
         from vggtface.plugins.masks.choose import mask_resources
 
-        from .identity import quick_identity
         from .loader import availability, checkpoint_path
 
         if availability(params.checkpoint):
@@ -85,7 +73,7 @@ class Pixel3DMMUV(Plugin):
         frames = inputs["frames"]
         images = frames["images"]
         sources = list(getattr(frames, "attrs", {}).get("sources", []))
-        device = resolve_device(params.device)
+        device = pick_device(params.device)
         ckpt = checkpoint_path(params.checkpoint)
         net = load_network(ckpt, device, params.trust_checkpoint)
         uv = predict_uv(net, network_input(images, INPUT_SIZE), device, params.batch_size, params.mirror_ensemble)

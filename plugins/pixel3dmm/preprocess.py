@@ -10,25 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from vggtface.imaging import resize_squares
+
 INPUT_SIZE = 512
-
-
-def resize_images(images: np.ndarray, size: int) -> np.ndarray:
-    """Resize uint8 squares [V,S,S,3] to [V,size,size,3] uint8 (bilinear; unchanged when S == size)."""
-    if images.shape[1] == size and images.shape[2] == size:
-        return images
-    import cv2
-
-    return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_LINEAR) for im in images])
 
 
 def network_input(images: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:
     """float32 [V,size,size,3] in [0,1] from uint8 RGB squares [V,S,S,3] (float first, then bilinear)."""
     if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3 or images.shape[1] != images.shape[2]:
         raise ValueError(f"expected uint8 [V,S,S,3] squares, got {images.dtype} {list(images.shape)}")
-    x = images.astype(np.float32) / 255.0
-    if images.shape[1] == size:
-        return x
-    import cv2
-
-    return np.stack([cv2.resize(im, (size, size), interpolation=cv2.INTER_LINEAR) for im in x])
+    return resize_squares(images.astype(np.float32) / 255.0, size)

@@ -20,6 +20,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
+from vggtface.device import pick_device
 from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
@@ -131,7 +132,7 @@ class VGGTGeometry(Plugin):
 
     def run(self, inputs: Inputs, params: VGGTParams) -> Result:
         from .preprocess import prepare_images
-        from .runtime import load_model, pick_device, pick_precision, predict, to_project_intrinsics
+        from .runtime import load_model, pick_precision, predict, to_project_intrinsics
         from .weights import resolve_file, source_identity
 
         p = params

@@ -1,4 +1,4 @@
-"""Running the backbone: device and precision choice, a one-entry model cache, inference.
+"""Running the backbone: precision choice (the device: :func:`vggtface.device.pick_device`), a one-entry model cache, inference.
 
 Precision: on CUDA the aggregator runs under bfloat16 autocast where the GPU supports it
 (float16 otherwise) with float32 weights; on CPU and MPS everything is float32 unless the
@@ -18,23 +18,6 @@ from vggtface.errors import UserError
 from .config import VGGTConfig
 
 _DTYPES = {"float32": "float32", "bfloat16": "bfloat16", "float16": "float16"}
-
-
-def pick_device(device: str) -> str:
-    """'auto' -> cuda, then mps, then cpu; an explicit choice must be available."""
-    import torch
-
-    mps = getattr(torch.backends, "mps", None)
-    has_mps = bool(mps is not None and mps.is_available())
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "mps" if has_mps else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UserError("Parameter 'device' is cuda but torch sees no CUDA GPU: use device=auto or device=cpu.")
-    if device == "mps" and not has_mps:
-        raise UserError("Parameter 'device' is mps but the MPS backend is not available: use device=auto or device=cpu.")
-    if device not in ("cpu", "cuda", "mps"):
-        raise UserError(f"Parameter 'device' must be auto, cpu, cuda or mps, not '{device}'.")
-    return device
 
 
 def pick_precision(dtype: str, device: str):

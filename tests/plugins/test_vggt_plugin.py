@@ -192,7 +192,8 @@ def test_run_errors_are_user_errors(tiny_checkpoint, tmp_path):
 
 
 def test_precision_and_device_choice():
-    from vggtface.plugins.vggt.runtime import pick_device, pick_precision
+    from vggtface.device import pick_device
+    from vggtface.plugins.vggt.runtime import pick_precision
 
     assert pick_precision("auto", "cpu") == (torch.float32, None)
     assert pick_precision("float32", "cuda") == (torch.float32, None)

@@ -53,7 +53,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
 
     from vggtface.plugins.vggt.config import resolve_config
     from vggtface.plugins.vggt.model import build_model, init_random_
-    from vggtface.plugins.vggt.runtime import pick_device
+    from vggtface.device import pick_device
 
     cfg = resolve_config(spec["preset"])
     device = pick_device(spec["device"])
