@@ -288,6 +288,8 @@ class Pipeline:
             result = rs.plugin.run(inputs, rs.params)
             seconds = time.perf_counter() - start
             contract.validate(result, inputs, rs.plugin.name)
+            for note in result.attrs.get("warnings", []) or []:  # a plugin's notes (views not kept, pixels masked)
+                self._emit(stage, None, f"warning: {note}")
             pending.write(result, {**attrs, "seconds": round(seconds, 4)})
             pending.commit()
         ws.set_current(stage, fp, rs.plugin.name)

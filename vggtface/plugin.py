@@ -64,7 +64,8 @@ class Result:
 
     arrays: name -> array; a name with ``/`` is written inside a sub-group
         (``regions/mouth_interior``).
-    attrs: JSON-serialisable values merged into the artifact's group attrs.
+    attrs: JSON-serialisable values merged into the artifact's group attrs; a list of strings
+        under ``warnings`` is also shown to the user (one line each) when the stage runs.
     files: relative file name -> bytes, written beside the arrays (``mesh.ply``).
     """
 

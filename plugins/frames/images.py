@@ -39,5 +39,10 @@ def run_photos(params: FramesParams) -> Result:
     paths = photo_paths(params.input)
     chosen = spread_indices(len(paths), params.views)
     frames, bad = read_photos([paths[i] for i in chosen], params.skip_bad)
-    extra = {"photos_total": len(paths), "dropped": [dict(b, reason="unreadable: " + b["reason"]) for b in bad]}
+    extra: dict = {"photos_total": len(paths), "dropped": [dict(b, reason="unreadable: " + b["reason"]) for b in bad]}
+    if len(chosen) < len(paths):  # say what was kept and why, never a silent cut
+        why = f"frames.views={params.views} keeps {len(chosen)} of {len(paths)} photos spread evenly over the sorted names"
+        keep = set(chosen)
+        extra["dropped"] += [{"source": str(p), "reason": f"not selected: {why}"} for i, p in enumerate(paths) if i not in keep]
+        extra["warnings"] = [f"{why}; set frames.views=0 to use all {len(paths)}."]
     return build_frames(frames, params, params.input, extra)

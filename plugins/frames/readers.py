@@ -25,6 +25,12 @@ def read_photo(path: Path) -> np.ndarray:
     (alpha is dropped, not composited). Raises ``OSError``/``ValueError`` when unreadable."""
     from PIL import Image, ImageOps
 
+    if Path(path).suffix.lower() in (".heic", ".heif"):
+        try:
+            import pillow_heif
+        except ImportError:
+            raise ValueError("a HEIC/HEIF photo needs pillow-heif (pip install pillow-heif)") from None
+        pillow_heif.register_heif_opener()
     with Image.open(path) as im:
         im.load()
         im = ImageOps.exif_transpose(im)

@@ -9,7 +9,8 @@ from typing import Sequence, Union
 from vggtface.identity import files_identity, folder_identity
 from vggtface.errors import UserError
 
-IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff")
+IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff", ".heic", ".heif")
+HEIF_EXTS = (".heic", ".heif")  # phone photos; read through pillow-heif
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v")
 LIST_EXTS = (".txt", ".lst")
 

@@ -53,6 +53,9 @@ def _views(inputs: Inputs) -> int | None:
         return None
 
 
+_PIXEL_ARRAYS = ("depth", "depth_conf", "points")  # non-finite pixels are masked, not fatal
+
+
 def _check(name: str, arr: np.ndarray, expected: tuple, where: Path, symbols: str) -> np.ndarray:
     ok = arr.ndim == len(expected) and all(e is None or e == s for e, s in zip(expected, arr.shape))
     if not ok:
@@ -61,13 +64,67 @@ def _check(name: str, arr: np.ndarray, expected: tuple, where: Path, symbols: st
     if arr.dtype.kind not in "fiu":
         raise UserError(f"The geometry file {where}: array '{name}' has dtype {arr.dtype}, expected float.")
     arr = arr.astype(np.float32)
-    if not np.all(np.isfinite(arr)):
+    if name not in _PIXEL_ARRAYS and not np.all(np.isfinite(arr)):
         raise UserError(f"The geometry file {where}: array '{name}' holds non-finite values.")
     return arr
 
 
-def load_geometry(path: Path, views: int | None, pixel_centers: str) -> dict[str, np.ndarray]:
-    """The validated geometry arrays of an .npz in the project's conventions (float32)."""
+def _check_cameras(ext: np.ndarray, k: np.ndarray, where: Path) -> None:
+    """Rigid camera-from-world poses (orthonormal rotation, det +1) and positive focal lengths."""
+    r = ext[:, :, :3].astype(np.float64)
+    err = np.abs(np.einsum("vji,vjk->vik", r, r) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(r)
+    bad = np.flatnonzero((err > 1e-2) | (np.abs(det - 1.0) > 1e-2))
+    if bad.size:
+        i = int(bad[0])
+        raise UserError(
+            f"The geometry file {where}: extrinsic of view {i} is no rotation (R^T R differs from I by {err[i]:.3g}, det {det[i]:.3g}; "
+            f"{bad.size} of {len(r)} views); give OpenCV camera-from-world [R|t] poses."
+        )
+    f = np.stack([k[:, 0, 0], k[:, 1, 1]], 1)
+    badk = np.flatnonzero(~(f > 0).all(1))
+    if badk.size:
+        raise UserError(f"The geometry file {where}: intrinsic of view {int(badk[0])} has focal lengths {f[badk[0]].tolist()}; they must be positive pixels.")
+
+
+def _mask_invalid(out: dict[str, np.ndarray], where: Path) -> str | None:
+    """Zero depth, confidence and point of every pixel with a non-finite value (in place); a
+    view left with no valid pixel, or any negative depth, stops with a UserError. Returns the
+    note for the user, or None when every pixel was finite."""
+    depth = out["depth"]
+    bad = ~np.isfinite(depth) | ~np.isfinite(out["depth_conf"])
+    if "points" in out:
+        bad |= ~np.isfinite(out["points"]).all(-1)
+    negative = np.flatnonzero((np.where(bad, 0.0, depth) < 0).reshape(len(depth), -1).any(1))
+    if negative.size:
+        count = int((np.where(bad, 0.0, depth) < 0).sum())
+        raise UserError(
+            f"The geometry file {where}: array 'depth' holds {count} negative values (first in view {int(negative[0])}); "
+            "depths are distances along the optical axis, at least 0."
+        )
+    if not bad.any():
+        return None
+    per_view = bad.reshape(len(depth), -1).sum(1)
+    pixels = depth[0].size
+    dead = np.flatnonzero(per_view == pixels)
+    if dead.size:
+        raise UserError(f"The geometry file {where}: view {int(dead[0])} has no finite depth at all; remove that view or fix the file.")
+    depth[bad] = 0.0
+    out["depth_conf"][bad] = 0.0
+    if "points" in out:
+        out["points"][bad] = 0.0
+    worst = int(per_view.argmax())
+    return (
+        f"geometry=npz: {int(bad.sum())} non-finite pixels of {depth.size} in {where.name} masked "
+        f"(depth and confidence 0; most in view {worst}: {int(per_view[worst])})"
+    )
+
+
+def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list[str] | None = None) -> dict[str, np.ndarray]:
+    """The validated geometry arrays of an .npz in the project's conventions (float32).
+
+    Cameras must be rigid and depths non-negative (else a UserError); non-finite pixels are
+    masked (depth, confidence and point 0) and counted in a line appended to ``notes``."""
     if not path.is_file():
         raise UserError(f"The geometry file {path} does not exist: set geometry.path to an .npz.")
     try:
@@ -94,17 +151,21 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str) -> dict[str
     if pixel_centers == "integer":
         k[:, 0, 2] += 0.5
         k[:, 1, 2] += 0.5
-    out = {"depth": depth, "extrinsic": ext, "intrinsic": k}
+    _check_cameras(ext, k, path)
+    out = {"depth": depth.copy(), "extrinsic": ext, "intrinsic": k}
     if "depth_conf" in arrays:
-        out["depth_conf"] = _check("depth_conf", arrays["depth_conf"], (v, h, w), path, "V,h,w")
+        out["depth_conf"] = _check("depth_conf", arrays["depth_conf"], (v, h, w), path, "V,h,w").copy()
     else:
         out["depth_conf"] = np.ones_like(depth)
     if "points" in arrays:
-        out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3")
-    else:
+        out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3").copy()
+    note = _mask_invalid(out, path)
+    if "points" not in out:
         from vggtface.geometry import unproject_depths
 
-        out["points"] = unproject_depths(depth, k, ext).astype(np.float32)
+        out["points"] = unproject_depths(out["depth"], k, ext).astype(np.float32)
+    if note and notes is not None:
+        notes.append(note)
     return out
 
 
@@ -138,9 +199,12 @@ class NpzGeometry(Plugin):
         if not params.path:
             raise UserError("geometry=npz needs geometry.path, an .npz with depth, extrinsic and intrinsic arrays.")
         path = Path(params.path).expanduser()
-        arrays = load_geometry(path, _views(inputs), params.pixel_centers)
+        notes: list[str] = []
+        arrays = load_geometry(path, _views(inputs), params.pixel_centers, notes)
         with np.load(path, allow_pickle=False) as data:
             names = set(data.files)
         points_from = "points" if "points" in names else _POINTS_ALIAS if _POINTS_ALIAS in names else "depth (unprojected)"
         attrs = {"source": str(path), "pixel_centers": params.pixel_centers, "points_from": points_from}
+        if notes:
+            attrs["warnings"] = notes
         return Result(arrays=arrays, attrs=attrs)

@@ -93,10 +93,10 @@ def test_npz_geometry_validation_names_array_and_shape(tmp_path):
     np.savez(tmp_path / "d.npz", depth=depth, intrinsic=k, extrinsic=ext, points=np.zeros((2, 4, 4, 3)))
     with pytest.raises(UserError, match=r"'points' has shape \[2, 4, 4, 3\], expected \[V,h,w,3\] = \[2,4,5,3\]"):
         p.run({}, p.Params(path=str(tmp_path / "d.npz")))
-    bad = depth.copy()
+    bad = ext.copy()
     bad[0, 0, 0] = np.nan
-    np.savez(tmp_path / "e.npz", depth=bad, intrinsic=k, extrinsic=ext)
-    with pytest.raises(UserError, match="'depth' holds non-finite"):
+    np.savez(tmp_path / "e.npz", depth=depth, intrinsic=k, extrinsic=bad)
+    with pytest.raises(UserError, match="'extrinsic' holds non-finite"):  # (non-finite depth pixels are masked: tests/test_reliability.py)
         p.run({}, p.Params(path=str(tmp_path / "e.npz")))
     with pytest.raises(UserError, match="does not exist"):
         p.run({}, p.Params(path=str(tmp_path / "none.npz")))

@@ -1,0 +1,232 @@
+"""Reliability: every bad input and fault found by the fault tester (issue 10) gives a clean
+answer: one sentence (at most one more line of what to do), a non-zero exit (130 for Ctrl-C),
+no traceback, and no completed stage lost; inputs that can be repaired are, with a warning."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from vggtface.artifacts import Workspace
+from vggtface.cli import main
+
+from tests import toy_plugins as toy
+from tests.helpers import PROJECT_ROOT
+
+TOYS = ["--set", "template=toy", "--set", "frames=toy", "--set", "geometry=toy", "--until", "geometry"]
+
+
+@pytest.fixture(autouse=True)
+def _toys():
+    toy.register_all()
+    yield
+
+
+def clean(capsys, argv, match, code=2):
+    """Run the CLI in-process; assert a clean error and return its text."""
+    capsys.readouterr()
+    got = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert got == code, err
+    assert "Traceback" not in err
+    lines = err.splitlines()
+    assert 1 <= len(lines) <= 2 and len(lines[0]) <= 400, err
+    assert match in err, err
+    return err
+
+
+@pytest.fixture
+def done(capsys, tmp_path):
+    """A workspace with template, frames and geometry complete (toys); returns its path."""
+    ws = tmp_path / "ws"
+    assert main(["run", str(tmp_path), "-w", str(ws), *TOYS]) == 0
+    capsys.readouterr()
+    return ws
+
+
+def kept(ws, stages=("template", "frames", "geometry")):
+    w = Workspace(ws)
+    return all(w.current(s) is not None and w.current(s).verify() == [] for s in stages)
+
+
+# exit codes ---------------------------------------------------------------------------------
+def test_ctrl_c_exits_130_with_one_line_saying_what_was_kept(tmp_path):
+    site = tmp_path / "site" / "toys-0.0.dist-info"
+    site.mkdir(parents=True)
+    (site / "METADATA").write_text("Metadata-Version: 2.1\nName: toys\nVersion: 0.0\n")
+    (site / "entry_points.txt").write_text(
+        "[vggtface.template]\ntoy = tests.toy_plugins:ToyTemplate\n[vggtface.frames]\ntoy = tests.toy_plugins:ToyFrames\n"
+        "[vggtface.geometry]\ntoy = tests.toy_plugins:ToyGeometry\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "site"), str(PROJECT_ROOT)]), VGGTFACE_QUIET="1")
+    ws = tmp_path / "ws"
+    cmd = [sys.executable, "-m", "vggtface", "run", str(tmp_path), "-w", str(ws), *TOYS, "--set", "geometry.sleep=30"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 60
+    while time.time() < deadline and not ((ws / "geometry").is_dir() and any(p.name.startswith(".tmp-") for p in (ws / "geometry").iterdir())):
+        time.sleep(0.02)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "during stage geometry" in lines[0] and "kept the complete stages template, frames" in lines[0]
+    assert kept(ws, ("template", "frames"))
+
+
+def test_bench_errors_exit_non_zero_and_help_answers(capsys):
+    capsys.readouterr()
+    assert main(["bench", "synthetic", "--cases", "bogus"]) != 0
+    assert "bogus" in capsys.readouterr().err
+    assert main(["bench", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "synthetic" in out and "vggt" in out and "Unknown" not in out
+    clean(capsys, ["bench", "bogus"], "Unknown benchmark 'bogus'")
+
+
+def test_force_with_a_typo_is_an_error(capsys, done):
+    clean(capsys, ["run", str(done.parent), "-w", str(done), "--force", "sovle"], "--force sovle")
+    assert kept(done)
+
+
+# tracebacks that became one sentence ---------------------------------------------------------
+def test_read_only_workspace(capsys, done, monkeypatch):
+    from vggtface.artifacts import Workspace as W
+
+    def read_only(self, path, me):
+        raise PermissionError(13, "Permission denied", path)
+
+    monkeypatch.setattr(W, "_acquire", read_only)
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # fully cached: only reads
+    assert capsys.readouterr().out.count("cached") == 3
+    clean(capsys, ["run", str(done.parent), "-w", str(done), "--until", "geometry", "--set", "geometry.depth=2"], "is not writable")
+    assert kept(done)
+
+
+def test_workspace_path_that_is_a_file_or_lies_under_one(capsys, tmp_path):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    clean(capsys, ["run", str(tmp_path), "-w", str(f), *TOYS], "is a file, not a directory")
+    clean(capsys, ["run", str(tmp_path), "-w", str(f / "ws"), *TOYS], "lies under the file")
+    clean(capsys, ["stage", "list", "-w", str(f)], "is a file")
+    assert f.read_text() == "x"
+
+
+def test_current_json_holding_a_list(capsys, done):
+    (done / "geometry" / "current.json").write_text("[1, 2]")
+    clean(capsys, ["stage", "list", "-w", str(done)], "current.json is damaged")
+    (done / "frames" / "current.json").write_text("[1, 2]")
+    clean(capsys, ["stage", "run", "geometry", "-w", str(done)], "frames/current.json is damaged")
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # a run rewrites both from the cache
+    assert " s " not in capsys.readouterr().out and kept(done)  # nothing ran (no seconds column)
+    assert json.loads((done / "geometry" / "current.json").read_text())["fingerprint"] == Workspace(done).current("geometry").fingerprint
+
+
+@pytest.mark.parametrize("args, match", [(["--views", "0"], "--views 0"), (["--views", "1"], "--views 1"), (["--size", "0"], "--size 0")])
+def test_synth_bad_sizes(capsys, tmp_path, args, match):
+    clean(capsys, ["synth", str(tmp_path / "cap"), *args], match)
+    assert not (tmp_path / "cap").exists()
+
+
+def test_verify_and_config_of_a_missing_workspace(capsys, tmp_path):
+    clean(capsys, ["verify", str(tmp_path / "none")], "does not exist")
+    clean(capsys, ["config", str(tmp_path / "none")], "does not exist")
+
+
+# import validation ---------------------------------------------------------------------------
+def _npz(path, v=2, h=4, w=5, **change):
+    k = np.tile(np.array([[10.0, 0, 2], [0, 10.0, 1.5], [0, 0, 1]], np.float32), (v, 1, 1))
+    ext = np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1))
+    ext[:, 2, 3] = 0.5
+    arrays = {"depth": np.full((v, h, w), 2.0, np.float32), "extrinsic": ext, "intrinsic": k}
+    for name, fn in change.items():
+        arrays[name] = fn(arrays[name].copy())
+    np.savez(path, **arrays)
+    return ["--set", "geometry=npz", "--set", f"geometry.path={path}"]
+
+
+def _set(idx, value):
+    def fn(a):
+        a[idx] = value
+        return a
+
+    return fn
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"depth": _set((1, 2, 3), -1.0)}, "holds 1 negative values (first in view 1)"),
+        ({"extrinsic": lambda a: a * 0}, "extrinsic of view 0 is no rotation"),
+        ({"intrinsic": _set((0, 0, 0), 0.0)}, "intrinsic of view 0 has focal lengths"),
+        ({"depth": _set((1,), np.nan)}, "view 1 has no finite depth"),
+    ],
+)
+def test_npz_physically_invalid_is_rejected_at_import(capsys, done, tmp_path, change, match):
+    before = (done / "config.json").read_text()
+    sets = _npz(tmp_path / "g.npz", **change)
+    clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, *sets], match)
+    assert kept(done) and (done / "config.json").read_text() == before
+
+
+def test_npz_non_finite_pixels_are_masked_and_counted(capsys, done, tmp_path):
+    sets = _npz(tmp_path / "g.npz", depth=_set((0, 1, slice(0, 3)), np.inf))
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), *TOYS, *sets]) == 0
+    err = capsys.readouterr().err
+    assert "3 non-finite pixels of 40" in err and "masked" in err, err
+    geo = Workspace(done).current("geometry")
+    assert np.all(geo["depth"][0, 1, :3] == 0) and np.all(geo["depth_conf"][0, 1, :3] == 0)
+    assert np.isfinite(geo["points"]).all() and np.all(geo["depth"][1] == 2.0)
+
+
+# frames --------------------------------------------------------------------------------------
+def _photos(folder, n, ext=".png"):
+    from PIL import Image
+
+    folder.mkdir()
+    for i in range(n):
+        Image.fromarray(np.full((24, 24, 3), 10 * i, np.uint8)).save(folder / f"p_{i:02d}{ext}")
+
+
+def test_more_than_16_photos_says_what_was_kept(capsys, tmp_path):
+    _photos(tmp_path / "photos", 20)
+    capsys.readouterr()
+    ws = tmp_path / "ws"
+    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    err = capsys.readouterr().err
+    assert "keeps 16 of 20 photos" in err and "frames.views=0" in err, err
+    frames = Workspace(ws).current("frames")
+    assert frames.shape("images")[0] == 16
+    dropped = frames.attrs["dropped"]
+    assert len(dropped) == 4 and all(d["reason"].startswith("not selected") for d in dropped)
+
+
+def test_heic_photos_are_read(tmp_path):
+    pytest.importorskip("pillow_heif")
+    import pillow_heif  # noqa: F401  (the writer below needs the plugin registered)
+
+    pillow_heif.register_heif_opener()
+    _photos(tmp_path / "photos", 3, ".heic")
+    ws = tmp_path / "ws"
+    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    images = Workspace(ws).current("frames")["images"]
+    assert images.shape[0] == 3
+    np.testing.assert_allclose(images.reshape(3, -1).mean(1), [0, 10, 20], atol=2)
+
+
+def test_config_json_survives_every_failure_above(capsys, done):
+    before = json.loads((done / "config.json").read_text())
+    clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, "--set", "geometry.bad_views=true"], "geometry")
+    assert json.loads((done / "config.json").read_text()) == before and kept(done)
