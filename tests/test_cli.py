@@ -51,7 +51,6 @@ def test_bad_parameter_value_and_name(capsys, tmp_path):
 
 
 def test_a_rule_over_two_parameters_names_both(capsys, tmp_path):
-    pytest.importorskip("pyceres")
     err = one_sentence_error(
         capsys,
         ["stage", "run", "solve", "-w", str(tmp_path), "--set", "solve.linear_solver=CGNR"],

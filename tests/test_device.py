@@ -7,7 +7,7 @@ import pytest
 from vggtface.device import pick_device
 from vggtface.errors import UserError
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402 (a required dependency: never skipped)
 
 
 def test_auto_and_explicit_devices():

@@ -214,8 +214,7 @@ def test_more_than_16_photos_says_what_was_kept(capsys, tmp_path):
 
 
 def test_heic_photos_are_read(tmp_path):
-    pytest.importorskip("pillow_heif")
-    import pillow_heif  # noqa: F401  (the writer below needs the plugin registered)
+    import pillow_heif  # a required dependency; the writer below needs its opener registered
 
     pillow_heif.register_heif_opener()
     _photos(tmp_path / "photos", 3, ".heic")

@@ -11,7 +11,6 @@ from vggtface.bench.problems import aligned_error_mm, face_surface, make_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
-pytest.importorskip("pycolmap")
 
 
 def test_largesteps_fit_follows_the_points_and_fills_the_rest():

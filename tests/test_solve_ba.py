@@ -16,8 +16,6 @@ from vggtface.bench.problems import aligned_error_mm, make_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
-pytest.importorskip("pycolmap")
-pytest.importorskip("pyceres")
 
 
 @pytest.fixture(scope="module")

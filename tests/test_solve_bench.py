@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
-
-pytest.importorskip("pycolmap")
-
 
 def test_bench_quick_writes_rows_and_orders_the_solvers(tmp_path, capsys):
     from vggtface.bench.synthetic import main

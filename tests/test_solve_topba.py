@@ -14,8 +14,6 @@ from vggtface.bench.problems import aligned_error_mm, make_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
-pytest.importorskip("pycolmap")
-pytest.importorskip("pyceres")
 
 COMMON = dict(min_inliers=50, shared_intrinsics=True)
 
@@ -102,8 +100,14 @@ def test_row_clusters_partition_every_row_once():
     allrows = np.sort(np.concatenate(groups))
     np.testing.assert_array_equal(allrows, np.arange(case.problem.num_points))
     assert max(len(g) for g in groups) <= 8
-    # uniform Laplacian: rows sum to zero, diagonal one
+    # uniform Laplacian I - D^-1 A: rows sum to zero, diagonal one, off-diagonals -1/degree (D - A fails this)
     np.testing.assert_allclose(np.asarray(lap.sum(1)).ravel(), 0.0, atol=1e-12)
+    dense = lap.toarray()
+    np.testing.assert_allclose(np.diag(dense), 1.0, atol=1e-12)
+    off = dense - np.diag(np.diag(dense))
+    degree = (off != 0).sum(1)
+    assert degree.min() >= 2
+    np.testing.assert_allclose(off[off != 0], (-1.0 / np.repeat(degree, degree))[:], atol=1e-12)
 
 
 def test_plugins_run_validate_and_reject_bad_params(exact):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402 (a required dependency: never skipped)
 from safetensors.torch import load_file  # noqa: E402
 
 from vggtface.geometry import unproject_depths  # noqa: E402

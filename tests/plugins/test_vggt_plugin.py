@@ -116,7 +116,7 @@ def test_intrinsics_shift_and_unprojection_use_half_pixel_centres():
         assert np.allclose(z[0], depth[i].reshape(-1), atol=1e-5)
 
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402 (a required dependency: never skipped)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pickle
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch  # noqa: E402 (a required dependency: never skipped)
 from safetensors.torch import save_file  # noqa: E402
 
 from vggtface.errors import UserError  # noqa: E402
