@@ -72,3 +72,98 @@ def test_sigkill_mid_stage_then_resume(tmp_path):
     assert ref.returncode == 0, ref.stderr
     # the clean run has another input path (so other fingerprints): compare the arrays
     np.testing.assert_array_equal(resumed["depth"], Workspace(clean).current("geometry")["depth"])
+
+
+def _wait_for_temporary(ws_path, proc, timeout=60.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        gdir = ws_path / "geometry"
+        if gdir.exists() and any(p.name.startswith(".tmp-") for p in gdir.iterdir()):
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.02)
+    raise AssertionError(f"geometry never started: {proc.communicate()}")
+
+
+def _env(tmp_path, **extra):
+    site = tmp_path / "site"
+    if not site.exists():
+        _toy_site(site)
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), str(PROJECT_ROOT)]), VGGTFACE_QUIET="1", **extra)
+
+
+def test_ctrl_c_mid_stage_exits_130_keeps_upstream_and_cleans_up(tmp_path):
+    ws_path = tmp_path / "ws"
+    ws_path.mkdir()
+    # SIGINT is ignored in a child of a background job unless reset: Python then never installs its handler
+    proc = subprocess.Popen(
+        _cmd(ws_path, 30.0), env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    _wait_for_temporary(ws_path, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "re-run to resume" in err
+    ws = Workspace(ws_path)
+    assert ws.current("frames") is not None and ws.current("geometry") is None
+    assert not any(p.name.startswith(".tmp-") for p in (ws_path / "geometry").iterdir())  # removed on the way out
+    assert not (ws_path / ".vggtface.lock").exists()  # released, unlike after SIGKILL
+
+
+def test_killed_forced_rerun_keeps_the_previous_store(tmp_path):
+    ws_path = tmp_path / "ws"
+    ws_path.mkdir()
+    done = subprocess.run(_cmd(ws_path, 0.0), env=_env(tmp_path), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    ws = Workspace(ws_path)
+    fp = ws.current("geometry").fingerprint
+    forced = subprocess.Popen(_cmd(ws_path, 0.0) + ["--force", "geometry"], env=_env(tmp_path, VGGTFACE_TOY_SLEEP="30"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_temporary(ws_path, forced)
+    os.kill(forced.pid, signal.SIGKILL)
+    forced.wait()
+    assert ws.current("geometry").fingerprint == fp  # the complete store is still the one in use
+    np.testing.assert_array_equal(ws.current("geometry")["depth"], 7.0)
+    again = subprocess.run(_cmd(ws_path, 0.0), env=_env(tmp_path), capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert "cached" in again.stdout.splitlines()[2]  # geometry served from the previous store
+
+
+_DIE_IN_COMMIT = """
+import os, sys
+from tests import toy_plugins as toy
+from vggtface.config import merge
+from vggtface.pipeline import Pipeline
+
+real = os.rename
+def rename(src, dst):
+    name = os.path.basename(str(src))
+    if name.startswith(".tmp-") and not name.startswith(".tmp-old-"):
+        os._exit(137)  # killed after the old store left its place, before the new one took it
+    return real(src, dst)
+toy.register_all()
+os.rename = rename
+Pipeline(sys.argv[1], merge(toy.TOY_CONFIG, {"frames": {"views": 3}})).run(["template", "frames", "geometry"], force={"geometry"})
+"""
+
+
+def test_kill_inside_the_replacement_window_of_commit_keeps_the_previous_store(tmp_path):
+    from vggtface.config import merge
+    from vggtface.pipeline import Pipeline
+
+    from tests import toy_plugins as toy
+
+    toy.register_all()
+    cfg = merge(toy.TOY_CONFIG, {"frames": {"views": 3}})
+    ws_path = tmp_path / "ws"
+    first = {o.stage: o for o in Pipeline(ws_path, cfg).run(["template", "frames", "geometry"])}
+    dead = subprocess.run([sys.executable, "-c", _DIE_IN_COMMIT, str(ws_path)], env=_env(tmp_path), capture_output=True, text=True, timeout=120)
+    assert dead.returncode == 137, dead.stderr
+    toy.CALLS.clear()
+    again = {o.stage: o for o in Pipeline(ws_path, cfg).run(["template", "frames", "geometry"])}
+    assert again["geometry"].status == "cached" and toy.CALLS == {}
+    assert again["geometry"].fingerprint == first["geometry"].fingerprint
+    ws = Workspace(ws_path)
+    np.testing.assert_array_equal(ws.current("geometry")["depth"], 7.0)
+    assert sorted(p.name for p in (ws_path / "geometry").iterdir()) == [f"{first['geometry'].fingerprint}.zarr", "current.json"]
