@@ -13,7 +13,17 @@ from typing import List, Optional
 
 import typer
 
+from vggtface import registry
+from vggtface.artifacts import Workspace
+from vggtface.config import load_toml, merge, parse_overrides, to_toml
+from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
+from vggtface.evaluation import evaluate
+from vggtface.export import export as export_views
+from vggtface.inspection import summarize
+from vggtface.pipeline import CONFIG_FILE, Pipeline, stage_table
+from vggtface.progress import enabled
+from vggtface.stages import ORDER
 
 app = typer.Typer(
     add_completion=False,
@@ -32,8 +42,6 @@ def _echo(text: str = "") -> None:
 
 
 def _config(config: Optional[Path], sets: List[str]) -> dict:
-    from vggtface.config import load_toml, merge, parse_overrides
-
     layers = []
     if config is not None:
         layers.append(load_toml(config))
@@ -61,8 +69,6 @@ def _printer(verbose: bool = True, workspace: str | None = None):
         if not verbose:
             return
         if outcome is None:
-            from vggtface.progress import enabled
-
             if enabled():
                 typer.echo(f"  {stage:<9} running ...", err=True)
             return
@@ -95,8 +101,6 @@ def _report_outputs(outcomes) -> None:
 
 
 def _check_stages(names: List[str], option: str) -> None:
-    from vggtface.stages import ORDER
-
     bad = [n for n in names if n not in ORDER]
     if bad:
         raise UserError(f"{option} {', '.join(bad)}: unknown stage; stages are: {', '.join(ORDER)}.")
@@ -116,11 +120,6 @@ def run(
 
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
-    from vggtface.artifacts import Workspace
-    from vggtface.config import merge
-    from vggtface.pipeline import Pipeline
-    from vggtface.stages import ORDER
-
     _check_stages(force, "--force")
     stages = ORDER if until is None else ORDER[: _stage_index(until) + 1]
     cfg = merge(_config(config, set_), {"frames": {"input": _input_path(input)}})
@@ -131,8 +130,6 @@ def run(
 
 
 def _stage_index(stage: str) -> int:
-    from vggtface.stages import ORDER
-
     if stage not in ORDER:
         raise UserError(f"Unknown stage '{stage}'; stages are: {', '.join(ORDER)}.")
     return ORDER.index(stage)
@@ -148,15 +145,10 @@ def stage_run(
     force: bool = typer.Option(False, "--force", help="Re-run even if cached."),
 ) -> None:
     """Run one STAGE on the workspace's current upstream artifacts."""
-    from vggtface.artifacts import Workspace
-    from vggtface.pipeline import Pipeline
-
     _stage_index(stage)
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    from vggtface.stages import ORDER
-
     def qualified(item: str) -> str:  # bare param=value applies to STAGE; stage=plugin and stage.param stay
         key = item.split("=", 1)[0].strip()
         return item if "=" not in item or "." in key or key in ORDER else f"{stage}.{item}"
@@ -171,9 +163,6 @@ def stage_run(
 @stage_app.command("list")
 def stage_list(workspace: str = typer.Option(..., "-w", "--workspace", help="Workspace directory or fsspec URL.")) -> None:
     """Status, plugin, fingerprint and seconds of every stage."""
-    from vggtface.artifacts import Workspace
-    from vggtface.pipeline import stage_table
-
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
@@ -191,10 +180,6 @@ def stage_list(workspace: str = typer.Option(..., "-w", "--workspace", help="Wor
 @app.command("config")
 def config_(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
     """The workspace's effective configuration (every stage's plugin and params) as TOML for --config."""
-    from vggtface.artifacts import Workspace
-    from vggtface.config import to_toml
-    from vggtface.pipeline import CONFIG_FILE, Pipeline
-
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
@@ -215,9 +200,6 @@ def config_(workspace: str = typer.Argument(..., help="Workspace directory or fs
 @app.command()
 def verify(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
     """Check every stored artifact against the checksums recorded when it was committed."""
-    from vggtface.artifacts import Workspace
-    from vggtface.stages import ORDER
-
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
@@ -239,9 +221,6 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
 @app.command()
 def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")) -> None:
     """Installed plugins, their params and licences, and why one cannot run."""
-    from vggtface import registry
-    from vggtface.stages import ORDER
-
     stages = ORDER if stage is None else [ORDER[_stage_index(stage)]]
     for name in stages:
         _echo(f"[{name}]")
@@ -273,10 +252,6 @@ def inspect(
     export: Optional[Path] = typer.Option(None, "--export", help="Write PNG views and PLY point clouds here."),
 ) -> None:
     """Summaries of the artifacts (arrays, ranges, attrs, timings); --export writes PNG/PLY views."""
-    from vggtface.artifacts import Workspace
-    from vggtface.export import export as export_views
-    from vggtface.inspect import summarize
-
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
@@ -299,8 +274,6 @@ def synth(
 ) -> None:
     """Write a synthetic capture (views + ground truth); run it with --set geometry=oracle --set uv=oracle
     (their `level` param chooses the noise: none, low, typical, hard, stress)."""
-    from vggtface.demo import make_synthetic_capture
-
     if views < 2:
         raise UserError(f"--views {views}: a capture needs at least 2 views.")
     if size < 32:
@@ -319,8 +292,6 @@ def demo(
     seed: int = typer.Option(0, help="Random seed."),
 ) -> None:
     """Offline end-to-end run on a synthetic capture; prints stage times and errors in mm."""
-    from vggtface.demo import run_demo
-
     run_demo(out, level=level, views=views, template=template or "procedural", sets=set_, seed=seed, echo=_echo, on_event=_printer())
 
 
@@ -332,8 +303,6 @@ def eval_(
 ) -> None:
     """Similarity-align MESH to GT; per-vertex error and chamfer in mm."""
     import json
-
-    from vggtface.evaluation import evaluate
 
     for p, what in ((mesh, "MESH"), (gt, "--gt")):
         if not p.is_file():

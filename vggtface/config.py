@@ -12,7 +12,7 @@ A configuration is a mapping ``stage -> {"plugin": name, param: value, ...}``. I
     plugin = "npz"
     path = "cams.npz"
 
-    --set solve=ceres-topba --set solve.lambda_=0.5 --set tracks.percentile=60
+    --set solve=ceres-topba --set solve.lam=0.5 --set tracks.percentile=60
 
 Choosing another plugin for a stage drops the params given for the previous plugin of that
 stage, so a parameter is never silently carried to a plugin that does not have it.
@@ -27,20 +27,13 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from vggtface.errors import UserError
+from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
 StageConfig = dict[str, Any]
 Config = dict[str, StageConfig]
 
 
-def _stages() -> list[str]:
-    from vggtface.stages import ORDER
-
-    return ORDER
-
-
 def defaults() -> Config:
-    from vggtface.stages import DEFAULT_PLUGINS
-
     return {stage: {"plugin": plugin} for stage, plugin in DEFAULT_PLUGINS.items()}
 
 
@@ -56,7 +49,7 @@ def parse_value(text: str) -> Any:
 
 
 def _normalise(raw: Mapping[str, Any], source: str) -> Config:
-    stages = _stages()
+    stages = ORDER
     out: Config = {}
     for stage, value in raw.items():
         if stage not in stages:
@@ -84,7 +77,7 @@ def load_toml(path: str | Path) -> Config:
 
 def parse_overrides(items: Iterable[str]) -> Config:
     """``stage=plugin`` and ``stage.param=value`` strings into a partial configuration."""
-    stages = _stages()
+    stages = ORDER
     out: Config = {}
     for item in items:
         if "=" not in item:

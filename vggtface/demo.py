@@ -15,20 +15,21 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from vggtface.config import merge, parse_overrides
 from vggtface.errors import UserError
+from vggtface.evaluation import chamfer_mm, per_vertex_error_mm, similarity_align
+from vggtface.pipeline import Pipeline
+from vggtface.registry import load, make_params
+from vggtface.synth import load_capture, make_capture, write_capture
 
 
 def _template_config(template: str, sets: Iterable[str]) -> dict[str, Any]:
-    from vggtface.config import merge, parse_overrides
-
     cfg = merge({"template": {"plugin": template}}, parse_overrides(list(sets)))
     return cfg["template"]
 
 
 def load_template_arrays(template_cfg: dict[str, Any]) -> dict[str, np.ndarray]:
     """Run a template plugin directly (no workspace) and return its arrays."""
-    from vggtface.registry import load, make_params
-
     entry = dict(template_cfg)
     plugin = load("template", entry.pop("plugin"))
     params = make_params("template", plugin, entry)
@@ -48,8 +49,6 @@ def make_synthetic_capture(
     size: int = 518,
 ) -> Path:
     """Render a synthetic capture of a deformed template into ``out`` and return the folder."""
-    from vggtface.synth import make_capture, write_capture
-
     arrays = load_template_arrays(_template_config(template, [s for s in template_sets if s.startswith("template")]))
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
     capture = make_capture(arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions)
@@ -59,8 +58,6 @@ def make_synthetic_capture(
 
 
 def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]) -> dict[str, Any]:
-    from vggtface.config import merge, parse_overrides
-
     base = {
         "template": template_cfg,
         "frames": {"plugin": "auto", "input": str(capture_dir.resolve())},
@@ -72,9 +69,6 @@ def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, see
 
 def errors_mm(workspace, capture_dir: Path) -> dict[str, float]:
     """Per-vertex error of the solved vertices and chamfer of the mesh against the ground truth (mm)."""
-    from vggtface.evaluation import chamfer_mm, per_vertex_error_mm, similarity_align
-    from vggtface.synth import load_capture
-
     capture = load_capture(capture_dir)
     solve = workspace.current("solve")
     mesh = workspace.current("mesh")
@@ -100,8 +94,6 @@ def run_demo(
     on_event=None,
 ) -> dict[str, Any]:
     """Synthesise a capture in ``out/capture`` and run the pipeline in ``out/workspace``."""
-    from vggtface.pipeline import Pipeline
-
     out = Path(out)
     sets = list(sets)
     template_cfg = _template_config(template, [s for s in sets if s.startswith("template")])

@@ -35,8 +35,10 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from vggtface.inspect import check_stages, input_fingerprints
 from vggtface.errors import UserError
+from vggtface.geometry import camera_centers
+from vggtface.inspection import check_stages, input_fingerprints
+from vggtface.plyio import ply_bytes
 
 if TYPE_CHECKING:  # pragma: no cover
     from vggtface.artifacts import Artifact, Workspace
@@ -205,8 +207,6 @@ def write_png(path: Path, image: np.ndarray) -> Path:
 
 def write_ply(path: Path, points: np.ndarray, colors: np.ndarray | None = None, faces: np.ndarray | None = None) -> Path:
     """Binary PLY of points (optional u8 colours, optional triangles) at ``path``."""
-    from vggtface.plyio import ply_bytes
-
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(ply_bytes(points, faces, colors=colors, comment="written by vggtface"))
     return path
@@ -287,8 +287,6 @@ def _export_frames(ctx: _Context, art: "Artifact") -> None:
 
 
 def _export_geometry(ctx: _Context, art: "Artifact") -> None:
-    from vggtface.geometry import camera_centers
-
     depth = art["depth"]
     valid = np.isfinite(depth) & (depth > 0)
     lo, hi = robust_range(depth, valid)
@@ -357,8 +355,6 @@ def _export_tracks(ctx: _Context, art: "Artifact") -> None:
 
 def _export_points(stage: str) -> Callable[[_Context, "Artifact"], None]:
     def run(ctx: _Context, art: "Artifact") -> None:
-        from vggtface.geometry import camera_centers
-
         pts = art["points"]
         if "seen" in art:
             seen = art["seen"]

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Iterable
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.stages import ORDER
 
 if TYPE_CHECKING:  # pragma: no cover
     from vggtface.artifacts import Artifact, Workspace
@@ -41,8 +42,6 @@ _MAX_ATTR_CHARS = 240
 
 def check_stages(stages: Iterable[str] | None) -> list[str]:
     """The requested stage names in pipeline order (all when ``None``); unknown names raise."""
-    from vggtface.stages import ORDER
-
     if stages is None:
         return list(ORDER)
     wanted = list(stages)
@@ -144,11 +143,6 @@ def stats_columns(stats: dict[str, Any]) -> tuple[str, str, str]:
     if stats.get("nonfinite"):
         text += f"  non-finite {stats['nonfinite']}"
     return dtype, shape, text
-
-
-def format_stats(stats: dict[str, Any]) -> str:
-    """One line: ``dtype [shape]  range [min, max]`` (bool: ``true k/n (p%)``)."""
-    return "  ".join(c for c in stats_columns(stats) if c)
 
 
 # -- attrs ------------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ from vggtface.config import Config, defaults, merge
 from vggtface.errors import UserError
 from vggtface.plugin import Params, Plugin
 from vggtface.registry import load, make_params
+from vggtface.stages import ORDER, STAGES, downstream_of, upstream_closure
 
 CONFIG_FILE = "config.json"
 
@@ -138,8 +139,6 @@ class Pipeline:
         exist and match this configuration; otherwise they run too. A stage in ``force`` runs
         even if cached, and so does every needed stage downstream of it (nothing upstream).
         """
-        from vggtface.stages import ORDER, downstream_of, upstream_closure
-
         wanted = stages or ORDER
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
@@ -171,8 +170,6 @@ class Pipeline:
         ws = self.workspace
         fps: dict[str, str] = {}
         out = []
-        from vggtface.stages import STAGES
-
         for stage in needed:
             rs = resolved[stage]
             fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
@@ -208,8 +205,6 @@ class Pipeline:
         rebuilt first with this configuration, so the stage never mixes results of two
         configurations.
         """
-        from vggtface.stages import STAGES, upstream_closure
-
         resolved = self.resolve(stage)
         chain = upstream_closure(stage)[:-1]
         for name in chain:
@@ -247,8 +242,6 @@ class Pipeline:
             return outcome
 
     def _run_one(self, rs: ResolvedStage, upstream: Mapping[str, StageOutcome], force: bool) -> StageOutcome:
-        from vggtface.stages import STAGES
-
         stage = rs.stage
         contract = STAGES[stage]
         inputs = {name: upstream[name].artifact for name in contract.inputs}
@@ -314,8 +307,6 @@ def stale_reasons(workspace: Workspace) -> dict[str, str]:
     no longer that input's current one ("tracks changed"), or from a stale one ("fusion is
     stale"), or an input has no current artifact. Stores without recorded inputs (made by
     hand) are never stale."""
-    from vggtface.stages import ORDER, STAGES
-
     current = {s: workspace.current(s) for s in ORDER}
     out: dict[str, str] = {}
     for stage in ORDER:
@@ -340,8 +331,6 @@ def stale_reasons(workspace: Workspace) -> dict[str, str]:
 def stage_table(workspace: Workspace) -> list[dict[str, Any]]:
     """One row per stage: status ("complete", "stale", "not run"), why stale, plugin,
     fingerprint, seconds, number of stored runs."""
-    from vggtface.stages import ORDER
-
     stale = stale_reasons(workspace)
     rows = []
     for stage in ORDER:
