@@ -86,8 +86,9 @@ def test_rejection_gate_drops_outliers_and_weak_views():
 def test_rounds_rerejects_against_the_solution():
     case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, start_rot_deg=1.5, seed=3)
     p = case.problem
-    one = ceres_ba(p, CeresBAParams(min_inliers=50, max_reproj_error=60.0, rounds=1))
-    two = ceres_ba(p, CeresBAParams(min_inliers=50, max_reproj_error=8.0, rounds=2))
+    ref = dict(min_inliers=50, loss="none", shared_intrinsics=False, tolerance=1e-10, regate=0.0)
+    one = ceres_ba(p, CeresBAParams(**ref, max_reproj_error=60.0, rounds=1))
+    two = ceres_ba(p, CeresBAParams(**ref, max_reproj_error=8.0, rounds=2))
     assert len(two.report["rounds"]) == 2
     assert (two.inliers & case.outliers).sum() == 0 < (one.inliers & case.outliers).sum()
     well = p.visible.sum(0) >= 2
@@ -105,7 +106,7 @@ def test_shared_intrinsics_and_focal_prior(exact):
     assert np.ptp(shared.intrinsic[:, 0, 0]) == 0.0
     assert shared.intrinsic[0, 0, 0] == pytest.approx(exact.true_intrinsic[0, 0, 0], rel=1e-6)
     # a strong prior keeps the focal near the start; the principal point never moves
-    strong = ceres_ba(p, CeresBAParams(min_inliers=50, focal_prior=1e-5))
+    strong = ceres_ba(p, CeresBAParams(min_inliers=50, shared_intrinsics=False, focal_prior=1e-5))
     np.testing.assert_allclose(strong.intrinsic[:, 0, 0], 0.5 * (p.intrinsic[:, 0, 0] + p.intrinsic[:, 1, 1]), rtol=1e-4)
     np.testing.assert_allclose(strong.intrinsic[:, :2, 2], p.intrinsic[:, :2, 2])
     assert strong.report["costs"]["focal_prior"]["final"] > 0

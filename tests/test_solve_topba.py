@@ -32,7 +32,7 @@ def exact():
     "extra",
     [
         dict(laplacian="template-delta", lam=0.1, loss="huber", loss_scale=2.0, tolerance=1e-10),
-        dict(laplacian="uniform", lam=1.0, shared_intrinsics=False, focal_prior=0.05, rounds=2, tolerance=1e-10),
+        dict(laplacian="uniform", lam=1.0, loss="none", shared_intrinsics=False, focal_prior=0.05, rounds=2, tolerance=1e-10),
     ],
 )
 def test_ceres_topba_and_joint_lm_reach_the_same_optimum(noisy, extra):
@@ -79,7 +79,7 @@ def test_lambda_zero_is_the_ceres_ba_ablation(exact):
 def test_lambda_is_free_of_scene_scale_and_image_size():
     case = make_case(views=8, rows=20, cols=16, noise_px=0.5, seed=5)
     p = case.problem
-    params = JointLMParams(**COMMON, lam=0.5, laplacian="uniform", max_reproj_error=0.0, rounds=1)
+    params = JointLMParams(**COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1)
     base = joint_lm(p, params)
     k = 7.0  # scene scale
     ext = p.extrinsic.copy()

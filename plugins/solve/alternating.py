@@ -25,17 +25,29 @@ from pydantic import Field
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import CeresBAParams, ceres_availability, ceres_ba
+from .params import preset
 from .laplacian import adjacency, aligned_template
 from .problem import Solution, SolveProblem, from_inputs
 from .report import reprojection_cost, reprojection_rmse
 
 
-class AlternatingParams(CeresBAParams):
+class _AlternatingFields(CeresBAParams):
     weight_points: float = Field(10000.0, gt=0.0, description="weight of the data term of the template fit (the reference: 10000)")
     weight_laplacian: float = Field(3000.0, ge=0.0, description="weight of the Laplacian term of the template fit (the reference: 3000)")
     steps: int = Field(400, ge=1, le=100000, description="Adam steps of the template fit (the reference: 400)")
     smoothing: float = Field(19.0, ge=0.0, description="large-steps parameterisation weight lambda_M in u = (I + lambda_M L) x (the reference: 19)")
     lr: float = Field(1e-2, gt=0.0, description="Adam learning rate, cosine-annealed to 0.3 x (the reference: 1e-2 -> 3e-3)")
+
+
+AlternatingParams = preset(
+    _AlternatingFields,
+    "AlternatingParams",
+    "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates.",
+    loss="none",
+    shared_intrinsics=False,
+    tolerance=1e-10,
+    regate=0.0,
+)
 
 
 def combinatorial_laplacian(faces: np.ndarray, n: int):

@@ -18,17 +18,12 @@ from pydantic import Field
 from vggtface.errors import UserError
 from vggtface.plugin import Plugin, Result
 
-from .params import BundleParams, CeresOptions
+from .params import BundleParams, TrustRegionParams
 from .problem import Solution, SolveProblem, from_inputs
 from .rounds import solve_rounds
 
 
-class CeresBAParams(BundleParams, CeresOptions):
-    adaptive_gate: float = Field(
-        2.0,
-        ge=0.0,
-        description="first gate = this times the median start error of the visible tracks, clipped to [2 px, max_reproj_error]; the same default as ceres-topba, so the ablation differs only by the Laplacian (0 = the reference's fixed gate)",
-    )
+class CeresBAParams(BundleParams, TrustRegionParams):
     threads: int = Field(1, ge=1, le=64, description="Ceres threads (1 is fastest for a face-sized problem)")
 
 
@@ -72,7 +67,7 @@ class CeresBA(Plugin):
 
     stage = "solve"
     name = "ceres-ba"
-    version = "2"
+    version = "3"
     Params = CeresBAParams
     summary = "pycolmap bundle adjustment of cameras and seen vertices (w/o Laplacian ablation)"
 

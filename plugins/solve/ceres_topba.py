@@ -3,9 +3,8 @@
 Minimises the TopBA objective (objective.py) over the cameras and all template vertices:
 colmap's C++ reprojection costs (pycolmap's bundle adjuster problem) plus the Laplacian term as
 *batched* Python cost functions: the rows of L are grouped into compact patches of about
-``block_size`` vertices (default 3; on FLAME typical-16 the Ceres time is 1.29 s with one
-block per vertex (Python calls dominate), 1.13 s with 3, 1.17 s with 4 and 1.16 s with 8
-(larger patches couple more vertices and slow the Cholesky)); one residual block per patch
+``block_size`` vertices (speed only: one block per vertex is dominated by Python calls,
+large patches couple more vertices and slow the Cholesky; the README has the timings); one residual block per patch
 holds the 3 x |patch| residuals
 sqrt(mu) ((L p)_j - b_j) over the patch's 1-ring union, with a constant Jacobian
 sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is exactly the
@@ -27,13 +26,13 @@ from pydantic import Field, model_validator
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import ceres_availability
-from .joint_lm import TopBAParams, solve_topba_rounds
-from .params import CeresOptions
+from .params import TrustRegionParams, TopBAParams, preset
 from .objective import Objective
 from .problem import Solution, SolveProblem, from_inputs
+from .rounds import solve_topba_rounds
 
 
-class CeresTopBAParams(TopBAParams, CeresOptions):
+class CeresTopBAParams(TopBAParams, TrustRegionParams):
     block_size: int = Field(3, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
     linear_solver: str = Field(
         "SPARSE_NORMAL_CHOLESKY",
@@ -166,7 +165,7 @@ class CeresTopBA(Plugin):
 
     stage = "solve"
     name = "ceres-topba"
-    version = "2"
+    version = "3"
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -178,11 +177,13 @@ class CeresTopBA(Plugin):
         return ceres_topba(problem, params).to_result(problem)
 
 
-class PaperTopBAParams(CeresTopBAParams):
-    """ceres-topba's parameters with the paper's formulation as the defaults."""
-
-    laplacian: Literal["uniform", "template-delta"] = Field("uniform", description="uniform: p_j minus its 1-ring mean (the paper)")
-    shared_intrinsics: bool = Field(False, description="false: a focal per view, as the reference refines them")
+PaperTopBAParams = preset(
+    CeresTopBAParams,
+    "PaperTopBAParams",
+    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view.",
+    laplacian="uniform",
+    shared_intrinsics=False,
+)
 
 
 class PaperTopBA(CeresTopBA):

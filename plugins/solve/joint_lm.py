@@ -26,60 +26,13 @@ from vggtface.plugin import Plugin, Result
 
 from .cameras import focal_of, start_intrinsics
 from .objective import Objective
-from .params import BundleParams
+from .params import TopBAParams, TrustRegionParams
 from .problem import Solution, SolveProblem, from_inputs
-from .rounds import solve_rounds
+from .rounds import solve_topba_rounds
 
 
-class TopBAParams(BundleParams):
-    """The TopBA objective's parameters (shared by ceres-topba and joint-lm)."""
-
-    shared_intrinsics: bool = Field(True, description="one camera (one focal length) for all views (one phone or one video); false: a focal per view")
-    loss: Literal["none", "huber", "cauchy"] = Field("none", description="robust loss on the reprojection error")
-    rounds: int = Field(1, ge=1, le=10, description="solve rounds; each later round re-rejects the tracks against the previous solution (2: about 7 % lower chamfer, twice the time)")
-    adaptive_gate: float = Field(
-        2.0,
-        ge=0.0,
-        description="if > 0, the first gate is this times the median start error of the visible tracks, clipped to [2 px, max_reproj_error] (0 = the fixed reference gate)",
-    )
-    regate: float = Field(3.0, ge=0.0, description="gate (px) of the rounds after the first, against the previous solution (0 = max_reproj_error)")
-    tolerance: float = Field(
-        1e-4,
-        gt=0.0,
-        description="relative cost change of a step at which the solver stops (1e-4: the bench's errors move < 0.002 mm against 1e-10, one LM iteration fewer than 1e-6; <= 1e-9 pins the flat focal/scale valley to < 0.05 mm)",
-    )
-
-    laplacian: Literal["uniform", "template-delta"] = Field(
-        "template-delta", description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement from the aligned template"
-    )
-    weights: Literal["uniform", "cotangent"] = Field("uniform", description="ring weights of the Laplacian (cotangent computed on the template)")
-    lam: float = Field(
-        1.0,
-        ge=0.0,
-        description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
-    )
-
-
-def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend) -> Solution:
-    """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
-    report records; shared by every solver of that objective."""
-    return solve_rounds(
-        problem,
-        params,
-        solver_name,
-        backend,
-        lam=params.lam,
-        laplacian=params.laplacian,
-        weights=params.weights,
-        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
-    )
-
-
-class JointLMParams(TopBAParams):
-    trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
-        "dogleg",
-        description="trust-region strategy: dogleg (default; a rejected step costs no new solve: FLAME hard-16 9.3 -> 3.1 s, the same optimum) or levenberg-marquardt",
-    )
+class JointLMParams(TopBAParams, TrustRegionParams):
+    """The TopBA objective's parameters and the trust-region strategy."""
 
 
 def _rho_weights(s: np.ndarray, loss: str, scale: float) -> np.ndarray:
@@ -570,7 +523,7 @@ class JointLM(Plugin):
 
     stage = "solve"
     name = "joint-lm"
-    version = "2"
+    version = "3"
     Params = JointLMParams
     summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
 
@@ -579,4 +532,4 @@ class JointLM(Plugin):
         return joint_lm(problem, params).to_result(problem)
 
 
-__all__ = ["JointLM", "JointLMParams", "TopBAParams", "joint_lm", "JointLMSolver"]
+__all__ = ["JointLM", "JointLMParams", "joint_lm", "JointLMSolver"]

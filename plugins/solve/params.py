@@ -1,16 +1,21 @@
-"""Parameter models shared by the solve plugins (pydantic, validated, every field with help)."""
+"""Parameters of the solve plugins: each defined once, with one default (pydantic, validated).
+
+Solvers compose these models; a solver whose formulation differs (the paper's TopBA, the
+reference's alternating scheme) is a *preset*: the same fields with other defaults, made by
+:func:`preset`, so a parameter reads the same everywhere. Benchmark figures live in the README.
+"""
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, create_model
 
 from vggtface.plugin import Params
 
 
 class RejectionParams(Params):
-    """The reference's track gate."""
+    """The track gate: the reference's fixed gate, or an adaptive first gate, and later rounds."""
 
     max_reproj_error: float = Field(
         8.0, ge=0.0, description="reject tracks farther than this from the start's projection (px, at the geometry resolution); 0 disables"
@@ -18,21 +23,19 @@ class RejectionParams(Params):
     min_inliers: int = Field(256, ge=0, description="drop views with fewer inlier tracks than this (the reference's min_inlier_per_frame)")
     rounds: int = Field(1, ge=1, le=10, description="solve rounds; each later round re-rejects the tracks against the previous solution")
     adaptive_gate: float = Field(
-        0.0,
+        2.0,
         ge=0.0,
-        description="if > 0, the first gate is this times the median start error of the visible tracks, clipped to [2 px, max_reproj_error] (0 = the fixed reference gate)",
+        description="if > 0, the first gate is this times the median start error of the visible tracks, clipped to [2 px, max_reproj_error] (0 = the reference's fixed gate)",
     )
-    regate: float = Field(
-        0.0, ge=0.0, description="gate (px) of the rounds after the first, against the previous solution (0 = max_reproj_error)"
-    )
+    regate: float = Field(3.0, ge=0.0, description="gate (px) of the rounds after the first, against the previous solution (0 = max_reproj_error)")
 
 
 class BundleParams(RejectionParams):
-    """Camera model, robust loss and stopping rules of a bundle adjustment."""
+    """Camera model, robust loss, stopping rules and the degeneracy guard of a bundle adjustment."""
 
-    loss: Literal["none", "huber", "cauchy"] = Field("none", description="robust loss on the reprojection error")
+    loss: Literal["none", "huber", "cauchy"] = Field("cauchy", description="robust loss on the reprojection error")
     loss_scale: float = Field(2.0, gt=0.0, description="robust loss scale (px): residuals beyond it are down-weighted")
-    shared_intrinsics: bool = Field(False, description="one camera (one focal length) for all views (one phone or one video)")
+    shared_intrinsics: bool = Field(True, description="one camera (one focal length) for all views (one phone or one video); false: a focal per view")
     refine_focal: bool = Field(True, description="refine the focal length (the principal point stays fixed)")
     focal_prior: float = Field(
         0.0,
@@ -40,13 +43,51 @@ class BundleParams(RejectionParams):
         description="soft prior of the focal length towards the backbone's: a relative change of this size costs as much as 1 px on every track of the view (smaller = stronger; 0 = no prior)",
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="maximum solver iterations per round")
-    tolerance: float = Field(1e-10, gt=0.0, description="relative cost change at which the solver stops")
+    tolerance: float = Field(1e-4, gt=0.0, description="relative cost change of a step at which the solver stops")
+    guard: bool = Field(True, description="detect a degenerate solution (collapsed scale, focal drift, non-finite values, no convergence) and solve again with the focal held")
+    focal_bound: float = Field(0.25, gt=0.0, description="the guard's bound on the focal's relative change from the backbone's")
 
 
-class CeresOptions(Params):
-    """Options of the Ceres minimiser (ceres-ba, ceres-topba)."""
+class TrustRegionParams(Params):
+    """The minimiser's trust-region strategy (the Ceres solvers and joint-lm)."""
 
     trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
-        "dogleg",
-        description="Ceres trust-region strategy: dogleg (default; a rejected step costs no new factorisation: FLAME hard-16 TopBA 2.7 -> 1.4 s, the other cases unchanged) or levenberg-marquardt",
+        "dogleg", description="trust-region strategy: dogleg (a rejected step costs no new factorisation) or levenberg-marquardt"
     )
+
+
+class TopBAParams(BundleParams):
+    """The TopBA objective's Laplacian term (shared by ceres-topba and joint-lm)."""
+
+    laplacian: Literal["uniform", "template-delta"] = Field(
+        "template-delta", description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement from the aligned template"
+    )
+    weights: Literal["uniform", "cotangent"] = Field("uniform", description="ring weights of the Laplacian (cotangent computed on the template)")
+    lam: float = Field(
+        3.0,
+        ge=0.0,
+        description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
+    )
+
+
+def preset(base: type[Params], name: str, doc: str, **defaults: Any) -> type[Params]:
+    """``base`` with other defaults for some of its fields (same types, bounds and help)."""
+    unknown = set(defaults) - set(base.model_fields)
+    if unknown:
+        raise ValueError(f"preset {name}: unknown fields {sorted(unknown)}")
+    fields = {}
+    for key, value in defaults.items():
+        info = base.model_fields[key]
+        fields[key] = (info.annotation, Field(value, description=info.description, **_bounds(info)))
+    model = create_model(name, __base__=base, __doc__=doc, **fields)
+    model.__module__ = base.__module__
+    return model
+
+
+def _bounds(info) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for meta in info.metadata:
+        for key in ("ge", "gt", "le", "lt", "pattern"):
+            if getattr(meta, key, None) is not None:
+                out[key] = getattr(meta, key)
+    return out

@@ -146,5 +146,9 @@ class Solution:
                 "intrinsic": np.asarray(self.intrinsic, dtype=np.float32),
                 "inliers": np.asarray(self.inliers, dtype=bool),
             },
-            attrs={"report": self.report, "image_size": [int(problem.image_size[0]), int(problem.image_size[1])]},
+            attrs={
+                "report": self.report,
+                "image_size": [int(problem.image_size[0]), int(problem.image_size[1])],
+                "warnings": list(self.report.get("warnings", [])),
+            },
         )

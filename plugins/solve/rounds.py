@@ -16,7 +16,7 @@ import numpy as np
 from vggtface.geometry import apply_similarity, umeyama
 
 from .objective import Objective, make_objective
-from .params import BundleParams
+from .params import BundleParams, TopBAParams
 from .problem import Solution, SolveProblem
 from .report import make_report, reprojection_rmse
 
@@ -56,7 +56,25 @@ def solve_rounds(
     weights: str = "uniform",
     extra_report: dict | None = None,
 ) -> Solution:
-    """Run ``params.rounds`` rounds of ``backend`` and build the Solution with its report."""
+    """Run ``params.rounds`` rounds of ``backend`` under the degeneracy guard (guard.py) and
+    build the Solution with its report."""
+    from .guard import guarded_solve
+
+    return guarded_solve(
+        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report)
+    )
+
+
+def _solve_rounds_once(
+    problem: SolveProblem,
+    params: BundleParams,
+    solver_name: str,
+    backend: Backend,
+    lam: float,
+    laplacian: str,
+    weights: str,
+    extra_report: dict | None,
+) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
     pts, ext, intr = problem.points.copy(), problem.extrinsic.copy(), problem.intrinsic.copy()
@@ -110,3 +128,18 @@ def solve_rounds(
         **(extra_report or {}),
     )
     return Solution(pts, ext, intr, obj.used.copy(), report)
+
+
+def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
+    """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
+    report records; shared by every solver of that objective."""
+    return solve_rounds(
+        problem,
+        params,
+        solver_name,
+        backend,
+        lam=params.lam,
+        laplacian=params.laplacian,
+        weights=params.weights,
+        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
+    )

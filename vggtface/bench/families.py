@@ -81,7 +81,7 @@ FAMILIES: dict[str, dict[str, FamilyLevel]] = {
     "bend": {
         "typical": FamilyLevel(strain=0.012, bend=0.03, focal=0.03, view_scale=0.004, depth_lowfreq=0.006,
                                rot_deg=0.12, trans_mm=0.0, flying=0.5, uv_warp=1.6, uv_common=0.5,
-                               window_bias=2.5, blobs=1, blob_shift=(0.01, 0.03), isolated=0.005, mask_shift=2.0),
+                               window_bias=2.5, blobs=1, blob_shift=(0.01, 0.03), isolated=0.005, mask_shift=1.5),
         "hard": FamilyLevel(strain=0.02, bend=0.05, focal=0.05, view_scale=0.008, depth_lowfreq=0.01,
                             rot_deg=0.25, trans_mm=0.0, flying=0.7, uv_warp=2.6, uv_common=0.5,
                             window_bias=3.0, blobs=2, blob_shift=(0.01, 0.04), isolated=0.01, mask_shift=3.0),
@@ -160,7 +160,7 @@ def _flying(rng: np.random.Generator, depth: np.ndarray, valid: np.ndarray, frac
     _, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
     near = near[iy, ix]
     far = 2.0 * float(np.median(depth[valid])) if valid.any() else 1.0
-    t = rng.random(depth.shape)
+    t = rng.random(depth.shape) ** 2  # mostly near the surface, a few far out
     out = np.where(fly, near + t * (far - near), depth)
     return out, fly
 

@@ -41,21 +41,24 @@ CASES = {
 }
 
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
-# template-delta, uniform weights, lam 1, loss none, shared intrinsics, 1 round, adaptive gate 2
+# template-delta, uniform weights, lam 3, Cauchy loss (2 px), shared intrinsics, 1 round,
+# adaptive gate 2 (plugins/solve/params.py)
 VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-paper": ("topba-paper", {}),
     "topba-uniform": ("ceres-topba", {"laplacian": "uniform"}),
     "topba-cot": ("ceres-topba", {"weights": "cotangent"}),
-    "topba-lam0.1": ("ceres-topba", {"lam": 0.1}),
-    "topba-lam0.3": ("ceres-topba", {"lam": 0.3}),
-    "topba-lam3": ("ceres-topba", {"lam": 3.0}),
+    "topba-lam1": ("ceres-topba", {"lam": 1.0}),
+    "topba-lam2": ("ceres-topba", {"lam": 2.0}),
+    "topba-lam5": ("ceres-topba", {"lam": 5.0}),
+    "topba-squared": ("ceres-topba", {"loss": "none"}),
+    "topba-squared-lam1": ("ceres-topba", {"loss": "none", "lam": 1.0}),
+    "topba-huber": ("ceres-topba", {"loss": "huber"}),
+    "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
+    "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
-    "topba-perview-prior": ("ceres-topba", {"shared_intrinsics": False, "focal_prior": 0.05}),
-    "topba-huber": ("ceres-topba", {"loss": "huber", "loss_scale": 2.0}),
     "topba-2rounds": ("ceres-topba", {"rounds": 2}),
     "topba-gate8": ("ceres-topba", {"adaptive_gate": 0.0}),
-    "ba-shared": ("ceres-ba", {"shared_intrinsics": True}),
-    "ba-2rounds": ("ceres-ba", {"rounds": 2, "regate": 3.0}),
+    "ba-squared": ("ceres-ba", {"loss": "none"}),
     "lm-2rounds": ("joint-lm", {"rounds": 2}),
 }
 
@@ -233,6 +236,59 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
     return problem, np.asarray(cap.vertices_gt, dtype=np.float64), np.asarray(tpl["faces"]), keep, info
 
 
+# family -> case -> (level, views, shape_scale); the classic family is CASES above
+FAMILY_CASES: dict[str, dict[str, tuple[str, int, float]]] = {
+    fam: {
+        "typical-16": ("typical", 16, 1.0),
+        "hard-16": ("hard", 16, 1.0),
+        "typical-8": ("typical", 8, 1.0),
+        "typical-24-shape2": ("typical", 24, 2.0),
+    }
+    for fam in ("bend", "blobs")
+}
+FAMILIES = ("classic", *FAMILY_CASES)
+
+
+def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection"):
+    """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
+    the official layout and read back through ``frames=folder``, ``uv=folder`` and
+    ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
+    outputs. Returns what :func:`build_case` returns."""
+    from vggtface.pipeline import Pipeline
+    from vggtface.synth.capture import make_capture
+
+    from .families import write_layout
+
+    level, views, shape = FAMILY_CASES[family][name]
+    tpl, tpl_cfg = _template(template_path, workdir)
+    regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
+    cap_dir = workdir / f"{family}-{name}-{seed}"
+    if not (cap_dir / "truth.npz").is_file():
+        cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
+                           regions=regions, shape_scale=shape)
+        write_layout(cap_dir, cap, family, level, seed, shape)
+    cfg = {
+        "template": tpl_cfg,
+        "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
+        "geometry": {"plugin": "npz", "path": str(cap_dir / "vggt_pred.npz"), "pixel_centers": "half"},
+        "uv": {"plugin": "folder", "path": str(cap_dir)},
+        "fusion": {"plugin": fusion},
+    }
+    pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
+    outcomes = pipe.run(["fusion"])
+    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template")}
+    from vggtface.plugins.solve.problem import from_inputs
+
+    problem = from_inputs(inputs)
+    with np.load(cap_dir / "truth.npz") as z:
+        gt = np.asarray(z["vertices_gt"], dtype=np.float64)
+    keep = np.ones(problem.num_points, bool)
+    if "mouth_interior" in regions:
+        keep[regions["mouth_interior"]] = False
+    info = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
+    return problem, gt, np.asarray(tpl["faces"]), keep, info
+
+
 def quick_cases():
     """Self-made problems (no template, no pipeline): for --quick."""
     from .problems import make_case
@@ -264,6 +320,7 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     cols = [
+        ("family", "{}"),
         ("case", "{}"),
         ("solver", "{}"),
         ("per_vertex_mm", "{:.3f}"),
@@ -282,7 +339,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
+    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
     cells = [head]
     for r in rows:
         cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])
@@ -292,12 +349,49 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -> list[dict[str, Any]]:
+    """Per family and solver (and ``all``): mean chamfer, the mean and worst per-case ratio of
+    the chamfer to ``reference``'s on the same case, and the per-vertex ratio."""
+    ref = {(r.get("family", "classic"), r["case"]): r for r in rows if r["solver"] == reference}
+    out = []
+    fams = sorted({r.get("family", "classic") for r in rows})
+    for fam in [*fams, "all"]:
+        sel = [r for r in rows if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref]
+        for solver in dict.fromkeys(r["solver"] for r in sel):
+            rs = [r for r in sel if r["solver"] == solver]
+            ratio = [r["chamfer_mean_mm"] / ref[(r.get("family", "classic"), r["case"])]["chamfer_mean_mm"] for r in rs]
+            pv = [r["per_vertex_mm"] / ref[(r.get("family", "classic"), r["case"])]["per_vertex_mm"] for r in rs]
+            out.append({"family": fam, "solver": solver, "cases": len(rs), "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
+                        "ratio_mean": float(np.mean(ratio)), "ratio_worst": float(np.max(ratio)), "per_vertex_ratio": float(np.mean(pv)),
+                        "seconds": float(np.mean([r["seconds"] for r in rs]))})
+    return out
+
+
+def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
+    """The solver/variant whose worst family (mean ratio to the reference) among ``families`` is lowest."""
+    worst: dict[str, float] = {}
+    for r in summary:
+        if r["family"] in families:
+            worst[r["solver"]] = max(worst.get(r["solver"], 0.0), r["ratio_mean"])
+    return min(worst, key=worst.get) if worst else None
+
+
+def format_summary(summary: list[dict[str, Any]]) -> str:
+    lines = ["| family | solver | cases | chamfer mean mm | ratio to alternating (mean) | worst case | per-vertex ratio | s |", "|---|---|---|---|---|---|---|---|"]
+    for r in summary:
+        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_ratio']:.3f} | {r['seconds']:.2f} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the benchmark; print the table (mm, px, s); ``--json OUT`` writes the rows."""
+    """Run the benchmark; print the table (mm, px, s) and the per-family summary; ``--json OUT`` writes the rows."""
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): {', '.join(CASES)}")
+    ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
+                    help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
+    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): classic {', '.join(CASES)}; other families {', '.join(FAMILY_CASES['bend'])}")
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
-    ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants")
+    ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
+    ap.add_argument("--hold-out", default="bend", help="with --variants: the family kept out of the choice and reported on its own (default bend)")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
     ap.add_argument("--json", dest="json_out", default=None, help="write the rows as JSON to this file")
     ap.add_argument("--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)")
@@ -320,35 +414,57 @@ def main(argv: list[str] | None = None) -> int:
             value = val
         overrides.setdefault(solver, {})[param] = value
     solvers = list(args.solvers or SOLVERS)
+    unknown = [s for s in solvers if s not in (*SOLVERS, "topba-paper", *VARIANTS)]
+    if unknown:
+        print(f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(SOLVERS)} or a variant: {', '.join(VARIANTS)}", file=sys.stderr)
+        return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
+    families = list(args.families or FAMILIES)
     if args.quick:
         solvers = list(args.solvers or ("none", "ceres-ba", "ceres-topba", "joint-lm"))
-        cases = quick_cases()
+        cases = {("quick", k): v for k, v in quick_cases().items()}
     else:
         import tempfile
 
         workdir = Path(args.workdir or tempfile.mkdtemp(prefix="vggtface-bench-"))
         workdir.mkdir(parents=True, exist_ok=True)
-        names = args.cases or list(CASES)
-        bad = [c for c in names if c not in CASES]
+        template = args.template or os.environ.get("VGGTFACE_TEMPLATE")
+        known = set(CASES) | {c for f in FAMILY_CASES.values() for c in f}
+        bad = [c for c in (args.cases or []) if c not in known]
         if bad:
-            print(f"unknown case(s) {', '.join(bad)}; choose from {', '.join(CASES)}", file=sys.stderr)
+            print(f"unknown case(s) {', '.join(bad)}; choose from {', '.join(sorted(known))}", file=sys.stderr)
             return 2
         cases = {}
-        for name in names:
-            print(f"[bench] preparing {name} in {workdir}", file=sys.stderr, flush=True)
-            cases[name] = build_case(name, workdir, args.template or os.environ.get("VGGTFACE_TEMPLATE"), args.seed, args.fusion)
+        for fam in families:
+            names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
+            for name in names:
+                print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
+                if fam == "classic":
+                    cases[(fam, name)] = build_case(name, workdir, template, args.seed, args.fusion)
+                else:
+                    cases[(fam, name)] = build_family_case(fam, name, workdir, template, args.seed, args.fusion)
     rows = []
-    for name, (problem, gt, faces, keep, info) in cases.items():
+    for (fam, name), (problem, gt, faces, keep, info) in cases.items():
         for label in solvers:
-            print(f"[bench] {name}: {label}", file=sys.stderr, flush=True)
-            row = {"case": name, **run_solver(label, problem, gt, faces, keep, args.samples, overrides)}
+            print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
+            row = {"family": fam, "case": name, **run_solver(label, problem, gt, faces, keep, args.samples, overrides)}
             if not args.quick:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k != "upstream"})
             rows.append(row)
     print(format_table(rows))
+    if any(r["solver"] == "alternating" for r in rows):
+        summary = family_summary(rows)
+        print()
+        print(format_summary(summary))
+        if args.variants:
+            chosen_on = [f for f in families if f != args.hold_out]
+            best = choose(summary, chosen_on)
+            held = [r for r in summary if r["family"] == args.hold_out and r["solver"] == best]
+            print(f"\nchoice (lowest worst-family ratio on {', '.join(chosen_on)}): {best}")
+            if held:
+                print(f"held-out family {args.hold_out}: {best} at {held[0]['ratio_mean']:.3f}x alternating (worst case {held[0]['ratio_worst']:.3f}x)")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(rows, indent=1, default=float) + "\n")
     return 0

@@ -1,0 +1,105 @@
+"""The degeneracy guard of every bundle-adjusting solver: no collapsed mesh without a word.
+
+A solution is degenerate when
+- a point, a camera or a cost is not finite;
+- the mesh collapsed or blew up relative to the cameras: its size ratio
+  rho = RMS distance of the points from their centroid / median distance of the active camera
+  centres from it changed by more than 1.5x from the start's (a free focal lets a
+  positions-Laplacian win by shrinking the face into the focal/distance valley);
+- a focal moved more than ``focal_bound`` (relative) from the backbone's;
+- the minimiser stopped without converging (Ceres NO_CONVERGENCE, iteration cap).
+Then the solve runs again with the focal held at the backbone's (which closes the valley), and
+if that is degenerate too, also with a squared loss (a redescending loss such as Cauchy lets a
+positions-Laplacian collapse the mesh, since the data term saturates). If both fail, the
+least degenerate result is kept. Either way the report gets a
+``guard`` entry and the artifact a ``warnings`` sentence that the CLI prints.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from vggtface.geometry import camera_centers
+
+from .cameras import focal_of
+from .params import BundleParams
+from .problem import Solution, SolveProblem
+from vggtface.errors import UserError
+
+SIZE_RATIO_LIMIT = 1.5
+
+
+def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) -> float:
+    """RMS radius of the points about their centroid / median camera-centre distance to it."""
+    c = points.mean(0)
+    radius = float(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))))
+    dist = np.linalg.norm(camera_centers(extrinsic[active]) - c, axis=1)
+    return radius / max(float(np.median(dist)), 1e-300)
+
+
+def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) -> list[str]:
+    """Why ``solution`` is degenerate (one short clause each), or [] (see the module doc)."""
+    reasons: list[str] = []
+    arrays = (solution.points, solution.extrinsic, solution.intrinsic)
+    if not all(np.isfinite(a).all() for a in arrays):
+        return ["non-finite points or cameras"]
+    final = solution.report.get("costs", {}).get("total", {}).get("final")
+    if final is None or not np.isfinite(final):
+        reasons.append("a non-finite final cost")
+    active = solution.inliers.any(1)
+    if active.sum() < 1:
+        active = np.ones(problem.num_views, bool)
+    before = size_ratio(problem.points, problem.extrinsic, active)
+    after = size_ratio(solution.points, solution.extrinsic, active)
+    change = after / max(before, 1e-300)
+    if not (1.0 / SIZE_RATIO_LIMIT <= change <= SIZE_RATIO_LIMIT):
+        reasons.append(f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras")
+    f0, f1 = focal_of(problem.intrinsic)[active], focal_of(solution.intrinsic)[active]
+    drift = float(np.max(np.abs(f1 / f0 - 1.0)))
+    if drift > focal_bound:
+        reasons.append(f"the focal moved {100 * drift:.0f} % from the backbone's (bound {100 * focal_bound:.0f} %)")
+    stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [str(solution.report.get("termination", ""))]
+    if any(t.startswith("NO_CONVERGENCE") for t in stops):
+        reasons.append(f"the minimiser stopped without converging after {solution.report.get('iterations')} iterations")
+    return reasons
+
+
+def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
+    """``solve(params)``, checked; on a degenerate result solved again with the focal held."""
+    try:
+        first: Solution | None = solve(params)
+    except UserError as exc:  # a later round found nothing left after a degenerate one
+        if not params.guard or not params.refine_focal:
+            raise
+        first, failure = None, exc
+    reasons = degeneracy(problem, first, params.focal_bound) if first is not None else [f"a round failed ({failure})"]
+    if not reasons:
+        return first
+    if not params.guard or not params.refine_focal:
+        return _with_guard(first, reasons, None, f"the solve is degenerate ({'; '.join(reasons)}); see the solve report's 'guard' entry")
+    reasons2: list[str] = reasons
+    keep = first
+    for change, how in (({"refine_focal": False}, "with the focal held at the backbone's"),
+                        ({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss")):
+        try:
+            second = solve(params.model_copy(update=change))
+        except UserError:
+            continue
+        reasons2 = degeneracy(problem, second, params.focal_bound)
+        if not reasons2:
+            return _with_guard(second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}")
+        keep = second if keep is None or len(reasons2) <= len(reasons) else keep
+    if keep is None:
+        raise failure
+    return _with_guard(
+        keep, reasons, reasons2, f"the solve is degenerate ({'; '.join(reasons2)}) even with the focal held; check the geometry and uv inputs"
+    )
+
+
+def _with_guard(solution: Solution, first: list[str], fallback: list[str] | None, warning: str) -> Solution:
+    report = dict(solution.report)
+    report["guard"] = {"first_attempt": first, "fallback": "focal held" if fallback is not None else None, "fallback_problems": fallback}
+    report["warnings"] = [*report.get("warnings", []), warning]
+    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)

@@ -1,0 +1,65 @@
+"""The degeneracy guard: a collapsed or drifting solve is detected, solved again, and reported."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vggtface.bench.problems import make_case
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
+from vggtface.plugins.solve.guard import degeneracy, size_ratio
+from vggtface.plugins.solve.none import no_solve
+from vggtface.plugins.solve.problem import Solution
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    return make_case(views=10, rows=24, cols=20, noise_px=0.5, outlier_fraction=0.03, seed=4)
+
+
+def _like(problem, **changes) -> Solution:
+    base = dict(points=problem.points.copy(), extrinsic=problem.extrinsic.copy(), intrinsic=problem.intrinsic.copy(),
+                inliers=problem.visible.copy(), report={"costs": {"total": {"final": 1.0}}, "termination": "CONVERGENCE", "iterations": 3})
+    base.update(changes)
+    return Solution(**base)
+
+
+def test_degeneracy_names_each_failure(noisy):
+    p = noisy.problem
+    assert degeneracy(p, _like(p), 0.25) == []
+    shrunk = p.points.mean(0) + 0.1 * (p.points - p.points.mean(0))
+    assert any("shrank to 0.1x" in r for r in degeneracy(p, _like(p, points=shrunk), 0.25))
+    k = p.intrinsic.copy()
+    k[:, :2, :2] *= 1.4
+    assert any("focal moved 40 %" in r for r in degeneracy(p, _like(p, intrinsic=k), 0.25))
+    nan = p.points.copy()
+    nan[3] = np.nan
+    assert degeneracy(p, _like(p, points=nan), 0.25) == ["non-finite points or cameras"]
+    stuck = _like(p, report={"costs": {"total": {"final": None}}, "rounds": [{"termination": "NO_CONVERGENCE: Maximum number of iterations"}], "iterations": 100})
+    reasons = degeneracy(p, stuck, 0.25)
+    assert "a non-finite final cost" in reasons and any("without converging after 100" in r for r in reasons)
+    assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05)
+
+
+def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy):
+    """The uniform Laplacian of the positions with Cauchy and free focals collapses the mesh
+    (the data term saturates); the guard solves again and the result keeps its size."""
+    p = noisy.problem
+    params = dict(min_inliers=50, loss="cauchy", lam=1.0, rounds=1, tolerance=1e-10)
+    raw = ceres_topba(p, PaperTopBAParams(**params, guard=False))
+    assert degeneracy(p, raw, 0.25), "the unguarded paper formulation no longer collapses here: pick another case"
+    assert raw.report["warnings"] and "degenerate" in raw.report["warnings"][0]
+    fixed = ceres_topba(p, PaperTopBAParams(**params))
+    assert fixed.report["guard"]["first_attempt"] and fixed.report["guard"]["fallback_problems"] == []
+    assert degeneracy(p, fixed, 0.25) == []
+    assert "solved again" in fixed.report["warnings"][0]
+    attrs = fixed.to_result(p).attrs
+    assert attrs["warnings"] == fixed.report["warnings"]
+    ratio = size_ratio(fixed.points, fixed.extrinsic, fixed.inliers.any(1)) / size_ratio(p.points, p.extrinsic, fixed.inliers.any(1))
+    assert 0.8 < ratio < 1.25
+
+
+def test_a_healthy_default_solve_has_no_warning(noisy):
+    sol = ceres_topba(noisy.problem, CeresTopBAParams(min_inliers=50))
+    assert "guard" not in sol.report and sol.to_result(noisy.problem).attrs["warnings"] == []
+    assert no_solve(noisy.problem).report.get("warnings", []) == []
