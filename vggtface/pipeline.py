@@ -207,12 +207,15 @@ class Pipeline:
         """
         resolved = self.resolve(stage)
         chain = upstream_closure(stage)[:-1]
-        for name in chain:
+        def missing(name: str) -> UserError:
+            return UserError(
+                f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "
+                f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w {self.workspace.url}` first."
+            )
+
+        for name in STAGES[stage].inputs:
             if self.workspace.current(name) is None:
-                raise UserError(
-                    f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "
-                    f"run `vggtface run INPUT -w {self.workspace.url}` first."
-                )
+                raise missing(name)
         with self.workspace.lock():
             self.workspace.clean_temporaries()
             for _ in range(len(chain) + 2):
@@ -220,11 +223,17 @@ class Pipeline:
                     upstream: dict[str, StageOutcome] = {}
                     for name in chain:
                         art = self.workspace.current(name)
-                        recorded = art.attrs.get("inputs") if art is not None else None
-                        changed = art is None or art.quick_check() is not None or (
-                            isinstance(recorded, dict) and any(recorded.get(i) != upstream[i].fingerprint for i in STAGES[name].inputs)
+                        if art is None:  # not needed unless a stale stage below must be rebuilt
+                            continue
+                        recorded = art.attrs.get("inputs")
+                        changed = art.quick_check() is not None or (
+                            isinstance(recorded, dict)
+                            and any(i in upstream and recorded.get(i) != upstream[i].fingerprint for i in STAGES[name].inputs)
                         )
                         if changed:  # stale or damaged: rebuild it on the current upstream
+                            for i in STAGES[name].inputs:
+                                if i not in upstream:
+                                    raise missing(i)
                             upstream[name] = self._run_one(self.resolve(name), upstream, force=False)
                         else:
                             upstream[name] = StageOutcome(name, art.attrs.get("plugin", "?"), art.fingerprint, "current", 0.0, art)
