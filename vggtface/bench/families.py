@@ -253,21 +253,21 @@ def _window_weight(uv: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np
     return w
 
 
-def _uv_warp(rng: np.random.Generator, family: str, uv: np.ndarray) -> np.ndarray:
-    """A smooth unit-RMS displacement [...,2] of UV positions: quadratic (bend) or a sum of
-    Gaussian bumps (blobs)."""
+def _uv_warp(rng: np.random.Generator, family: str, uv: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """A smooth displacement [...,2] of UV positions with unit RMS over the ``face`` pixels:
+    quadratic (bend) or a sum of Gaussian bumps (blobs)."""
     u = (uv - 0.5) * 2
     if family == "bend":
         basis = np.stack([u[..., 0], u[..., 1], u[..., 0] ** 2, u[..., 1] ** 2, u[..., 0] * u[..., 1]], -1)
         coef = rng.normal(size=(5, 2))
         out = basis @ coef
-        return out / np.sqrt(np.mean(out[np.abs(u).max(-1) < 0.6] ** 2) + 1e-20)
+        return out / np.sqrt(np.mean(out[face] ** 2) + 1e-20)
     out = np.zeros(uv.shape)
     for _ in range(6):
         c = rng.uniform(-0.6, 0.6, 2)
         s = rng.uniform(0.15, 0.35)
         out += rng.normal(size=2) * np.exp(-(((u - c) / s) ** 2).sum(-1, keepdims=True))
-    return out / np.sqrt(np.mean(out[np.abs(u).max(-1) < 0.6] ** 2) + 1e-20)
+    return out / np.sqrt(np.mean(out[face] ** 2) + 1e-20)
 
 
 def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str, np.ndarray]:
@@ -303,8 +303,9 @@ def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str,
         if cov.any() and not cov.all():
             _, (iy, ix) = distance_transform_edt(~cov, return_indices=True)
             uv_t = uv_t[iy, ix]
-        common = _uv_warp(_rng(family, level, seed, 3), family, uv_t)  # same coefficients in every view
-        own = _uv_warp(rng, family, uv_t)
+        face = cov if cov.any() else np.ones_like(cov)
+        common = _uv_warp(_rng(family, level, seed, 3), family, uv_t, face)  # same coefficients in every view
+        own = _uv_warp(rng, family, uv_t, face)
         win = 1.0 + (lv.window_bias - 1.0) * _window_weight(uv_t, centres, radii)[..., None]
         warp = (np.sqrt(lv.uv_common) * common + np.sqrt(1 - lv.uv_common) * own) * win
         uv_i = uv_t + lv.uv_warp * UV_PER_MM * warp
