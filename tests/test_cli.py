@@ -112,5 +112,9 @@ def test_subprocess_error_has_no_traceback(tmp_path):
 def test_help_lists_the_verbs():
     proc = run_cli(["--help"])
     assert proc.returncode == 0
-    for verb in ("run", "stage", "plugins", "inspect", "demo", "eval", "synth", "bench"):
-        assert verb in proc.stdout
+    lines = proc.stdout.splitlines()
+    start = next(i for i, line in enumerate(lines) if "Commands" in line)
+    listed = {line.strip("│ ").split()[0] for line in lines[start + 1 :] if line.startswith("│ ") and not line.startswith("│  ")}
+    assert {"run", "stage", "plugins", "inspect", "demo", "eval", "synth", "bench"} <= listed  # each as a command of the panel
+    for verb in ("run", "stage", "plugins", "inspect", "demo", "eval", "synth"):
+        assert main([verb, "--help"]) == 0, verb  # and each answers its own --help
