@@ -64,7 +64,7 @@ class TopBAParams(BundleParams):
     )
     weights: Literal["uniform", "cotangent"] = Field("uniform", description="ring weights of the Laplacian (cotangent computed on the template)")
     lam: float = Field(
-        3.0,
+        2.0,
         ge=0.0,
         description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
     )

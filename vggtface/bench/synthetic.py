@@ -41,14 +41,14 @@ CASES = {
 }
 
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
-# template-delta, uniform weights, lam 3, Cauchy loss (2 px), shared intrinsics, 1 round,
+# template-delta, uniform weights, lam 2, Cauchy loss (2 px), shared intrinsics, 1 round,
 # adaptive gate 2 (plugins/solve/params.py)
 VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-paper": ("topba-paper", {}),
     "topba-uniform": ("ceres-topba", {"laplacian": "uniform"}),
     "topba-cot": ("ceres-topba", {"weights": "cotangent"}),
     "topba-lam1": ("ceres-topba", {"lam": 1.0}),
-    "topba-lam2": ("ceres-topba", {"lam": 2.0}),
+    "topba-lam3": ("ceres-topba", {"lam": 3.0}),
     "topba-lam5": ("ceres-topba", {"lam": 5.0}),
     "topba-squared": ("ceres-topba", {"loss": "none"}),
     "topba-squared-lam1": ("ceres-topba", {"loss": "none", "lam": 1.0}),
