@@ -24,10 +24,6 @@ def register(stage: str, name: str, cls: type[Plugin]) -> None:
     _LOCAL[(stage, name)] = cls
 
 
-def unregister(stage: str, name: str) -> None:
-    _LOCAL.pop((stage, name), None)
-
-
 def _entry_points(stage: str) -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=GROUP_PREFIX + stage)}
 

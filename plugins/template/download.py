@@ -73,10 +73,3 @@ def fetch_assets(cache_dir: str | Path | None = None, base_url: str = BASE_URL) 
     """Download (or reuse) every file of :data:`ASSETS` into ``cache_dir``: name -> path."""
     root = Path(cache_dir) if cache_dir else default_cache_dir()
     return {name: fetch_file(f"{base_url.rstrip('/')}/{name}", sha, root / name) for name, sha in ASSETS.items()}
-
-
-def cached_assets(cache_dir: str | Path | None = None) -> dict[str, Path] | None:
-    """The asset paths if all are already in the cache (existence only, no hashing), else None."""
-    root = Path(cache_dir) if cache_dir else default_cache_dir()
-    paths = {name: root / name for name in ASSETS}
-    return paths if all(p.is_file() for p in paths.values()) else None

@@ -26,7 +26,6 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 from .config import PRESETS, resolve_config
 
-_REPOS = ("facebook/VGGT-1B", "facebook/VGGT-1B-Commercial")
 _LICENCE = (
     "weights facebook/VGGT-1B (default): CC BY-NC 4.0, non-commercial use only; "
     "facebook/VGGT-1B-Commercial (hub_repo=facebook/VGGT-1B-Commercial): VGGT License, commercial use "
