@@ -1,0 +1,114 @@
+"""uv=pixel3dmm as it runs by default (mirror ensemble on, facer mask), and the facer adapter on a
+parser without ``bbox_scale_factor``; both against TEST DOUBLES of pixel3dmm and pyfacer
+(tests/doubles)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
+from vggtface.plugins.pixel3dmm.preprocess import network_input
+from vggtface.stages.uv import CONTRACT
+
+DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
+KEPT = [2, 6, 7, 10, 11, 12, 13]  # face, brows, nose, mouth, lips in CelebAMask-HQ order
+
+
+def _purge(prefix: str) -> None:
+    for name in [m for m in sys.modules if m == prefix or m.startswith(prefix + ".")]:
+        del sys.modules[name]
+
+
+@pytest.fixture
+def doubles(monkeypatch, tmp_path):
+    """Both package doubles importable; facer weight stand-ins; returns (p3dmm module, facer module, det, par)."""
+    monkeypatch.syspath_prepend(str(DOUBLES / "pixel3dmm_package_double"))
+    monkeypatch.syspath_prepend(str(DOUBLES / "facer_package_double"))
+    _purge("pixel3dmm")
+    _purge("facer")
+    p3dmm = importlib.import_module("pixel3dmm.lightning.p3dmm_system")
+    facer = importlib.import_module("facer")
+    facer.ParserDouble.scales.clear()
+    det, par = tmp_path / "det.pth", tmp_path / "par.pt"
+    det.write_bytes(b"detector weights stand-in")
+    par.write_bytes(b"parser weights stand-in")
+    yield p3dmm, facer, str(det), str(par)
+    _purge("pixel3dmm")
+    _purge("facer")
+
+
+def _facer_mask(facer, size: int) -> np.ndarray:
+    """The mask the adapter must make from the double's logits: kept-class probability / its max."""
+    logits = facer.analytic_logits(0.9, size, size)  # the better of the two faces
+    p = np.exp(logits - logits.max(0)) / np.exp(logits - logits.max(0)).sum(0)
+    kept = p[KEPT].sum(0)
+    return kept / kept.max()
+
+
+class _Frames:
+    def __init__(self, images, sources):
+        self._images = images
+        self.attrs = {"sources": sources}
+
+    def __getitem__(self, name):
+        return self._images
+
+    def shape(self, name):
+        return self._images.shape
+
+
+def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp_path, monkeypatch):
+    import torch
+
+    p3dmm, facer, det, par = doubles
+    ckpt = tmp_path / "uv.ckpt"
+    torch.save({"hyper_parameters": {"cfg": {"model": "double"}}, "state_dict": {"net.gain": torch.tensor([2.0]), "net.offset": torch.tensor([-0.1])}}, ckpt)
+    monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(ckpt))
+    imgs = np.random.default_rng(5).integers(60, 256, (3, 40, 40, 3), dtype=np.uint8)
+    imgs[2] = 0  # no face in view 2
+    plugin = Pixel3DMMUV()
+    params = plugin.Params(device="cpu", facer_detector_weights=det, facer_parser_weights=par)  # defaults otherwise
+    assert params.mirror_ensemble and params.mask == "facer"
+    frames = _Frames(imgs, ["a.png", "b.png", "c.png"])
+    res = plugin.run({"frames": frames}, params)
+    CONTRACT.validate(res, {"frames": frames}, "pixel3dmm")
+
+    x = network_input(imgs, 512)
+    direct = p3dmm.analytic_uv(x, 2.0, -0.1)
+    back = p3dmm.analytic_uv(x[:, :, ::-1], 2.0, -0.1)[:, :, ::-1].copy()  # the official mirror ensemble
+    back[..., 0] = -back[..., 0] + 2 * 0.0075
+    want = np.clip(((direct + back) / 2 + 1) / 2, 0, 1)
+    np.testing.assert_allclose(res.arrays["uv"], want, atol=1e-6)
+    plain = np.clip((direct + 1) / 2, 0, 1)
+    assert np.abs(res.arrays["uv"] - plain).max() > 0.01  # the ensemble changes the answer
+
+    mask = _facer_mask(facer, 512)
+    np.testing.assert_allclose(res.arrays["mask"][0], mask, atol=1e-5)
+    np.testing.assert_allclose(res.arrays["mask"][1], mask, atol=1e-5)
+    np.testing.assert_array_equal(res.arrays["mask"][2], 0.0)
+    assert res.attrs["mirror_ensemble"] is True and res.attrs["mask"] == "facer" and res.attrs["mask_no_face_views"] == [2]
+    assert facer.ParserDouble.scales == [params.facer_bbox_scale]
+
+
+def test_parser_without_bbox_scale_factor_is_called_without_it(doubles, monkeypatch):
+    """Older pyfacer parsers take (images, data) only: the adapter must not pass the keyword."""
+    from vggtface.plugins.masks.choose import make_masks
+    from vggtface.plugins.masks.params import MaskParams
+
+    _, facer, det, par = doubles
+    original = facer.ParserDouble.forward
+
+    def forward(self, images, data):  # no bbox_scale_factor
+        return original(self, images, data)
+
+    monkeypatch.setattr(facer.ParserDouble, "forward", forward)
+    imgs = np.random.default_rng(1).integers(60, 256, (2, 12, 12, 3), dtype=np.uint8)
+    masks, attrs = make_masks(MaskParams(mask="facer", facer_detector_weights=det, facer_parser_weights=par, facer_bbox_scale=1.4), imgs, ["a", "b"], 16, "cpu")
+    assert facer.ParserDouble.scales == [1.0]  # the parser's own default: the keyword was dropped
+    np.testing.assert_allclose(masks, np.stack([_facer_mask(facer, 16)] * 2), atol=1e-5)
+    assert attrs == {"mask": "facer", "mask_no_face_views": []}
