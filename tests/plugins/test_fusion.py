@@ -49,3 +49,24 @@ def test_min_reprojection_only_visible_candidates_unless_all():
     np.testing.assert_allclose(fused, truth + 0.01)
     fused, _ = min_reprojection_fusion(cand, vis, tracks, k, ext, only_visible=False)
     np.testing.assert_allclose(fused, truth)
+
+
+def test_plugin_needs_three_seen_vertices_and_fills_the_rest_from_the_template():
+    import pytest
+
+    from vggtface.plugin import UserError
+    from vggtface.plugins.fusion.fusion import MeanFusion
+
+    template = np.random.default_rng(2).normal(size=(6, 3))
+    placed = 2.0 * template + np.array([0.1, 0.2, 0.3])  # the subject: the template scaled and moved
+    visible = np.zeros((2, 6), bool)
+    visible[0, :2] = True  # two vertices seen: too few to place the template
+    cand = np.repeat(placed[None], 2, axis=0)
+    inputs = {"template": {"vertices": template}, "tracks": {"points": cand, "visible": visible}}
+    with pytest.raises(UserError, match="Only 2 template vertices were seen by any view, too few to place the template; check the uv masks"):
+        MeanFusion().run(inputs, MeanFusion.Params())
+    visible[1, 2] = True  # three
+    res = MeanFusion().run(inputs, MeanFusion.Params())
+    np.testing.assert_array_equal(res.arrays["seen"], [True, True, True, False, False, False])
+    np.testing.assert_allclose(res.arrays["points"], placed, atol=1e-5)  # unseen rows: the aligned template
+    assert res.attrs == {"vertices_seen": 3, "vertices_unseen": 3}
