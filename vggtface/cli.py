@@ -113,7 +113,7 @@ def run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file."),
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP),
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
-    force: List[str] = typer.Option([], help="Re-run this stage even if cached (repeatable)."),
+    force: List[str] = typer.Option([], help="Re-run this stage and the stages after it, even if cached (repeatable)."),
     fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
 ) -> None:
     """Run the whole pipeline on INPUT; cached stages are reused.
