@@ -19,9 +19,14 @@ def capture():
     return make_capture(verts, faces, uvs, views=3, size=160, uv_size=128, seed=2)
 
 
-@pytest.mark.parametrize("family", sorted(FAMILIES))
+@pytest.mark.parametrize("family", [*sorted(FAMILIES), "drift"])
 def test_layout_files_and_shapes(tmp_path, capture, family):
-    out = write_layout(tmp_path / family, capture, family, "typical", 0)
+    from vggtface.bench.family_drift import write_drift_layout
+
+    if family == "drift":
+        out = write_drift_layout(tmp_path / family, capture, "typical", 0)
+    else:
+        out = write_layout(tmp_path / family, capture, family, "typical", 0)
     stems = sorted(p.stem for p in (out / "mv_image").glob("*.png"))
     assert stems == ["view_00", "view_01", "view_02"]
     for s in stems:

@@ -58,6 +58,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
     "topba-2rounds": ("ceres-topba", {"rounds": 2}),
     "topba-gate8": ("ceres-topba", {"adaptive_gate": 0.0}),
+    "topba-gate3": ("ceres-topba", {"adaptive_gate": 3.0}),
+    "topba-gate8-lam3": ("ceres-topba", {"adaptive_gate": 0.0, "lam": 3.0}),
+    "topba-perview-gate8": ("ceres-topba", {"adaptive_gate": 0.0, "shared_intrinsics": False}),
     "ba-squared": ("ceres-ba", {"loss": "none"}),
     "lm-2rounds": ("joint-lm", {"rounds": 2}),
 }
@@ -246,7 +249,15 @@ FAMILY_CASES: dict[str, dict[str, tuple[str, int, float]]] = {
     }
     for fam in ("bend", "blobs")
 }
+FAMILY_CASES["drift"] = {
+    "typical-16": ("typical", 16, 1.0),
+    "hard-16": ("hard", 16, 1.0),
+    "typical-12": ("typical", 12, 1.0),
+    "typical-20-shape1.5": ("typical", 20, 1.5),
+}
 FAMILIES = ("classic", *FAMILY_CASES)
+HELD_OUT = "drift"
+"""The family kept out of the choice of the defaults (written last, to report them)."""
 
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection"):
@@ -258,6 +269,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     from vggtface.synth.capture import make_capture
 
     from .families import write_layout
+    from .family_drift import write_drift_layout
 
     level, views, shape = FAMILY_CASES[family][name]
     tpl, tpl_cfg = _template(template_path, workdir)
@@ -266,7 +278,10 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     if not (cap_dir / "truth.npz").is_file():
         cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
                            regions=regions, shape_scale=shape)
-        write_layout(cap_dir, cap, family, level, seed, shape)
+        if family == "drift":
+            write_drift_layout(cap_dir, cap, level, seed, shape)
+        else:
+            write_layout(cap_dir, cap, family, level, seed, shape)
     cfg = {
         "template": tpl_cfg,
         "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
@@ -315,6 +330,8 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem, keep), samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
+    row["warnings"] = list(sol.report.get("warnings", []))
+    row["guard"] = sol.report.get("guard")
     return row
 
 
@@ -388,10 +405,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
                     help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
-    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): classic {', '.join(CASES)}; other families {', '.join(FAMILY_CASES['bend'])}")
+    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): classic {', '.join(CASES)}; bend/blobs {', '.join(FAMILY_CASES['bend'])}; drift {', '.join(FAMILY_CASES['drift'])}")
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
-    ap.add_argument("--hold-out", default="bend", help="with --variants: the family kept out of the choice and reported on its own (default bend)")
+    ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
     ap.add_argument("--json", dest="json_out", default=None, help="write the rows as JSON to this file")
     ap.add_argument("--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)")
