@@ -63,3 +63,15 @@ def test_a_healthy_default_solve_has_no_warning(noisy):
     sol = ceres_topba(noisy.problem, CeresTopBAParams(min_inliers=50))
     assert "guard" not in sol.report and sol.to_result(noisy.problem).attrs["warnings"] == []
     assert no_solve(noisy.problem).report.get("warnings", []) == []
+
+
+def test_ceres_holds_the_focal_within_its_bound(noisy):
+    """The paper's free per-view focals run down the focal/distance valley; the Ceres solvers
+    stop them at focal_bound, and the guard names it."""
+    from vggtface.plugins.solve.cameras import focal_of
+
+    p = noisy.problem
+    sol = ceres_topba(p, PaperTopBAParams(min_inliers=50, loss="none", guard=False, focal_bound=0.1))
+    drift = np.abs(focal_of(sol.intrinsic) / focal_of(p.intrinsic) - 1.0)
+    assert drift.max() == pytest.approx(0.1, abs=1e-6)
+    assert any("focal moved 10 %" in r for r in degeneracy(p, sol, 0.1))

@@ -123,6 +123,15 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     problem = adjuster.problem
     bundle = CeresBundle(rec, adjuster, problem, point_ids, camera_ids, active, objective.focal0)
+    if objective.refine_focal and objective.focal_bound > 0:
+        # the focal stays within focal_bound of the backbone's: the focal/distance valley, in
+        # which a positions-Laplacian wins by shrinking the face, is closed beyond it
+        for g in objective.prior_groups():
+            cam = rec.cameras[int(camera_ids[g[0]])]
+            if problem.has_parameter_block(cam.params) and not problem.is_parameter_block_constant(cam.params):
+                f0 = float(np.median(objective.focal0[g]))
+                problem.set_parameter_lower_bound(cam.params, 0, f0 * (1.0 - objective.focal_bound))
+                problem.set_parameter_upper_bound(cam.params, 0, f0 * (1.0 + objective.focal_bound))
     if objective.focal_prior > 0 and objective.refine_focal:
         for g in objective.prior_groups():
             cam = rec.cameras[int(camera_ids[g[0]])]

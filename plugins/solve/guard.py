@@ -6,7 +6,8 @@ A solution is degenerate when
   rho = RMS distance of the points from their centroid / median distance of the active camera
   centres from it changed by more than 1.5x from the start's (a free focal lets a
   positions-Laplacian win by shrinking the face into the focal/distance valley);
-- a focal moved more than ``focal_bound`` (relative) from the backbone's;
+- a focal moved ``focal_bound`` (relative) from the backbone's or more (the Ceres solvers hold
+  it within that bound, so reaching the bound is the sign);
 - the minimiser stopped without converging (Ceres NO_CONVERGENCE, iteration cap).
 Then the solve runs again with the focal held at the backbone's (which closes the valley), and
 if that is degenerate too, also with a squared loss (a redescending loss such as Cauchy lets a
@@ -58,7 +59,7 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) ->
         reasons.append(f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras")
     f0, f1 = focal_of(problem.intrinsic)[active], focal_of(solution.intrinsic)[active]
     drift = float(np.max(np.abs(f1 / f0 - 1.0)))
-    if drift > focal_bound:
+    if drift > 0.98 * focal_bound:
         reasons.append(f"the focal moved {100 * drift:.0f} % from the backbone's (bound {100 * focal_bound:.0f} %)")
     stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [str(solution.report.get("termination", ""))]
     if any(t.startswith("NO_CONVERGENCE") for t in stops):

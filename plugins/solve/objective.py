@@ -41,6 +41,7 @@ class Objective:
     refine_focal: bool
     focal_prior: float
     focal0: np.ndarray  # [V] prior means (backbone focal)
+    focal_bound: float = 0.0  # hard bound on |f / f0 - 1| (Ceres solvers; 0 = none)
 
     def prior_groups(self) -> list[np.ndarray]:
         act = np.flatnonzero(self.active)
@@ -109,4 +110,5 @@ def make_objective(
         refine_focal=params.refine_focal,
         focal_prior=params.focal_prior,
         focal0=focal_of(problem.intrinsic),
+        focal_bound=params.focal_bound,
     )
