@@ -36,6 +36,7 @@ def test_topba_solvers_reach_the_optimum_of_an_independent_dense_least_squares(d
         lam=lam, laplacian=laplacian, weights="uniform", loss="none", rounds=1, adaptive_gate=0.0, regate=0.0,
         max_reproj_error=1e6, min_inliers=1, shared_intrinsics=True, refine_focal=refine_focal, focal_prior=0.0,
         tolerance=1e-10, max_iterations=500, trust_region="dogleg",
+        guard=False, focal_bound=0.5,  # no second solve, and a focal bound that stays inactive (the focal moves 1.5 %)
     )
     if solver == "ceres-topba":
         sol = ceres_topba(problem, CeresTopBAParams(**explicit, linear_solver="SPARSE_NORMAL_CHOLESKY"))
