@@ -15,6 +15,7 @@ import typer
 
 from vggtface import registry
 from vggtface.artifacts import Workspace
+from vggtface.batch.command import batch_command
 from vggtface.config import load_toml, merge, parse_overrides, to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
@@ -330,6 +331,30 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")
     code = eps[name].load()(list(ctx.args))
     raise typer.Exit(int(code or 0))
+
+
+@app.command()
+def batch(
+    inputs: Optional[List[str]] = typer.Argument(None, help="Capture folders or videos, or one manifest (.csv with input,name,set columns, or text: INPUT [NAME] [--set ...] per line)."),
+    workspace: Optional[str] = typer.Option(None, "-w", "--workspace", help="ROOT folder or fsspec URL (s3://...): capture NAME goes to ROOT/NAME."),
+    executor: str = typer.Option("local", "--executor", "-e", help="local (processes on this machine) or ray (actors; pip install 'vggtface[ray]')."),
+    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray instance)."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file for every capture."),
+    set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Applies to every capture; a manifest's per-capture --set comes after."),
+    until: Optional[str] = typer.Option(None, help="Stop after this stage."),
+    workers: List[str] = typer.Option([], "--workers", help="Workers per pool, e.g. cpu=3,geometry=1,uv=1 (default: from the resources)."),
+    model_gpus: Optional[float] = typer.Option(None, "--model-gpus", help="GPUs declared per model worker (Ray; default: a share of one GPU, 0 without GPUs)."),
+    retries: int = typer.Option(2, help="Times a capture whose worker died is run again."),
+    strict: bool = typer.Option(False, "--strict", help="Exit 1 when any capture failed (default: report and exit 0)."),
+    status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
+) -> None:
+    """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    code = batch_command(
+        list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),
+        sets=set_, until=until, workers=workers, model_gpus=model_gpus, retries=retries, strict=strict, status=status,
+        echo=_echo, err=lambda text: typer.echo(text, err=True),
+    )
+    raise typer.Exit(code)
 
 
 def main(argv: list[str] | None = None) -> int:

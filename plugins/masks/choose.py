@@ -11,6 +11,7 @@ from vggtface.device import pick_device
 from vggtface.errors import UserError
 from vggtface.identity import quick_identity
 from vggtface.imaging import resize_squares
+from vggtface.model_cache import cached_model
 
 from .params import MaskParams
 
@@ -71,10 +72,14 @@ def make_masks(
 
         masks, used = read_mask_folder(Path(params.mask_path).expanduser(), view_stems(sources, v), size)
         return masks, {"mask": "file", "mask_files": used}
-    from .facer_parser import FacerMasker
+    from .facer_parser import FacerMasker, weight_files
 
     device = pick_device(device)
-    masker = FacerMasker(device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale)
+    files = weight_files(params.facer_detector_weights, params.facer_parser_weights)
+    key = (*(str(f) for f in files), *(quick_identity(f) for f in files), device, params.facer_bbox_scale)
+    masker = cached_model(  # a worker loads the detector and parser once
+        "facer", key, lambda: FacerMasker(device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale)
+    )
     masks, found = masker.masks(resize_squares(images, size))
     missing = [i for i, f in enumerate(found) if not f]
     if missing:

@@ -8,6 +8,7 @@ from pydantic import Field
 
 from vggtface.device import pick_device
 from vggtface.identity import quick_identity
+from vggtface.model_cache import cached_model
 from vggtface.plugin import Inputs, Plugin, Result
 from vggtface.plugins.masks.params import MaskParams
 
@@ -75,9 +76,9 @@ class Pixel3DMMUV(Plugin):
         sources = list(getattr(frames, "attrs", {}).get("sources", []))
         device = pick_device(params.device)
         ckpt = checkpoint_path(params.checkpoint)
-        net = load_network(ckpt, device, params.trust_checkpoint)
+        key = (str(ckpt), quick_identity(ckpt) if ckpt else "none", device, params.trust_checkpoint)  # a worker loads it once
+        net = cached_model("pixel3dmm", key, lambda: load_network(ckpt, device, params.trust_checkpoint))
         uv = predict_uv(net, network_input(images, INPUT_SIZE), device, params.batch_size, params.mirror_ensemble)
-        del net
         mask, mask_attrs = make_masks(params, images, sources, INPUT_SIZE, device)
         attrs = {"checkpoint": str(ckpt), "device": device, "mirror_ensemble": params.mirror_ensemble, **mask_attrs}
         return Result(arrays={"uv": uv, "mask": mask}, attrs=attrs)

@@ -1,4 +1,4 @@
-"""Running the backbone: precision choice (the device: :func:`vggtface.device.pick_device`), a one-entry model cache, inference.
+"""Running the backbone: precision choice (the device: :func:`vggtface.device.pick_device`), the per-process model cache, inference.
 
 Precision: on CUDA the aggregator runs under bfloat16 autocast where the GPU supports it
 (float16 otherwise) with float32 weights; on CPU and MPS everything is float32 unless the
@@ -8,12 +8,10 @@ the network computes in that precision. Outputs are always float32.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
-
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.model_cache import cached_model
 
 from .config import VGGTConfig
 
@@ -35,30 +33,21 @@ def pick_precision(dtype: str, device: str):
     return getattr(torch, dtype), None
 
 
-@dataclass
-class _Loaded:
-    key: tuple
-    model: Any
-
-
-_CACHE: list[_Loaded] = []
-
-
 def load_model(cfg: VGGTConfig, weights_file, identity: str, device: str, weights_dtype, point_head: bool):
-    """The network with checkpoint weights on ``device``; the last one loaded is kept."""
+    """The network with checkpoint weights on ``device``, from the per-process model cache
+    (:mod:`vggtface.model_cache`, kind ``vggt``): a worker running capture after capture loads
+    it once; another key (weights, device, dtype, preset, head) replaces it."""
     from .model import build_model
     from .weights import load_into
 
     key = (repr(cfg), identity, str(weights_file), device, str(weights_dtype), point_head)
-    for entry in _CACHE:
-        if entry.key == key:
-            return entry.model
-    _CACHE.clear()  # never hold two large models at once
-    model = build_model(cfg, point_head=point_head)
-    load_into(model, weights_file, dtype=weights_dtype)
-    model = model.to(device).eval()
-    _CACHE.append(_Loaded(key, model))
-    return model
+
+    def load():
+        model = build_model(cfg, point_head=point_head)
+        load_into(model, weights_file, dtype=weights_dtype)
+        return model.to(device).eval()
+
+    return cached_model("vggt", key, load)
 
 
 def predict(model, images, device: str, autocast_dtype=None, frames_chunk: int = 2) -> dict[str, np.ndarray]:
