@@ -29,22 +29,59 @@ def mean_fusion(candidates: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray
 
 
 def min_reprojection_fusion(
-    candidates: np.ndarray, visible: np.ndarray, tracks: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, only_visible: bool = True
+    candidates: np.ndarray,
+    visible: np.ndarray,
+    tracks: np.ndarray,
+    intrinsics: np.ndarray,
+    extrinsics: np.ndarray,
+    only_visible: bool = True,
+    chunk_elements: int = 1 << 18,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per vertex, the candidate X_ij with the least sum over seeing views k of ||pi_k(X_ij) - q_kj||.
 
-    ``only_visible`` restricts candidates to views that see the vertex (the reference also
-    considers candidates from views that do not see it: ``only_visible=False``).
+    candidates [V,N,3] (world), visible [V,N], tracks [V,N,2] (px), intrinsics [V,3,3],
+    extrinsics [V,3,4]. ``only_visible`` restricts candidates to views that see the vertex
+    (the reference also considers candidates from views that do not see it:
+    ``only_visible=False``). Returns fused [N,3] float64 and seen [N].
+
+    Only the candidates in the running are projected: all of a chunk's (candidate, vertex)
+    pairs go through one float64 matrix product with the stacked projection matrices
+    K_k [R_k|t_k] (3V x 4), in chunks of about ``chunk_elements`` (pair, view) entries, so
+    the temporaries stay a few MB whatever the number of views (no V x V x N array).
+    Ties go to the lowest view index.
     """
     v, n, _ = candidates.shape
-    px, _ = project_views(candidates.reshape(-1, 3), intrinsics, extrinsics)  # every X_ij into every view
-    err = np.linalg.norm(px.reshape(v, v, n, 2) - np.asarray(tracks, np.float64)[:, None], axis=-1)  # [view, cand, N]
-    total = np.einsum("kin,kn->in", err, visible.astype(np.float64))
-    if only_visible:
-        total = np.where(visible, total, np.inf)
-    best = np.argmin(total, axis=0)
-    fused = candidates[best, np.arange(n)].astype(np.float64)
-    return fused, visible.any(axis=0)
+    vis = np.asarray(visible, bool)
+    k = np.asarray(intrinsics, np.float64)
+    e = np.asarray(extrinsics, np.float64)
+    proj = np.matmul(k, e).reshape(3 * v, 4).T  # [4, 3V]: homogeneous world point -> (x, y, z) of every view
+    weight = vis.T.astype(np.float64)  # [N, V]
+    qx = np.asarray(tracks[..., 0], np.float64).T  # [N, V]
+    qy = np.asarray(tracks[..., 1], np.float64).T
+    cand = np.asarray(candidates)
+    best = np.zeros(n, np.intp)
+    per_vertex = max(1, int(vis.sum(axis=0).max()) if only_visible else v)
+    step = max(1, int(chunk_elements) // max(per_vertex * v, 1))
+    for s in range(0, n, step):
+        stop = min(n, s + step)
+        c = stop - s
+        running = vis[:, s:stop] if only_visible else np.ones((v, c), bool)
+        view_i, vert = np.nonzero(running)  # (candidate view, vertex in chunk) pairs
+        if not len(vert):
+            continue
+        xh = np.ones((len(vert), 4))
+        xh[:, :3] = cand[view_i, s + vert]
+        a = (xh @ proj).reshape(len(vert), v, 3)  # [pair, view k, (x, y, z)]
+        z = a[..., 2]
+        z = np.where(np.abs(z) < 1e-12, 1e-12, z)
+        du = a[..., 0] / z - qx[s + vert]
+        dv = a[..., 1] / z - qy[s + vert]
+        err = np.sqrt(du * du + dv * dv)
+        total = np.full((v, c), np.inf)
+        total[view_i, vert] = np.einsum("pk,pk->p", err, weight[s + vert])
+        best[s:stop] = np.argmin(total, axis=0)
+    fused = cand[best, np.arange(n)].astype(np.float64)
+    return fused, vis.any(axis=0)
 
 
 class MeanParams(Params):

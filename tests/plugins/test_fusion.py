@@ -70,3 +70,39 @@ def test_plugin_needs_three_seen_vertices_and_fills_the_rest_from_the_template()
     np.testing.assert_array_equal(res.arrays["seen"], [True, True, True, False, False, False])
     np.testing.assert_allclose(res.arrays["points"], placed, atol=1e-5)  # unseen rows: the aligned template
     assert res.attrs == {"vertices_seen": 3, "vertices_unseen": 3}
+
+
+def _dense_min_reprojection(cand, vis, tracks, k, ext, only_visible):
+    """The rule written out per vertex and candidate (the test's reference): the candidate
+    X_ij with the least sum over the views k that see j of ||pi_k(X_ij) - q_kj||."""
+    v, n, _ = cand.shape
+    fused = np.empty((n, 3))
+    for j in range(n):
+        totals = []
+        for i in range(v):
+            if only_visible and not vis[i, j]:
+                totals.append(np.inf)
+                continue
+            px, _ = project_views(cand[i, j][None].astype(np.float64), k, ext)
+            totals.append(sum(float(np.linalg.norm(px[kk, 0] - tracks[kk, j])) for kk in range(v) if vis[kk, j]))
+        fused[j] = cand[int(np.argmin(totals)), j]
+    return fused
+
+
+def test_min_reprojection_matches_the_dense_rule_in_any_chunking():
+    truth, ext, k, tracks = scene(n=60, v=7, seed=3)
+    rng = np.random.default_rng(11)
+    cand = (truth[None] + rng.normal(scale=0.003, size=(7, 60, 3))).astype(np.float32)
+    noisy = (tracks + rng.normal(scale=1.0, size=tracks.shape)).astype(np.float32)
+    vis = rng.random((7, 60)) < 0.6
+    vis[:, 0] = False  # seen by no view
+    vis[:, 1] = False
+    vis[4, 1] = True  # seen by one view
+    for only_visible in (True, False):
+        want = _dense_min_reprojection(cand, vis, noisy, k.astype(np.float32), ext.astype(np.float32), only_visible)
+        for chunk in (1, 50, 1 << 18):  # one vertex per chunk, a few, all
+            fused, seen = min_reprojection_fusion(cand, vis, noisy, k.astype(np.float32), ext.astype(np.float32), only_visible=only_visible, chunk_elements=chunk)
+            np.testing.assert_array_equal(fused, want)  # the same candidate chosen for every vertex
+            np.testing.assert_array_equal(seen, vis.any(axis=0))
+        if only_visible:  # the one seeing view's candidate is the only one in the running
+            np.testing.assert_array_equal(fused[1], cand[4, 1])
