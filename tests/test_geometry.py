@@ -112,3 +112,20 @@ def test_rotation_from_vector_is_rodrigues_batched_and_exact_at_zero():
     np.testing.assert_array_equal(rotation_from_vector(np.zeros(3)), np.eye(3))
     a, b = rng.normal(size=3), rng.normal(size=3)
     np.testing.assert_allclose(skew(a) @ b, np.cross(a, b), atol=1e-15)
+
+
+def test_unproject_depths_with_skew_projects_back_to_the_pixel_centres():
+    from vggtface.geometry import look_at, project_views, unproject_depths
+
+    rng = np.random.default_rng(8)
+    v, h, w = 3, 5, 7
+    k = np.tile(np.array([[90.0, 4.0, 3.4], [0.0, 80.0, 2.6], [0.0, 0.0, 1.0]]), (v, 1, 1))
+    ext = np.stack([look_at(rng.normal(size=3) * 2, np.zeros(3)) for _ in range(v)])
+    depth = rng.uniform(1.0, 3.0, size=(v, h, w)).astype(np.float32)
+    pts = unproject_depths(depth, k, ext)
+    assert pts.dtype == np.float32 and pts.shape == (v, h, w, 3)
+    cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    for i in range(v):
+        px, z = project_views(pts[i].reshape(-1, 3), k[i : i + 1], ext[i : i + 1])
+        np.testing.assert_allclose(px[0], np.stack([cols, rows], -1).reshape(-1, 2), atol=2e-4)
+        np.testing.assert_allclose(z[0], depth[i].reshape(-1), rtol=1e-6)

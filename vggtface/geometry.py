@@ -77,22 +77,25 @@ def unproject_depth(depth: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndar
 def unproject_depths(depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> np.ndarray:
     """World point maps [V,h,w,3] (float32) of depth maps [V,h,w] (camera z), +0.5 pixel centres.
 
-    Vectorised over views and pixels in float64; ``intrinsics`` [V,3,3] may have skew.
+    X = R^T (z K^-1 [u, v, 1] - t), computed in float64 one view at a time (temporaries of one
+    view; about 20 ms per 518 x 518 view); ``intrinsics`` [V,3,3] may have skew.
     """
-    d = np.asarray(depths, dtype=np.float64)
+    d = np.asarray(depths)
     k = np.asarray(intrinsics, dtype=np.float64)
     e = np.asarray(extrinsics, dtype=np.float64)
-    _, h, w = d.shape
+    views, h, w = d.shape
     u = np.arange(w, dtype=np.float64) + 0.5
     v = np.arange(h, dtype=np.float64) + 0.5
-    fx, fy = k[:, 0, 0, None, None], k[:, 1, 1, None, None]
-    cx, cy = k[:, 0, 2, None, None], k[:, 1, 2, None, None]
-    skew = k[:, 0, 1, None, None]
-    y_n = (v[None, :, None] - cy) / fy
-    x_n = (u[None, None, :] - cx - skew * y_n) / fx
-    cam = np.stack(np.broadcast_arrays(x_n * d, y_n * d, d), axis=-1)
-    rot, t = e[:, :, :3], e[:, :, 3]
-    return np.einsum("vji,vhwj->vhwi", rot, cam - t[:, None, None, :]).astype(np.float32)
+    out = np.empty((views, h, w, 3), np.float32)
+    for i in range(views):
+        y_n = ((v - k[i, 1, 2]) / k[i, 1, 1])[:, None]
+        x_n = (u[None, :] - k[i, 0, 2] - k[i, 0, 1] * y_n) / k[i, 0, 0]
+        z = d[i].astype(np.float64)
+        cam = (x_n * z - e[i, 0, 3], y_n * z - e[i, 1, 3], z - e[i, 2, 3])
+        r = e[i, :, :3]
+        for c in range(3):  # row c of R^T applied to (camera point - t)
+            out[i, :, :, c] = r[0, c] * cam[0] + r[1, c] * cam[1] + r[2, c] * cam[2]
+    return out
 
 
 def camera_centers(extrinsics: np.ndarray) -> np.ndarray:
