@@ -22,11 +22,12 @@ import socket
 import time
 import uuid
 from contextlib import contextmanager
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.geometry import unproject_depths
 from vggtface.plugin import Result
 
 LOCK_NAME = ".vggtface.lock"
@@ -45,11 +46,60 @@ def to_jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=_json_default))
 
 
+CHUNK_BYTES = 1 << 20
+"""Target chunk size: arrays are chunked along axis 0 only, as many rows per chunk as fit in
+about 1 MiB (one per view for image-like [V,h,w,...] arrays; a 2048 x 2048 x 3 texture in
+13 chunks, not 2048 chunk files of 6 KB)."""
+
+DERIVED: dict[str, dict[str, tuple[tuple[str, ...], Callable[..., np.ndarray]]]] = {
+    "geometry": {"points": (("depth", "intrinsic", "extrinsic"), unproject_depths)},
+}
+"""Arrays the store recomputes on read instead of storing: stage -> array -> (the arrays it
+is computed from, the function). A plugin still returns the array; the store checks at
+write time that it equals the recomputation to float32 round-off (4 ulps of the largest
+value) and then records only its checksum (``integrity.arrays[name].derived``). An array
+that differs more (VGGT's point head, an imported point map, masked pixels) is stored."""
+
+
 def _chunks(arr: np.ndarray) -> tuple[int, ...]:
-    """Per-view chunks for image-like arrays ([V,h,w,...]), one chunk otherwise."""
-    if arr.ndim >= 3 and arr.shape[0] > 1:
-        return (1,) + tuple(max(1, s) for s in arr.shape[1:])
-    return tuple(max(1, s) for s in arr.shape) or (1,)
+    """Chunks along axis 0 of about :data:`CHUNK_BYTES` (whole rows), one chunk for small arrays."""
+    shape = tuple(max(1, s) for s in arr.shape)
+    if not shape:
+        return (1,)
+    row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * arr.dtype.itemsize
+    rows = max(1, min(shape[0], CHUNK_BYTES // max(1, row_bytes)))
+    return (rows,) + shape[1:]
+
+
+def _compressors(arr: np.ndarray):
+    """The codec of an array (chosen by measurement, see the README's "Benchmarks"): integers
+    and bools the zarr default (zstd level 0, best on images and masks); floats Blosc zstd
+    level 1 with a byte shuffle, bit-shuffled for interleaved vector maps (a trailing axis of
+    2 or 3: UV maps, point maps), about 2x faster to write than zstd alone and 10-20 % smaller."""
+    if arr.dtype.kind != "f" or arr.size * arr.dtype.itemsize < 4096:
+        return "auto"
+    from zarr.codecs import BloscCodec
+
+    shuffle = "bitshuffle" if arr.ndim >= 2 and arr.shape[-1] in (2, 3) and arr.size >= (1 << 16) else "shuffle"
+    return BloscCodec(cname="zstd", clevel=1, shuffle=shuffle)
+
+
+def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, float] | None:
+    """(the recomputed array, its largest deviation) when ``arrays[name]`` of ``stage`` can be
+    recomputed on read from the other arrays to float32 round-off; else None."""
+    rule = DERIVED.get(stage, {}).get(name)
+    if rule is None or name not in arrays or not all(d in arrays for d in rule[0]):
+        return None
+    value = np.asarray(arrays[name])
+    try:
+        again = np.asarray(rule[1](*(arrays[d] for d in rule[0])))
+    except (ValueError, IndexError, TypeError):  # shapes the rule does not take: store the array
+        return None
+    if again.shape != value.shape or again.dtype != value.dtype or not value.size or not np.isfinite(value).all():
+        return None
+    deviation = float(np.max(np.abs(value.astype(np.float64) - again)))
+    bound = 4.0 * float(np.spacing(np.abs(again).max().astype(value.dtype)))
+    return (again, deviation) if deviation <= bound else None
 
 
 def crc32c(data: bytes | memoryview | np.ndarray) -> str:
@@ -105,6 +155,8 @@ class Artifact:
         return name in self.names()
 
     def __getitem__(self, name: str) -> np.ndarray:
+        if self._derived(name) is not None:
+            return self._read_derived(name)
         try:
             node = self._group[name]
         except KeyError:
@@ -120,6 +172,21 @@ class Artifact:
         expected = self._integrity().get("arrays", {}).get(name, {}).get("crc32c")
         if expected is not None and crc32c(data) != expected:
             raise self._damaged(f"array '{name}' does not match its checksum")
+        return data
+
+    def _derived(self, name: str) -> dict[str, Any] | None:
+        """The integrity record of an array recomputed on read (see :data:`DERIVED`), or None."""
+        rec = self._integrity().get("arrays", {}).get(name)
+        return rec if isinstance(rec, dict) and rec.get("derived") else None
+
+    def _read_derived(self, name: str) -> np.ndarray:
+        rec = self._derived(name)
+        rule = DERIVED.get(self.stage, {}).get(name)
+        if rule is None or list(rule[0]) != list(rec.get("from", [])):
+            raise self._damaged(f"array '{name}' is recomputed from {rec.get('from')} by a rule this version does not know")
+        data = np.asarray(rule[1](*(self[d] for d in rule[0])))
+        if crc32c(data) != rec.get("crc32c"):
+            raise self._damaged(f"array '{name}' (recomputed from {', '.join(rule[0])}) does not match its checksum")
         return data
 
     # integrity -----------------------------------------------------------------------------
@@ -168,6 +235,9 @@ class Artifact:
         return self[name] if name in self else default
 
     def shape(self, name: str) -> tuple[int, ...]:
+        rec = self._derived(name)
+        if rec is not None:
+            return tuple(int(s) for s in rec["shape"])
         return tuple(self._group[name].shape)
 
     def names(self) -> list[str]:
@@ -190,10 +260,14 @@ class Artifact:
         with warnings.catch_warnings():  # the files/ folder beside the arrays is not a zarr node
             warnings.simplefilter("ignore")
             walk(self._group, "")
+        out += [n for n in self._integrity().get("arrays", {}) if self._derived(n) is not None and n not in out]
         return sorted(out)
 
     def array(self, name: str):
-        """The lazy ``zarr.Array`` behind ``name`` (read slices of large arrays with it)."""
+        """The lazy ``zarr.Array`` behind ``name`` (read slices of large arrays with it); for an
+        array recomputed on read, the recomputed numpy array."""
+        if self._derived(name) is not None:
+            return self._read_derived(name)
         return self._group[name]
 
     def files(self) -> list[str]:
@@ -423,10 +497,24 @@ class Workspace:
         return removed
 
     def _rename(self, src: str, dst: str) -> None:
+        """Move a store. Object stores (s3, gs) have no rename and no real folders (a recursive
+        ``mv`` of a prefix fails there): each object is copied, the store's own ``zarr.json``
+        (which says ``complete``) last, then the source is removed."""
         if self.is_local:
             os.rename(src, dst)
-        else:
-            self.fs.mv(src, dst, recursive=True)
+            return
+        files = [f for f in self.fs.find(src) if f != src]
+        if not files:
+            self.fs.mv(src, dst)
+            return
+        head = src.rstrip("/") + "/zarr.json"
+        target = lambda f: dst.rstrip("/") + f[len(src.rstrip("/")):]  # noqa: E731
+        body = [f for f in files if f != head]
+        if body:
+            self.fs.copy(body, [target(f) for f in body])  # concurrent on async file systems
+        if head in files:
+            self.fs.copy(head, target(head))
+        self.fs.rm(src, recursive=True)
 
     # lock ----------------------------------------------------------------------------------
     @contextmanager
@@ -512,13 +600,30 @@ class PendingStore:
     def write(self, result: Result, attrs: dict[str, Any]) -> None:
         import zarr
 
+        derived: dict[str, dict[str, Any]] = {}
         for name, value in result.arrays.items():
             arr = np.ascontiguousarray(value)
+            found = _derivation(self.stage, name, result.arrays)
+            if found is not None:  # recomputed on read: only its checksum is stored
+                again, deviation = found
+                derived[name] = {
+                    "derived": DERIVED[self.stage][name][1].__name__,
+                    "from": list(DERIVED[self.stage][name][0]),
+                    "crc32c": crc32c(again),
+                    "shape": list(again.shape),
+                    "dtype": str(again.dtype),
+                    "max_deviation": deviation,
+                    "chunks": 0,
+                    "bytes": 0,
+                }
+                continue
             parent = self.group
             *dirs, leaf = name.split("/")
             for d in dirs:
                 parent = parent.require_group(d)
-            node = parent.create_array(leaf, shape=arr.shape, dtype=arr.dtype, chunks=_chunks(arr), overwrite=True)
+            node = parent.create_array(
+                leaf, shape=arr.shape, dtype=arr.dtype, chunks=_chunks(arr), compressors=_compressors(arr), overwrite=True
+            )
             if arr.size:
                 node[...] = arr
             assert isinstance(node, zarr.Array)
@@ -536,7 +641,9 @@ class PendingStore:
                     "bytes": inventory.get(name, (0, 0))[1],
                 }
                 for name, value in result.arrays.items()
-            },
+                if name not in derived
+            }
+            | derived,
             "files": {rel: crc32c(bytes(data)) for rel, data in result.files.items()},
         }
         self.group.attrs.update(to_jsonable({**attrs, **result.attrs, "integrity": integrity}))

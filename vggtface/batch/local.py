@@ -1,21 +1,23 @@
 """The local executor: long-lived worker processes on this machine (no Ray needed).
 
-Each worker is a ``spawn``-started process running :func:`vggtface.batch.worker.serve` with a
-pipe of its own; the scheduler gives it one task at a time, so when a process dies (killed,
+Each worker is a fresh interpreter (``python -m vggtface.batch.worker``, so the caller's
+``__main__`` is never re-imported) running :func:`vggtface.batch.worker.serve` on two pipes of
+its own; the scheduler gives it one task at a time, so when a process dies (killed,
 out of memory) the task it was running is known and retried on a fresh process.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from multiprocessing.connection import wait as mp_wait
 from typing import Any
 
 from vggtface.batch.plan import CPU_POOL
-from vggtface.batch.worker import serve
 
 LOST = "lost"
 
@@ -41,7 +43,6 @@ class LocalBackend:
     name = "local"
 
     def __init__(self) -> None:
-        self._ctx = mp.get_context("spawn")
         self.workers: list[LocalWorker] = []
 
     def default_workers(self, pools: list[str]) -> dict[str, int]:
@@ -53,18 +54,26 @@ class LocalBackend:
         return f"local processes on {os.cpu_count() or '?'} cores"
 
     def start(self, wid: str, pool: str) -> LocalWorker:
-        parent, child = self._ctx.Pipe()
-        proc = self._ctx.Process(target=serve, args=(child,), name=f"vggtface-batch-{wid}", daemon=True)
+        to_worker_r, to_worker_w = os.pipe()
+        from_worker_r, from_worker_w = os.pipe()
         t0 = time.perf_counter()
-        proc.start()
-        child.close()
-        worker = LocalWorker(wid, pool, proc, parent, t0, proc.pid, pids=[proc.pid])
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "vggtface.batch.worker", str(to_worker_r), str(from_worker_w)],
+            pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, close_fds=True,
+        )
+        os.close(to_worker_r)
+        os.close(from_worker_w)
+        conn = _Duplex(Connection(from_worker_r, writable=False), Connection(to_worker_w, readable=False))
+        worker = LocalWorker(wid, pool, proc, conn, t0, proc.pid, pids=[proc.pid])
         self.workers.append(worker)
         return worker
 
     def submit(self, worker: LocalWorker, task: dict[str, Any]) -> None:
         worker.busy = True
-        worker.conn.send(task)
+        try:
+            worker.conn.writer.send(task)
+        except OSError:  # the process is gone: wait() reads its pipe's end and reports it lost
+            pass
 
     def wait(self, timeout: float) -> list[tuple[LocalWorker, Any]]:
         """Answers (or :data:`LOST`) of the busy workers that finished within ``timeout`` seconds."""
@@ -72,10 +81,7 @@ class LocalBackend:
         if not busy:
             time.sleep(min(timeout, 0.05))
             return []
-        handles = {}
-        for w in busy:
-            handles[w.conn] = w
-            handles[w.process.sentinel] = w
+        handles = {w.conn.reader: w for w in busy}  # a dead worker's pipe reads as end-of-file
         out: list[tuple[LocalWorker, Any]] = []
         done: set[str] = set()
         for h in mp_wait(list(handles), timeout=timeout):
@@ -93,9 +99,9 @@ class LocalBackend:
     def _read(self, w: LocalWorker) -> Any:
         while True:
             try:
-                if not w.conn.poll():
-                    return LOST if not w.process.is_alive() else None
-                msg = w.conn.recv()
+                if not w.conn.reader.poll():
+                    return LOST if w.process.poll() is not None else None
+                msg = w.conn.reader.recv()
             except (EOFError, OSError):
                 return LOST
             if isinstance(msg, dict) and msg.get("ready"):
@@ -109,9 +115,9 @@ class LocalBackend:
             worker.conn.close()
         except OSError:
             pass
-        if worker.process.is_alive():
+        if worker.process.poll() is None:
             worker.process.kill()
-        worker.process.join(timeout=5)
+        worker.process.wait(timeout=10)
         self.workers.remove(worker)
         fresh = self.start(worker.id, worker.pool)
         fresh.pids = worker.pids + [fresh.pid]
@@ -120,16 +126,31 @@ class LocalBackend:
     def stop(self) -> None:
         for w in self.workers:
             try:
-                w.conn.send(None)
+                w.conn.writer.send(None)
             except (OSError, BrokenPipeError):
                 pass
         deadline = time.perf_counter() + 10
         for w in self.workers:
-            w.process.join(timeout=max(0.1, deadline - time.perf_counter()))
-            if w.process.is_alive():
+            try:
+                w.process.wait(timeout=max(0.1, deadline - time.perf_counter()))
+            except subprocess.TimeoutExpired:
                 w.process.kill()
-                w.process.join(timeout=5)
+                w.process.wait(timeout=10)
             try:
                 w.conn.close()
+            except OSError:
+                pass
+
+
+class _Duplex:
+    """The two one-way pipes of a worker."""
+
+    def __init__(self, reader: Connection, writer: Connection):
+        self.reader, self.writer = reader, writer
+
+    def close(self) -> None:
+        for c in (self.reader, self.writer):
+            try:
+                c.close()
             except OSError:
                 pass

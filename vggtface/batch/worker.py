@@ -103,3 +103,26 @@ def serve(conn) -> None:
         if task is None:
             return
         conn.send(run_phase(task))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m vggtface.batch.worker READ_FD WRITE_FD``: a local executor's worker process."""
+    import sys
+    from multiprocessing.connection import Connection
+
+    args = sys.argv[1:] if argv is None else argv
+    reader, writer = Connection(int(args[0]), writable=False), Connection(int(args[1]), readable=False)
+
+    class _Conn:
+        def send(self, obj) -> None:
+            writer.send(obj)
+
+        def recv(self):
+            return reader.recv()
+
+    serve(_Conn())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
