@@ -23,13 +23,15 @@ def test_exact_inputs_recover_the_ground_truth_and_ba_does_not_hurt(procedural_c
     # fusion=mean, the paper's: with min-reprojection (the default) the start is already
     # better than the 8 px-gated BA can keep at level none (see the README's solver table)
     ws, none = _run(procedural_capture, tmp_path / "ws", {"plugin": "procedural"}, "none", "solve=none", "fusion=mean")
+    # measured: none 0.198, ceres-ba 0.129, ceres-topba 0.106 mm per vertex; bounds about 1.5x
     assert none["per_vertex_mean_mm"] < 0.3
     _, ba = _run(procedural_capture, tmp_path / "ws", {"plugin": "procedural"}, "none", "solve=ceres-ba", "fusion=mean")
-    assert ba["per_vertex_mean_mm"] <= none["per_vertex_mean_mm"] * 1.02
+    assert ba["per_vertex_mean_mm"] < 0.19
+    assert ba["per_vertex_mean_mm"] < 0.8 * none["per_vertex_mean_mm"]  # BA improves on its start
     # the geometry half was reused: only solve and mesh ran twice
     assert len(ws.runs("tracks")) == 1 and len(ws.runs("solve")) == 2
     _, topba = _run(procedural_capture, tmp_path / "ws", {"plugin": "procedural"}, "none")  # the defaults
-    assert topba["per_vertex_mean_mm"] < 0.3
+    assert topba["per_vertex_mean_mm"] < 0.16
     mesh = ws.current("mesh")
     assert {"mesh.ply", "mesh.obj", "cameras/cameras.txt", "cameras/images.txt"} <= set(mesh.files())
 
@@ -41,7 +43,10 @@ def test_typical_noise_on_flame_ceres_ba_beats_no_ba(shared, tmp_path):
     template = {"plugin": "flame-face", "path": str(ply)}
     _, none = _run(capture, tmp_path / "ws", template, "typical", "solve=none", "fusion=min-reprojection")
     _, ba = _run(capture, tmp_path / "ws", template, "typical", "solve=ceres-ba", "fusion=min-reprojection")
-    assert ba["per_vertex_mean_mm"] < none["per_vertex_mean_mm"]
+    # measured: none 1.373, ceres-ba 1.091, ceres-topba 0.832 mm per vertex (min-reprojection)
+    assert ba["per_vertex_mean_mm"] < 0.9 * none["per_vertex_mean_mm"] and ba["per_vertex_mean_mm"] < 1.6
+    _, topba = _run(capture, tmp_path / "ws", template, "typical")
+    assert topba["per_vertex_mean_mm"] < 1.25 and topba["per_vertex_mean_mm"] < 0.85 * ba["per_vertex_mean_mm"]
     _, none_mean = _run(capture, tmp_path / "ws", template, "typical", "solve=none", "fusion=mean")
     _, ba_mean = _run(capture, tmp_path / "ws", template, "typical", "solve=ceres-ba", "fusion=mean")
-    assert ba_mean["per_vertex_mean_mm"] < none_mean["per_vertex_mean_mm"]
+    assert ba_mean["per_vertex_mean_mm"] < 0.9 * none_mean["per_vertex_mean_mm"]  # 3.17 against 3.83
