@@ -42,11 +42,13 @@ class _AlternatingFields(CeresBAParams):
 AlternatingParams = preset(
     _AlternatingFields,
     "AlternatingParams",
-    "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates.",
+    "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates, the focal unbounded; a degenerate solve is reported, not repaired (it is the baseline).",
     loss="none",
     shared_intrinsics=False,
     tolerance=1e-10,
     regate=0.0,
+    guard=False,
+    focal_bound=0.0,
 )
 
 
@@ -167,7 +169,7 @@ class Alternating(Plugin):
 
     stage = "solve"
     name = "alternating"
-    version = "1"
+    version = "2"
     Params = AlternatingParams
     summary = "reference baseline: pycolmap BA, then a large-steps Laplacian template fit (alternated)"
 

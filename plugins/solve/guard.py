@@ -59,7 +59,7 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) ->
         reasons.append(f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras")
     f0, f1 = focal_of(problem.intrinsic)[active], focal_of(solution.intrinsic)[active]
     drift = float(np.max(np.abs(f1 / f0 - 1.0)))
-    if drift > 0.98 * focal_bound:
+    if focal_bound > 0 and drift > 0.98 * focal_bound:
         reasons.append(f"the focal moved {100 * drift:.0f} % from the backbone's (bound {100 * focal_bound:.0f} %)")
     stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [str(solution.report.get("termination", ""))]
     if any(t.startswith("NO_CONVERGENCE") for t in stops):
