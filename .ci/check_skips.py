@@ -3,7 +3,8 @@
 Usage: check_skips.py JUNIT_XML SHARED_DIR. A skip whose reason is a failed import (pytest's
 ``could not import``) always fails: every dependency the tests import is a required one. When
 SHARED_DIR exists, a skip in the VGGT parity tests or in a solver test (tests/test_solve_*)
-fails too: those skip only without the development data.
+fails too: those skip only without the development data. A skip of the report's browser test
+(tests/test_report.py, Chromium missing) always fails: CI installs Chromium.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 MUST_RUN = ("tests.plugins.test_vggt_parity", "tests.test_solve_")
+ALWAYS_RUN = ("tests.test_report",)
 
 
 def bad_skips(junit: Path, shared_present: bool) -> list[str]:
@@ -25,7 +27,7 @@ def bad_skips(junit: Path, shared_present: bool) -> list[str]:
         where = case.get("classname", "")
         reason = skipped.get("message", "") or (skipped.text or "")
         test = f"{where}::{case.get('name', '')}"
-        if "could not import" in reason:
+        if "could not import" in reason or where.startswith(ALWAYS_RUN):
             out.append(f"{test}: {reason}")
         elif shared_present and where.startswith(MUST_RUN):
             out.append(f"{test}: {reason}")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from vggtface.contracts import StageContract
-from vggtface.stages import fusion, frames, geometry, mesh, solve, template, tracks, uv
+from vggtface.stages import fusion, frames, geometry, mesh, solve, template, texture, tracks, uv
 
 STAGES: dict[str, StageContract] = {
     c.name: c
@@ -16,6 +16,7 @@ STAGES: dict[str, StageContract] = {
         fusion.CONTRACT,
         solve.CONTRACT,
         mesh.CONTRACT,
+        texture.CONTRACT,
     )
 }
 ORDER: list[str] = list(STAGES)
@@ -29,6 +30,7 @@ DEFAULT_PLUGINS: dict[str, str] = {
     "fusion": "min-reprojection",
     "solve": "ceres-topba",
     "mesh": "template",
+    "texture": "bake",
 }
 
 

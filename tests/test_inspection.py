@@ -107,7 +107,7 @@ def test_summary_shapes_ranges_and_not_run(ws):
     w, d = ws
     text = insp.summarize(w)
     stages = [line[3:-3] for line in text.splitlines() if line.startswith("== ")]
-    assert stages == ["template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh"]
+    assert stages == ["template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh", "texture"]
     assert "not run" in _block(text, "mesh")
     geo = _block(text, "geometry")
     assert "oracle (version 1)" in geo and "g1" in geo and "0.250" in geo and "2026-12-14T06:00:00" in geo

@@ -250,7 +250,8 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
 def inspect(
     workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL."),
     stage: Optional[str] = typer.Argument(None, help="Only this stage."),
-    export: Optional[Path] = typer.Option(None, "--export", help="Write PNG views and PLY point clouds here."),
+    export: Optional[Path] = typer.Option(None, "--export", help="Write PNG views, overlays, renders and PLY point clouds here."),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh with the template's vertices (e.g. a synth capture's ground_truth.ply): adds solve/error_mm.png."),
 ) -> None:
     """Summaries of the artifacts (arrays, ranges, attrs, timings); --export writes PNG/PLY views."""
     ws = Workspace(workspace)
@@ -258,10 +259,42 @@ def inspect(
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
     if stage is not None:
         _stage_index(stage)
+    gt_vertices = _gt_vertices(gt)
     _echo(summarize(ws, stage))
     if export is not None:
-        paths = export_views(ws, export, None if stage is None else [stage])
+        paths = export_views(ws, export, None if stage is None else [stage], gt=gt_vertices)
         _echo(f"wrote {len(paths)} files to {export}")
+
+
+def _gt_vertices(gt: Optional[Path]):
+    """The vertices of a --gt mesh (or None); a missing or unreadable file is a user error."""
+    if gt is None:
+        return None
+    from vggtface.evaluation import load_mesh
+
+    if not gt.is_file():
+        raise UserError(f"--gt file {gt} does not exist.")
+    return load_mesh(gt)["vertices"]
+
+
+@app.command()
+def report(
+    workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL."),
+    out: Optional[Path] = typer.Option(None, "-o", "--out", help="HTML file to write (default: WS/report.html for a local workspace)."),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh with the template's vertices: adds the error in mm."),
+) -> None:
+    """One self-contained HTML page: configuration, stages, warnings, convergence, overlays, renders, texture."""
+    from vggtface.report import write_report
+
+    ws = Workspace(workspace)
+    if not ws.exists():
+        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    if out is None:
+        if "://" in str(workspace) and not str(workspace).startswith("file://"):
+            raise UserError(f"Workspace {workspace} is not a local folder; pass -o FILE for the report.")
+        out = Path(str(workspace).removeprefix("file://")) / "report.html"
+    info = write_report(ws, out, _gt_vertices(gt))
+    _echo(f"wrote {info['path']} ({info['bytes'] / 1e6:.2f} MB, {info['images']} images, {info['seconds']:.2f} s)")
 
 
 @app.command()

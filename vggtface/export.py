@@ -5,6 +5,9 @@ Layout written under ``out_dir`` (``XX`` = view index, zero padded)::
     frames/view_XX.png, frames/sheet.png          the square crops, and all views on one sheet
     geometry/depth_XX.png, depth_sheet.png        depth colour-mapped (viridis-like, near = dark,
                                                   far = yellow; zero / non-finite depth black)
+    geometry/depth_face_XX.png, depth_face_sheet.png   depth coloured over the face's range (the uv
+                                                  mask, 1st-99th percentile), the rest dimmed,
+                                                  with a colour bar in the depth's units
     geometry/depth_conf_XX.png, depth_conf_sheet.png
     geometry/points_XX.ply                        per-view point map coloured by the image,
                                                   pixels with depth_conf in the top
@@ -19,6 +22,15 @@ Layout written under ``out_dir`` (``XX`` = view index, zero padded)::
     fusion/points.ply, solve/points.ply           per-vertex points coloured by UV (unseen /
                                                   track-less vertices grey)
     solve/cameras.ply                             refined camera centres
+    solve/overlay_XX.png, overlay_sheet.png       each frame with the solved mesh's wireframe, the
+                                                  kept (green) and rejected (red) tracks and their
+                                                  residual vectors x5, with a legend
+    solve/confidence.png                          the solved mesh from three angles coloured by the
+                                                  per-vertex confidence, with a colour bar
+    solve/error_mm.png                            the same coloured by the error against ``gt``
+                                                  (mm), when a ground truth is given
+    mesh/quality.json                             the mesh stage's quality report
+    texture/views.png                             views blended per texel (0 = filled)
     template/template.ply                         the template mesh coloured by UV
     <stage>/files/...                             copies of the files stored beside the arrays
                                                   (mesh.ply, mesh.obj, cameras/ of the mesh stage)
@@ -216,7 +228,8 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray | None = None, 
 
 
 class _Context:
-    def __init__(self, ws: "Workspace", out: Path, conf_quantile: float, dot_radius: float):
+    def __init__(self, ws: "Workspace", out: Path, conf_quantile: float, dot_radius: float, gt: np.ndarray | None = None):
+        self.gt = gt
         self.ws = ws
         self.out = out
         self.conf_quantile = conf_quantile
@@ -291,6 +304,20 @@ def _export_geometry(ctx: _Context, art: "Artifact") -> None:
     valid = np.isfinite(depth) & (depth > 0)
     lo, hi = robust_range(depth, valid)
     ctx.series("geometry", "depth", [colorize(d, m, lo, hi) for d, m in zip(depth, valid)])
+
+    from vggtface.overlays import face_depth
+
+    uv = ctx.ws.current("uv")
+    faces_px = []
+    for i in range(len(depth)):
+        face = np.zeros(depth.shape[1:], bool)
+        if uv is not None and "mask" in uv and i < uv.shape("mask")[0]:
+            m = np.asarray(uv.array("mask")[i]) >= 0.5
+            rows = (np.arange(depth.shape[1]) * m.shape[0] // depth.shape[1]).clip(0, m.shape[0] - 1)
+            cols = (np.arange(depth.shape[2]) * m.shape[1] // depth.shape[2]).clip(0, m.shape[1] - 1)
+            face = m[rows][:, cols]
+        faces_px.append(face_depth(depth[i], face))
+    ctx.series("geometry", "depth_face", faces_px)
 
     conf = art["depth_conf"] if "depth_conf" in art else None
     if conf is not None:
@@ -370,6 +397,48 @@ def _export_points(stage: str) -> Callable[[_Context, "Artifact"], None]:
     return run
 
 
+def _export_solve(ctx: _Context, art: "Artifact") -> None:
+    from vggtface.overlays import render_values, solve_overlay
+
+    _export_points("solve")(ctx, art)
+    template = ctx.upstream(art, "template")
+    tracks_art = ctx.upstream(art, "tracks")
+    if template is None or "faces" not in template:
+        return
+    pts, faces = art["points"], template["faces"]
+    ext, intr = art["extrinsic"], art["intrinsic"]
+    if tracks_art is not None and "inliers" in art:
+        tracks, visible, inliers = tracks_art["tracks"], tracks_art["visible"], art["inliers"]
+        h, w = _backbone_size(ctx, art)
+        frames = ctx.frames_for(art)
+        images = frames["images"] if frames is not None else None
+        overlays = []
+        for i in range(len(ext)):
+            base = images[i] if images is not None and i < len(images) else np.zeros((h, w, 3), np.uint8)
+            overlays.append(solve_overlay(base, pts, faces, ext[i], intr[i], tracks[i], visible[i], inliers[i], (h, w)))
+        ctx.series("solve", "overlay", overlays)
+    if "confidence" in art:
+        ctx.png("solve/confidence.png", render_values(pts, faces, art["confidence"], 0.0, 1.0, "confidence"))
+    if ctx.gt is not None:
+        from vggtface.evaluation import per_vertex_error_mm
+
+        gt = np.asarray(ctx.gt, np.float64)
+        if len(gt) != len(pts):
+            raise UserError(
+                f"The ground truth has {len(gt)} vertices but the solve {len(pts)}; pass a mesh with the template's vertices (e.g. ground_truth.ply of `vggtface synth`)."
+            )
+        err = per_vertex_error_mm(np.asarray(pts, np.float64), gt)
+        hi = float(np.percentile(err, 99)) or 1.0
+        ctx.png("solve/error_mm.png", render_values(pts, faces, err, 0.0, hi, "error mm"))
+
+
+def _export_texture(ctx: _Context, art: "Artifact") -> None:
+    if "views" in art:
+        views = art["views"]
+        top = max(int(views.max()), 1)
+        ctx.png("texture/views.png", colormap(views / top))
+
+
 def _export_template(ctx: _Context, art: "Artifact") -> None:
     verts = art["vertices"]
     uvs = art["uvs"] if "uvs" in art else None
@@ -378,6 +447,13 @@ def _export_template(ctx: _Context, art: "Artifact") -> None:
 
 
 def _export_mesh(ctx: _Context, art: "Artifact") -> None:
+    import json
+
+    if isinstance(art.attrs.get("quality"), dict):
+        path = ctx.out / "mesh" / "quality.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(art.attrs["quality"], indent=1) + "\n")
+        ctx.written.append(path)
     if "mesh.ply" not in art.files() and "vertices" in art:
         faces = art["faces"] if "faces" in art else None
         uvs = art["uvs"] if "uvs" in art else None
@@ -391,8 +467,9 @@ _EXPORTERS: dict[str, Callable[[_Context, "Artifact"], None]] = {
     "uv": _export_uv,
     "tracks": _export_tracks,
     "fusion": _export_points("fusion"),
-    "solve": _export_points("solve"),
+    "solve": _export_solve,
     "mesh": _export_mesh,
+    "texture": _export_texture,
 }
 
 
@@ -410,6 +487,7 @@ def export(
     stages: list[str] | None = None,
     conf_quantile: float = 0.5,
     dot_radius: float = 1.5,
+    gt: np.ndarray | None = None,
 ) -> list[Path]:
     """Write PNG views and PLY point clouds of the current artifacts under ``out_dir``.
 
@@ -417,6 +495,7 @@ def export(
     conf_quantile: geometry point clouds keep, per view, the pixels whose depth_conf is at
         least this quantile of the view's valid pixels (0 keeps all valid pixels).
     dot_radius: radius in pixels of the track dots on the overlays.
+    gt: ground-truth vertices [N,3] (the template's vertices, metres) for solve/error_mm.png.
     Returns the paths written, in the order written. Raises :class:`UserError` for an unknown
     stage or a workspace that does not exist.
     """
@@ -430,7 +509,7 @@ def export(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"Cannot create the export folder {out} ({exc.strerror}); pass a writable --export DIR.") from None
-    ctx = _Context(workspace, out, conf_quantile, dot_radius)
+    ctx = _Context(workspace, out, conf_quantile, dot_radius, gt)
     for stage in names:
         art = workspace.current(stage)
         if art is None:

@@ -4,7 +4,9 @@ Drops the vertices of ``remove_regions`` (default the mouth interior, as the ref
 its mouth-hole ring) and every face touching them, re-indexes the rest, and writes mesh.ply,
 mesh.obj (per-vertex UVs; mesh.mtl) and the cameras as a COLMAP text model under cameras/.
 The COLMAP image size is the solve's ``image_size`` attr ([w, h]) when present, else twice the
-principal point.
+principal point. ``quality`` adds attrs['quality'] (quality.py: self-intersections and
+non-manifold edges by pymeshlab, folds, degenerate faces, area and volume against the template)
+and a warning per problem found.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class TemplateMeshParams(Params):
     colmap_points: bool = Field(
         default=True, description="add the kept vertices to the COLMAP model as points3D, observed where the solve kept their tracks"
     )
+    quality: bool = Field(default=True, description="a quality report (pymeshlab: self-intersections, non-manifold edges; folds, degenerate faces, area and volume against the template)")
 
 
 def remove_vertices(faces: np.ndarray, n_vertices: int, remove: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +57,7 @@ def image_size(attrs: Mapping[str, Any], intrinsic: np.ndarray) -> tuple[int, in
 class TemplateMesh(Plugin):
     stage = "mesh"
     name = "template"
-    version = "1"
+    version = "2"
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
@@ -109,6 +112,12 @@ class TemplateMesh(Plugin):
             )
             files.update({f"cameras/{n}": b for n, b in model.items()})
             attrs["image_size"] = list(size)
+        if params.quality:
+            from .quality import quality_report, quality_warnings
+
+            tmpl_v = np.asarray(template["vertices"], dtype=np.float64)[kept]
+            attrs["quality"] = quality_report(verts, new_faces, tmpl_v)
+            attrs["warnings"] = quality_warnings(attrs["quality"])
         return Result(
             arrays={"vertices": verts, "faces": new_faces, "uvs": kuvs, "kept": kept},
             attrs=attrs,

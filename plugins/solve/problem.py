@@ -136,8 +136,10 @@ class Solution:
     report: dict
 
     def to_result(self, problem: SolveProblem):
-        """The stage Result (float32 arrays; attrs report and image_size [w, h])."""
+        """The stage Result (float32 arrays, the per-vertex confidence of confidence.py; attrs report and image_size [w, h])."""
         from vggtface.plugin import Result
+
+        from .confidence import vertex_confidence
 
         return Result(
             arrays={
@@ -145,6 +147,7 @@ class Solution:
                 "extrinsic": np.asarray(self.extrinsic, dtype=np.float32),
                 "intrinsic": np.asarray(self.intrinsic, dtype=np.float32),
                 "inliers": np.asarray(self.inliers, dtype=bool),
+                **vertex_confidence(problem, self.points, self.extrinsic, self.intrinsic, self.inliers, self.report),
             },
             attrs={
                 "report": self.report,

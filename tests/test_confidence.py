@@ -1,0 +1,77 @@
+"""Per-vertex confidence of the solve (plugins/solve/confidence.py): on a problem with two
+patches of known larger error, an occluded patch whose template is wrong there and a patch of
+biased UV tracks, the confidence ranks both below the rest; the arrays reach the solve artifact."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
+from vggtface.plugins.solve.confidence import vertex_confidence
+from vggtface.stages import STAGES
+
+
+@pytest.fixture(scope="module")
+def solved():
+    case = make_case(views=8, rows=16, cols=14, noise_px=0.5, seed=1)
+    p, true = case.problem, case.true_points
+    centre = true.mean(0)
+    occ = np.argsort(np.linalg.norm(true - (0.6 * true[np.argmax(true[:, 0])] + 0.4 * centre), axis=1))[:12]
+    bad = np.argsort(np.linalg.norm(true - (0.6 * true[np.argmin(true[:, 0])] + 0.4 * centre), axis=1))[:12]
+    visible = p.visible.copy()
+    visible[1:, occ] = False  # one view at most: no used track (the solve needs two)
+    template = p.template.copy()
+    template[occ, 2] += 0.004  # the template is 4 mm off there: the Laplacian carries it in
+    tracks = p.tracks.copy()
+    tracks[::2][:, bad] += np.array([5.0, -3.0])  # half the views see the patch 6 px off (passes the gate)
+    problem = p.with_(visible=visible, tracks=tracks, template=template)
+    sol = ceres_topba(problem, CeresTopBAParams(min_inliers=10))
+    conf = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, sol.report)
+    err = aligned_error_mm(sol.points, true)
+    rest = np.setdiff1d(np.arange(p.num_points), np.r_[occ, bad])
+    return problem, sol, conf, err, occ, bad, rest
+
+
+def test_patches_with_a_larger_error_rank_below_the_rest(solved):
+    problem, sol, conf, err, occ, bad, rest = solved
+    # the premise: both patches are worse than the rest
+    assert err[occ].mean() > 1.3 * err[rest].mean() and err[bad].mean() > 1.1 * err[rest].mean()
+    c = conf["confidence"]
+    assert 0.0 <= c.min() and c.max() <= 1.0
+    assert np.all(c[occ] == 0.0)  # no track holds them
+    assert conf["laplacian_share"][occ].min() == 1.0 and conf["tracks_used"][occ].max() == 0
+    # the biased patch: larger residuals, so below three quarters of the rest
+    assert np.median(conf["residual_px"][bad]) > 2 * np.median(conf["residual_px"][rest])
+    assert np.median(c[bad]) < np.percentile(c[rest], 25)
+    # ranked as a detector of the two patches: area under the ROC curve
+    worse = np.zeros(len(c), bool)
+    worse[np.r_[occ, bad]] = True
+    auc = (c[~worse][:, None] > c[worse][None, :]).mean() + 0.5 * (c[~worse][:, None] == c[worse][None, :]).mean()
+    assert auc > 0.9
+
+
+def test_components_follow_their_definitions(solved):
+    problem, sol, conf, *_ = solved
+    used = sol.inliers
+    assert np.array_equal(conf["tracks_used"], used.sum(0)) and np.array_equal(conf["views_seen"], problem.visible.sum(0))
+    from vggtface.geometry import project_views
+
+    px, _ = project_views(sol.points, sol.intrinsic, sol.extrinsic)
+    j = int(np.argmax(used.sum(0)))
+    r = np.linalg.norm(px[used[:, j], j] - problem.tracks[used[:, j], j], axis=1)
+    assert conf["residual_px"][j] == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-4)
+    n = int(used[:, j].sum())
+    assert conf["confidence"][j] == pytest.approx((1 - 0.5 ** (n - 1)) / (1 + (conf["residual_px"][j] / 2.0) ** 2), rel=1e-4)
+    share = conf["laplacian_share"][used.any(0)]
+    assert 0.0 < share.mean() < 1.0
+
+
+def test_the_solve_result_carries_the_confidence_arrays(solved):
+    problem, sol, conf, *_ = solved
+    result = sol.to_result(problem)
+    for name in ("tracks_used", "views_seen", "residual_px", "laplacian_share", "confidence"):
+        spec = STAGES["solve"].arrays[name]
+        assert result.arrays[name].dtype == np.dtype(spec.dtype) and result.arrays[name].shape == (problem.num_points,)
+        np.testing.assert_array_equal(result.arrays[name], conf[name])
