@@ -15,6 +15,7 @@ from pathlib import Path
 
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
+from vggtface.user_cache import user_cache_dir
 
 REFERENCE_REPO = "grignarder/vggtface"
 REFERENCE_COMMIT = "ef3c7119bbf22acfed7ea9407107d09ea94668fa"
@@ -26,9 +27,9 @@ ASSETS: dict[str, str] = {
 
 
 def default_cache_dir() -> Path:
-    """``$VGGTFACE_CACHE`` or ``~/.cache/vggtface``, then ``assets/<commit>``."""
-    root = os.environ.get("VGGTFACE_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "vggtface")
-    return Path(root) / "assets" / REFERENCE_COMMIT[:12]
+    """The user cache (``$VGGTFACE_CACHE``, else the platform's: ``~/.cache/vggtface`` on
+    Linux), then ``assets/<commit>``."""
+    return user_cache_dir() / "assets" / REFERENCE_COMMIT[:12]
 
 
 def fetch_file(url: str, sha256: str, dest: str | Path, timeout: float = 60.0) -> Path:

@@ -31,12 +31,16 @@ from pydantic import Field
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
+from vggtface.user_cache import cached_build
 
 from . import download as _dl
 
 ENV_VAR = "VGGTFACE_TEMPLATE"
 PLY_NAMES = ("flame_template.ply", "flame_face_template.ply")
 REGION_NAMES = ("{stem}_regions.json", "flame_face_regions.json", "regions.json")
+BUILD_VERSION = "1"
+"""Bump when build.py, subdivide.py or regions.py change their output: the user cache of
+built templates is keyed by it (with the files' checksums and the shaping params)."""
 
 
 class FlameFaceParams(Params):
@@ -55,6 +59,9 @@ class FlameFaceParams(Params):
     cache_dir: str | None = Field(default=None, description="download cache (default $VGGTFACE_CACHE or ~/.cache/vggtface)")
     download: bool = Field(default=True, description="download the official assets when no local template is given")
     base_url: str = Field(default=_dl.BASE_URL, description="where the official assets are downloaded from (pinned commit)")
+    build_cache: bool = Field(
+        default=True, description="reuse the built template (subdivision, regions) from the user cache ($VGGTFACE_CACHE or the platform's), keyed by the files' contents"
+    )
 
 
 class _Files:
@@ -159,7 +166,7 @@ class FlameFaceTemplate(Plugin):
     Params = FlameFaceParams
     # where the files are found; their contents enter the fingerprint (resources), so template.path
     # and $VGGTFACE_TEMPLATE naming the same files give the same fingerprint
-    location_params = ("path", "uvs", "regions", "cache_dir", "download", "base_url")
+    location_params = ("path", "uvs", "regions", "cache_dir", "download", "base_url", "build_cache")
     summary = "FLAME face-region template (official VGGTFace PLY + UVs), midpoint-subdivided, with named regions"
     licence = "derived from the FLAME model (FLAME licence, flame.is.tue.mpg.de); files from the VGGTFace repository"
 
@@ -183,17 +190,29 @@ class FlameFaceTemplate(Plugin):
         return out
 
     def run(self, inputs: Inputs, params: FlameFaceParams) -> Result:
-        from .build import build_template
-
         files = resolve_files(params, fetch=True)
-        v, f = load_ply(files.ply)
-        uv = load_uvs(files.uvs, len(v))
-        return build_template(
-            v * params.scale,
-            f,
-            uv,
-            subdivision=params.subdivision,
-            region_rings=params.region_rings,
-            regions_json=files.regions,
-            attrs={"source": files.origin, "ply": str(files.ply), "uvs_file": str(files.uvs), "units": "template file units x scale"},
-        )
+        where = {"source": files.origin, "ply": str(files.ply), "uvs_file": str(files.uvs), "units": "template file units x scale"}
+
+        def build() -> Result:
+            from . import build as _build
+
+            v, f = load_ply(files.ply)
+            uv = load_uvs(files.uvs, len(v))
+            return _build.build_template(
+                v * params.scale, f, uv, subdivision=params.subdivision, region_rings=params.region_rings, regions_json=files.regions
+            )
+
+        if not params.build_cache:
+            result, reused = build(), False
+        else:  # keyed by the files' contents and the params that shape the result, not by where the files are
+            skip = set(self.location_params)
+            identity = {
+                "plugin": self.name,
+                "version": self.version,
+                "build": BUILD_VERSION,
+                "files": self.resources(params),
+                "params": {k: v for k, v in params.model_dump(mode="json").items() if k not in skip},
+            }
+            result, reused, _ = cached_build("templates", identity, build)
+        result.attrs.update(where, build_cache="reused" if reused else ("built" if params.build_cache else "off"))
+        return result
