@@ -95,10 +95,12 @@ def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray]) -> tuple[n
         again = np.asarray(rule[1](*(arrays[d] for d in rule[0])))
     except (ValueError, IndexError, TypeError):  # shapes the rule does not take: store the array
         return None
-    if again.shape != value.shape or again.dtype != value.dtype or not value.size or not np.isfinite(value).all():
+    if again.shape != value.shape or again.dtype != value.dtype or not value.size:
         return None
-    deviation = float(np.max(np.abs(value.astype(np.float64) - again)))
-    bound = 4.0 * float(np.spacing(np.abs(again).max().astype(value.dtype)))
+    if np.array_equal(value, again):
+        return again, 0.0
+    deviation = float(np.max(np.abs(value - again)))  # NaN anywhere: NaN, never within the bound
+    bound = 4.0 * float(np.spacing(value.dtype.type(max(abs(again.min()), abs(again.max())))))
     return (again, deviation) if deviation <= bound else None
 
 
