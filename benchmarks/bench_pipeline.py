@@ -1,13 +1,25 @@
-"""Pipeline benchmark: seconds per stage, store overhead, cached re-run, workspace size, errors.
+"""Pipeline benchmark: seconds per stage across view counts, store costs, whole-run wall time.
 
-    python benchmarks/bench_pipeline.py [--template flame-face|procedural] [--views 16]
-        [--level typical] [--solve ceres-topba] [--out /tmp/vggtface-bench-pipeline] [--repeat 3]
+    python benchmarks/bench_pipeline.py [--views 8 16 32 64] [--repeat 3] [--runs 3]
+        [--inputs imported|oracle] [--template flame-face|procedural] [--level typical]
+        [--solve ceres-topba] [--detail 16] [--out /tmp/vggtface-bench-pipeline]
 
-Runs the synthetic capture through the whole pipeline (oracle backbone and UV, real geometry
-stages), then measures for every artifact the time to write it again to a fresh store and to
-read all its arrays back, the median of ``--repeat`` forced re-runs of the geometry half
-(tracks through mesh), then a fully cached re-run of the pipeline through the CLI (a new
-process, as a user would run it), and prints a table.
+For every view count a synthetic capture (FLAME template with ``VGGTFACE_SHARED``) goes
+through the pipeline up to the mesh. ``--inputs imported`` (default) writes its observations
+(family ``blobs``, level typical) in the official layout and reads them back through
+``frames=folder``, ``geometry=npz``, ``uv=folder`` as a user imports the official scripts'
+outputs; ``--inputs oracle`` uses the oracle plugins (``--level``). Printed:
+
+- for the ``--detail`` view count, per artifact: run, write and read seconds and the size on
+  disk (the store's codecs and the point map recomputed on read);
+- per view count: the median of ``--repeat`` runs of each geometry-half stage (tracks
+  through mesh, forced re-runs), their sum, the median wall time of ``--runs`` whole
+  ``vggtface run``s in new processes on new workspaces (imports and start-up included, the
+  template from the user cache, which a first untimed run fills), a fully cached re-run, and
+  the workspace size (file bytes; disk blocks in brackets).
+
+The machine's load average is printed with the tables: on a shared machine the figures are
+noisy.
 """
 
 from __future__ import annotations
@@ -15,47 +27,55 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-
-def _du(path: Path) -> int:
-    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+HALF = ["tracks", "fusion", "solve", "mesh"]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--template", default="flame-face")
-    ap.add_argument("--views", type=int, default=16)
-    ap.add_argument("--level", default="typical")
-    ap.add_argument("--solve", default="ceres-topba")
-    ap.add_argument("--out", default="/tmp/vggtface-bench-pipeline")
-    ap.add_argument("--repeat", type=int, default=3, help="re-runs of the geometry half (tracks..mesh, forced) whose median is reported")
-    args = ap.parse_args(argv)
+def _du(path: Path) -> tuple[int, int]:
+    """(file bytes, disk bytes) below ``path``."""
+    files = [f.stat() for f in path.rglob("*") if f.is_file()]
+    return sum(s.st_size for s in files), sum(s.st_blocks * 512 for s in files)
 
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _config(args, capture: Path, layout: Path | None) -> dict:
+    from vggtface.demo import _template_config, demo_config
+
+    template = _template_config(args.template, args.template_sets)
+    if layout is None:
+        return demo_config(capture, template, args.level, 0, [f"solve={args.solve}"])
+    return {
+        "template": template,
+        "frames": {"plugin": "folder", "input": str(layout), "views": 0},
+        "geometry": {"plugin": "npz", "path": str(layout / "vggt_pred.npz"), "pixel_centers": "half"},
+        "uv": {"plugin": "folder", "path": str(layout)},
+        "solve": {"plugin": args.solve},
+    }
+
+
+def _cli(cfg: dict, workspace: Path, env: dict) -> tuple[float, subprocess.CompletedProcess]:
+    """Wall seconds of ``vggtface run ... --until mesh`` in a new process."""
+    cmd = [sys.executable, "-m", "vggtface", "run", str(cfg["frames"]["input"]), "-w", str(workspace), "--until", "mesh"]
+    for stage, entry in cfg.items():
+        cmd += ["--set", f"{stage}={entry['plugin']}"]
+        cmd += [x for k, v in entry.items() if k not in ("plugin", "input") for x in ("--set", f"{stage}.{k}={v}")]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    return time.perf_counter() - t, proc
+
+
+def _detail(outcomes, out: Path) -> list[tuple]:
+    """Per artifact: run s, write s (again, to a scratch store), read s (every array), size."""
     from vggtface.artifacts import Workspace
-    from vggtface.demo import demo_config, errors_mm, make_synthetic_capture
-    from vggtface.pipeline import Pipeline
     from vggtface.plugin import Result
-    from vggtface.stages import ORDER
-
-    out = Path(args.out)
-    shutil.rmtree(out, ignore_errors=True)
-    template_sets = []
-    if args.template == "flame-face" and os.environ.get("VGGTFACE_SHARED"):
-        base = Path(os.environ["VGGTFACE_SHARED"]) / "data" / "flame_face"
-        template_sets = [f"template.path={base / 'flame_face_template.ply'}"]
-    t0 = time.perf_counter()
-    capture = make_synthetic_capture(out / "capture", template=args.template, template_sets=template_sets, views=args.views, seed=0)
-    synth_s = time.perf_counter() - t0
-    from vggtface.demo import _template_config
-
-    cfg = demo_config(capture, _template_config(args.template, template_sets), args.level, 0, [f"solve={args.solve}"])
-    pipe = Pipeline(out / "workspace", cfg)
-    outcomes = pipe.run()
-    ws = pipe.workspace
 
     rows = []
     for o in outcomes:
@@ -70,38 +90,90 @@ def main(argv: list[str] | None = None) -> int:
             pending.write(Result(arrays=arrays, files=files), {})
             pending.commit()
         write_s = time.perf_counter() - t
-        size = _du(Path(art.path))
-        rows.append((o.stage, o.plugin, o.seconds, write_s, read_s, size))
+        size, disk = _du(Path(art.path))
+        derived = [n for n, r in art.attrs.get("integrity", {}).get("arrays", {}).items() if isinstance(r, dict) and r.get("derived")]
+        rows.append((o.stage, o.plugin, o.seconds, write_s, read_s, size, disk, derived))
     shutil.rmtree(out / "scratch", ignore_errors=True)
+    return rows
 
-    cmd = [sys.executable, "-m", "vggtface", "run", str(capture), "-w", str(out / "workspace")]
-    for stage, entry in cfg.items():
-        cmd += ["--set", f"{stage}={entry['plugin']}"]
-        cmd += [x for k, v in entry.items() if k not in ("plugin", "input") for x in ("--set", f"{stage}.{k}={v}")]
-    t = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, VGGTFACE_QUIET="1"))
-    cached_s = time.perf_counter() - t
-    all_cached = proc.returncode == 0 and proc.stdout.count("cached") == len(ORDER)
 
-    half = ["tracks", "fusion", "solve", "mesh"]
-    runs: dict[str, list[float]] = {st: [o.seconds] for o in outcomes for st in half if o.stage == st}
-    for _ in range(max(args.repeat - 1, 0)):
-        for o in pipe.run(half, force=set(half)):
-            if o.stage in runs:
-                runs[o.stage].append(o.seconds)
-    import statistics
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--template", default="flame-face")
+    ap.add_argument("--views", type=int, nargs="+", default=[8, 16, 32, 64])
+    ap.add_argument("--inputs", choices=["imported", "oracle"], default="imported")
+    ap.add_argument("--level", default="typical", help="oracle noise level (--inputs oracle)")
+    ap.add_argument("--solve", default="ceres-topba")
+    ap.add_argument("--out", default="/tmp/vggtface-bench-pipeline")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of the geometry half (the first run, then forced re-runs) whose median is reported")
+    ap.add_argument("--runs", type=int, default=3, help="timed whole `vggtface run`s (new process, new workspace) whose median is reported; 0: none")
+    ap.add_argument("--detail", type=int, default=16, help="the view count whose per-artifact table is printed")
+    args = ap.parse_args(argv)
 
-    errs = errors_mm(ws, capture)
-    print(f"synthetic capture ({args.template}, {args.views} views): {synth_s:.2f} s")
-    print(f"{'stage':<10}{'plugin':<16}{'run s':>8}{'write s':>9}{'read s':>8}{'size MB':>9}")
-    for stage, plugin, run_s, write_s, read_s, size in rows:
-        print(f"{stage:<10}{plugin:<16}{run_s:>8.3f}{write_s:>9.3f}{read_s:>8.3f}{size / 1e6:>9.2f}")
-    med = {st: statistics.median(v) for st, v in runs.items()}
-    print(f"geometry half, median of {len(runs['solve'])} runs: " + " + ".join(f"{st} {med[st]:.3f}" for st in half) + f" = {sum(med.values()):.3f} s")
-    print(f"fully cached re-run (new process, CLI): {cached_s:.2f} s, all stages cached: {all_cached}")
-    print(f"workspace size on disk: {_du(out / 'workspace') / 1e6:.1f} MB")
-    for key, value in errs.items():
-        print(f"{key:<24}{value:8.3f}")
+    from vggtface.bench.families import write_layout
+    from vggtface.demo import errors_mm, make_synthetic_capture
+    from vggtface.pipeline import Pipeline
+    from vggtface.synth import load_capture
+
+    out = Path(args.out)
+    shutil.rmtree(out, ignore_errors=True)
+    args.template_sets = []
+    if args.template == "flame-face" and os.environ.get("VGGTFACE_SHARED"):
+        base = Path(os.environ["VGGTFACE_SHARED"]) / "data" / "flame_face"
+        args.template_sets = [f"template.path={base / 'flame_face_template.ply'}"]
+    env = dict(os.environ, VGGTFACE_QUIET="1", VGGTFACE_CACHE=str(out / "user-cache"))
+    os.environ["VGGTFACE_CACHE"] = env["VGGTFACE_CACHE"]  # the in-process runs share the bench's cache
+
+    summary = []
+    for views in args.views:
+        t0 = time.perf_counter()
+        capture = make_synthetic_capture(out / f"capture-{views}", template=args.template, template_sets=args.template_sets, views=views, seed=0)
+        layout = None
+        if args.inputs == "imported":
+            layout = write_layout(out / f"official-{views}", load_capture(capture), "blobs", "typical", 0)
+        synth_s = time.perf_counter() - t0
+        cfg = _config(args, capture, layout)
+        pipe = Pipeline(out / f"workspace-{views}", cfg)
+        outcomes = pipe.run(["mesh"])
+        ws = pipe.workspace
+        runs: dict[str, list[float]] = {o.stage: [o.seconds] for o in outcomes if o.stage in HALF}
+        for _ in range(max(args.repeat - 1, 0)):
+            for o in pipe.run(["mesh"], force={"tracks"}):
+                if o.stage in runs:
+                    runs[o.stage].append(o.seconds)
+        med = {st: statistics.median(runs[st]) for st in HALF}
+        errs = errors_mm(ws, capture)
+        if views == args.detail:
+            rows = _detail(outcomes, out)
+            print(f"\n{views} views ({args.inputs} inputs, {args.template}), per artifact; load average {_load()}")
+            print(f"{'stage':<10}{'plugin':<18}{'run s':>8}{'write s':>9}{'read s':>8}{'size MB':>9}{'disk MB':>9}  recomputed on read")
+            for stage, plugin, run_s, write_s, read_s, size, disk, derived in rows:
+                print(f"{stage:<10}{plugin:<18}{run_s:>8.3f}{write_s:>9.3f}{read_s:>8.3f}{size / 1e6:>9.2f}{disk / 1e6:>9.2f}  {', '.join(derived)}")
+            print("errors (mm): " + ", ".join(f"{k} {v:.3f}" for k, v in errs.items()))
+        wall, first, cached_s = [], float("nan"), float("nan")
+        if args.runs > 0:
+            first, proc = _cli(cfg, out / f"cli-{views}-warm", env)  # fills the user cache (template)
+            if proc.returncode != 0:
+                print(proc.stdout + proc.stderr, file=sys.stderr)
+                return 1
+            for r in range(args.runs):
+                sec, proc = _cli(cfg, out / f"cli-{views}-{r}", env)
+                wall.append(sec)
+            cached_s, proc = _cli(cfg, out / f"cli-{views}-0", env)
+            if proc.returncode != 0 or proc.stdout.count("cached") < len(outcomes):
+                print(f"the re-run at {views} views was not fully cached:\n{proc.stdout}{proc.stderr}", file=sys.stderr)
+        size, disk = _du(Path(ws.root))
+        summary.append((views, med, wall, first, cached_s, size, disk, synth_s))
+        for r in range(args.runs):
+            shutil.rmtree(out / f"cli-{views}-{r}", ignore_errors=True)
+
+    print(f"\ngeometry half (median of {args.repeat}) and whole runs (median of {args.runs}), {args.inputs} inputs, seconds; load average {_load()}")
+    head = "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB |"
+    print(head)
+    print("|" + " --- |" * (head.count("|") - 1))
+    for views, med, wall, first, cached_s, size, disk, _ in summary:
+        whole = f"{statistics.median(wall):.2f}" if wall else "-"
+        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} | {size / 1e6:.1f} ({disk / 1e6:.1f}) |")
     return 0
 
 
