@@ -1,0 +1,60 @@
+"""Start-up of a run that only imports files (frames=folder, geometry=npz, uv=folder): no
+torch (nor any model code) is imported, and the geometry store keeps no point map."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from vggtface.artifacts import Workspace
+from vggtface.demo import make_synthetic_capture
+from vggtface.synth import geometry_observation, load_capture, uv_observation
+
+PROBE = """
+import json, sys
+from vggtface.cli import main
+try:
+    code = main(sys.argv[2:])
+except SystemExit as exc:
+    code = exc.code
+json.dump({"code": code, "modules": sorted(sys.modules)}, open(sys.argv[1], "w"))
+"""
+
+
+def _layout(tmp_path: Path) -> Path:
+    cap = load_capture(make_synthetic_capture(tmp_path / "cap", template="procedural", views=4, seed=2, size=160))
+    root = tmp_path / "official"
+    for sub in ("mv_image", "uv", "mask"):
+        (root / sub).mkdir(parents=True)
+    geo, uv = geometry_observation(cap, "none", 0), uv_observation(cap, "none", 0)
+    for i in range(cap.views):
+        Image.fromarray(cap.images[i]).save(root / "mv_image" / f"v{i}.png")
+        np.save(root / "uv" / f"v{i}_uv.npy", uv["uv"][i])
+        np.save(root / "mask" / f"v{i}.npy", uv["mask"][i])
+    np.savez(root / "vggt.npz", depth=geo["depth"], extrinsic=geo["extrinsic"], intrinsic=geo["intrinsic"])
+    return root
+
+
+def test_an_import_only_run_never_imports_torch(tmp_path):
+    root = _layout(tmp_path)
+    ws, report = tmp_path / "ws", tmp_path / "modules.json"
+    args = ["run", str(root), "-w", str(ws), "--set", "template=procedural", "--set", "frames=folder", "--set", "geometry=npz",
+            "--set", f"geometry.path={root / 'vggt.npz'}", "--set", "geometry.pixel_centers=half", "--set", "uv=folder", "--until", "mesh"]
+    proc = subprocess.run([sys.executable, "-c", PROBE, str(report), *args], capture_output=True, text=True, timeout=300,
+                          env={**__import__("os").environ, "VGGTFACE_QUIET": "1", "VGGTFACE_CACHE": str(tmp_path / "cache")})
+    assert proc.returncode == 0, proc.stderr
+    seen = json.loads(report.read_text())
+    assert seen["code"] in (0, None), proc.stdout + proc.stderr
+    heavy = {m.split(".")[0] for m in seen["modules"]} & {"torch", "torchvision", "safetensors", "huggingface_hub", "av", "pillow_heif", "facer"}
+    assert not heavy, f"an import-only run imported {sorted(heavy)}"
+    w = Workspace(ws)
+    assert "mesh.ply" in w.current("mesh").files()
+    geometry = w.current("geometry")
+    assert geometry.attrs["integrity"]["arrays"]["points"]["derived"] == "unproject_depths"
+    assert not (Path(geometry.path) / "points").exists()  # recomputed on read, not stored
+    assert geometry.shape("points") == geometry.shape("depth") + (3,)
