@@ -129,7 +129,7 @@ def test_summary_shapes_ranges_and_not_run(ws):
     assert '"iterations": 7' in solve and '"after": 0.5' in solve and "CONVERGENCE" in solve
     assert "\x1b[" not in text  # no terminal escapes when piped
     assert text.startswith(f"workspace {w.root}\n")
-    assert text.rstrip().endswith("7 of 8 stage(s) with a current artifact, 1.750 s in total")
+    assert text.rstrip().endswith("7 of 9 stage(s) with a current artifact, 1.750 s in total")
 
 
 def test_summary_lists_runs_marks_current_and_one_stage(ws):
@@ -147,7 +147,7 @@ def test_summary_not_run_everywhere_and_errors(tmp_path):
     w.fs.makedirs(w.root, exist_ok=True)
     w.set_current("frames", "missing", "auto")
     text = insp.summarize(w)
-    assert text.count("not run") == 8
+    assert text.count("not run") == 9
     assert "names missing" in _block(text, "frames")
     with pytest.raises(UserError, match="Unknown stage 'bogus'"):
         insp.summarize(w, "bogus")

@@ -44,6 +44,8 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     ws = Workspace(demo / "workspace")
     tex, mesh = ws.current("texture"), ws.current("mesh")
     assert tex.attrs["plugin"] == "bake" and tex["texture"].shape == (256, 256, 3)
+    q = mesh.attrs["quality"]  # the mesh stage's quality report (pymeshlab)
+    assert q["faces"] == len(mesh["faces"]) and q["non_manifold_edges"] == 0 and q["self_intersecting_faces"] == 0
     assert set(tex.files()) >= {"texture.png", "mesh.obj", "mesh.mtl", "mesh.glb"}
     assert np.array_equal(_png(tex.read_file("texture.png")), tex["texture"])
     assert 0.5 < tex.attrs["seen_share"] <= 1.0 and tex.attrs["seen_share"] + tex.attrs["filled_share"] == pytest.approx(1.0)

@@ -120,7 +120,7 @@ def test_config_prints_toml_that_config_accepts(capsys, base, ws, tmp_path):
     capsys.readouterr()
     assert main(["run", str(base / "cap"), "-w", str(fresh), "--fresh", "--config", str(tmp_path / "cfg.toml")]) == 0
     out = capsys.readouterr().out
-    assert out.count("cached") == 8, out  # the same configuration: every stage re-used
+    assert out.count("cached") == 9, out  # the same configuration: every stage re-used
 
 
 def test_stage_run_accepts_stage_equals_plugin(capsys, ws):

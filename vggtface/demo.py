@@ -23,6 +23,10 @@ from vggtface.registry import load, make_params
 from vggtface.synth import load_capture, make_capture, write_capture
 
 
+DEMO_TEXTURE_SIZE = 1024
+"""Texture size of the demo configuration (``--set texture.size=...`` overrides it)."""
+
+
 def _template_config(template: str, sets: Iterable[str]) -> dict[str, Any]:
     cfg = merge({"template": {"plugin": template}}, parse_overrides(list(sets)))
     return cfg["template"]
@@ -63,6 +67,9 @@ def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, see
         "frames": {"plugin": "auto", "input": str(capture_dir.resolve())},
         "geometry": {"plugin": "oracle", "level": level, "seed": seed},
         "uv": {"plugin": "oracle", "level": level, "seed": seed},
+        # the synthetic views are 518 px, the face about 300 px of them: 1024^2 texels hold all
+        # they show (2048, the texture stage's default, would only interpolate, at 4x the cost)
+        "texture": {"size": DEMO_TEXTURE_SIZE},
     }
     return merge(base, parse_overrides([s for s in sets if not s.startswith("template")]))
 

@@ -83,9 +83,16 @@ def face_range(values: np.ndarray, valid: np.ndarray, lo_pct: float = 1.0, hi_pc
     return float(lo), float(hi)
 
 
-def face_depth(depth: np.ndarray, face: np.ndarray, units: str = "depth") -> np.ndarray:
+def face_depth(depth: np.ndarray, face: np.ndarray, units: str = "depth", size: int | None = None) -> np.ndarray:
     """A depth map [h,w] coloured over the face pixels' range (``face`` bool [h,w]; all valid
-    pixels when it holds none), other valid pixels dimmed to 35 %, invalid black; with a colour bar."""
+    pixels when it holds none), other valid pixels dimmed to 35 %, invalid black; with a colour
+    bar. ``size``: first resample (nearest) to at most this many pixels on the long side."""
+    depth = np.asarray(depth)
+    if size is not None and max(depth.shape) > size:
+        h, w = depth.shape
+        rows = np.arange(round(h * size / max(h, w))) * h // round(h * size / max(h, w))
+        cols = np.arange(round(w * size / max(h, w))) * w // round(w * size / max(h, w))
+        depth, face = depth[rows][:, cols], np.asarray(face)[rows][:, cols]
     valid = np.isfinite(depth) & (depth > 0)
     face = np.asarray(face, bool) & valid
     if not face.any():

@@ -257,15 +257,16 @@ def build_report(ws: "Workspace", gt: np.ndarray | None = None) -> tuple[str, di
                           f"view {worst}: the most rejected tracks ({100 * rejected[worst]:.0f} %)", "jpeg", width=700))
         images += 2
         depth = geometry["depth"]
+        masks = uv["mask"] >= 0.5 if uv is not None and "mask" in uv else None
         faces_px = []
         for i in range(len(depth)):
             face = np.zeros(depth.shape[1:], bool)
-            if uv is not None and "mask" in uv:
-                m = np.asarray(uv.array("mask")[i]) >= 0.5
+            if masks is not None and i < len(masks):
+                m = masks[i]
                 rr = np.minimum(np.arange(depth.shape[1]) * m.shape[0] // depth.shape[1], m.shape[0] - 1)
                 cc = np.minimum(np.arange(depth.shape[2]) * m.shape[1] // depth.shape[2], m.shape[1] - 1)
                 face = m[rr][:, cc]
-            faces_px.append(face_depth(depth[i], face))
+            faces_px.append(face_depth(depth[i], face, size=240))
         parts.append(_img(contact_sheet(faces_px, tile=240), "depth per view, coloured over the face's range (colour bar per view)", "jpeg"))
         images += 1
     else:
