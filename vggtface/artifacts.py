@@ -72,16 +72,17 @@ def _chunks(arr: np.ndarray) -> tuple[int, ...]:
 
 
 def _compressors(arr: np.ndarray):
-    """The codec of an array (chosen by measurement, see the README's "Benchmarks"): integers
-    and bools the zarr default (zstd level 0, best on images and masks); floats Blosc zstd
-    level 1 with a byte shuffle, bit-shuffled for interleaved vector maps (a trailing axis of
-    2 or 3: UV maps, point maps), about 2x faster to write than zstd alone and 10-20 % smaller."""
+    """The codec of an array, chosen by measurement (16 views at 518 px, oracle and imported
+    inputs): integers and bools the zarr default (zstd level 0, smallest on images and masks);
+    floats Blosc lz4 level 5 with a byte shuffle, bit-shuffled for interleaved vector maps (a
+    trailing axis of 2 or 3: UV maps, point maps). Against zstd level 0 that is 10-25 % smaller
+    on UV and point maps and about 2x faster to write and 3-5x faster to read."""
     if arr.dtype.kind != "f" or arr.size * arr.dtype.itemsize < 4096:
         return "auto"
     from zarr.codecs import BloscCodec
 
     shuffle = "bitshuffle" if arr.ndim >= 2 and arr.shape[-1] in (2, 3) and arr.size >= (1 << 16) else "shuffle"
-    return BloscCodec(cname="zstd", clevel=1, shuffle=shuffle)
+    return BloscCodec(cname="lz4", clevel=5, shuffle=shuffle)
 
 
 def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, float] | None:
