@@ -125,21 +125,27 @@ def captures_from_inputs(inputs: Sequence[str]) -> list[Capture]:
 
 def normalise(captures: Iterable[Capture | str]) -> list[Capture]:
     """Captures with absolute inputs and unique names (repeats get ``-2``, ``-3`` ...)."""
-    out: list[Capture] = []
-    seen: dict[str, int] = {}
-    for item in captures:
-        cap = Capture(item) if isinstance(item, str) else Capture(item.input, item.name, list(item.sets))
+    caps = [Capture(i) if isinstance(i, str) else Capture(i.input, i.name, list(i.sets)) for i in captures]
+    explicit: set[str] = set()
+    for cap in caps:
         cap.input = _resolve(cap.input, None)
-        base = _check_name(cap.name, f"capture {cap.input}") if cap.name else default_name(cap.input)
-        name = base
+        if cap.name:
+            _check_name(cap.name, f"capture {cap.input}")
+            if cap.name in explicit:
+                raise UserError(f"Two captures are named '{cap.name}'; give each capture its own name (one workspace each).")
+            explicit.add(cap.name)
+    seen: set[str] = set(explicit)
+    for cap in caps:
+        if cap.name:
+            continue
+        base = default_name(cap.input)
+        name, k = base, 1
         while name in seen:
-            seen[base] += 1
-            name = f"{base}-{seen[base]}"
-        seen.setdefault(base, 1)
-        seen.setdefault(name, 1)
+            k += 1
+            name = f"{base}-{k}"
+        seen.add(name)
         cap.name = name
-        out.append(cap)
-    return out
+    return caps
 
 
 def workspace_url(root: str, name: str) -> str:

@@ -32,6 +32,7 @@ class LocalWorker:
     conn: Any
     started: float
     pid: int
+    started_wall: float = 0.0
     ready_seconds: float | None = None
     busy: bool = False
     pids: list[int] = field(default_factory=list)
@@ -56,7 +57,7 @@ class LocalBackend:
     def start(self, wid: str, pool: str) -> LocalWorker:
         to_worker_r, to_worker_w = os.pipe()
         from_worker_r, from_worker_w = os.pipe()
-        t0 = time.perf_counter()
+        t0, wall = time.perf_counter(), time.time()
         proc = subprocess.Popen(
             [sys.executable, "-m", "vggtface.batch.worker", str(to_worker_r), str(from_worker_w)],
             pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, close_fds=True,
@@ -64,7 +65,7 @@ class LocalBackend:
         os.close(to_worker_r)
         os.close(from_worker_w)
         conn = _Duplex(Connection(from_worker_r, writable=False), Connection(to_worker_w, readable=False))
-        worker = LocalWorker(wid, pool, proc, conn, t0, proc.pid, pids=[proc.pid])
+        worker = LocalWorker(wid, pool, proc, conn, t0, proc.pid, started_wall=wall, pids=[proc.pid])
         self.workers.append(worker)
         return worker
 
@@ -104,8 +105,8 @@ class LocalBackend:
                 msg = w.conn.reader.recv()
             except (EOFError, OSError):
                 return LOST
-            if isinstance(msg, dict) and msg.get("ready"):
-                w.ready_seconds = time.perf_counter() - w.started
+            if isinstance(msg, dict) and msg.get("ready"):  # its start-up: interpreter + imports, by the wall clock
+                w.ready_seconds = float(msg.get("time", time.time())) - w.started_wall
                 continue
             return msg
 

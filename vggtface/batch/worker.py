@@ -94,7 +94,7 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
 def serve(conn) -> None:
     """The loop of a local worker process: receive a task, send its answer; ``None`` ends it."""
     os.environ.setdefault("VGGTFACE_QUIET", "1")
-    conn.send({"ready": True, "pid": os.getpid()})
+    conn.send({"ready": True, "pid": os.getpid(), "time": time.time()})
     while True:
         try:
             task = conn.recv()
