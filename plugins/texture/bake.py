@@ -10,7 +10,8 @@ barycentrics from the triangle's edge equations), hence its 3D point and, per vi
 point. Per view and vertex a weight w = max(cos, 0)^2 * (d_med / d)^2 (cos: between the vertex
 normal and the direction to the camera; d: distance to the camera), times the face mask at the
 projection. Visibility per texel and view: its depth against a z-buffer of the mesh itself
-(front faces, ``zbuffer`` px on the long side) with a relative tolerance. Each triangle keeps its
+(front faces, ``zbuffer`` px on the long side) with a relative tolerance, and not within one
+z-buffer pixel of a silhouette or a hole's rim (where a pixel mixes in what lies behind). Each triangle keeps its
 ``max_views`` best views; a texel blends the views whose weight is within ``band`` of its best
 (weight w - (1 - band) w_max, so the blend is continuous where the best view changes: no seams),
 after a per-view, per-channel gain that makes the views agree where they overlap (colour
@@ -207,6 +208,11 @@ def bake_texture(
     fz = cam[:, :, 2][:, f].min(-1)  # [V,F]
     front = (cos_v[:, f].max(-1) > 0) & (fz > 0)
     zb, zs = zbuffers(cam, f, intr, (h, w), zbuffer, front)
+    # not within a z-buffer pixel of a silhouette or a hole's rim: there the colour mixes in
+    # whatever lies behind (background, the mouth's inside)
+    import cv2
+
+    inner = np.stack([cv2.erode((d > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0 for d in zb])
     timing["zbuffer"] = time.perf_counter() - t0 - sum(timing.values())
 
     tri, bary = uvr.tri, uvr.bary
@@ -226,7 +232,7 @@ def bake_texture(
     cand = np.argsort(-fw, axis=0)[:k_views].T  # [F,K]
     views_texel = cand[tri]  # [M,K]
     wts = np.zeros((m, k_views), dtype=np.float32)
-    per_view: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    per_view: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # texels, flat slots, x, y
     zh, zw = zb.shape[1:]
     for i in range(nv):
         in_cand = cand == i
@@ -250,7 +256,7 @@ def bake_texture(
         zx = np.minimum(np.maximum(x * zs, 0).astype(np.int32), zw - 1)
         zy = np.minimum(np.maximum(y * zs, 0).astype(np.int32), zh - 1)
         zref = zb[i].ravel()[zy * zw + zx]
-        ok &= (zref > 0) & (z <= zref * (1.0 + depth_tolerance))
+        ok &= (zref > 0) & (z <= zref * (1.0 + depth_tolerance)) & inner[i].ravel()[zy * zw + zx]
         if masks is not None:
             mh, mw = masks.shape[1:]
             mx = np.minimum(np.maximum(x * (mw / w), 0).astype(np.int32), mw - 1)
@@ -261,8 +267,9 @@ def bake_texture(
         dist = np.sqrt(dx * dx + dy * dy + dz * dz) + 1e-20
         cos = (dx * cols_n[0][mi] + dy * cols_n[1][mi] + dz * cols_n[2][mi]) / dist
         wk = np.maximum(cos, 0.0) ** 2 * (d_med / dist) ** 2
-        wts[mi, ki] = np.where(ok, wk, 0.0)
-        per_view.append((mi, ki, x, y))
+        fi = mi * k_views + ki  # flat (texel, slot) index
+        wts.ravel()[fi] = np.where(ok, wk, 0.0)
+        per_view.append((mi, fi, x, y))
     timing["weights"] = time.perf_counter() - t0 - sum(timing.values())
 
     # blend in a band around the best view: w - (1 - band) w_max, clipped at 0
@@ -275,11 +282,12 @@ def bake_texture(
     if balance and nv > 1:
         # colour balance on a sample of the overlap: gain_i * colour_i should match the blend
         overlap = np.zeros(m, dtype=bool)
-        overlap[np.flatnonzero((blend > 0).sum(1) >= 2)[::4]] = True
+        overlap[np.flatnonzero((blend > 0).sum(1) >= 2)[::8]] = True  # an eighth of the overlap is plenty
         samples = []
-        for i, (mi, ki, x, y) in enumerate(per_view):
-            sel = np.flatnonzero(overlap[mi] & (blend[mi, ki] > 0)) if len(mi) else mi
-            samples.append((mi[sel], blend[mi[sel], ki[sel]], remap_linear(images[i], x[sel], y[sel])))
+        flat_blend = blend.ravel()
+        for i, (mi, fi, x, y) in enumerate(per_view):
+            sel = np.flatnonzero(overlap[mi] & (flat_blend[fi] > 0)) if len(mi) else mi
+            samples.append((mi[sel], flat_blend[fi[sel]], remap_linear(images[i], x[sel], y[sel])))
         for _ in range(3):
             ref = np.zeros((m, 3), dtype=np.float32)
             for i, (ms, bs, cs) in enumerate(samples):
@@ -293,10 +301,11 @@ def bake_texture(
             if used.any():
                 gains /= np.exp(np.mean(np.log(np.maximum(gains[used], 1e-6)), axis=0))
     colour = np.zeros((m, 3), dtype=np.float32)
-    for i, (mi, ki, x, y) in enumerate(per_view):
+    flat_blend = blend.ravel()
+    for i, (mi, fi, x, y) in enumerate(per_view):
         if not len(mi):
             continue
-        bw = blend[mi, ki]
+        bw = flat_blend[fi]
         sel = np.flatnonzero(bw > 0)
         colour[mi[sel]] += (bw[sel] * 1.0)[:, None] * remap_linear(images[i], x[sel], y[sel]) * gains[i].astype(np.float32)
     timing["blend"] = time.perf_counter() - t0 - sum(timing.values())

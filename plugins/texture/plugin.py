@@ -49,7 +49,7 @@ def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
 class BakeTexture(Plugin):
     stage = "texture"
     name = "bake"
-    version = "1"
+    version = "2"
     Params = BakeParams
     summary = "texture baked from the frames: z-buffer visibility, angle/distance/mask weights, banded blend, colour balance, pull-push fill"
 
