@@ -22,6 +22,7 @@ Units are those of the asset file (the official one is not in metres: its eye ce
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -38,9 +39,17 @@ from . import download as _dl
 ENV_VAR = "VGGTFACE_TEMPLATE"
 PLY_NAMES = ("flame_template.ply", "flame_face_template.ply")
 REGION_NAMES = ("{stem}_regions.json", "flame_face_regions.json", "regions.json")
-BUILD_VERSION = "1"
-"""Bump when build.py, subdivide.py or regions.py change their output: the user cache of
-built templates is keyed by it (with the files' checksums and the shaping params)."""
+BUILD_CODE = ("flame_face.py", "build.py", "subdivide.py", "regions.py")
+"""The modules that make a built template: the user cache of built templates is keyed by
+their bytes (with the template files' checksums and the shaping params), so an edit to any of
+them builds again."""
+
+
+def _build_code_identity() -> str:
+    digest = hashlib.sha256()
+    for name in BUILD_CODE:
+        digest.update((Path(__file__).parent / name).read_bytes())
+    return "sha256:" + digest.hexdigest()
 
 
 class FlameFaceParams(Params):
@@ -209,7 +218,7 @@ class FlameFaceTemplate(Plugin):
             identity = {
                 "plugin": self.name,
                 "version": self.version,
-                "build": BUILD_VERSION,
+                "code": _build_code_identity(),
                 "files": self.resources(params),
                 "params": {k: v for k, v in params.model_dump(mode="json").items() if k not in skip},
             }

@@ -98,3 +98,14 @@ def test_the_cache_root_is_vggtface_cache_else_platformdirs(monkeypatch, tmp_pat
     import platformdirs
 
     assert user_cache_dir() == Path(platformdirs.user_cache_dir("vggtface", appauthor=False))
+
+
+def test_the_key_holds_the_build_code(flame_dir, builds, monkeypatch, tmp_path):
+    from vggtface.plugins.template import flame_face
+
+    monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))
+    ply = flame_dir / "flame_face_template.ply"
+    _template(tmp_path / "ws1", ply)
+    monkeypatch.setattr(flame_face, "_build_code_identity", lambda: "sha256:edited")  # build.py etc. changed
+    again = _template(tmp_path / "ws2", ply)
+    assert len(builds) == 2 and again.attrs["build_cache"] == "built"
