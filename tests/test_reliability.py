@@ -229,3 +229,48 @@ def test_config_json_survives_every_failure_above(capsys, done):
     before = json.loads((done / "config.json").read_text())
     clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, "--set", "geometry.bad_views=true"], "geometry")
     assert json.loads((done / "config.json").read_text()) == before and kept(done)
+
+
+# synthetic captures and the template in use ------------------------------------------------
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A small capture written by `vggtface synth` (procedural template, 3 views, 96 px)."""
+    out = tmp_path_factory.mktemp("synth") / "capture"
+    assert main(["synth", str(out), "--views", "3", "--size", "96"]) == 0
+    return out
+
+
+def test_synth_records_its_template_and_the_readme_line_runs_on_it(capsys, capture, tmp_path):
+    from vggtface.synth import load_capture
+
+    record = json.loads((capture / "capture.json").read_text())["template"]
+    assert record["config"]["plugin"] == "procedural" and len(record["fingerprint"]) == 16
+    assert load_capture(capture, images=False).template == record  # also in synthetic.npz's meta
+    ws = tmp_path / "ws"
+    # the README line as written (until tracks, the first stage that joins template and oracle maps)
+    assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "tracks"]) == 0
+    w = Workspace(ws)
+    assert w.current("template").attrs["plugin"] == "procedural"
+    assert w.current("template").fingerprint == record["fingerprint"]
+    assert w.current("tracks") is not None
+
+
+@pytest.mark.parametrize("sets, used", [(["--set", "template=flame-face"], "'flame-face'"),
+                                        (["--set", "template=procedural", "--set", "template.spacing=0.006"], "'procedural' (spacing=0.006)")])
+def test_oracle_refuses_a_capture_made_with_another_template(capsys, capture, tmp_path, sets, used):
+    ws = tmp_path / "ws"
+    err = clean(capsys, ["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", *sets], "made with the template 'procedural'")
+    assert f"this run uses the template {used}" in err and "--set template=procedural" in err
+    assert not (ws / "template").exists()  # refused before the first stage ran
+
+
+def test_oracle_reads_a_capture_without_a_recorded_template(capsys, capture, tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    for p in capture.iterdir():
+        (old / p.name).write_bytes(p.read_bytes())
+    info = json.loads((old / "capture.json").read_text())
+    del info["template"]
+    (old / "capture.json").write_text(json.dumps(info))
+    assert main(["run", str(old), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
+                 "--set", "uv=oracle", "--until", "uv"]) == 0

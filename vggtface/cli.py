@@ -17,7 +17,7 @@ from vggtface import registry
 from vggtface.artifacts import Workspace
 from vggtface.batch.command import batch_command
 from vggtface.config import load_toml, merge, parse_overrides, to_toml
-from vggtface.demo import make_synthetic_capture, run_demo
+from vggtface.demo import make_synthetic_capture, run_demo, with_capture_template
 from vggtface.errors import UserError
 from vggtface.evaluation import evaluate
 from vggtface.export import export as export_views
@@ -125,6 +125,7 @@ def run(
     stages = ORDER if until is None else ORDER[: _stage_index(until) + 1]
     cfg = merge(_config(config, set_), {"frames": {"input": _input_path(input)}})
     ws = Workspace(workspace)
+    cfg = with_capture_template(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
     printer = _printer(workspace=workspace)
     pipe = Pipeline(ws, cfg, on_event=printer) if fresh else Pipeline.from_workspace(ws, cfg, on_event=printer)
     _report_outputs(pipe.run(stages, force=set(force)))

@@ -43,6 +43,44 @@ def load_template_arrays(template_cfg: dict[str, Any]) -> dict[str, np.ndarray]:
     return plugin.run({}, params).arrays
 
 
+def template_record(template_cfg: dict[str, Any]) -> dict[str, Any]:
+    """What a capture records of its template: the configuration (plugin and every param, so
+    ``vggtface run`` can use the same one) and the template stage's fingerprint (plugin,
+    version, params, the files' checksums: the identity the oracle plugins compare)."""
+    from vggtface.pipeline import ResolvedStage, fingerprint
+
+    entry = dict(template_cfg)
+    plugin = load("template", entry.pop("plugin"))
+    rs = ResolvedStage("template", plugin, make_params("template", plugin, entry))
+    return {"config": {"plugin": plugin.name, **rs.params_json},
+            "fingerprint": fingerprint("template", rs, {}, dict(plugin.resources(rs.params)))}
+
+
+def with_capture_template(config: dict[str, Any], saved: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``config`` plus the template a synthetic capture was made with, when the run uses an
+    oracle plugin and neither ``config`` (``--set``/``--config``) nor the workspace's saved
+    configuration chooses a template: so ``vggtface synth capture/ && vggtface run capture/
+    --set geometry=oracle --set uv=oracle`` runs on the capture's own template, offline."""
+    from vggtface.config import defaults
+    from vggtface.plugins.synthetic.oracle import recorded_template
+
+    saved = saved or {}
+    if "template" in config or "template" in saved:
+        return config
+    planned = merge(defaults(), saved, config)
+    oracles = [s for s in ("geometry", "uv") if planned.get(s, {}).get("plugin") == "oracle"]
+    if not oracles:
+        return config
+    folder = next((planned[s]["capture"] for s in oracles if planned[s].get("capture")), None) or planned.get("frames", {}).get("input")
+    if isinstance(folder, (list, tuple)):
+        folder = str(Path(folder[0]).parent) if folder else None
+    if not folder or "://" in str(folder):
+        return config
+    path = Path(str(folder))
+    record = recorded_template(path.parent if path.is_file() else path)
+    return merge({"template": dict(record["config"])}, config) if record else config
+
+
 def make_synthetic_capture(
     out: str | Path,
     *,
@@ -53,9 +91,11 @@ def make_synthetic_capture(
     size: int = 518,
 ) -> Path:
     """Render a synthetic capture of a deformed template into ``out`` and return the folder."""
-    arrays = load_template_arrays(_template_config(template, [s for s in template_sets if s.startswith("template")]))
+    template_cfg = _template_config(template, [s for s in template_sets if s.startswith("template")])
+    arrays = load_template_arrays(template_cfg)
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
     capture = make_capture(arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions)
+    capture.template = template_record(template_cfg)
     out = Path(out)
     write_capture(capture, out)
     return out

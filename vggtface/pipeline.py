@@ -143,6 +143,7 @@ class Pipeline:
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
         resolved = {s: self.resolve(s) for s in needed}
+        self.preflight(needed, resolved, force)
         cached = None if force else self._all_cached(needed, resolved)
         if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
             for outcome in cached:
@@ -163,6 +164,42 @@ class Pipeline:
                     outcomes = {k: v for k, v in outcomes.items() if k not in dropped}
             self.workspace.write_json(CONFIG_FILE, self.config)  # only once every stage succeeded
         return [outcomes[s] for s in needed]
+
+    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage], force: set[str] | frozenset[str] = frozenset()) -> None:
+        """Before the first stage runs: every needed stage that is not stored (or is forced) must
+        be able to run here (``availability``) and every plugin's choice must fit the others'
+        (``consistency``). All problems are reported at once, one sentence each (and at most one
+        line of what to do), in one :class:`UserError`."""
+        ws = self.workspace
+        others = {s: (rs.plugin, rs.params) for s, rs in resolved.items()}
+        fps: dict[str, str] = {}
+        problems: list[str] = []
+        for stage in needed:
+            rs = resolved[stage]
+            why = rs.plugin.consistency(rs.params, others)
+            if why and why not in problems:
+                problems.append(why)
+            stored = False
+            if stage not in force and all(i in fps for i in STAGES[stage].inputs):
+                try:
+                    fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+                except UserError as exc:
+                    problems.append(str(exc))
+                    continue
+                fps[stage] = fp
+                try:
+                    stored = ws.is_complete(stage, fp)
+                except UserError:
+                    stored = False
+            if not stored:
+                reason = rs.plugin.availability(rs.params)
+                if reason:
+                    problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")
+        if len(problems) == 1:
+            raise UserError(problems[0])
+        if problems:
+            raise UserError(f"{len(problems)} problems, found before any stage ran:\n" + "\n".join(
+                "  " + line for p in problems for line in p.splitlines()))
 
     def _all_cached(self, needed: list[str], resolved: Mapping[str, ResolvedStage]) -> list[StageOutcome] | None:
         """The outcomes when every needed stage is stored, current and intact and the saved
@@ -207,6 +244,9 @@ class Pipeline:
         """
         resolved = self.resolve(stage)
         chain = upstream_closure(stage)[:-1]
+        why = resolved.plugin.consistency(resolved.params, {s: (r.plugin, r.params) for s in [*chain, stage] for r in [resolved if s == stage else self.resolve(s)]})
+        if why:
+            raise UserError(why)
         def missing(name: str) -> UserError:
             return UserError(
                 f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "

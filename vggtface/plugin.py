@@ -95,6 +95,12 @@ class Plugin:
         file existence, never by importing heavy modules or loading weights."""
         return None
 
+    def consistency(self, params: Params, others: Mapping[str, tuple["Plugin", Params]]) -> str | None:
+        """Why this plugin's choice does not fit the other stages' choices of the same run
+        (``others``: stage -> (plugin, params) of every stage the run needs), or ``None``.
+        Checked before the first stage runs; must be cheap (read a small file at most)."""
+        return None
+
     def resources(self, params: Params) -> dict[str, str]:
         """Identities of external resources (weights, template files, input files) that enter
         the fingerprint, e.g. ``{"weights": "sha256:..."}``. Default: none."""

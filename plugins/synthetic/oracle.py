@@ -46,6 +46,20 @@ def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
     return folder
 
 
+def _changed(config: dict) -> dict:
+    """The params of a template config (plugin + params) that are not location params and
+    differ from the plugin's defaults (all of them if the plugin is not installed)."""
+    from vggtface.registry import load
+
+    params = {k: v for k, v in config.items() if k != "plugin"}
+    try:
+        plugin = load("template", str(config.get("plugin")))
+        default = plugin.Params().model_dump(mode="json")
+    except (UserError, ValueError):
+        return params
+    return {k: v for k, v in params.items() if k not in plugin.location_params and default.get(k, object()) != v}
+
+
 def _load(inputs: Inputs, params: OracleParams):
     from vggtface.synth import load_capture
 
@@ -62,11 +76,62 @@ def _load(inputs: Inputs, params: OracleParams):
     return folder, capture
 
 
+def recorded_template(folder: str | Path) -> dict | None:
+    """The template a capture folder was made with (``capture.json``'s ``template``:
+    ``{"config": {...}, "fingerprint": ...}``), or None for an older capture or no capture."""
+    import json
+
+    path = Path(folder).expanduser() / "capture.json"
+    try:
+        record = json.loads(path.read_text(encoding="utf-8")).get("template")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return record if isinstance(record, dict) and record.get("fingerprint") else None
+
+
+def _describe(config: dict) -> str:
+    name = str(config.get("plugin", "?"))
+    shown = _changed(config)
+    return f"'{name}'" + (f" ({', '.join(f'{k}={v}' for k, v in sorted(shown.items()))})" if shown else "")
+
+
 class _Oracle(Plugin):
     Params = OracleParams
     location_params = ("capture",)  # synthetic.npz enters the fingerprint by content (resources)
     version = "1"
     licence = "MIT (synthetic data)"
+
+    def consistency(self, params: OracleParams, others) -> str | None:
+        """The capture must have been made with the template this run uses (its ground truth
+        and UV maps are that template's vertices): compare the template stage's fingerprint
+        with the one ``vggtface synth`` recorded. Older captures (none recorded) pass."""
+        from vggtface.pipeline import ResolvedStage, fingerprint
+
+        folder = params.capture
+        if not folder and "frames" in others:
+            given = getattr(others["frames"][1], "input", None)
+            folder = given[0] if isinstance(given, (list, tuple)) and given else given
+            if folder and Path(str(folder)).is_file():
+                folder = str(Path(str(folder)).parent)
+        if not folder or "template" not in others:
+            return None
+        record = recorded_template(str(folder))
+        if record is None:
+            return None
+        plugin, tparams = others["template"]
+        rs = ResolvedStage("template", plugin, tparams)
+        made = dict(record.get("config") or {})
+        try:
+            current = fingerprint("template", rs, {}, dict(plugin.resources(tparams)))
+        except UserError:  # its files are missing: the template stage reports that itself
+            current = None
+        if current == record["fingerprint"] or (current is None and made.get("plugin") == plugin.name):
+            return None
+        used = {"plugin": plugin.name, **rs.params_json}
+        setting = "".join(f" --set template.{k}={v}" for k, v in _changed(made).items())
+        return (f"The synthetic capture {folder} was made with the template {_describe(made)} "
+                f"but this run uses the template {_describe(used)}, so the oracle's ground truth would not match it: "
+                f"run with --set template={made.get('plugin', '?')}{setting}, or make the capture again with this template.")
 
     def resources(self, params: OracleParams) -> dict[str, str]:
         if params.capture:

@@ -60,6 +60,10 @@ class SyntheticCapture:
     seed: int = 0
     template_scale: float = 1.0
     regions: dict[str, np.ndarray] = field(default_factory=dict)
+    template: dict = field(default_factory=dict)
+    """The template the capture was made from: ``{"config": {"plugin": ..., params...},
+    "fingerprint": ...}`` (the template stage's fingerprint, a content identity); empty when
+    unknown (captures written before it was recorded, or from arrays)."""
 
     @property
     def views(self) -> int:
@@ -178,14 +182,15 @@ def write_capture(capture: SyntheticCapture, out_dir: str | Path) -> Path:
     for name, idx in capture.regions.items():
         arrays[f"region__{name}"] = idx
     arrays["meta"] = np.array(json.dumps({"level": capture.level, "seed": capture.seed,
-                                          "template_scale": capture.template_scale, "format": FORMAT_VERSION}))
+                                          "template_scale": capture.template_scale, "format": FORMAT_VERSION,
+                                          "template": capture.template}))
     np.savez_compressed(out / "synthetic.npz", **arrays)
     info = {
         "format": FORMAT_VERSION, "level": capture.level, "seed": capture.seed, "views": capture.views,
         "size": capture.size, "uv_size": capture.uv_size, "units": "metres",
         "world": "view 0 camera frame (extrinsic [I|0]); OpenCV camera-from-world; pixel centres at +0.5",
         "vertices": int(len(capture.vertices_gt)), "faces": int(len(capture.faces)),
-        "template_scale": capture.template_scale,
+        "template_scale": capture.template_scale, "template": capture.template,
     }
     (out / "capture.json").write_text(json.dumps(info, indent=2) + "\n")
     mesh = trimesh.Trimesh(capture.vertices_gt, capture.faces, process=False)
@@ -211,4 +216,5 @@ def load_capture(path: str | Path, images: bool = True) -> SyntheticCapture:
     else:
         imgs = np.zeros((v, 0, 0, 3), np.uint8)
     return SyntheticCapture(images=imgs, level=meta["level"], seed=int(meta["seed"]),
-                            template_scale=float(meta["template_scale"]), regions=regions, **data)
+                            template_scale=float(meta["template_scale"]), regions=regions,
+                            template=dict(meta.get("template") or {}), **data)
