@@ -274,3 +274,88 @@ def test_oracle_reads_a_capture_without_a_recorded_template(capsys, capture, tmp
     (old / "capture.json").write_text(json.dumps(info))
     assert main(["run", str(old), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
                  "--set", "uv=oracle", "--until", "uv"]) == 0
+
+
+# availability before the first stage ---------------------------------------------------------
+def _closed_port() -> int:
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, tmp_path, monkeypatch):
+    monkeypatch.delenv("PIXEL3DMM_UV_CKPT", raising=False)
+    monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
+    ws = tmp_path / "ws"
+    capsys.readouterr()
+    assert main(["run", str(capture), "-w", str(ws), "--set", "template=procedural", "--set", f"geometry.weights={tmp_path / 'no.safetensors'}",
+                 "--set", f"uv.checkpoint={tmp_path / 'no.ckpt'}", "--set", "uv.mask=none"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("Error: 2 problems, found before any stage ran:")
+    assert f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not exist" in err
+    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `pip install -e .`" in err
+    assert len(err.strip().splitlines()) == 4  # the header, the geometry sentence, the uv sentence and its one line of what to do
+    assert not ws.exists() or not (ws / "template").exists()  # nothing ran first
+
+
+def _cli(args, **env):
+    full = dict(os.environ, VGGTFACE_QUIET="1", PYTHONPATH=str(PROJECT_ROOT), **env)
+    full.pop("HF_HUB_OFFLINE", None) if "HF_HUB_OFFLINE" not in env else None
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120)
+    return proc, time.perf_counter() - t0
+
+
+@pytest.mark.parametrize("offline", ["endpoint", "HF_HUB_OFFLINE"])
+def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, offline):
+    env = {"HF_HOME": str(tmp_path / "hf"), "HF_ENDPOINT": f"http://127.0.0.1:{_closed_port()}"}
+    if offline == "HF_HUB_OFFLINE":
+        env["HF_HUB_OFFLINE"] = "1"
+    start = time.perf_counter()
+    proc, seconds = _cli(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "not in the Hugging Face cache" in lines[0] and ("HF_HUB_OFFLINE" in lines[0] or "cannot be reached" in lines[0])
+    assert lines[1].startswith("To fix: `huggingface-cli download facebook/VGGT-1B")
+    assert seconds < 15, seconds  # the interpreter's start-up; huggingface_hub's retries took 28 s
+    assert not (tmp_path / "ws" / "template").exists()
+
+
+def test_plugins_says_weights_will_be_downloaded_and_lists_allowed_values_and_defaults(tmp_path):
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    try:
+        port = server.getsockname()[1]
+        proc, _ = _cli(["plugins", "geometry"], HF_HOME=str(tmp_path / "hf"), HF_ENDPOINT=f"http://127.0.0.1:{port}")
+    finally:
+        server.close()
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    block = out[out.index("  vggt (default)"):out.index("  vggt-pointmap")]
+    assert f"status: weights not cached; will download about 5 GB from http://127.0.0.1:{port}/facebook/VGGT-1B" in block
+    assert "dtype (one of auto|float32|bfloat16|float16) = 'auto'" in block
+    assert "level (one of none|low|typical|hard|stress)" in out and "  oracle (default)" not in out
+    assert sum(line.strip().startswith(tuple(f"{n} (default)" for n in ("vggt",))) for line in out.splitlines()) == 1
+
+
+@pytest.mark.parametrize("value, ok", [("cuda:1", True), ("cuda", True), ("cpu", True), ("mps", True), ("auto", True),
+                                       ("gpu", False), ("cuda:x", False), ("cuda1", False)])
+def test_one_device_syntax_for_geometry_and_uv(value, ok):
+    from vggtface.errors import UserError
+    from vggtface.registry import load, make_params
+
+    for stage, name in (("geometry", "vggt"), ("uv", "pixel3dmm")):
+        plugin = load(stage, name)
+        if ok:
+            assert make_params(stage, plugin, {"device": value}).device == value
+        else:
+            with pytest.raises(UserError, match=rf"{stage}\.device"):
+                make_params(stage, plugin, {"device": value})

@@ -24,7 +24,7 @@ from vggtface.export import export as export_views
 from vggtface.inspection import summarize
 from vggtface.pipeline import CONFIG_FILE, Pipeline, stage_table
 from vggtface.progress import enabled
-from vggtface.stages import ORDER
+from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
 app = typer.Typer(
     add_completion=False,
@@ -220,6 +220,20 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
     _echo(f"{checked} stores ok")
 
 
+def _type_name(annotation) -> str:
+    """A param's type for `vggtface plugins`: a Literal lists its allowed values (``one of a|b``)."""
+    import typing
+
+    origin = typing.get_origin(annotation)
+    if origin is typing.Literal:
+        return "one of " + "|".join(str(v) for v in typing.get_args(annotation))
+    if origin is typing.Annotated:
+        return _type_name(typing.get_args(annotation)[0])
+    if origin is not None and any(typing.get_origin(a) is typing.Literal for a in typing.get_args(annotation)):
+        return " | ".join(_type_name(a) for a in typing.get_args(annotation))
+    return getattr(annotation, "__name__", str(annotation)).replace("typing.", "")
+
+
 @app.command()
 def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")) -> None:
     """Installed plugins, their params and licences, and why one cannot run."""
@@ -236,14 +250,19 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 why = plugin.availability(cls.Params())
             except Exception as exc:  # availability must never break the listing
                 why = f"{type(exc).__name__}: {exc}"
-            status = "ok" if not why else f"unavailable: {why}"
-            _echo(f"  {info.name:<18} v{cls.version:<6} {cls.summary}")
+            try:
+                note = None if why else plugin.notice(cls.Params())
+            except Exception:  # like availability: never break the listing
+                note = None
+            status = note or "ok" if not why else "unavailable: " + why.replace("\n", "\n              ")
+            mark = f"{info.name} (default)" if DEFAULT_PLUGINS.get(name) == info.name else info.name
+            _echo(f"  {mark:<18} v{cls.version:<6} {cls.summary}")
             if cls.licence:
                 _echo(f"      licence: {cls.licence}")
             _echo(f"      status: {status}")
             for field, spec in cls.Params.model_fields.items():
                 default = spec.get_default(call_default_factory=True)
-                ann = getattr(spec.annotation, "__name__", str(spec.annotation)).replace("typing.", "")
+                ann = _type_name(spec.annotation)
                 _echo(f"      {field} ({ann}) = {default!r}  {spec.description or ''}")
 
 

@@ -2,7 +2,26 @@
 
 from __future__ import annotations
 
+import re
+from typing import Annotated
+
+from pydantic import AfterValidator
+
 from vggtface.errors import UserError
+
+_DEVICE = re.compile(r"^(auto|cpu|mps|cuda(:\d+)?)$")
+
+
+def valid_device_name(value: str) -> str:
+    """The device syntax every ``device`` param accepts (checked without torch): ``auto``,
+    ``cpu``, ``cuda``, ``cuda:N``, ``mps``."""
+    if not _DEVICE.match(value):
+        raise ValueError("must be auto, cpu, cuda, cuda:N or mps")
+    return value
+
+
+DeviceName = Annotated[str, AfterValidator(valid_device_name)]
+"""Type of a plugin's ``device`` param: one syntax everywhere (``geometry.device=cuda:1``)."""
 
 
 def pick_device(device: str, param: str = "device") -> str:

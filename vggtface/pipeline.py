@@ -183,8 +183,8 @@ class Pipeline:
             if stage not in force and all(i in fps for i in STAGES[stage].inputs):
                 try:
                     fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
-                except UserError as exc:
-                    problems.append(str(exc))
+                except UserError as exc:  # e.g. a weights file that does not exist
+                    problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {exc}")
                     continue
                 fps[stage] = fp
                 try:
@@ -199,7 +199,7 @@ class Pipeline:
             raise UserError(problems[0])
         if problems:
             raise UserError(f"{len(problems)} problems, found before any stage ran:\n" + "\n".join(
-                "  " + line for p in problems for line in p.splitlines()))
+                ("  " if i == 0 else "    ") + line for p in problems for i, line in enumerate(p.splitlines())))
 
     def _all_cached(self, needed: list[str], resolved: Mapping[str, ResolvedStage]) -> list[StageOutcome] | None:
         """The outcomes when every needed stage is stored, current and intact and the saved

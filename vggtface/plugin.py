@@ -95,6 +95,12 @@ class Plugin:
         file existence, never by importing heavy modules or loading weights."""
         return None
 
+    def notice(self, params: Params) -> str | None:
+        """What ``vggtface plugins`` shows instead of ``ok`` when the plugin can run but will
+        first fetch something (``weights not cached; will download 5 GB from ...``), or None.
+        Cheap, like :meth:`availability`."""
+        return None
+
     def consistency(self, params: Params, others: Mapping[str, tuple["Plugin", Params]]) -> str | None:
         """Why this plugin's choice does not fit the other stages' choices of the same run
         (``others``: stage -> (plugin, params) of every stage the run needs), or ``None``.

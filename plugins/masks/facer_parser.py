@@ -33,10 +33,10 @@ LICENCE = (
 )
 
 INSTALL = (
-    "run `pip install pyfacer` and, on a machine with internet, let it fetch its two model files once (or download "
-    f"{DETECTOR_URL} and {PARSER_URL} into {{hub}}, or pass uv.facer_detector_weights / uv.facer_parser_weights), "
-    "or use uv.mask=none or uv.mask=file"
+    "To fix: `pip install pyfacer` and run once online, or put {files} into {hub} (URLs: README, "
+    "'Models, weights'; or set uv.facer_detector_weights / uv.facer_parser_weights), or use uv.mask=none."
 )
+"""The one line of what to do that follows each availability sentence (the URLs: README)."""
 
 
 def torch_hub_checkpoints() -> Path:
@@ -58,10 +58,11 @@ def availability(detector: str = "", parser: str = "") -> str | None:
     """Why mask=facer cannot run here (one sentence with the fix), or None."""
     hub = torch_hub_checkpoints()
     if importlib.util.find_spec("facer") is None:
-        return "mask=facer needs the pyfacer package: " + INSTALL.format(hub=hub) + "."
-    missing = [str(p) for p in weight_files(detector, parser) if not p.is_file()]
+        return "mask=facer needs the pyfacer package, which is not installed.\n" + INSTALL.format(hub=hub, files=f"{DETECTOR_FILE} and {PARSER_FILE}")
+    missing = [p for p in weight_files(detector, parser) if not p.is_file()]
     if missing:
-        return f"mask=facer is missing the model file(s) {', '.join(missing)}: " + INSTALL.format(hub=hub) + "."
+        return (f"mask=facer is missing the model file(s) {', '.join(map(str, missing))}.\n"
+                + INSTALL.format(hub=hub, files=" and ".join(p.name for p in missing)))
     return None
 
 

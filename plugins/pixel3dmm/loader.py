@@ -23,10 +23,10 @@ from vggtface.errors import UserError
 
 REPO = "https://github.com/SimonGiebenhain/pixel3dmm"
 INSTALL = (
-    f"git clone {REPO}, `pip install -e .` inside it (with its requirements), and run its "
-    "install_preprocessing_pipeline.sh to download pretrained_weights/uv.ckpt, then set PIXEL3DMM_UV_CKPT=/path/to/uv.ckpt "
-    "(or --set uv.checkpoint=...), or use uv=folder with UV maps made by the official scripts"
+    f"To fix: `pip install -e .` in a clone of {REPO}, run its install_preprocessing_pipeline.sh and set "
+    "PIXEL3DMM_UV_CKPT=/path/to/uv.ckpt (or uv.checkpoint=...), or use uv=folder with the official scripts' UV maps."
 )
+"""The one line of what to do that follows each availability sentence."""
 
 
 def checkpoint_path(param: str = "") -> Path | None:
@@ -41,14 +41,15 @@ def checkpoint_path(param: str = "") -> Path | None:
 
 
 def availability(param: str = "") -> str | None:
-    """Why the Pixel3DMM network cannot be loaded here (one sentence with the install steps), or None."""
+    """Why the Pixel3DMM network cannot be loaded here, or None: one sentence, then one line
+    (``INSTALL``) of what to do."""
     if importlib.util.find_spec("pixel3dmm") is None:
-        return f"uv=pixel3dmm needs the Pixel3DMM package, which is not installed: {INSTALL}."
+        return f"uv=pixel3dmm needs the Pixel3DMM package, which is not installed.\n{INSTALL}"
     ckpt = checkpoint_path(param)
     if ckpt is None:
-        return f"uv=pixel3dmm needs Pixel3DMM's uv.ckpt and none is set: {INSTALL}."
+        return f"uv=pixel3dmm needs Pixel3DMM's uv.ckpt and none is set.\n{INSTALL}"
     if not ckpt.is_file():
-        return f"The Pixel3DMM checkpoint {ckpt} does not exist: {INSTALL}."
+        return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None
 
 

@@ -6,7 +6,7 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from vggtface.device import pick_device
+from vggtface.device import DeviceName, pick_device
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
 from vggtface.plugin import Inputs, Plugin, Result
@@ -24,7 +24,7 @@ class Pixel3DMMParams(MaskParams):
         default="",
         description="Pixel3DMM uv.ckpt; empty: $PIXEL3DMM_UV_CKPT, else $PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt",
     )
-    device: str = Field(default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
+    device: DeviceName = Field(default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
     batch_size: int = Field(default=4, ge=1, description="views per network call (each call also runs their mirror images)")
     mirror_ensemble: bool = Field(
         default=True, description="average with the prediction on the mirrored image (the official inference)"
@@ -51,8 +51,11 @@ class Pixel3DMMUV(Plugin):
         from .loader import availability
 
         net, mask = availability(params.checkpoint), mask_availability(params)
-        if net and mask:
-            return net[:-1] + "; also, " + mask[0].lower() + mask[1:]
+        if net and mask:  # one sentence for both, then one line of what to do for both
+            net_why, mask_why = net.split("\n", 1)[0], mask.split("\n", 1)[0]
+            return (f"{net_why[:-1]}, and {mask_why[0].lower()}{mask_why[1:]}\n"
+                    "To fix: install both as the README's 'Models, weights' section says (`pip install -e .` in a clone of "
+                    "Pixel3DMM, then PIXEL3DMM_UV_CKPT; `pip install pyfacer`), or use uv=folder, or uv.mask=none.")
         return net or mask
 
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:

@@ -20,7 +20,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from vggtface.device import pick_device
+from vggtface.device import DeviceName, pick_device
 from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
@@ -50,7 +50,7 @@ class VGGTParams(Params):
     dtype: Literal["auto", "float32", "bfloat16", "float16"] = Field(
         "auto", description="weights precision; auto = float32 weights, bf16/fp16 autocast on CUDA, float32 on CPU"
     )
-    device: Literal["auto", "cpu", "cuda", "mps"] = Field("auto", description="where the network runs")
+    device: DeviceName = Field("auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
     image_size: int = Field(518, ge=14, description="long side of the network input in pixels (multiple of 14)")
     frames_chunk: int = Field(2, ge=1, description="frames per pass of the dense head (less memory when smaller)")
 
@@ -111,12 +111,30 @@ class VGGTGeometry(Plugin):
                 return None
         except Exception:  # a broken cache must not break `vggtface plugins`
             pass
-        if not _hub_offline():
-            return None  # run() downloads them (about 5 GB) or says how to fetch them by hand
-        return (
-            f"weights {source.describe()} are not in the Hugging Face cache and HF_HUB_OFFLINE is set; "
-            f"fetch them on a machine with internet with `{source.download_hint()}`, or set geometry.weights=/path/to/model.safetensors"
-        )
+        from .weights import hub_endpoint, hub_reachable
+
+        fix = f"\nTo fix: `{source.download_hint()}` on a machine with internet (then copy the Hugging Face cache), or set geometry.weights=/path/to/model.safetensors."
+        if _hub_offline():
+            return f"weights {source.describe()} are not in the Hugging Face cache and HF_HUB_OFFLINE is set.{fix}"
+        if not hub_reachable():
+            return f"weights {source.describe()} are not in the Hugging Face cache and the hub {hub_endpoint()} cannot be reached (no network?).{fix}"
+        return None  # run() downloads them
+
+    def notice(self, params: VGGTParams) -> str | None:
+        """``weights not cached; will download about 5 GB from ...`` when the hub file is not in
+        the cache (and the plugin can run, i.e. the hub answers)."""
+        if params.weights != "hub" or self.availability(params):
+            return None
+        from .weights import DOWNLOAD_GB, cached_hub_file, hub_endpoint
+
+        try:
+            source = _source(params)
+            if cached_hub_file(source) is not None:
+                return None
+        except Exception:
+            return None
+        size = DOWNLOAD_GB.get(params.filename)
+        return f"weights not cached; will download {f'about {size:g} GB' if size else source.filename} from {hub_endpoint()}/{source.repo} on first use"
 
     def resources(self, params: VGGTParams) -> dict[str, str]:
         from .weights import source_identity

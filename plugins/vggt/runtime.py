@@ -25,7 +25,7 @@ def pick_precision(dtype: str, device: str):
     if dtype in ("auto", "float32"):
         weights = torch.float32
         autocast = None
-        if dtype == "auto" and device == "cuda":
+        if dtype == "auto" and device.split(":")[0] == "cuda":  # cuda or cuda:N
             autocast = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
         return weights, autocast
     if dtype not in _DTYPES:

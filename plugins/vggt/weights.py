@@ -36,6 +36,31 @@ HUB_REPOS: dict[str, dict[str, str]] = {
         "licence": "VGGT License (commercial use allowed, military use excluded; gated: request access on the hub)",
     },
 }
+DOWNLOAD_GB = {"model.safetensors": 5.0, "model.pt": 5.0}
+"""Approximate sizes of the hub checkpoints of VGGT-1B (both repositories), in GB."""
+
+
+def hub_endpoint() -> str:
+    """The hub's base URL (``HF_ENDPOINT``, as huggingface_hub reads it, else huggingface.co)."""
+    return (os.environ.get("HF_ENDPOINT") or "https://huggingface.co").rstrip("/")
+
+
+def hub_reachable(timeout: float = 1.0) -> bool:
+    """Whether a TCP connection to the hub's host opens within ``timeout`` seconds: a quick
+    probe, so that a machine without network fails in a second instead of after
+    huggingface_hub's retries (about 28 s)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    url = urlsplit(hub_endpoint())
+    port = url.port or (443 if url.scheme == "https" else 80)
+    try:
+        with socket.create_connection((url.hostname or "", port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 CHECKPOINT_SUFFIXES = (".safetensors", ".pt", ".pth", ".bin", ".ckpt")
 
 

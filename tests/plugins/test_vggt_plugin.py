@@ -77,7 +77,10 @@ def test_availability_reports_missing_weights_with_the_fix(tmp_path, monkeypatch
 
     monkeypatch.setattr(W, "cached_hub_file", lambda source, cache_dir=None: None)
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    monkeypatch.setattr(W, "hub_reachable", lambda timeout=1.0: True)
     assert P.VGGTGeometry().availability(P.VGGTParams()) is None  # online: run() downloads them
+    monkeypatch.setattr(W, "hub_reachable", lambda timeout=1.0: False)
+    assert "cannot be reached" in P.VGGTGeometry().availability(P.VGGTParams())  # no network: stop at once
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     why = P.VGGTGeometry().availability(P.VGGTParams())
     assert "not in the Hugging Face cache" in why
