@@ -105,3 +105,13 @@ def test_pull_push_keeps_known_texels_and_fills_holes_from_neighbours():
     out = pull_push(img.copy(), known)
     assert (out[:, :16] == [200, 100, 50]).all()
     assert np.abs(out[:, 16:].astype(int) - [200, 100, 50]).max() <= 1
+
+
+def test_the_size_is_capped_for_small_frames():
+    from vggtface.plugins.texture.plugin import effective_size
+
+    assert effective_size(2048, 4.0, 518) == 2048  # 518 px crops: the full default
+    assert effective_size(2048, 4.0, 1024) == 2048
+    assert effective_size(2048, 4.0, 128) == 512  # 128 px crops: 512 texels
+    assert effective_size(2048, 0.0, 64) == 2048  # no cap
+    assert effective_size(256, 4.0, 518) == 256  # a smaller size is kept

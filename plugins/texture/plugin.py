@@ -1,6 +1,7 @@
 """texture=bake (the default): bake the frames into the template's UV layout (see bake.py).
 
-Cameras: the solve's, at the geometry resolution (its ``image_size`` attr, else twice the
+Size: ``size`` (2048), capped by ``max_per_pixel`` for small frames (128 px crops bake at
+512: a finer texture would only interpolate). Cameras: the solve's, at the geometry resolution (its ``image_size`` attr, else twice the
 principal point), scaled to the frames' square crops; the face mask: the uv stage's, over the
 same crops. Views the solve dropped (no inlier track left) are not used.
 """
@@ -18,7 +19,10 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class BakeParams(Params):
-    size: int = Field(2048, ge=16, le=8192, description="texture width and height (texels)")
+    size: int = Field(2048, ge=16, le=8192, description="texture width and height (texels), at most the cap below")
+    max_per_pixel: float = Field(
+        4.0, ge=0.0, description="cap the size at the power of two reaching this many times the frames' crop size (finer only interpolates; 0 = no cap)"
+    )
     max_views: int = Field(3, ge=1, le=16, description="candidate views per triangle (its best by angle and distance)")
     band: float = Field(0.3, ge=0.0, le=1.0, description="views within this relative weight of a texel's best view are blended (0 = best view only)")
     zbuffer: int = Field(256, ge=32, le=4096, description="z-buffer size (px, long side) of the visibility test")
@@ -36,6 +40,14 @@ def _image_size(attrs: dict[str, Any], intrinsic: np.ndarray) -> tuple[int, int]
     return int(round(2 * intrinsic[0, 0, 2])), int(round(2 * intrinsic[0, 1, 2]))
 
 
+def effective_size(size: int, max_per_pixel: float, crop: int) -> int:
+    """``size``, capped at the power of two reaching ``max_per_pixel`` x ``crop`` (0: no cap)."""
+    if max_per_pixel <= 0:
+        return int(size)
+    limit = 2 ** int(np.ceil(np.log2(max(max_per_pixel * crop, 16))))
+    return int(min(size, limit))
+
+
 def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
     """PNG bytes of an RGB u8 image (OpenCV's encoder)."""
     import cv2
@@ -49,7 +61,7 @@ def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
 class BakeTexture(Plugin):
     stage = "texture"
     name = "bake"
-    version = "2"
+    version = "3"
     Params = BakeParams
     summary = "texture baked from the frames: z-buffer visibility, angle/distance/mask weights, banded blend, colour balance, pull-push fill"
 
@@ -79,10 +91,11 @@ class BakeTexture(Plugin):
             raise UserError("No view of the solve keeps an inlier track; the texture cannot be baked (re-run the solve).")
         masks = np.asarray(uv["mask"], dtype=np.float32) if "mask" in uv else None
         sel = np.flatnonzero(active)
+        size = effective_size(params.size, params.max_per_pixel, s_img)
         t_read = time.perf_counter() - t0
         bake = bake_texture(
             vertices, faces, uvs, images[sel], ext[sel], k[sel], None if masks is None else masks[sel],
-            size=params.size, max_views=params.max_views, band=params.band, zbuffer=params.zbuffer,
+            size=size, max_views=params.max_views, band=params.band, zbuffer=params.zbuffer,
             depth_tolerance=params.depth_tolerance, mask_threshold=params.mask_threshold,
             balance=params.balance, fill=params.fill,
         )
@@ -108,7 +121,7 @@ class BakeTexture(Plugin):
             arrays={"texture": bake.texture, "views": bake.views},
             attrs={
                 **stats,
-                "size": int(params.size),
+                "size": int(size),
                 "views_used": [int(i) for i in sel],
                 "gains": gains.round(4).tolist(),
                 "file_bytes": {n: len(b) for n, b in files.items()},
