@@ -13,7 +13,9 @@ With ``--geometry vggt-tiny`` (default) the geometry stage runs the tiny VGGT pr
 weights on CPU, standing in for the GPU stage (the solve is told to accept its arbitrary
 geometry: ``solve.max_reproj_error=1e6``, ``solve.min_inliers=1``); uv is the oracle.
 
-Columns: wall seconds, captures per minute, speed-up over the loop, per-capture overhead
+Columns: wall seconds, captures per minute, speed-up over the loop, CPU seconds used (the loop's
+and the local workers' processes in full; Ray: the tasks' CPU time, without the actors'
+start-up), failed captures, per-capture overhead
 (worker start-up / N, and per task the scheduler's round trip minus the task's own time in the
 worker: scheduling and result traffic, plus the runner's cache checks and store writes = the
 task's time minus its stages' compute seconds), and the overlap: the share of model-worker
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -46,6 +49,12 @@ def _tiny_checkpoint(path: Path) -> Path:
         fc2.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.25, 0.25, 0.25]))
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(path))
     return path
+
+
+def _cpu_since(before) -> float:
+    """CPU seconds (user + system) of the finished child processes since ``before``."""
+    now = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (now.ru_utime - before.ru_utime) + (now.ru_stime - before.ru_stime)
 
 
 def _intervals_union(spans: list[tuple[float, float]]) -> list[tuple[float, float]]:
@@ -109,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in [e.strip() for e in args.executors.split(",") if e.strip()]:
         root = work / f"root-{name}-{int(time.time())}"
         start = time.perf_counter()
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
         if name == "loop":
             failed = 0
             for folder in caps:
@@ -118,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
                 proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "VGGTFACE_QUIET": "1"})
                 failed += proc.returncode != 0
             wall = time.perf_counter() - start
-            rows.append({"executor": "loop of run", "wall": wall, "failed": failed, "startup": None, "sched": None, "runner": None, "overlap": None})
+            rows.append({"executor": "loop of run", "wall": wall, "failed": failed, "startup": None, "sched": None, "runner": None,
+                         "overlap": None, "cpu": _cpu_since(kids)})
         else:
             summary = run_batch([str(c) for c in caps], root, sets=sets, executor=name, until="mesh")
             wall = time.perf_counter() - start
@@ -128,16 +139,18 @@ def main(argv: list[str] | None = None) -> int:
             runner = (sum(t["worker_seconds"] for t in tasks) - compute) / len(caps)
             startup = max((w["start_seconds"] or 0.0) for w in summary.workers)
             rows.append({"executor": f"batch --executor {name}", "wall": wall, "failed": len(summary.failed),
-                         "startup": startup / len(caps), "sched": sched, "runner": runner, "overlap": overlap_share(summary.timeline)})
+                         "startup": startup / len(caps), "sched": sched, "runner": runner, "overlap": overlap_share(summary.timeline),
+                         # local: every worker process is our child (start-up included); Ray: the tasks' CPU only
+                         "cpu": _cpu_since(kids) if name == "local" else sum(t.get("cpu_seconds") or 0.0 for t in tasks)})
         print(f"  {rows[-1]['executor']}: {wall:.1f} s", flush=True)
 
     loop = next((r["wall"] for r in rows if r["executor"] == "loop of run"), None)
     fmt = lambda v, f: "" if v is None else f.format(v)  # noqa: E731
-    print(f"\n{'executor':<24}{'wall s':>8}{'capt/min':>9}{'speed-up':>9}{'failed':>7}"
+    print(f"\n{'executor':<24}{'wall s':>8}{'capt/min':>9}{'speed-up':>9}{'cpu s':>8}{'failed':>7}"
           f"{'start/capt s':>13}{'sched/capt s':>13}{'runner/capt s':>14}{'model||solve':>13}")
     for r in rows:
         print(f"{r['executor']:<24}{r['wall']:8.1f}{60 * args.captures / r['wall']:9.2f}{fmt(loop and loop / r['wall'], '{:8.2f}x'):>9}"
-              f"{r['failed']:>7}{fmt(r['startup'], '{:.2f}'):>13}{fmt(r['sched'], '{:.3f}'):>13}{fmt(r['runner'], '{:.2f}'):>14}"
+              f"{fmt(r['cpu'], '{:.0f}'):>8}{r['failed']:>7}{fmt(r['startup'], '{:.2f}'):>13}{fmt(r['sched'], '{:.3f}'):>13}{fmt(r['runner'], '{:.2f}'):>14}"
               f"{fmt(r['overlap'], '{:.0%}'):>13}")
     return 0
 

@@ -390,7 +390,7 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
 def batch(
     inputs: Optional[List[str]] = typer.Argument(None, help="Capture folders or videos, or one manifest (.csv with input,name,set columns, or text: INPUT [NAME] [--set ...] per line)."),
     workspace: Optional[str] = typer.Option(None, "-w", "--workspace", help="ROOT folder or fsspec URL (s3://...): capture NAME goes to ROOT/NAME."),
-    executor: str = typer.Option("local", "--executor", "-e", help="local (processes on this machine) or ray (actors; pip install 'vggtface[ray]')."),
+    executor: str = typer.Option("local", "--executor", "-e", help="local (processes on this machine) or ray (Ray actors; needs the optional extra: pip install 'vggtface\\[ray]')."),
     address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray instance)."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file for every capture."),
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Applies to every capture; a manifest's per-capture --set comes after."),

@@ -38,6 +38,20 @@ class LocalWorker:
     pids: list[int] = field(default_factory=list)
 
 
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_env() -> dict[str, str]:
+    """The environment of a worker: this one, with one compute thread per worker (torch, BLAS)
+    unless the caller set OMP_NUM_THREADS & co. The workers already fill the cores; more threads
+    each would only make them compete (Ray does the same for its actors)."""
+    env = dict(os.environ)
+    for var in THREAD_VARS:
+        env.setdefault(var, "1")
+    env.setdefault("VGGTFACE_QUIET", "1")
+    return env
+
+
 class LocalBackend:
     """Worker processes on this machine, one pipe each."""
 
@@ -60,7 +74,7 @@ class LocalBackend:
         t0, wall = time.perf_counter(), time.time()
         proc = subprocess.Popen(
             [sys.executable, "-m", "vggtface.batch.worker", str(to_worker_r), str(from_worker_w)],
-            pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, close_fds=True,
+            pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, close_fds=True, env=worker_env(),
         )
         os.close(to_worker_r)
         os.close(from_worker_w)

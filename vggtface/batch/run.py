@@ -3,7 +3,7 @@
 Each capture goes through the phases of :func:`vggtface.batch.plan.phases` one after another
 (one writer per workspace); different captures overlap, so the model workers take capture k+1
 while a CPU worker solves capture k. A CPU worker prefers finishing a capture already under
-way, except when the first model pool would run dry (then it prepares the next capture).
+way, except when the first model pool has no capture waiting (then it prepares the next one).
 
 Failures stay with their capture: a bad input, a bad setting or a plugin error fails that
 capture with its sentence and the others go on; a worker process that dies (killed, out of
@@ -210,7 +210,7 @@ def run_batch(
             late = max(queue, key=lambda s: (s.phase, -s.index))
             if first_model is not None and early.phase == 0:
                 feeding = len(ready[first_model]) + sum(1 for w, (s, _) in running.items() if s.phase < len(plan) and plan[s.phase].pool == first_model)
-                if feeding < counts.get(first_model, 1):
+                if feeding <= counts.get(first_model, 1):  # keep one capture waiting per model pool
                     queue.remove(early)
                     return early
             queue.remove(late)
@@ -264,7 +264,8 @@ def run_batch(
                 w.setdefault("_loads_by_pid", {})[answer.get("pid", h.pid)] = loads
                 w["loads"] = {k: sum(d.get(k, 0) for d in w["_loads_by_pid"].values()) for k in {k for d in w["_loads_by_pid"].values() for k in d}}
                 summary.timeline.append({"capture": st.cap.name, "phase": ph.name, "pool": ph.pool, "worker": h.id,
-                                         "start": t_start, "end": now, "worker_seconds": answer.get("seconds")})
+                                         "start": t_start, "end": now, "worker_seconds": answer.get("seconds"),
+                                         "cpu_seconds": answer.get("cpu_seconds")})
                 emit("phase", {"capture": st.cap.name, "phase": ph.name, "answer": answer})
                 st.warnings.extend(answer.get("warnings") or [])
                 if not answer.get("ok"):

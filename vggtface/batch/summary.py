@@ -33,7 +33,8 @@ class BatchSummary:
     restart), ``tasks``, ``loads`` (model kind -> loads, summed over its processes) and
     ``start_seconds``. ``timeline``: per task ``capture``, ``phase``, ``pool``, ``worker``,
     ``start``/``end`` (seconds since the batch began, as the scheduler saw them) and
-    ``worker_seconds`` (the task's own time inside the worker). ``seconds``: wall time.
+    ``worker_seconds`` (the task's own time inside the worker), ``cpu_seconds`` (the worker's
+    CPU time during the task). ``seconds``: wall time.
     """
 
     root: str

@@ -15,7 +15,8 @@ phase exactly as ``vggtface run`` does).
 
 answer: ``ok``, ``outcomes`` (stage, plugin, fingerprint, status ran/cached, seconds),
 ``config``, ``warnings``, ``pid``, ``loads`` (kind -> loads in this process), ``seconds``
-(wall time of the task in the worker), ``solve`` / ``mesh`` facts when those stages ran or
+(wall time of the task in the worker), ``cpu_seconds`` (CPU time of the worker process, all
+threads, during the task), ``solve`` / ``mesh`` facts when those stages ran or
 were read; or ``ok: False`` with ``error`` (one sentence) and ``kind`` ("user" for a bad
 input or setting, "crash" for anything else).
 """
@@ -51,7 +52,7 @@ def _facts(outcomes) -> dict[str, Any]:
 
 def run_phase(task: dict[str, Any]) -> dict[str, Any]:
     """Run one task (see the module docstring); never raises for a failing stage."""
-    start = time.perf_counter()
+    start, cpu0 = time.perf_counter(), time.process_time()
     warnings: list[str] = []
 
     def on_event(stage: str, outcome, message: str) -> None:
@@ -79,6 +80,7 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
             "warnings": warnings,
             "loads": load_counts(),
             "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - cpu0,
             **_facts(mine),
         }
     except UserError as exc:
