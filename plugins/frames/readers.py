@@ -9,6 +9,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.progress import progress
 
 
 @dataclass
@@ -53,7 +54,7 @@ def read_photos(paths: Sequence[Path], skip_bad: bool) -> tuple[list[Frame], lis
     (and returned in the second list) when ``skip_bad``."""
     frames: list[Frame] = []
     bad: list[dict] = []
-    for p in paths:
+    for p in progress(paths, "frames: reading photos"):
         try:
             img = read_photo(p)
         except Exception as exc:  # PIL raises several types for broken files
@@ -146,7 +147,7 @@ def sample_video(path: Path, views: int, sharpest: bool) -> tuple[list[Frame], i
     last = (total - 1) if sharpest else wanted[-1]
     index = -1
     try:
-        for frame in container.decode(stream):
+        for frame in progress(container.decode(stream), f"frames: decoding {path.name}", total=last + 1):
             index += 1
             if index > last or index >= total:
                 break

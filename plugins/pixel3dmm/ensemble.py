@@ -13,6 +13,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from vggtface.progress import progress
+
 MIRROR_U_OFFSET = 2 * 0.0075
 """Added to the negated u of the mirrored prediction (the template's UV layout is not exactly
 symmetric about u = 0 in the network's [-1, 1] range)."""
@@ -39,7 +41,8 @@ def predict_uv(
     import torch
 
     out = np.empty(images.shape[:3] + (2,), dtype=np.float32)
-    for start in range(0, len(images), batch_size):
+    n = len(images)
+    for start in progress(range(0, n, batch_size), "uv: Pixel3DMM (images)", total=n, weight=lambda s0: min(n, s0 + batch_size) - s0):
         x = torch.from_numpy(np.ascontiguousarray(images[start : start + batch_size])).to(device)[:, None]
         b = x.shape[0]
         with torch.inference_mode():

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from vggtface.geometry import apply_similarity, umeyama
+from vggtface.progress import progress
 
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
@@ -81,7 +82,7 @@ def _solve_rounds_once(
     rounds: list[dict] = []
     lap = None
     obj = None
-    for r in range(params.rounds):
+    for r in progress(range(params.rounds), "solve: rounds"):
         gate = params.regate if (r > 0 and params.regate > 0) else params.max_reproj_error
         if r == 0 and params.adaptive_gate > 0 and params.max_reproj_error > 0:
             gate = adaptive_gate(problem, params.adaptive_gate, params.max_reproj_error)

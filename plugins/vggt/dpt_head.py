@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from vggtface.progress import progress
+
 from .config import DPTHeadConfig
 
 _MAX_INTERP_ELEMENTS = 1_500_000_000
@@ -153,7 +155,8 @@ class DPTHead(nn.Module):
         step = s if not frames_chunk or frames_chunk >= s else int(frames_chunk)
         preds, confs = [], []
         embeddings: dict[tuple, torch.Tensor] = {}  # the same grid embeddings for every chunk
-        for start in range(0, s, step):
+        for start in progress(range(0, s, step), f"geometry: VGGT dense head (views, {step} per pass)", total=s,
+                              weight=lambda f0: min(s, f0 + step) - f0):
             p, c = self._forward_frames(tokens, image_hw, patch_start_idx, start, min(s, start + step), embeddings)
             preds.append(p)
             confs.append(c)
