@@ -395,3 +395,15 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0
     err = capsys.readouterr().err
     assert "frames: reading photos" in err and "3/3" in err and "solve: rounds" in err
+
+
+def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
+    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
+                "needs the Pixel3DMM package")
+    first, fix = err.splitlines()
+    assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
+    assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
