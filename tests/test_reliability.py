@@ -407,3 +407,41 @@ def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, captur
     first, fix = err.splitlines()
     assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
     assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
+
+
+# the Python API --------------------------------------------------------------------------------
+def test_api_run_then_cli_run_is_a_full_cache_hit(capsys, capture, tmp_path):
+    from vggtface import api
+    from vggtface.errors import UserError
+
+    ws = tmp_path / "ws"
+    sets = ["geometry=oracle", "uv=oracle", "tracks.k=6"]
+    outcomes = api.run(capture, ws, sets=sets, until="mesh")
+    assert [o.stage for o in outcomes] == ["template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh"]
+    assert all(o.status == "ran" for o in outcomes)
+    capsys.readouterr()
+    assert main(["run", str(capture), "-w", str(ws), *[a for s in sets for a in ("--set", s)], "--until", "mesh"]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.strip().split()[:1] and line.split()[0] in ORDER_]
+    assert [r[0] for r in rows] == [o.stage for o in outcomes] and all("cached" in r for r in rows), out
+    assert [r[-1] for r in rows] == [o.fingerprint for o in outcomes]  # the same fingerprints
+
+    mesh = api.open_artifact(ws, "mesh")
+    assert mesh.fingerprint == outcomes[-1].fingerprint and mesh["vertices"].shape[1] == 3
+    assert mesh.attrs["frame"] == "template" and "mesh.ply" in mesh.files()
+    import warnings
+
+    with warnings.catch_warnings():  # zarr warns 'Object at files is not recognized' on a walk; the API does not
+        warnings.simplefilter("error")
+        assert "vertices" in mesh.names() and {"images/view_000.png", "images/view_002.png"} <= set(mesh.files())
+    assert api.config(ws)["tracks"]["k"] == 6
+    again = api.run_stage("tracks", ws, sets=["k=8"])
+    assert again.status == "ran" and api.open_artifact(ws, "tracks").attrs["params"]["k"] == 8
+    assert api.open_artifact(ws, "tracks", outcomes[4].fingerprint).attrs["params"]["k"] == 6
+    with pytest.raises(UserError, match="no complete 'tracks' store 0000"):
+        api.open_artifact(ws, "tracks", "0000000000000000")
+    with pytest.raises(UserError, match="Unknown stage 'bogus'"):
+        api.run(capture, ws, config={"bogus": "x"})
+
+
+ORDER_ = ("template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh", "texture")

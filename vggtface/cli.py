@@ -13,16 +13,16 @@ from typing import List, Optional
 
 import typer
 
-from vggtface import registry
+from vggtface import api, registry
 from vggtface.artifacts import Workspace
 from vggtface.batch.command import batch_command
-from vggtface.config import load_toml, merge, parse_overrides, to_toml
-from vggtface.demo import make_synthetic_capture, run_demo, with_capture_template
+from vggtface.config import to_toml
+from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
 from vggtface.evaluation import evaluate
 from vggtface.export import export as export_views
 from vggtface.inspection import summarize
-from vggtface.pipeline import CONFIG_FILE, Pipeline, stage_table
+from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
@@ -40,14 +40,6 @@ SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
 
 def _echo(text: str = "") -> None:
     typer.echo(text)
-
-
-def _config(config: Optional[Path], sets: List[str]) -> dict:
-    layers = []
-    if config is not None:
-        layers.append(load_toml(config))
-    layers.append(parse_overrides(sets or []))
-    return merge({}, *layers)
 
 
 _PROGRESS: dict = {"workspace": None, "done": [], "running": None}
@@ -77,15 +69,6 @@ def _printer(verbose: bool = True, workspace: str | None = None):
         _echo(f"  {stage:<9} {outcome.plugin:<16} {secs}  {outcome.fingerprint}")
 
     return on_event
-
-
-def _input_path(input: str) -> str:
-    if "://" in input:
-        return input
-    path = Path(input)
-    if not path.exists():
-        raise UserError(f"Input {input} does not exist; give a folder of photos, a list of photos or a video file.")
-    return str(path.resolve())
 
 
 def _report_outputs(outcomes) -> None:
@@ -122,13 +105,11 @@ def run(
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
     _check_stages(force, "--force")
-    stages = ORDER if until is None else ORDER[: _stage_index(until) + 1]
-    cfg = merge(_config(config, set_), {"frames": {"input": _input_path(input)}})
-    ws = Workspace(workspace)
-    cfg = with_capture_template(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
-    printer = _printer(workspace=workspace)
-    pipe = Pipeline(ws, cfg, on_event=printer) if fresh else Pipeline.from_workspace(ws, cfg, on_event=printer)
-    _report_outputs(pipe.run(stages, force=set(force)))
+    if until is not None:
+        _stage_index(until)
+    outcomes = api.run(input, workspace, config=config, sets=set_, until=until, force=force, fresh=fresh,
+                       on_event=_printer(workspace=workspace))  # the Python API: the same fingerprints
+    _report_outputs(outcomes)
 
 
 def _stage_index(stage: str) -> int:
@@ -151,15 +132,7 @@ def stage_run(
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    def qualified(item: str) -> str:  # bare param=value applies to STAGE; stage=plugin and stage.param stay
-        key = item.split("=", 1)[0].strip()
-        return item if "=" not in item or "." in key or key in ORDER else f"{stage}.{item}"
-
-    sets = [qualified(s) for s in set_]
-    if plugin:
-        sets = [f"{stage}={plugin}"] + sets
-    pipe = Pipeline.from_workspace(ws, _config(config, sets), on_event=_printer(workspace=workspace))
-    pipe.run_stage(stage, force=force)
+    api.run_stage(stage, ws, sets=set_, plugin=plugin, config=config, force=force, on_event=_printer(workspace=workspace))
 
 
 @stage_app.command("list")
@@ -185,15 +158,7 @@ def config_(workspace: str = typer.Argument(..., help="Workspace directory or fs
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    pipe = Pipeline.from_workspace(ws)
-    effective = {}
-    for stage, entry in pipe.config.items():
-        try:
-            rs = pipe.resolve(stage)
-        except UserError:  # a plugin that no longer loads: show what was saved
-            effective[stage] = dict(entry)
-            continue
-        effective[stage] = {"plugin": rs.plugin.name, **rs.params_json}
+    effective = api.config(ws)
     source = "its config.json" if ws.read_json(CONFIG_FILE) else "the defaults (no config.json yet)"
     _echo(f"# effective configuration of {workspace}, from {source}")
     _echo(to_toml(effective))

@@ -4,14 +4,23 @@ Drops the vertices of ``remove_regions`` (default the mouth interior, as the ref
 its mouth-hole ring) and every face touching them, re-indexes the rest, and writes mesh.ply,
 mesh.obj (per-vertex UVs; mesh.mtl) and the cameras as a COLMAP text model under cameras/.
 The COLMAP image size is the solve's ``image_size`` attr ([w, h]) when present, else twice the
-principal point. ``quality`` adds attrs['quality'] (quality.py: self-intersections and
+principal point; the frames the model names are written beside it (``images/view_000.png`` ...,
+the frames stage's crops resized to that size, the resolution the cameras belong to), so COLMAP's
+GUI (image path ``images/``, import ``cameras/``) and nerfstudio (``--colmap-path cameras``) open
+the store's ``files/`` folder as it is.
+
+``frame`` chooses the coordinates of everything written: ``template`` (the default) is the
+solved shape similarity-aligned (Umeyama over the kept vertices) to the template, so the mesh is
+in the template's metres and orientation, comparable across captures; the cameras are moved with
+it (R' = R_c R^T, t' = s t_c - R' t for x' = s R x + t, intrinsics unchanged). ``camera`` keeps
+the solve's frame: view 0's camera coordinates at the backbone's arbitrary scale. ``quality`` adds attrs['quality'] (quality.py: self-intersections and
 non-manifold edges by pymeshlab, folds, degenerate faces, area and volume against the template)
 and a warning per problem found.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import numpy as np
 from pydantic import Field
@@ -28,6 +37,10 @@ class TemplateMeshParams(Params):
     colmap: bool = Field(default=True, description="write the cameras as a COLMAP text model (cameras/)")
     colmap_points: bool = Field(
         default=True, description="add the kept vertices to the COLMAP model as points3D, observed where the solve kept their tracks"
+    )
+    frame: Literal["template", "camera"] = Field(
+        default="template",
+        description="coordinates of the mesh and cameras: template (similarity-aligned to the template, its metres) or camera (view 0's camera frame, the backbone's scale)",
     )
     quality: bool = Field(default=True, description="a quality report (pymeshlab: self-intersections, non-manifold edges; folds, degenerate faces, area and volume against the template)")
 
@@ -57,7 +70,7 @@ def image_size(attrs: Mapping[str, Any], intrinsic: np.ndarray) -> tuple[int, in
 class TemplateMesh(Plugin):
     stage = "mesh"
     name = "template"
-    version = "2"
+    version = "3"
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
@@ -85,6 +98,16 @@ class TemplateMesh(Plugin):
         remove = np.unique(np.concatenate(removed)) if removed else np.zeros(0, dtype=np.int64)
         kept, new_faces = remove_vertices(faces, len(points), remove)
         verts, kuvs = points[kept], uvs[kept]
+        ext = np.asarray(solve["extrinsic"], dtype=np.float64)
+        similarity = None
+        if params.frame == "template":
+            from vggtface.geometry import apply_similarity, umeyama
+
+            tmpl = np.asarray(template["vertices"], dtype=np.float64)[kept]
+            sc, rot, tr = umeyama(verts.astype(np.float64), tmpl)
+            verts = apply_similarity(verts, sc, rot, tr).astype(np.float32)
+            ext = move_cameras(ext, sc, rot, tr)
+            similarity = {"scale": float(sc), "rotation": rot.tolist(), "translation": tr.tolist()}
         files = {
             "mesh.ply": ply_bytes(verts, new_faces, kuvs),
             "mesh.obj": obj_bytes(verts, new_faces, kuvs, mtl="mesh.mtl"),
@@ -94,9 +117,10 @@ class TemplateMesh(Plugin):
             "removed_regions": list(params.remove_regions),
             "n_removed_vertices": int(len(points) - len(kept)),
             "n_removed_faces": int(len(faces) - len(new_faces)),
+            "frame": params.frame,
+            "similarity": similarity,  # x_template = scale * rotation @ x_solve + translation (frame=template)
         }
         if params.colmap:
-            ext = np.asarray(solve["extrinsic"], dtype=np.float64)
             ks = np.asarray(solve["intrinsic"], dtype=np.float64)
             size = image_size(getattr(solve, "attrs", {}) or {}, ks)
             observed = None
@@ -112,6 +136,10 @@ class TemplateMesh(Plugin):
             )
             files.update({f"cameras/{n}": b for n, b in model.items()})
             attrs["image_size"] = list(size)
+            frames = inputs.get("frames") if hasattr(inputs, "get") else None
+            if frames is not None:
+                names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [f"view_{i:03d}.png" for i in range(len(ext))]
+                files.update(frame_pngs(np.asarray(frames["images"]), size, names))
         if params.quality:
             from .quality import quality_report, quality_warnings
 
@@ -119,10 +147,36 @@ class TemplateMesh(Plugin):
             attrs["quality"] = quality_report(verts, new_faces, tmpl_v)
             attrs["warnings"] = quality_warnings(attrs["quality"])
         return Result(
-            arrays={"vertices": verts, "faces": new_faces, "uvs": kuvs, "kept": kept},
+            arrays={"vertices": verts, "faces": new_faces, "uvs": kuvs, "kept": kept, "extrinsic": ext.astype(np.float32)},
             attrs=attrs,
             files=files,
         )
+
+
+def move_cameras(extrinsic: np.ndarray, scale: float, rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """Camera-from-world [V,3,4] for the world x' = scale R x + t: R_c R^T and
+    scale t_c - R_c R^T t (camera coordinates scaled by ``scale``, so projections are unchanged)."""
+    e = np.asarray(extrinsic, dtype=np.float64)
+    r_new = e[:, :, :3] @ np.asarray(rotation).T
+    t_new = scale * e[:, :, 3] - r_new @ np.asarray(translation)
+    return np.concatenate([r_new, t_new[..., None]], axis=2)
+
+
+def frame_pngs(images: np.ndarray, size: tuple[int, int], names: list[str]) -> dict[str, bytes]:
+    """``images/<name>`` -> PNG bytes of each frame u8 [V,S,S,3] resized to ``size`` (w, h)."""
+    import io
+
+    from PIL import Image
+
+    out = {}
+    for img, name in zip(images, names):
+        pil = Image.fromarray(np.asarray(img, dtype=np.uint8))
+        if pil.size != tuple(size):
+            pil = pil.resize(tuple(int(x) for x in size), Image.Resampling.BILINEAR)
+        buf = io.BytesIO()
+        pil.save(buf, format="PNG", compress_level=1)
+        out[f"images/{name}"] = buf.getvalue()
+    return out
 
 
 def _names(artifact: Any) -> list[str]:

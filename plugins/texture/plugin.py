@@ -77,7 +77,7 @@ class BakeTexture(Plugin):
         faces = np.asarray(mesh["faces"], dtype=np.int64)
         uvs = np.asarray(mesh["uvs"], dtype=np.float64)
         images = np.asarray(frames["images"])
-        ext = np.asarray(solve["extrinsic"], dtype=np.float64)
+        ext = np.asarray(mesh["extrinsic"] if "extrinsic" in mesh else solve["extrinsic"], dtype=np.float64)  # the mesh's frame
         intr = np.asarray(solve["intrinsic"], dtype=np.float64)
         if len(images) != len(ext):
             raise UserError(f"The frames have {len(images)} views but the solve {len(ext)}; re-run the stages after the frames changed.")

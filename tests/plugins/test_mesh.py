@@ -73,7 +73,7 @@ def test_mesh_removes_mouth_interior_and_writes_readable_files(tmp_path):
     import trimesh
 
     solve, template, t = _scene()
-    res = TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams())
+    res = TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams(frame="camera"))
     CONTRACT.validate(res, {}, "template")
     mouth = t.arrays["regions/mouth_interior"]
     n = len(t.arrays["vertices"])
@@ -104,7 +104,7 @@ def test_colmap_model_reads_back_with_same_cameras(tmp_path):
     import pycolmap
 
     solve, template, _ = _scene(image_size=(500, 400))
-    res = TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams())
+    res = TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams(frame="camera"))
     d = tmp_path / "cameras"
     d.mkdir()
     for name, data in res.files.items():
@@ -148,3 +148,51 @@ def test_unknown_region_and_point_count_mismatch_are_user_errors():
     short = FakeArtifact({**{k: solve[k] for k in solve.names()}, "points": solve["points"][:-1]})
     with pytest.raises(UserError, match="re-run"):
         TemplateMesh().run({"solve": short, "template": template}, TemplateMeshParams())
+
+
+def test_frame_template_is_the_template_metres_with_the_cameras_moved_along(tmp_path):
+    import pycolmap
+    from scipy.spatial.transform import Rotation
+
+    from vggtface.geometry import apply_similarity
+
+    solve, template, t = _scene(image_size=(500, 400))
+    rot = Rotation.from_euler("xyz", [0.3, -0.5, 0.2]).as_matrix()
+    s, tr = 7.5, np.array([0.4, -1.0, 2.0])  # the solve in another frame at the backbone's scale: x_solve = s R x + t
+    pts = apply_similarity(solve["points"].astype(np.float64), s, rot, tr)
+    ext = solve["extrinsic"].astype(np.float64)
+    r_new = ext[:, :, :3] @ rot.T
+    ext_solve = np.concatenate([r_new, (s * ext[:, :, 3] - r_new @ tr)[..., None]], axis=2)
+    moved = type(solve)({**{k: solve[k] for k in solve.names()}, "points": pts.astype(np.float32), "extrinsic": ext_solve.astype(np.float32)}, solve.attrs)
+    res = TemplateMesh().run({"solve": moved, "template": template}, TemplateMeshParams())
+    assert res.attrs["frame"] == "template" and abs(res.attrs["similarity"]["scale"] - 1 / s) < 1e-5
+    kept = res.arrays["kept"]
+    np.testing.assert_allclose(res.arrays["vertices"], t.arrays["vertices"][kept], atol=2e-5)  # back in the template's metres
+    np.testing.assert_allclose(res.arrays["extrinsic"], ext, atol=2e-5)  # and the cameras with it
+    camera = TemplateMesh().run({"solve": moved, "template": template}, TemplateMeshParams(frame="camera"))
+    np.testing.assert_allclose(camera.arrays["vertices"], pts[kept], atol=1e-5)
+    d = tmp_path / "cameras"
+    d.mkdir()
+    for name, data in res.files.items():
+        if name.startswith("cameras/"):
+            (tmp_path / name).write_bytes(data)
+    rec = pycolmap.Reconstruction(str(d))
+    assert rec.compute_mean_reprojection_error() < 1e-3  # points and cameras in the same frame
+    np.testing.assert_allclose(rec.images[1].cam_from_world().matrix(), ext[0], atol=2e-5)
+
+
+def test_colmap_model_writes_the_frames_it_names_at_the_cameras_resolution():
+    from PIL import Image
+
+    solve, template, _ = _scene(n_views=3, image_size=(300, 300))
+    images = np.random.default_rng(0).integers(0, 255, (3, 64, 64, 3), dtype=np.uint8)
+    frames = FakeArtifact({"images": images})
+    res = TemplateMesh().run({"solve": solve, "template": template, "frames": frames}, TemplateMeshParams())
+    named = [line.split()[-1] for line in res.files["cameras/images.txt"].decode().splitlines()
+             if line and not line.startswith("#") and line.split()[-1].endswith(".png")]
+    assert named == ["view_000.png", "view_001.png", "view_002.png"]
+    for i, name in enumerate(named):
+        img = Image.open(io.BytesIO(res.files[f"images/{name}"]))
+        assert img.size == (300, 300)  # the geometry resolution the intrinsics belong to
+        small = np.asarray(img.resize((64, 64), Image.Resampling.BILINEAR), dtype=np.float64)
+        assert np.abs(small - images[i]).mean() < 40  # the same picture
