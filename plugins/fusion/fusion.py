@@ -44,17 +44,16 @@ def min_reprojection_fusion(
     (the reference also considers candidates from views that do not see it:
     ``only_visible=False``). Returns fused [N,3] float64 and seen [N].
 
-    Only the candidates in the running are projected: all of a chunk's (candidate, vertex)
-    pairs go through one float64 matrix product with the stacked projection matrices
-    K_k [R_k|t_k] (3V x 4), in chunks of about ``chunk_elements`` (pair, view) entries, so
-    the temporaries stay a few MB whatever the number of views (no V x V x N array).
-    Ties go to the lowest view index.
+    Only the candidates in the running are projected, by the projection matrices
+    P_k = K_k [R_k|t_k] applied coordinate by coordinate (elementwise float64; faster than a
+    thin matrix product on a loaded machine), in chunks of about ``chunk_elements``
+    (candidate, view) entries, so the temporaries stay a few MB whatever the number of views
+    (no V x V x N array). The work is sum_j (candidates of j) x V. Ties go to the lowest view
+    index.
     """
     v, n, _ = candidates.shape
     vis = np.asarray(visible, bool)
-    k = np.asarray(intrinsics, np.float64)
-    e = np.asarray(extrinsics, np.float64)
-    proj = np.matmul(k, e).reshape(3 * v, 4).T  # [4, 3V]: homogeneous world point -> (x, y, z) of every view
+    proj = np.matmul(np.asarray(intrinsics, np.float64), np.asarray(extrinsics, np.float64))  # [V,3,4]
     weight = vis.T.astype(np.float64)  # [N, V]
     qx = np.asarray(tracks[..., 0], np.float64).T  # [N, V]
     qy = np.asarray(tracks[..., 1], np.float64).T
@@ -62,6 +61,14 @@ def min_reprojection_fusion(
     best = np.zeros(n, np.intp)
     per_vertex = max(1, int(vis.sum(axis=0).max()) if only_visible else v)
     step = max(1, int(chunk_elements) // max(per_vertex * v, 1))
+
+    def row(x: np.ndarray, y: np.ndarray, z: np.ndarray, r: int) -> np.ndarray:
+        out = x * proj[:, r, 0]
+        out += y * proj[:, r, 1]
+        out += z * proj[:, r, 2]
+        out += proj[:, r, 3]
+        return out  # [pair, view k]
+
     for s in range(0, n, step):
         stop = min(n, s + step)
         c = stop - s
@@ -69,14 +76,20 @@ def min_reprojection_fusion(
         view_i, vert = np.nonzero(running)  # (candidate view, vertex in chunk) pairs
         if not len(vert):
             continue
-        xh = np.ones((len(vert), 4))
-        xh[:, :3] = cand[view_i, s + vert]
-        a = (xh @ proj).reshape(len(vert), v, 3)  # [pair, view k, (x, y, z)]
-        z = a[..., 2]
-        z = np.where(np.abs(z) < 1e-12, 1e-12, z)
-        du = a[..., 0] / z - qx[s + vert]
-        dv = a[..., 1] / z - qy[s + vert]
-        err = np.sqrt(du * du + dv * dv)
+        world = cand[view_i, s + vert].astype(np.float64)
+        x, y, z = world[:, 0:1], world[:, 1:2], world[:, 2:3]
+        depth = row(x, y, z, 2)
+        depth[np.abs(depth) < 1e-12] = 1e-12
+        du = row(x, y, z, 0)
+        du /= depth
+        du -= qx[s + vert]
+        dv = row(x, y, z, 1)
+        dv /= depth
+        dv -= qy[s + vert]
+        du *= du
+        dv *= dv
+        du += dv
+        err = np.sqrt(du, out=du)
         total = np.full((v, c), np.inf)
         total[view_i, vert] = np.einsum("pk,pk->p", err, weight[s + vert])
         best[s:stop] = np.argmin(total, axis=0)
