@@ -161,3 +161,27 @@ def test_stage_run_needs_upstream(tmp_path):
     out = pipe.run_stage("geometry")
     assert out.status == "ran" and toy.CALLS == {"geometry": 1}
     np.testing.assert_allclose(ws.current("geometry")["depth"], 28.0)
+
+
+def test_plugin_warnings_are_told_once_per_run_and_again_from_the_cache(tmp_path):
+    """A plugin's attrs['warnings'] reach the user when the stage runs and each time it is
+    later read from the cache (a degenerate solve stays visible)."""
+    from vggtface import registry
+    from vggtface.plugin import Result
+
+    class WarningTemplate(toy.ToyTemplate):
+        name = "toy-warns"
+
+        def run(self, inputs, params):
+            out = super().run(inputs, params)
+            return Result(arrays=out.arrays, attrs={"warnings": ["the fan is degenerate"]})
+
+    registry.register("template", "toy-warns", WarningTemplate)
+    for expected_status in ("ran", "cached"):
+        events = []
+        pipe = Pipeline(tmp_path / "ws", merge(toy.TOY_CONFIG, {"template": {"plugin": "toy-warns"}}))
+        pipe.on_event = lambda stage, outcome, message: events.append((stage, outcome.status if outcome else None, message))
+        pipe.run(["template"])
+        warnings = [m for s, o, m in events if m.startswith("warning:")]
+        assert warnings == ["warning: template: the fan is degenerate"], (expected_status, events)
+        assert any(o == expected_status for s, o, m in events if s == "template")

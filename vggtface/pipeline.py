@@ -148,6 +148,7 @@ class Pipeline:
         if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
             for outcome in cached:
                 self._emit(outcome.stage, outcome, "cached")
+                self._emit_warnings(outcome.stage, outcome.artifact)
             return cached
         outcomes: dict[str, StageOutcome] = {}
         with self.workspace.lock():
@@ -330,8 +331,6 @@ class Pipeline:
             result = rs.plugin.run(inputs, rs.params)
             seconds = time.perf_counter() - start
             contract.validate(result, inputs, rs.plugin.name)
-            for note in result.attrs.get("warnings", []) or []:  # a plugin's notes (views not kept, pixels masked)
-                self._emit(stage, None, f"warning: {note}")
             pending.write(result, {**attrs, "seconds": round(seconds, 4)})
             pending.commit()
         ws.set_current(stage, fp, rs.plugin.name)
