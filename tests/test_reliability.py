@@ -445,3 +445,12 @@ def test_api_run_then_cli_run_is_a_full_cache_hit(capsys, capture, tmp_path):
 
 
 ORDER_ = ("template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh", "texture")
+
+
+def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_path):
+    ws = tmp_path / "ws"
+    assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
+    before = Workspace(ws).current("geometry").fingerprint
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face", "--set", "level=low"], "made with the template 'procedural'")
+    clean(capsys, ["stage", "run", "tracks", "-w", str(ws), "--set", "template=flame-face"], "this run uses the template 'flame-face'")
+    assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None

@@ -245,9 +245,17 @@ class Pipeline:
         """
         resolved = self.resolve(stage)
         chain = upstream_closure(stage)[:-1]
-        why = resolved.plugin.consistency(resolved.params, {s: (r.plugin, r.params) for s in [*chain, stage] for r in [resolved if s == stage else self.resolve(s)]})
-        if why:
-            raise UserError(why)
+        chosen = {s: (resolved if s == stage else self.resolve(s)) for s in [*chain, stage]}
+        if "template" not in chosen:  # e.g. an oracle geometry: its capture must fit the template in use
+            try:
+                chosen["template"] = self.resolve("template")
+            except UserError:
+                pass
+        others = {s: (r.plugin, r.params) for s, r in chosen.items()}
+        for name in [*chain, stage]:
+            why = chosen[name].plugin.consistency(chosen[name].params, others)
+            if why:
+                raise UserError(why)
         def missing(name: str) -> UserError:
             return UserError(
                 f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "
