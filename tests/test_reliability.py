@@ -454,3 +454,27 @@ def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_pat
     clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face", "--set", "level=low"], "made with the template 'procedural'")
     clean(capsys, ["stage", "run", "tracks", "-w", str(ws), "--set", "template=flame-face"], "this run uses the template 'flame-face'")
     assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None
+
+
+def test_template_download_is_announced_and_fails_at_once_without_network(tmp_path):
+    import http.server
+    import threading
+
+    from vggtface.plugins.template.flame_face import FlameFaceParams, FlameFaceTemplate
+
+    plugin = FlameFaceTemplate()
+    down = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{_closed_port()}/assets")
+    t0 = time.perf_counter()
+    why = plugin.availability(down)
+    assert time.perf_counter() - t0 < 2 and "are not cached and 127.0.0.1" in why and "cannot be reached" in why
+    assert len(why.splitlines()) == 2 and why.splitlines()[1].startswith("To fix: set template.path")
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        up = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{httpd.server_address[1]}/assets")
+        assert plugin.availability(up) is None
+        note = plugin.notice(up)
+        assert note.startswith("template files not cached; will download flame_template.ply, flame_template_uvs.npy from http://127.0.0.1:")
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

@@ -168,6 +168,28 @@ def load_uvs(path: Path, n: int) -> np.ndarray:
     return np.asarray(uv, dtype=np.float64)
 
 
+def _missing_download(files: _Files) -> list[str]:
+    """Names of the pinned download's files not yet in the cache (none for local files)."""
+    if files.origin != "download":
+        return []
+    return [Path(p).name for p in (files.ply, files.uvs) if p is not None and not Path(p).is_file()]
+
+
+def _reachable(url: str, timeout: float = 1.0) -> bool:
+    """A quick TCP probe of ``url``'s host (``file://`` URLs: the folder exists)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    if parts.scheme == "file":
+        return Path(parts.path).exists()
+    try:
+        with socket.create_connection((parts.hostname or "", parts.port or (443 if parts.scheme == "https" else 80)), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 class FlameFaceTemplate(Plugin):
     stage = "template"
     name = "flame-face"
@@ -181,10 +203,23 @@ class FlameFaceTemplate(Plugin):
 
     def availability(self, params: FlameFaceParams) -> str | None:
         try:
-            resolve_files(params, fetch=False)  # a missing download is fetched on first run
+            files = resolve_files(params, fetch=False)  # a missing download is fetched on first run
         except UserError as exc:
             return str(exc)
+        missing = _missing_download(files)
+        if missing and not _reachable(params.base_url):
+            return (f"the template files {', '.join(missing)} are not cached and {params.base_url.split('/')[2] if '://' in params.base_url else params.base_url} "
+                    f"cannot be reached (no network?).\nTo fix: set template.path or ${ENV_VAR} to flame_template.ply "
+                    f"(flame_template_uvs.npy beside it), or run once with network access.")
         return None
+
+    def notice(self, params: FlameFaceParams) -> str | None:
+        """``template files not cached; will download ...`` before the first download."""
+        try:
+            missing = _missing_download(resolve_files(params, fetch=False))
+        except UserError:
+            return None
+        return f"template files not cached; will download {', '.join(missing)} from {params.base_url} on first use" if missing else None
 
     def resources(self, params: FlameFaceParams) -> dict[str, str]:
         files = resolve_files(params, fetch=False)
