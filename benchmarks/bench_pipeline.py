@@ -166,15 +166,19 @@ def main(argv: list[str] | None = None) -> int:
         summary.append((views, med, wall, first, cached_s, size, disk, synth_s))
         for r in range(args.runs):
             shutil.rmtree(out / f"cli-{views}-{r}", ignore_errors=True)
+        _table(args, summary)
+    return 0
 
+
+def _table(args, summary: list[tuple]) -> None:
+    """The per-view-count table (printed again after every view count, so a cut run keeps its rows)."""
     print(f"\ngeometry half (median of {args.repeat}) and whole runs (median of {args.runs}), {args.inputs} inputs, seconds; load average {_load()}")
     head = "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB |"
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for views, med, wall, first, cached_s, size, disk, _ in summary:
         whole = f"{statistics.median(wall):.2f}" if wall else "-"
-        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} | {size / 1e6:.1f} ({disk / 1e6:.1f}) |")
-    return 0
+        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} | {size / 1e6:.1f} ({disk / 1e6:.1f}) |", flush=True)
 
 
 if __name__ == "__main__":
