@@ -75,3 +75,18 @@ def test_ceres_holds_the_focal_within_its_bound(noisy):
     drift = np.abs(focal_of(sol.intrinsic) / focal_of(p.intrinsic) - 1.0)
     assert drift.max() == pytest.approx(0.1, abs=1e-6)
     assert any("focal moved 10 %" in r for r in degeneracy(p, sol, 0.1))
+
+
+def test_a_negative_backbone_focal_is_one_sentence_not_a_ceres_traceback(noisy):
+    from vggtface.errors import UserError
+
+    p = noisy.problem
+    k = p.intrinsic.copy()
+    k[:, 0, 0] *= -1.0
+    k[:, 1, 1] *= -1.0
+    try:
+        sol = ceres_topba(p.with_(intrinsic=k), CeresTopBAParams(min_inliers=50))
+    except UserError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert sol.report["warnings"], "a solve from negative focals must not pass silently"

@@ -130,6 +130,8 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
             cam = rec.cameras[int(camera_ids[g[0]])]
             if problem.has_parameter_block(cam.params) and not problem.is_parameter_block_constant(cam.params):
                 f0 = float(np.median(objective.focal0[g]))
+                if not np.isfinite(f0) or f0 <= 0:  # no bound around a meaningless focal (the guard reports it)
+                    continue
                 problem.set_parameter_lower_bound(cam.params, 0, f0 * (1.0 - objective.focal_bound))
                 problem.set_parameter_upper_bound(cam.params, 0, f0 * (1.0 + objective.focal_bound))
     if objective.focal_prior > 0 and objective.refine_focal:

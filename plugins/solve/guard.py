@@ -71,7 +71,7 @@ def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[
     """``solve(params)``, checked; on a degenerate result solved again with the focal held."""
     try:
         first: Solution | None = solve(params)
-    except UserError as exc:  # a later round found nothing left after a degenerate one
+    except (UserError, RuntimeError) as exc:  # a later round found nothing left after a degenerate one, or Ceres failed
         if not params.guard or not params.refine_focal:
             raise
         first, failure = None, exc
@@ -86,14 +86,16 @@ def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[
                         ({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss")):
         try:
             second = solve(params.model_copy(update=change))
-        except UserError:
+        except (UserError, RuntimeError):
             continue
         reasons2 = degeneracy(problem, second, params.focal_bound)
         if not reasons2:
             return _with_guard(second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}")
         keep = second if keep is None or len(reasons2) <= len(reasons) else keep
     if keep is None:
-        raise failure
+        if isinstance(failure, UserError):
+            raise failure
+        raise UserError(f"The solve failed even with the focal held ({failure}); the geometry stage's cameras are not usable (check its focal lengths).") from failure
     return _with_guard(
         keep, reasons, reasons2, f"the solve is degenerate ({'; '.join(reasons2)}) even with the focal held; check the geometry and uv inputs"
     )
