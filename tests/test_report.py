@@ -159,7 +159,8 @@ def test_report_opens_in_headless_chromium_with_every_image(demo, tmp_path):
     page = tmp_path / "report.html"
     assert main(["report", ws_dir, "-o", str(page), "--gt", str(demo / "capture" / "ground_truth.ply")]) == 0
     text = page.read_text()
-    assert "http://" not in text.replace("http://www.w3.org/2000/svg", "") and "https://" not in text  # nothing to fetch
+    assert not re.search(r'(src|href)\s*=\s*"(https?:|//)', text)  # nothing to fetch: every image is a data URI
+    assert text.count('src="data:image/') >= 6
     flags = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1200,3000"]
     dom = subprocess.run(flags + ["--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120).stdout
     body = re.search(r"<body([^>]*)>", dom)
