@@ -37,7 +37,7 @@ class NoSolve(Plugin):
 
     stage = "solve"
     name = "none"
-    version = "1"
+    version = "2"
     Params = Params
     summary = "no refinement (w/o BA ablation): fused points, backbone cameras"
 
