@@ -257,7 +257,8 @@ def test_synth_records_its_template_and_the_readme_line_runs_on_it(capsys, captu
 
 @pytest.mark.parametrize("sets, used", [(["--set", "template=flame-face"], "'flame-face'"),
                                         (["--set", "template=procedural", "--set", "template.spacing=0.006"], "'procedural' (spacing=0.006)")])
-def test_oracle_refuses_a_capture_made_with_another_template(capsys, capture, tmp_path, sets, used):
+def test_oracle_refuses_a_capture_made_with_another_template(capsys, capture, tmp_path, sets, used, shared, monkeypatch):
+    monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))  # flame-face can run
     ws = tmp_path / "ws"
     err = clean(capsys, ["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", *sets], "made with the template 'procedural'")
     assert f"this run uses the template {used}" in err and "--set template=procedural" in err
@@ -447,7 +448,8 @@ def test_api_run_then_cli_run_is_a_full_cache_hit(capsys, capture, tmp_path):
 ORDER_ = ("template", "frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh", "texture")
 
 
-def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_path):
+def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_path, shared, monkeypatch):
+    monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))
     ws = tmp_path / "ws"
     assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
     before = Workspace(ws).current("geometry").fingerprint
