@@ -38,7 +38,7 @@ def test_none_returns_the_start_and_reports_its_error(exact):
 
 def test_ceres_ba_recovers_the_truth_without_noise(exact):
     p = exact.problem
-    sol = ceres_ba(p, CeresBAParams(min_inliers=50))
+    sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50))
     assert sol.report["views_used"] == p.num_views
     well = p.visible.sum(0) >= 2
     err = aligned_error_mm(sol.points, exact.true_points, well)
@@ -56,7 +56,7 @@ def test_ceres_ba_recovers_the_truth_without_noise(exact):
 
 def test_gauge_fixes_one_translation_coordinate_of_the_second_view(exact):
     p = exact.problem
-    sol = ceres_ba(p, CeresBAParams(min_inliers=50))
+    sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50))
     a, b, dim = gauge_of(p.extrinsic, np.ones(p.num_views, bool))
     assert (a, b) == (0, 1)
     assert sol.extrinsic[b, dim, 3] == pytest.approx(p.extrinsic[b, dim, 3], abs=1e-12)
@@ -67,7 +67,7 @@ def test_gauge_fixes_one_translation_coordinate_of_the_second_view(exact):
 def test_rejection_gate_drops_outliers_and_weak_views():
     case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.08, seed=2)
     p = case.problem
-    sol = ceres_ba(p, CeresBAParams(min_inliers=50, max_reproj_error=15.0, adaptive_gate=0.0))
+    sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, max_reproj_error=15.0, adaptive_gate=0.0))
     # the gate: visible tracks within 15 px of the start's projection, on vertices with two of them
     gate = p.visible & (reprojection_errors(p.points, p.intrinsic, p.extrinsic, p.tracks) < 15.0)
     gate &= (gate.sum(0) >= 2)[None]
@@ -77,7 +77,7 @@ def test_rejection_gate_drops_outliers_and_weak_views():
     # a view with too few visible tracks is dropped: no inliers, camera unchanged
     vis = p.visible.copy()
     vis[3] &= np.arange(p.num_points) < 20
-    sol2 = ceres_ba(p.with_(visible=vis), CeresBAParams(min_inliers=50, max_reproj_error=15.0))
+    sol2 = ceres_ba(p.with_(visible=vis), CeresBAParams(refine_focal=True, min_inliers=50, max_reproj_error=15.0))
     assert not sol2.inliers[3].any()
     np.testing.assert_array_equal(sol2.extrinsic[3], p.extrinsic[3])
     assert sol2.report["views_used"] == p.num_views - 1
@@ -87,8 +87,8 @@ def test_rounds_rerejects_against_the_solution():
     case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, start_rot_deg=1.5, seed=3)
     p = case.problem
     ref = dict(min_inliers=50, loss="none", shared_intrinsics=False, tolerance=1e-10, regate=0.0)
-    one = ceres_ba(p, CeresBAParams(**ref, max_reproj_error=60.0, rounds=1))
-    two = ceres_ba(p, CeresBAParams(**ref, max_reproj_error=8.0, rounds=2))
+    one = ceres_ba(p, CeresBAParams(refine_focal=True, **ref, max_reproj_error=60.0, rounds=1))
+    two = ceres_ba(p, CeresBAParams(refine_focal=True, **ref, max_reproj_error=8.0, rounds=2))
     assert len(two.report["rounds"]) == 2
     assert (two.inliers & case.outliers).sum() == 0 < (one.inliers & case.outliers).sum()
     well = p.visible.sum(0) >= 2
@@ -97,16 +97,16 @@ def test_rounds_rerejects_against_the_solution():
 
 def test_too_strict_gate_is_a_user_error(exact):
     with pytest.raises(UserError, match="min_inliers"):
-        ceres_ba(exact.problem, CeresBAParams(min_inliers=100000))
+        ceres_ba(exact.problem, CeresBAParams(refine_focal=True, min_inliers=100000))
 
 
 def test_shared_intrinsics_and_focal_prior(exact):
     p = exact.problem
-    shared = ceres_ba(p, CeresBAParams(min_inliers=50, shared_intrinsics=True))
+    shared = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, shared_intrinsics=True))
     assert np.ptp(shared.intrinsic[:, 0, 0]) == 0.0
     assert shared.intrinsic[0, 0, 0] == pytest.approx(exact.true_intrinsic[0, 0, 0], rel=1e-6)
     # a strong prior keeps the focal near the start; the principal point never moves
-    strong = ceres_ba(p, CeresBAParams(min_inliers=50, shared_intrinsics=False, focal_prior=1e-5))
+    strong = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, shared_intrinsics=False, focal_prior=1e-5))
     np.testing.assert_allclose(strong.intrinsic[:, 0, 0], 0.5 * (p.intrinsic[:, 0, 0] + p.intrinsic[:, 1, 1]), rtol=1e-4)
     np.testing.assert_allclose(strong.intrinsic[:, :2, 2], p.intrinsic[:, :2, 2])
     assert strong.report["costs"]["focal_prior"]["final"] > 0
@@ -115,18 +115,18 @@ def test_shared_intrinsics_and_focal_prior(exact):
 def test_plugin_run_and_params(exact):
     p = exact.problem
     inputs = inputs_from_problem(p)
-    res = CeresBA().run(inputs, CeresBAParams(min_inliers=50, loss="huber", loss_scale=3.0))
+    res = CeresBA().run(inputs, CeresBAParams(refine_focal=True, min_inliers=50, loss="huber", loss_scale=3.0))
     CONTRACT.validate(res, inputs, "ceres-ba")
     rep = res.attrs["report"]
     assert rep["solver"] == "ceres-ba" and rep["seconds"] > 0 and rep["iterations"] > 0
     assert set(rep["costs"]) >= {"reprojection", "total"}
     assert res.arrays["points"].dtype == np.float32
     with pytest.raises(ValidationError, match="loss"):
-        CeresBAParams(loss="l3")
+        CeresBAParams(refine_focal=True, loss="l3")
     with pytest.raises(ValidationError, match="min_inliers"):
-        CeresBAParams(min_inliers=-1)
+        CeresBAParams(refine_focal=True, min_inliers=-1)
     with pytest.raises(ValidationError):
-        CeresBAParams(lamda=1.0)
+        CeresBAParams(refine_focal=True, lamda=1.0)
 
 
 def test_batched_projection_matches_single_view_projection(exact):
@@ -144,9 +144,9 @@ def test_adaptive_gate_scales_with_the_start_error():
     case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, seed=8)
     p = case.problem
     err = reprojection_errors(p.points, p.intrinsic, p.extrinsic, p.tracks)[p.visible]
-    sol = ceres_ba(p, CeresBAParams(min_inliers=50, adaptive_gate=2.0))
+    sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, adaptive_gate=2.0))
     gate = sol.report["rounds"][0]["gate_px"]
     assert gate == pytest.approx(float(np.clip(2.0 * np.median(err), 2.0, 8.0)))
     assert not (sol.inliers & (reprojection_errors(p.points, p.intrinsic, p.extrinsic, p.tracks) >= gate)).any()
-    fixed = ceres_ba(p, CeresBAParams(min_inliers=50, adaptive_gate=0.0))  # the reference gate
+    fixed = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, adaptive_gate=0.0))  # the reference gate
     assert fixed.report["rounds"][0]["gate_px"] == 8.0

@@ -37,8 +37,8 @@ def exact():
 )
 def test_ceres_topba_and_joint_lm_reach_the_same_optimum(noisy, extra):
     kw = {**COMMON, **extra}
-    a = ceres_topba(noisy.problem, CeresTopBAParams(**kw, block_size=8))
-    b = joint_lm(noisy.problem, JointLMParams(**kw))
+    a = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, **kw, block_size=8))
+    b = joint_lm(noisy.problem, JointLMParams(refine_focal=True, **kw))
     fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
     assert abs(fa - fb) <= 1e-3 * fb
     assert np.abs(a.points - b.points).max() * 1000 <= 0.05  # mm
@@ -48,8 +48,8 @@ def test_ceres_topba_and_joint_lm_reach_the_same_optimum(noisy, extra):
 
 
 def test_default_tolerance_agrees_on_the_cost(noisy):
-    a = ceres_topba(noisy.problem, CeresTopBAParams(min_inliers=50))
-    b = joint_lm(noisy.problem, JointLMParams(min_inliers=50))
+    a = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50))
+    b = joint_lm(noisy.problem, JointLMParams(refine_focal=True, min_inliers=50))
     fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
     assert abs(fa - fb) <= 1e-3 * fb
     assert np.abs(a.points - b.points).max() * 1000 <= 0.5  # mm: the flat focal/scale valley at 1e-6
@@ -58,10 +58,10 @@ def test_default_tolerance_agrees_on_the_cost(noisy):
 def test_noise_free_topba_recovers_the_truth_and_fills_weakly_seen_vertices(exact):
     p = exact.problem
     well = p.visible.sum(0) >= 2
-    sol = ceres_topba(p, CeresTopBAParams(**COMMON, lam=0.1))
+    sol = ceres_topba(p, CeresTopBAParams(refine_focal=True, **COMMON, lam=0.1))
     err = aligned_error_mm(sol.points, exact.true_points, well)
     assert err[well].mean() <= 0.3 and err[well].max() <= 0.3
-    ba = ceres_ba(p, CeresBAParams(**COMMON))
+    ba = ceres_ba(p, CeresBAParams(refine_focal=True, **COMMON))
     err_ba = aligned_error_mm(ba.points, exact.true_points, well)
     # vertices seen by fewer than two views: held by the Laplacian, far better than the start
     assert err[~well].mean() < 0.5 * err_ba[~well].mean()
@@ -70,8 +70,8 @@ def test_noise_free_topba_recovers_the_truth_and_fills_weakly_seen_vertices(exac
 
 def test_lambda_zero_is_the_ceres_ba_ablation(exact):
     p = exact.problem
-    a = ceres_topba(p, CeresTopBAParams(**COMMON, lam=0.0))
-    b = ceres_ba(p, CeresBAParams(**COMMON))
+    a = ceres_topba(p, CeresTopBAParams(refine_focal=True, **COMMON, lam=0.0))
+    b = ceres_ba(p, CeresBAParams(refine_focal=True, **COMMON))
     np.testing.assert_allclose(a.points, b.points, atol=1e-9)
     assert "laplacian" not in a.report["costs"]
 
@@ -79,7 +79,7 @@ def test_lambda_zero_is_the_ceres_ba_ablation(exact):
 def test_lambda_is_free_of_scene_scale_and_image_size():
     case = make_case(views=8, rows=20, cols=16, noise_px=0.5, seed=5)
     p = case.problem
-    params = JointLMParams(**COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1)
+    params = JointLMParams(refine_focal=True, **COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1)
     base = joint_lm(p, params)
     k = 7.0  # scene scale
     ext = p.extrinsic.copy()
@@ -112,7 +112,7 @@ def test_row_clusters_partition_every_row_once():
 
 def test_plugins_run_validate_and_reject_bad_params(exact):
     inputs = inputs_from_problem(exact.problem)
-    for plugin, params in ((CeresTopBA(), CeresTopBAParams(**COMMON)), (JointLM(), JointLMParams(**COMMON))):
+    for plugin, params in ((CeresTopBA(), CeresTopBAParams(refine_focal=True, **COMMON)), (JointLM(), JointLMParams(refine_focal=True, **COMMON))):
         res = plugin.run(inputs, params)
         CONTRACT.validate(res, inputs, plugin.name)
         rep = res.attrs["report"]
@@ -122,11 +122,11 @@ def test_plugins_run_validate_and_reject_bad_params(exact):
         assert rep["termination"].startswith("CONVERGENCE")
         assert res.attrs["image_size"] == [518, 518]
     with pytest.raises(ValidationError, match="laplacian"):
-        CeresTopBAParams(laplacian="cotan")
+        CeresTopBAParams(refine_focal=True, laplacian="cotan")
     with pytest.raises(ValidationError, match="lam"):
-        JointLMParams(lam=-1.0)
+        JointLMParams(refine_focal=True, lam=-1.0)
     with pytest.raises(ValidationError, match="linear_solver"):
-        CeresTopBAParams(linear_solver="DENSE_SCHUR")
+        CeresTopBAParams(refine_focal=True, linear_solver="DENSE_SCHUR")
 
 
 def test_patch_matrices_are_the_laplacian_rows_on_their_column_union():
@@ -160,8 +160,8 @@ def test_dogleg_and_levenberg_marquardt_reach_the_same_optimum(noisy, solver):
 
 def test_iterative_linear_solvers_need_levenberg_marquardt():
     with pytest.raises(ValidationError, match="trust_region=levenberg-marquardt"):
-        CeresTopBAParams(linear_solver="CGNR")
-    assert CeresTopBAParams(linear_solver="CGNR", trust_region="levenberg-marquardt").linear_solver == "CGNR"
+        CeresTopBAParams(refine_focal=True, linear_solver="CGNR")
+    assert CeresTopBAParams(refine_focal=True, linear_solver="CGNR", trust_region="levenberg-marquardt").linear_solver == "CGNR"
 
 
 def test_topba_paper_is_ceres_topba_with_the_papers_two_settings(noisy):
@@ -173,5 +173,5 @@ def test_topba_paper_is_ceres_topba_with_the_papers_two_settings(noisy):
     p = PaperTopBAParams(min_inliers=50)
     assert (p.laplacian, p.shared_intrinsics) == ("uniform", False)
     a = ceres_topba(noisy.problem, p)
-    b = ceres_topba(noisy.problem, CeresTopBAParams(min_inliers=50, laplacian="uniform", shared_intrinsics=False))
+    b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False))
     np.testing.assert_array_equal(a.points, b.points)

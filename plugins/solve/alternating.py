@@ -45,6 +45,7 @@ AlternatingParams = preset(
     "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates, the focal unbounded; a degenerate solve is reported, not repaired (it is the baseline).",
     loss="none",
     shared_intrinsics=False,
+    refine_focal=True,
     tolerance=1e-10,
     regate=0.0,
     guard=False,

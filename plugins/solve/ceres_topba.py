@@ -180,9 +180,10 @@ class CeresTopBA(Plugin):
 PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
-    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view.",
+    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined.",
     laplacian="uniform",
     shared_intrinsics=False,
+    refine_focal=True,
 )
 
 

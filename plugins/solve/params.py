@@ -36,7 +36,9 @@ class BundleParams(RejectionParams):
     loss: Literal["none", "huber", "cauchy"] = Field("cauchy", description="robust loss on the reprojection error")
     loss_scale: float = Field(2.0, gt=0.0, description="robust loss scale (px): residuals beyond it are down-weighted")
     shared_intrinsics: bool = Field(True, description="one camera (one focal length) for all views (one phone or one video); false: a focal per view")
-    refine_focal: bool = Field(True, description="refine the focal length (the principal point stays fixed)")
+    refine_focal: bool = Field(
+        False, description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed either way)"
+    )
     focal_prior: float = Field(
         0.0,
         ge=0.0,

@@ -56,6 +56,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
     "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
+    "topba-focal-held": ("ceres-topba", {"refine_focal": False}),
     "topba-2rounds": ("ceres-topba", {"rounds": 2}),
     "topba-gate8": ("ceres-topba", {"adaptive_gate": 0.0}),
     "topba-gate3": ("ceres-topba", {"adaptive_gate": 3.0}),
