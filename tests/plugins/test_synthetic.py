@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from vggtface.plugin import UserError
+from vggtface.errors import UserError
 from vggtface.plugins.synthetic.oracle import OracleGeometry, OracleUV
 from vggtface.synth import make_capture, write_capture
 from vggtface.synth.shapes import half_ellipsoid
