@@ -473,9 +473,21 @@ class Workspace:
             group.attrs.update(to_jsonable({**attrs, "complete": False}))
             yield PendingStore(self, stage, fingerprint, tmp, group)
         except BaseException:
-            if self.fs.exists(tmp):
-                self.fs.rm(tmp, recursive=True)
+            self._remove_temporary(tmp)
             raise
+
+    def _remove_temporary(self, tmp: str) -> None:
+        """Remove a temporary store after a failure; zarr's writer thread may still be adding
+        chunks (an interrupt lands mid-write), so retry briefly, and never let the cleanup
+        hide the original error: a leftover ``.tmp-`` store is never read and the next
+        writer's ``clean_temporaries`` removes it."""
+        for attempt in range(5):
+            try:
+                if self.fs.exists(tmp):
+                    self.fs.rm(tmp, recursive=True)
+                return
+            except OSError:
+                time.sleep(0.05 * (attempt + 1))
 
     def clean_temporaries(self) -> int:
         """Remove ``.tmp-`` stores left by interrupted runs (call while holding the lock)."""
