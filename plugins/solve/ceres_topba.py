@@ -18,7 +18,7 @@ Vertices with fewer than two used tracks are parameters too, held by the Laplaci
 
 from __future__ import annotations
 
-from typing import Literal, Mapping
+from typing import Mapping
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -53,7 +53,7 @@ def _laplacian_cost_class():
     class PatchLaplacian(pyceres.CostFunction):
         """Residuals sqrt(mu) (L[rows] @ P[cols] - b[rows]) (3 per row), constant Jacobian."""
 
-        def __init__(self, rows_l: np.ndarray, target: np.ndarray, jac: list[np.ndarray], scale: float):
+        def __init__(self, rows_l: np.ndarray, target: np.ndarray, jac: list[np.ndarray]):
             super().__init__()
             self.l = rows_l  # dense [R, U] (scaled)
             self.b = target  # [R,3] (scaled)
@@ -125,7 +125,7 @@ class LaplacianBlocks:
         for rows, cols, dense in patch_matrices(obj.lap, row_clusters(obj.lap, block_size), root):
             # d residual[3r+d] / d p_k[e] = dense[r, k] * delta(d, e), row-major per block
             jac = list((dense.T[:, :, None, None] * eye).reshape(len(cols), -1))
-            cost = cls(dense, target[rows], jac, root)
+            cost = cls(dense, target[rows], jac)
             self.costs.append(cost)
             bundle.problem.add_residual_block(cost, None, [blocks[k] for k in cols])
         self.blocks = blocks

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import focal_of, gauge_of, start_intrinsics  # noqa: F401 (re-exported)
+from .cameras import start_intrinsics
 
 
 @dataclass

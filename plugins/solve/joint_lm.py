@@ -16,10 +16,9 @@ oracle of ceres-topba.
 
 from __future__ import annotations
 
-from typing import Literal, Mapping
+from typing import Mapping
 
 import numpy as np
-from pydantic import Field
 
 from vggtface.geometry import rotation_from_vector, skew
 from vggtface.plugin import Plugin, Result

@@ -8,7 +8,7 @@ template vertices. Used tracks: the reference's gate (problem.reject_tracks) on 
 at least two inliers. A single track is not used: colmap's BA needs two, and on the benchmark
 it does not help even where it is all there is (typical-16-occluded, vertices only one view
 sees: 0.714 mm with their one track, 0.694 mm held by the Laplacian alone), nor as the lone
-inlier of a vertex seen more often (typical per-vertex 0.853 -> 0.868 mm). Gauge: colmap's TWO_CAMS_FROM_WORLD (colmap_model.gauge_of).
+inlier of a vertex seen more often (typical per-vertex 0.853 -> 0.868 mm). Gauge: colmap's TWO_CAMS_FROM_WORLD (cameras.gauge_of).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import focal_of, gauge_of, start_intrinsics  # noqa: F401 (re-exported)
+from .cameras import focal_of, gauge_of
 from .laplacian import laplacian_cost, laplacian_matrix, laplacian_target, laplacian_weight
 from .params import BundleParams
 from .problem import SolveProblem, check_solvable, reject_tracks

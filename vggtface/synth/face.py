@@ -161,7 +161,3 @@ def hotspots(uvs: np.ndarray, faces: np.ndarray, regions: dict[str, np.ndarray] 
         return uv[idx], label
     return _DEFAULT_HOTSPOTS_UV.copy(), np.array([False, False, True])
 
-
-def hotspot_uvs(uvs: np.ndarray, faces: np.ndarray, regions: dict[str, np.ndarray] | None = None) -> np.ndarray:
-    """The UV points of :func:`hotspots` [K,2]."""
-    return hotspots(uvs, faces, regions)[0]

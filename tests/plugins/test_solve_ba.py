@@ -9,7 +9,7 @@ from pydantic import ValidationError
 from vggtface.geometry import apply_similarity, umeyama
 from vggtface.errors import UserError
 from vggtface.plugins.solve.ceres_ba import CeresBA, CeresBAParams, ceres_ba
-from vggtface.plugins.solve.colmap_model import gauge_of
+from vggtface.plugins.solve.cameras import gauge_of
 from vggtface.plugins.solve.none import NoSolve, no_solve
 from vggtface.plugins.solve.problem import reprojection_errors
 from vggtface.bench.problems import aligned_error_mm, make_case
