@@ -3,8 +3,8 @@
 
 Kept instead of ``trimesh.Trimesh.export(file_type="ply")`` by measurement: for the FLAME mesh
 (5346 vertices with UVs, 10400 faces) this writes 242 KB in 0.19 ms, trimesh 285 KB in
-0.48 ms, and trimesh would drop the UVs of a mesh without a texture image. trimesh reads
-these files back (tests/test_export.py)."""
+0.48 ms (measured on random arrays of that size). trimesh reads these files back
+(tests/test_export.py)."""
 
 from __future__ import annotations
 
