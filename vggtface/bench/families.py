@@ -332,24 +332,28 @@ def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str,
     return {"uv": uv_out, "mask": masks}
 
 
-def write_layout(out_dir: str | Path, capture, family: str, level: str, seed: int, shape_scale: float = 1.0) -> Path:
-    """Write the capture's observations of ``family``/``level`` in the official layout (see the
-    module doc). Returns the folder."""
+def write_official_layout(out_dir: str | Path, capture, geometry: dict, observation: dict, info: dict) -> Path:
+    """Write a capture's backbone arrays (``geometry``: the npz), UV maps and masks
+    (``observation``), its images, its ground truth and ``info`` in the official layout (see
+    the module doc). Returns the folder."""
     from PIL import Image
 
     out = Path(out_dir)
     for sub in ("mv_image", "uv", "mask"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    geo = geometry_observation(capture, family, level, seed)
-    obs = uv_observation(capture, family, level, seed)
     for i in range(capture.views):
         stem = f"view_{i:02d}"
         Image.fromarray(capture.images[i]).save(out / "mv_image" / f"{stem}.png", compress_level=1)
-        np.save(out / "uv" / f"{stem}_uv.npy", obs["uv"][i])
-        np.save(out / "mask" / f"{stem}.npy", obs["mask"][i])
-    np.savez(out / "vggt_pred.npz", **geo)
+        np.save(out / "uv" / f"{stem}_uv.npy", observation["uv"][i])
+        np.save(out / "mask" / f"{stem}.npy", observation["mask"][i])
+    np.savez(out / "vggt_pred.npz", **geometry)
     np.savez(out / "truth.npz", vertices_gt=np.asarray(capture.vertices_gt), faces=np.asarray(capture.faces))
-    info = {"family": family, "level": level, "seed": int(seed), "views": capture.views, "shape_scale": shape_scale,
-            "magnitudes": asdict(FAMILIES[family][level]), "pixel_centers": "half"}
-    (out / "capture.json").write_text(json.dumps(info, indent=2) + "\n")
+    (out / "capture.json").write_text(json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n")
     return out
+
+
+def write_layout(out_dir: str | Path, capture, family: str, level: str, seed: int, shape_scale: float = 1.0) -> Path:
+    """Write the capture's observations of ``family``/``level`` in the official layout (see the
+    module doc). Returns the folder."""
+    info = {"family": family, "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(FAMILIES[family][level])}
+    return write_official_layout(out_dir, capture, geometry_observation(capture, family, level, seed), uv_observation(capture, family, level, seed), info)

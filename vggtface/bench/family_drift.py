@@ -19,7 +19,6 @@ Written in the official layout by :func:`write_drift_layout` (same files as
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -163,21 +162,7 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_drift_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``drift`` observations in the official layout. Returns the folder."""
-    from PIL import Image
+    from .families import write_official_layout
 
-    out = Path(out_dir)
-    for sub in ("mv_image", "uv", "mask"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
-    geo = drift_geometry(capture, level, seed)
-    obs = drift_uv(capture, level, seed)
-    for i in range(capture.views):
-        stem = f"view_{i:02d}"
-        Image.fromarray(capture.images[i]).save(out / "mv_image" / f"{stem}.png", compress_level=1)
-        np.save(out / "uv" / f"{stem}_uv.npy", obs["uv"][i])
-        np.save(out / "mask" / f"{stem}.npy", obs["mask"][i])
-    np.savez(out / "vggt_pred.npz", **geo)
-    np.savez(out / "truth.npz", vertices_gt=np.asarray(capture.vertices_gt), faces=np.asarray(capture.faces))
-    info = {"family": "drift", "level": level, "seed": int(seed), "views": capture.views, "shape_scale": shape_scale,
-            "magnitudes": asdict(DRIFT_LEVELS[level]), "pixel_centers": "half"}
-    (out / "capture.json").write_text(json.dumps(info, indent=2) + "\n")
-    return out
+    info = {"family": "drift", "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(DRIFT_LEVELS[level])}
+    return write_official_layout(out_dir, capture, drift_geometry(capture, level, seed), drift_uv(capture, level, seed), info)
