@@ -179,18 +179,33 @@ def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "
 
 
 def run_solver(bundle: CeresBundle, options) -> dict:
-    """pyceres.solve (releases the GIL); returns iterations, termination message, ceres costs."""
+    """pyceres.solve (releases the GIL); returns iterations, termination message, ceres costs
+    and the cost after every iteration (``cost_history``: the start first, the final cost last)."""
     import pyceres
 
     if not options.IsValid(""):
         raise RuntimeError("invalid Ceres solver options (linear solver not available in this Ceres build?)")
+    history: list[float] = []
+
+    class CostHistory(pyceres.IterationCallback):
+        """Records Ceres' cost (1/2 sum rho) after every iteration."""
+
+        def __call__(self, it):
+            history.append(float(it.cost))
+            return pyceres.CallbackReturnType.SOLVER_CONTINUE
+
+    recorder = CostHistory()
+    options.callbacks = [recorder]
     summary = pyceres.SolverSummary()
     pyceres.solve(options, bundle.problem, summary)
+    if not history or history[-1] != float(summary.final_cost):
+        history.append(float(summary.final_cost))
     if summary.termination_type == pyceres.TerminationType.FAILURE:
         raise RuntimeError(f"Ceres failed: {summary.message}")
     return {
         "iterations": int(summary.num_successful_steps + summary.num_unsuccessful_steps),
         "termination": f"{summary.termination_type.name}: {summary.message}",
+        "cost_history": history,
         "ceres_initial_cost": float(summary.initial_cost),
         "ceres_final_cost": float(summary.final_cost),
         "linear_solver": summary.linear_solver_type_used.name,

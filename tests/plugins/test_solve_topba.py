@@ -175,3 +175,14 @@ def test_topba_paper_is_ceres_topba_with_the_papers_two_settings(noisy):
     a = ceres_topba(noisy.problem, p)
     b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False))
     np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_every_round_records_its_cost_after_each_iteration(noisy):
+    """The report's per-iteration costs (the report page plots them) run from Ceres' initial
+    to its final cost, one entry per iteration at least."""
+    sol = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, rounds=2))
+    for r in sol.report["rounds"]:
+        hist = r["cost_history"]
+        assert len(hist) >= 2 and len(hist) >= r["iterations"]
+        assert hist[0] == pytest.approx(r["ceres_initial_cost"]) and hist[-1] == pytest.approx(r["ceres_final_cost"])
+        assert hist[-1] < hist[0]
