@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import shutil
 import struct
 import subprocess
 import sys
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,6 +81,28 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     cam0 = -r0.T @ (mesh["extrinsic"][0, :, 3] if "extrinsic" in mesh else np.zeros(3))
     c = (np.diag([1.0, -1.0, -1.0]) @ r0) @ cam0
     assert c[2] > loaded.vertices[:, 2].max()  # the camera is on +z of every vertex
+
+
+GLTF_VALIDATOR = Path(os.environ.get("VGGTFACE_GLTF_VALIDATOR", Path.home() / ".cache" / "vggtface-ci-node" / "node_modules" / "gltf-validator"))
+"""The Khronos glTF validator (npm package gltf-validator); .ci/run installs it there."""
+
+
+def test_glb_passes_the_khronos_gltf_validator(demo, tmp_path):
+    """The GLB is valid glTF 2.0 by the reference validator (what Blender's and three.js's
+    loaders implement): no error, no warning."""
+    node = shutil.which("node")
+    if node is None or not GLTF_VALIDATOR.is_dir():
+        pytest.skip("needs node and the npm package gltf-validator (.ci/run installs both)")
+    glb = tmp_path / "mesh.glb"
+    glb.write_bytes(Workspace(demo / "workspace").current("texture").read_file("mesh.glb"))
+    script = (
+        "const v = require(process.argv[1]); const fs = require('fs');"
+        "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2]))).then(r => console.log(JSON.stringify(r)));"
+    )
+    out = subprocess.run([node, "-e", script, str(GLTF_VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120)
+    report = json.loads(out.stdout)
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]["messages"][:5]
+    assert report["info"]["version"] == "2.0" and report["info"]["totalVertexCount"] == len(Workspace(demo / "workspace").current("mesh")["vertices"])
 
 
 def test_texture_stage_is_cached_and_swappable(demo, capsys):
