@@ -270,10 +270,32 @@ def _uv_warp(rng: np.random.Generator, family: str, uv: np.ndarray, face: np.nda
     return out / np.sqrt(np.mean(out[face] ** 2) + 1e-20)
 
 
+def face_uv_of_view(capture, view: int) -> tuple[np.ndarray, np.ndarray]:
+    """(coverage bool [hu,wu], UV [hu,wu,2] float64) of one view: the true UV, extended beyond
+    the face by its nearest face pixel (what a UV network predicts off the face)."""
+    from scipy.ndimage import distance_transform_edt
+
+    cov = np.asarray(capture.coverage[view], bool)
+    uv = np.asarray(capture.uv[view], dtype=np.float64)
+    if cov.any() and not cov.all():
+        _, (iy, ix) = distance_transform_edt(~cov, return_indices=True)
+        uv = uv[iy, ix]
+    return cov, uv
+
+
+def silhouette_distance(coverage: np.ndarray, size: int) -> np.ndarray:
+    """Signed distance [size,size] (px, > 0 inside) to the face silhouette of a UV-resolution
+    coverage map resized to the image resolution."""
+    import cv2
+    from scipy.ndimage import distance_transform_edt
+
+    m = cv2.resize(coverage.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR) > 0.5
+    return distance_transform_edt(m) - distance_transform_edt(~m)
+
+
 def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,512,512,2] (float32, [0,1]) and soft masks [V,518,518]."""
-    import cv2
-    from scipy.ndimage import distance_transform_edt, gaussian_filter
+    from scipy.ndimage import gaussian_filter
 
     from vggtface.synth.face import hotspots
 
@@ -298,11 +320,7 @@ def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str,
     face_uv = np.asarray(capture.uvs)
     lo_uv, hi_uv = face_uv.min(0), face_uv.max(0)
     for i in range(v):
-        cov = np.asarray(capture.coverage[i], bool)
-        uv_t = np.asarray(capture.uv[i], dtype=np.float64)
-        if cov.any() and not cov.all():
-            _, (iy, ix) = distance_transform_edt(~cov, return_indices=True)
-            uv_t = uv_t[iy, ix]
+        cov, uv_t = face_uv_of_view(capture, i)
         face = cov if cov.any() else np.ones_like(cov)
         common = _uv_warp(_rng(family, level, seed, 3), family, uv_t, face)  # same coefficients in every view
         own = _uv_warp(rng, family, uv_t, face)
@@ -324,8 +342,7 @@ def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str,
         uv_i[iso] = lo_uv + rng.random((int(iso.sum()), 2)) * (hi_uv - lo_uv)
         uv_out[i] = np.clip(uv_i, 0.0, 1.0).astype(np.float32)
         # soft mask at the image resolution: the silhouette moved by a smooth field
-        m = cv2.resize(cov.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR) > 0.5
-        sd = distance_transform_edt(m) - distance_transform_edt(~m)
+        sd = silhouette_distance(cov, size)
         shift = gaussian_filter(rng.normal(size=(size, size)), 25)
         shift = lv.mask_shift * shift / max(float(shift.std()), 1e-12)
         masks[i] = (1.0 / (1.0 + np.exp(-(sd + shift) / 0.8))).astype(np.float32)

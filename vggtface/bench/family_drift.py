@@ -119,8 +119,9 @@ def drift_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,hu,wu,2] and soft masks [V,h,w] (float32)."""
-    import cv2
     from scipy.ndimage import distance_transform_edt
+
+    from .families import face_uv_of_view, silhouette_distance
 
     lv = DRIFT_LEVELS[level]
     rng = _rng(level, seed, 2)
@@ -131,11 +132,7 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     uv_out = np.zeros((v, us, us, 2), np.float32)
     masks = np.zeros((v, size, size), np.float32)
     for i in range(v):
-        cov = np.asarray(capture.coverage[i], bool)
-        uv_t = np.asarray(capture.uv[i], dtype=np.float64)
-        if cov.any() and not cov.all():
-            _, (iy, ix) = distance_transform_edt(~cov, return_indices=True)
-            uv_t = uv_t[iy, ix]
+        cov, uv_t = face_uv_of_view(capture, i)
         a = np.deg2rad(lv.uv_rot_deg * rng.normal())
         rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * (1.0 + lv.uv_scale * rng.normal())
         shift = lv.uv_shift_mm * MM_UV * rng.normal(size=2)
@@ -154,8 +151,7 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
         iso = cov & (rng.random(cov.shape) < lv.isolated)
         uv_i[iso] = lo + rng.random((int(iso.sum()), 2)) * (hi - lo)
         uv_out[i] = np.clip(uv_i, 0, 1).astype(np.float32)
-        m = cv2.resize(cov.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR) > 0.5
-        sd = distance_transform_edt(m) - distance_transform_edt(~m)
+        sd = silhouette_distance(cov, size)
         masks[i] = (1.0 / (1.0 + np.exp(-(sd + lv.mask_offset * rng.normal()) / 1.2))).astype(np.float32)
     return {"uv": uv_out, "mask": masks}
 
