@@ -16,6 +16,7 @@ import numpy as np
 from vggtface.geometry import apply_similarity, umeyama
 from vggtface.progress import progress
 
+from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import Solution, SolveProblem
@@ -59,8 +60,6 @@ def solve_rounds(
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` under the degeneracy guard (guard.py) and
     build the Solution with its report."""
-    from .guard import guarded_solve
-
     return guarded_solve(
         problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report)
     )
