@@ -28,6 +28,7 @@ from typing import Any, Iterable, Mapping
 
 from vggtface.artifacts import Artifact, Workspace
 from vggtface.config import Config, load_toml, merge, parse_overrides
+from vggtface.demo import with_capture_template
 from vggtface.errors import UserError
 from vggtface.pipeline import CONFIG_FILE, EventHook, Pipeline, StageOutcome
 from vggtface.stages import ORDER
@@ -81,8 +82,6 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
     stages to re-run (and what follows them). Returns one outcome per stage run or verified,
     in order (``outcome.artifact`` is the store).
     """
-    from vggtface.demo import with_capture_template
-
     force = list(force)
     _check_stages(force, "--force")
     if until is not None:

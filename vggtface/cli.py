@@ -19,11 +19,12 @@ from vggtface.batch.command import batch_command
 from vggtface.config import to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
-from vggtface.evaluation import evaluate
+from vggtface.evaluation import evaluate, load_mesh
 from vggtface.export import export as export_views
 from vggtface.inspection import summarize
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
+from vggtface.report import write_report
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
 app = typer.Typer(
@@ -255,7 +256,6 @@ def _gt_vertices(gt: Optional[Path]):
     """The vertices of a --gt mesh (or None); a missing or unreadable file is a user error."""
     if gt is None:
         return None
-    from vggtface.evaluation import load_mesh
 
     if not gt.is_file():
         raise UserError(f"--gt file {gt} does not exist.")
@@ -269,8 +269,6 @@ def report(
     gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh with the template's vertices: adds the error in mm."),
 ) -> None:
     """One self-contained HTML page: configuration, stages, warnings, convergence, overlays, renders, texture."""
-    from vggtface.report import write_report
-
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")

@@ -15,10 +15,11 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from vggtface.config import merge, parse_overrides
+from vggtface.config import defaults, merge, parse_overrides
 from vggtface.errors import UserError
 from vggtface.evaluation import chamfer_mm, per_vertex_error_mm, similarity_align
-from vggtface.pipeline import Pipeline
+from vggtface.pipeline import Pipeline, ResolvedStage, fingerprint
+from vggtface.plugins.synthetic.oracle import recorded_template
 from vggtface.registry import load, make_params
 from vggtface.synth import load_capture, make_capture, write_capture
 
@@ -47,8 +48,6 @@ def template_record(template_cfg: dict[str, Any]) -> dict[str, Any]:
     """What a capture records of its template: the configuration (plugin and every param, so
     ``vggtface run`` can use the same one) and the template stage's fingerprint (plugin,
     version, params, the files' checksums: the identity the oracle plugins compare)."""
-    from vggtface.pipeline import ResolvedStage, fingerprint
-
     entry = dict(template_cfg)
     plugin = load("template", entry.pop("plugin"))
     rs = ResolvedStage("template", plugin, make_params("template", plugin, entry))
@@ -61,9 +60,6 @@ def with_capture_template(config: dict[str, Any], saved: dict[str, Any] | None =
     oracle plugin and neither ``config`` (``--set``/``--config``) nor the workspace's saved
     configuration chooses a template: so ``vggtface synth capture/ && vggtface run capture/
     --set geometry=oracle --set uv=oracle`` runs on the capture's own template, offline."""
-    from vggtface.config import defaults
-    from vggtface.plugins.synthetic.oracle import recorded_template
-
     saved = saved or {}
     if "template" in config or "template" in saved:
         return config

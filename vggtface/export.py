@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.evaluation import per_vertex_error_mm
 from vggtface.geometry import camera_centers
 from vggtface.inspection import check_stages, input_fingerprints
 from vggtface.plyio import ply_bytes
@@ -305,7 +306,7 @@ def _export_geometry(ctx: _Context, art: "Artifact") -> None:
     lo, hi = robust_range(depth, valid)
     ctx.series("geometry", "depth", [colorize(d, m, lo, hi) for d, m in zip(depth, valid)])
 
-    from vggtface.overlays import face_depth
+    from vggtface.overlays import face_depth  # overlays imports this module (colormap): a cycle at the top
 
     uv = ctx.ws.current("uv")
     faces_px = []
@@ -398,7 +399,7 @@ def _export_points(stage: str) -> Callable[[_Context, "Artifact"], None]:
 
 
 def _export_solve(ctx: _Context, art: "Artifact") -> None:
-    from vggtface.overlays import render_values, solve_overlay
+    from vggtface.overlays import render_values, solve_overlay  # overlays imports this module (colormap): a cycle at the top
 
     _export_points("solve")(ctx, art)
     template = ctx.upstream(art, "template")
@@ -420,8 +421,6 @@ def _export_solve(ctx: _Context, art: "Artifact") -> None:
     if "confidence" in art:
         ctx.png("solve/confidence.png", render_values(pts, faces, art["confidence"], 0.0, 1.0, "confidence"))
     if ctx.gt is not None:
-        from vggtface.evaluation import per_vertex_error_mm
-
         gt = np.asarray(ctx.gt, np.float64)
         if len(gt) != len(pts):
             raise UserError(

@@ -24,7 +24,9 @@ import numpy as np
 
 from vggtface.config import to_toml
 from vggtface.errors import UserError
+from vggtface.evaluation import per_vertex_error_mm
 from vggtface.export import contact_sheet, resize_rgb
+from vggtface.overlays import face_depth, render_values, solve_overlay
 from vggtface.stages import ORDER
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -176,8 +178,6 @@ window.addEventListener('load', function () {
 
 def build_report(ws: "Workspace", gt: np.ndarray | None = None) -> tuple[str, dict[str, Any]]:
     """The HTML page of a workspace and a dict of what it holds (sections, images, seconds)."""
-    from vggtface.overlays import face_depth, render_values, solve_overlay
-
     t0 = time.perf_counter()
     arts = {s: ws.current(s) for s in ORDER}
     if not any(arts.values()):
@@ -229,8 +229,6 @@ def build_report(ws: "Workspace", gt: np.ndarray | None = None) -> tuple[str, di
         parts.append(f"<p>mean {float(c.mean()):.2f}; {100 * float((c < 0.25).mean()):.1f} % of the vertices below 0.25; "
                      f"{int((solve['tracks_used'] == 0).sum())} vertices without a used track.</p>")
         if gt is not None:
-            from vggtface.evaluation import per_vertex_error_mm
-
             if len(gt) != len(pts):
                 raise UserError(f"The ground truth has {len(gt)} vertices but the solve {len(pts)}; pass a mesh with the template's vertices.")
             err = per_vertex_error_mm(np.asarray(pts, np.float64), np.asarray(gt, np.float64))

@@ -7,7 +7,11 @@ from typing import ClassVar
 from vggtface.plugin import Inputs, Plugin, Result
 
 from .detect import LICENCE as HAAR_LICENCE
+from .folder import FolderFrames, run_folder
+from .images import run_photos
 from .params import VideoFramesParams
+from .sources import input_identity, input_kind
+from .video import run_video
 
 
 class AutoFrames(Plugin):
@@ -23,30 +27,18 @@ class AutoFrames(Plugin):
     licence: ClassVar[str | None] = HAAR_LICENCE
 
     def resources(self, params: VideoFramesParams) -> dict[str, str]:
-        from .sources import input_identity, input_kind
-
         kind = input_kind(params.input)
         if kind == "folder":
-            from .folder import FolderFrames
-
             return FolderFrames().resources(FolderFrames.Params(input=params.input))
         return {"input": input_identity(params.input), "kind": kind}
 
     def run(self, inputs: Inputs, params: VideoFramesParams) -> Result:
-        from .sources import input_kind
-
         kind = input_kind(params.input)
         if kind == "video":
-            from .video import run_video
-
             result = run_video(params)
         elif kind == "folder":
-            from .folder import run_folder
-
             result = run_folder(params.input, params.views)
         else:
-            from .images import run_photos
-
             result = run_photos(params)
         result.attrs["input_kind"] = kind
         return result

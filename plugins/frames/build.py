@@ -11,6 +11,7 @@ from vggtface.errors import UserError
 from vggtface.plugin import Result
 
 from .crop import center_square, extract_crops, face_squares
+from .detect import HaarFaceDetector
 from .params import FramesParams
 from .readers import Frame
 
@@ -26,8 +27,6 @@ def _describe(source: Any) -> str:
 def detect_faces(frames: Sequence[Frame]) -> list:
     """Face box (or None) per frame with the bundled Haar detector (position-checked across
     neighbouring frames when the frames come from one video)."""
-    from .detect import HaarFaceDetector
-
     temporal = bool(frames) and all(isinstance(f.source, dict) and "video" in f.source for f in frames)
     return HaarFaceDetector().detect_capture([f.image for f in frames], temporal=temporal)
 

@@ -14,7 +14,11 @@ from typing import ClassVar, Union
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.identity import folder_identity
 from vggtface.plugin import Inputs, Params, Plugin, Result
+
+from .readers import read_photo, spread_indices
+from .sources import is_image
 
 
 class FolderFramesParams(Params):
@@ -41,7 +45,6 @@ def image_folder(value: Union[str, list[str]]) -> Path:
 def layout_images(value: Union[str, list[str]]) -> list[Path]:
     """The layout's images, sorted by file name (the official loader's order)."""
     folder = image_folder(value)
-    from .sources import is_image
 
     paths = sorted((p for p in folder.iterdir() if p.is_file() and is_image(p)), key=lambda p: p.name)
     if not paths:
@@ -63,8 +66,6 @@ class FolderFrames(Plugin):
     def resources(self, params: FolderFramesParams) -> dict[str, str]:
         """The mv_image files, and the layout's uv/ and mask/ files too: ``uv=folder`` without
         ``uv.path`` reads them through this artifact's input, so they must enter its fingerprint."""
-        from vggtface.identity import folder_identity
-
         images = image_folder(params.input)
         out = {"input": folder_identity(images)}
         for sub in ("uv", "mask"):
@@ -79,8 +80,6 @@ class FolderFrames(Plugin):
 def run_folder(value: Union[str, list[str]], views: int) -> Result:
     """The selected layout images as square frames with identity crops."""
     import numpy as np
-
-    from .readers import read_photo, spread_indices
 
     paths = layout_images(value)
     paths = [paths[i] for i in spread_indices(len(paths), views)]

@@ -6,8 +6,11 @@ from typing import ClassVar
 
 from vggtface.plugin import Inputs, Plugin, Result
 
+from .build import build_frames
 from .detect import LICENCE as HAAR_LICENCE
 from .params import FramesParams
+from .readers import read_photos, spread_indices
+from .sources import input_identity, photo_paths
 
 
 class ImageFrames(Plugin):
@@ -22,8 +25,6 @@ class ImageFrames(Plugin):
     licence: ClassVar[str | None] = HAAR_LICENCE
 
     def resources(self, params: FramesParams) -> dict[str, str]:
-        from .sources import input_identity
-
         return {"input": input_identity(params.input)}
 
     def run(self, inputs: Inputs, params: FramesParams) -> Result:
@@ -32,10 +33,6 @@ class ImageFrames(Plugin):
 
 def run_photos(params: FramesParams) -> Result:
     """Select, decode and crop the photos named by ``params.input``."""
-    from .build import build_frames
-    from .readers import read_photos, spread_indices
-    from .sources import photo_paths
-
     paths = photo_paths(params.input)
     chosen = spread_indices(len(paths), params.views)
     frames, bad = read_photos([paths[i] for i in chosen], params.skip_bad)

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from vggtface.identity import files_identity
 from vggtface.plugin import Inputs, Plugin, Result
 
+from .build import build_frames
 from .detect import LICENCE as HAAR_LICENCE
 from .params import VideoFramesParams
+from .readers import sample_video
+from .sources import video_path
 
 
 class VideoFrames(Plugin):
@@ -22,10 +26,6 @@ class VideoFrames(Plugin):
     licence: ClassVar[str | None] = HAAR_LICENCE
 
     def resources(self, params: VideoFramesParams) -> dict[str, str]:
-        from vggtface.identity import files_identity
-
-        from .sources import video_path
-
         return {"input": files_identity([video_path(params.input)])}
 
     def run(self, inputs: Inputs, params: VideoFramesParams) -> Result:
@@ -34,10 +34,6 @@ class VideoFrames(Plugin):
 
 def run_video(params: VideoFramesParams) -> Result:
     """Sample, decode and crop the frames of the video named by ``params.input``."""
-    from .build import build_frames
-    from .readers import sample_video
-    from .sources import video_path
-
     path = video_path(params.input)
     views = params.views if params.views > 0 else 16
     frames, total = sample_video(path, views, params.sharpest)

@@ -19,6 +19,8 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.geometry import unproject_depths
+from vggtface.identity import files_identity
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
@@ -161,8 +163,6 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list
         out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3").copy()
     note = _mask_invalid(out, path)
     if "points" not in out:
-        from vggtface.geometry import unproject_depths
-
         out["points"] = unproject_depths(out["depth"], k, ext).astype(np.float32)
     if note and notes is not None:
         notes.append(note)
@@ -188,8 +188,6 @@ class NpzGeometry(Plugin):
         return None
 
     def resources(self, params: NpzGeometryParams) -> dict[str, str]:
-        from vggtface.identity import files_identity
-
         path = Path(params.path).expanduser()
         if not params.path or not path.is_file():
             return {"npz": "missing"}  # availability() stops the run with the reason

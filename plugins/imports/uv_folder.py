@@ -16,7 +16,10 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.identity import folder_identity
 from vggtface.plugin import Inputs, Plugin, Result
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, view_stems
+from vggtface.plugins.masks.files import match_files, read_mask_folder
 from vggtface.plugins.masks.params import MaskParams
 
 
@@ -47,8 +50,6 @@ def layout_folder(params: FolderUVParams, frames: object | None) -> Path:
 
 def read_uv_folder(folder: Path, stems: list[str]) -> tuple[np.ndarray, list[str]]:
     """UV maps [V,H,W,2] float32 in [0,1] from ``folder/<stem>_uv.npy``; errors name the file."""
-    from vggtface.plugins.masks.files import match_files
-
     paths = match_files(folder, stems, exts=(".npy",), suffix="_uv")
     maps = []
     for p in paths:
@@ -84,15 +85,10 @@ class FolderUV(Plugin):
         if params.path and not (Path(params.path).expanduser() / "uv").is_dir():
             return f"the folder {params.path} has no uv/ subfolder: set uv.path to the output folder of the official preprocess.py."
         if params.mask != "file" or params.mask_path:
-            from vggtface.plugins.masks.choose import mask_availability
-
             return mask_availability(params)
         return None
 
     def resources(self, params: FolderUVParams) -> dict[str, str]:
-        from vggtface.identity import folder_identity
-        from vggtface.plugins.masks.choose import mask_resources
-
         out: dict[str, str] = {}
         if params.path and (Path(params.path).expanduser() / "uv").is_dir():
             folder = Path(params.path).expanduser()
@@ -104,9 +100,6 @@ class FolderUV(Plugin):
         return out
 
     def run(self, inputs: Inputs, params: FolderUVParams) -> Result:
-        from vggtface.plugins.masks.choose import make_masks, view_stems
-        from vggtface.plugins.masks.files import read_mask_folder
-
         frames = inputs.get("frames")
         folder = layout_folder(params, frames)
         if frames is not None and getattr(frames, "attrs", {}).get("crop_mode") == "face":

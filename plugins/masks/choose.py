@@ -9,10 +9,12 @@ import numpy as np
 
 from vggtface.device import pick_device
 from vggtface.errors import UserError
-from vggtface.identity import quick_identity
+from vggtface.identity import folder_identity, quick_identity
 from vggtface.imaging import resize_squares
 from vggtface.model_cache import cached_model
 
+from .facer_parser import FacerMasker, availability, weight_files
+from .files import read_mask_folder
 from .params import MaskParams
 
 
@@ -33,8 +35,6 @@ def view_stems(sources: Sequence[Any], count: int) -> list[str]:
 
 def mask_availability(params: MaskParams) -> str | None:
     if params.mask == "facer":
-        from .facer_parser import availability
-
         return availability(params.facer_detector_weights, params.facer_parser_weights)
     if params.mask == "file" and not params.mask_path:
         return "uv.mask=file needs uv.mask_path, the folder of masks."
@@ -46,13 +46,9 @@ def mask_availability(params: MaskParams) -> str | None:
 def mask_resources(params: MaskParams) -> dict[str, str]:
     """Identities of the files the mask reads (facer weights or the mask folder)."""
     if params.mask == "facer":
-        from .facer_parser import weight_files
-
         det, par = weight_files(params.facer_detector_weights, params.facer_parser_weights)
         return {"facer_detector": quick_identity(det), "facer_parser": quick_identity(par)}
     if params.mask == "file":
-        from vggtface.identity import folder_identity
-
         folder = Path(params.mask_path).expanduser()
         return {"mask_files": folder_identity(folder) if folder.is_dir() else "missing"}
     return {}
@@ -68,11 +64,9 @@ def make_masks(
     if params.mask == "file":
         if not params.mask_path:
             raise UserError("uv.mask=file needs uv.mask_path, the folder of masks.")
-        from .files import read_mask_folder
 
         masks, used = read_mask_folder(Path(params.mask_path).expanduser(), view_stems(sources, v), size)
         return masks, {"mask": "file", "mask_files": used}
-    from .facer_parser import FacerMasker, weight_files
 
     device = pick_device(device)
     files = weight_files(params.facer_detector_weights, params.facer_parser_weights)

@@ -26,7 +26,12 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.geometry import apply_similarity, umeyama
 from vggtface.plugin import Inputs, Params, Plugin, Result
+
+from .colmap_export import colmap_text_model
+from .mesh_files import mtl_bytes, obj_bytes, ply_bytes
+from .quality import quality_report, quality_warnings
 
 
 class TemplateMeshParams(Params):
@@ -75,9 +80,6 @@ class TemplateMesh(Plugin):
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
     def run(self, inputs: Inputs, params: TemplateMeshParams) -> Result:
-        from .colmap_export import colmap_text_model
-        from .mesh_files import mtl_bytes, obj_bytes, ply_bytes
-
         solve, template = inputs["solve"], inputs["template"]
         points = np.asarray(solve["points"], dtype=np.float32)
         faces = np.asarray(template["faces"], dtype=np.int64)
@@ -101,8 +103,6 @@ class TemplateMesh(Plugin):
         ext = np.asarray(solve["extrinsic"], dtype=np.float64)
         similarity = None
         if params.frame == "template":
-            from vggtface.geometry import apply_similarity, umeyama
-
             tmpl = np.asarray(template["vertices"], dtype=np.float64)[kept]
             sc, rot, tr = umeyama(verts.astype(np.float64), tmpl)
             verts = apply_similarity(verts, sc, rot, tr).astype(np.float32)
@@ -141,8 +141,6 @@ class TemplateMesh(Plugin):
                 names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [f"view_{i:03d}.png" for i in range(len(ext))]
                 files.update(frame_pngs(np.asarray(frames["images"]), size, names))
         if params.quality:
-            from .quality import quality_report, quality_warnings
-
             tmpl_v = np.asarray(template["vertices"], dtype=np.float64)[kept]
             attrs["quality"] = quality_report(verts, new_faces, tmpl_v)
             attrs["warnings"] = quality_warnings(attrs["quality"])

@@ -10,7 +10,12 @@ from vggtface.device import DeviceName, pick_device
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
 from vggtface.plugin import Inputs, Plugin, Result
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources
 from vggtface.plugins.masks.params import MaskParams
+
+from .ensemble import predict_uv
+from .loader import availability, checkpoint_path, load_network
+from .preprocess import INPUT_SIZE, network_input
 
 LICENCE = (
     "Pixel3DMM code and uv.ckpt: CC BY-NC 4.0 (non-commercial; github.com/SimonGiebenhain/pixel3dmm); "
@@ -46,10 +51,6 @@ class Pixel3DMMUV(Plugin):
     licence: ClassVar[str | None] = LICENCE
 
     def availability(self, params: Pixel3DMMParams) -> str | None:
-        from vggtface.plugins.masks.choose import mask_availability
-
-        from .loader import availability
-
         net, mask = availability(params.checkpoint), mask_availability(params)
         if net and mask:  # one sentence for both, then one line of what to do for both
             net_why, mask_why = net.split("\n", 1)[0], mask.split("\n", 1)[0]
@@ -59,21 +60,11 @@ class Pixel3DMMUV(Plugin):
         return net or mask
 
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:
-        from vggtface.plugins.masks.choose import mask_resources
-
-        from .loader import availability, checkpoint_path
-
         if availability(params.checkpoint):
             return {"checkpoint": "missing"}  # availability() stops the run with the reason
         return {"checkpoint": quick_identity(checkpoint_path(params.checkpoint)), **mask_resources(params)}
 
     def run(self, inputs: Inputs, params: Pixel3DMMParams) -> Result:
-        from vggtface.plugins.masks.choose import make_masks
-
-        from .ensemble import predict_uv
-        from .loader import checkpoint_path, load_network
-        from .preprocess import INPUT_SIZE, network_input
-
         frames = inputs["frames"]
         images = frames["images"]
         sources = list(getattr(frames, "attrs", {}).get("sources", []))

@@ -17,7 +17,10 @@ from pydantic import Field
 
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
+from vggtface.pipeline import ResolvedStage, fingerprint
 from vggtface.plugin import Inputs, Params, Plugin, Result
+from vggtface.registry import load
+from vggtface.synth import geometry_observation, load_capture, uv_observation
 
 Level = Literal["none", "low", "typical", "hard", "stress"]
 
@@ -49,8 +52,6 @@ def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
 def _changed(config: dict) -> dict:
     """The params of a template config (plugin + params) that are not location params and
     differ from the plugin's defaults (all of them if the plugin is not installed)."""
-    from vggtface.registry import load
-
     params = {k: v for k, v in config.items() if k != "plugin"}
     try:
         plugin = load("template", str(config.get("plugin")))
@@ -61,8 +62,6 @@ def _changed(config: dict) -> dict:
 
 
 def _load(inputs: Inputs, params: OracleParams):
-    from vggtface.synth import load_capture
-
     folder = _capture_folder(inputs, params)
     try:
         capture = load_capture(folder, images=False)
@@ -105,8 +104,6 @@ class _Oracle(Plugin):
         """The capture must have been made with the template this run uses (its ground truth
         and UV maps are that template's vertices): compare the template stage's fingerprint
         with the one ``vggtface synth`` recorded. Older captures (none recorded) pass."""
-        from vggtface.pipeline import ResolvedStage, fingerprint
-
         folder = params.capture
         if not folder and "frames" in others:
             given = getattr(others["frames"][1], "input", None)
@@ -148,8 +145,6 @@ class OracleGeometry(_Oracle):
     summary = "synthetic capture's cameras and depth with a seeded VGGT-like noise model"
 
     def run(self, inputs: Inputs, params: OracleParams) -> Result:
-        from vggtface.synth import geometry_observation
-
         folder, capture = _load(inputs, params)
         arrays, info = geometry_observation(capture, params.level, params.seed, return_info=True)
         attrs = {"capture": str(folder), "level": params.level, "seed": params.seed,
@@ -165,8 +160,6 @@ class OracleUV(_Oracle):
     summary = "synthetic capture's UV maps and soft face masks with a seeded Pixel3DMM-like noise model"
 
     def run(self, inputs: Inputs, params: OracleParams) -> Result:
-        from vggtface.synth import uv_observation
-
         folder, capture = _load(inputs, params)
         arrays = uv_observation(capture, params.level, params.seed)
         return Result(arrays=arrays, attrs={"capture": str(folder), "level": params.level, "seed": params.seed})

@@ -34,7 +34,7 @@ from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
 from vggtface.user_cache import cached_build
 
-from . import download as _dl
+from . import build as _build, download as _dl
 
 ENV_VAR = "VGGTFACE_TEMPLATE"
 PLY_NAMES = ("flame_template.ply", "flame_face_template.ply")
@@ -238,8 +238,6 @@ class FlameFaceTemplate(Plugin):
         where = {"source": files.origin, "ply": str(files.ply), "uvs_file": str(files.uvs), "units": "template file units x scale"}
 
         def build() -> Result:
-            from . import build as _build
-
             v, f = load_ply(files.ply)
             uv = load_uvs(files.uvs, len(v))
             return _build.build_template(

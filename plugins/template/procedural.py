@@ -15,6 +15,8 @@ from pydantic import Field
 
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
+from .build import build_template
+
 
 class ProceduralParams(Params):
     width: float = Field(default=0.15, gt=0, description="face width in metres (height is 4/3 of it)")
@@ -103,8 +105,6 @@ class ProceduralTemplate(Plugin):
     summary = "built-in face-like open surface (eye and mouth holes, planar UVs); no files needed"
 
     def run(self, inputs: Inputs, params: ProceduralParams) -> Result:
-        from .build import build_template
-
         v, f, uv = face_surface(params.width, params.spacing)
         return build_template(
             v,

@@ -16,6 +16,10 @@ from pydantic import Field
 
 from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
+from vggtface.plugins.mesh.mesh_files import mtl_bytes, obj_bytes
+
+from .bake import bake_texture, vertex_normals
+from .gltf import glb_bytes
 
 
 class BakeParams(Params):
@@ -66,11 +70,6 @@ class BakeTexture(Plugin):
     summary = "texture baked from the frames: z-buffer visibility, angle/distance/mask weights, banded blend, colour balance, pull-push fill"
 
     def run(self, inputs: Inputs, params: BakeParams) -> Result:
-        from vggtface.plugins.mesh.mesh_files import mtl_bytes, obj_bytes
-
-        from .bake import bake_texture, vertex_normals
-        from .gltf import glb_bytes
-
         t0 = time.perf_counter()
         mesh, solve, frames, uv = inputs["mesh"], inputs["solve"], inputs["frames"], inputs["uv"]
         vertices = np.asarray(mesh["vertices"], dtype=np.float64)

@@ -22,9 +22,14 @@ from pydantic import Field, field_validator
 
 from vggtface.device import DeviceName, pick_device
 from vggtface.errors import UserError
+from vggtface.geometry import unproject_depths
+from vggtface.identity import file_sha256
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
+from . import weights  # a module, not its names: tests patch weights.cached_hub_file / hub_reachable
 from .config import PRESETS, resolve_config
+from .preprocess import prepare_images
+from .runtime import load_model, pick_precision, predict, to_project_intrinsics
 
 _LICENCE = (
     "weights facebook/VGGT-1B (default): CC BY-NC 4.0, non-commercial use only; "
@@ -74,11 +79,9 @@ def _config(params: VGGTParams):
 
 
 def _source(params: VGGTParams):
-    from .weights import hub_source, local_source
-
     if params.weights == "hub":
-        return hub_source(params.hub_repo, params.revision or None, params.filename)
-    return local_source(params.weights)
+        return weights.hub_source(params.hub_repo, params.revision or None, params.filename)
+    return weights.local_source(params.weights)
 
 
 class VGGTGeometry(Plugin):
@@ -105,19 +108,16 @@ class VGGTGeometry(Plugin):
         except UserError as exc:
             return str(exc)
         try:
-            from .weights import cached_hub_file
-
-            if cached_hub_file(source) is not None:
+            if weights.cached_hub_file(source) is not None:
                 return None
         except Exception:  # a broken cache must not break `vggtface plugins`
             pass
-        from .weights import hub_endpoint, hub_reachable
 
         fix = f"\nTo fix: `{source.download_hint()}` on a machine with internet (then copy the Hugging Face cache), or set geometry.weights=/path/to/model.safetensors."
         if _hub_offline():
             return f"weights {source.describe()} are not in the Hugging Face cache and HF_HUB_OFFLINE is set.{fix}"
-        if not hub_reachable():
-            return f"weights {source.describe()} are not in the Hugging Face cache and the hub {hub_endpoint()} cannot be reached (no network?).{fix}"
+        if not weights.hub_reachable():
+            return f"weights {source.describe()} are not in the Hugging Face cache and the hub {weights.hub_endpoint()} cannot be reached (no network?).{fix}"
         return None  # run() downloads them
 
     def notice(self, params: VGGTParams) -> str | None:
@@ -125,33 +125,24 @@ class VGGTGeometry(Plugin):
         the cache (and the plugin can run, i.e. the hub answers)."""
         if params.weights != "hub" or self.availability(params):
             return None
-        from .weights import DOWNLOAD_GB, cached_hub_file, hub_endpoint
 
         try:
             source = _source(params)
-            if cached_hub_file(source) is not None:
+            if weights.cached_hub_file(source) is not None:
                 return None
         except Exception:
             return None
-        size = DOWNLOAD_GB.get(params.filename)
-        return f"weights not cached; will download {f'about {size:g} GB' if size else source.filename} from {hub_endpoint()}/{source.repo} on first use"
+        size = weights.DOWNLOAD_GB.get(params.filename)
+        return f"weights not cached; will download {f'about {size:g} GB' if size else source.filename} from {weights.hub_endpoint()}/{source.repo} on first use"
 
     def resources(self, params: VGGTParams) -> dict[str, str]:
-        from .weights import source_identity
-
         p = params
-        res = {"weights": source_identity(_source(p)), "preset": p.preset}
+        res = {"weights": weights.source_identity(_source(p)), "preset": p.preset}
         if p.preset not in PRESETS:
-            from vggtface.identity import file_sha256
-
             res["preset"] = f"config sha256:{file_sha256(Path(p.preset).expanduser())}"
         return res
 
     def run(self, inputs: Inputs, params: VGGTParams) -> Result:
-        from .preprocess import prepare_images
-        from .runtime import load_model, pick_precision, predict, to_project_intrinsics
-        from .weights import resolve_file, source_identity
-
         p = params
         images = np.asarray(inputs["frames"]["images"])  # u8 [V,S,S,3]: the frames contract holds
         cfg = _config(p)
@@ -160,8 +151,8 @@ class VGGTGeometry(Plugin):
         device = pick_device(p.device)
         weights_dtype, autocast = pick_precision(p.dtype, device)
         source = _source(p)
-        path = resolve_file(source)
-        identity = source_identity(source)
+        path = weights.resolve_file(source)
+        identity = weights.source_identity(source)
         model = load_model(cfg, path, identity, device, weights_dtype, self.use_point_head)
         x = prepare_images(images, size=p.image_size, patch=cfg.patch_size)
         pred = predict(model, x, device, autocast_dtype=autocast, frames_chunk=p.frames_chunk)
@@ -176,8 +167,6 @@ class VGGTGeometry(Plugin):
             arrays["points"] = pred["world_points"]
             arrays["points_conf"] = pred["world_points_conf"]
         else:
-            from vggtface.geometry import unproject_depths
-
             arrays["points"] = unproject_depths(pred["depth"], intrinsic, pred["extrinsic"])
         h, w = pred["depth"].shape[1:]
         attrs = {

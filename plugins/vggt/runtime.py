@@ -14,6 +14,7 @@ from vggtface.errors import UserError
 from vggtface.model_cache import cached_model
 
 from .config import VGGTConfig
+from .weights import load_into
 
 _DTYPES = {"float32": "float32", "bfloat16": "bfloat16", "float16": "float16"}
 
@@ -37,8 +38,7 @@ def load_model(cfg: VGGTConfig, weights_file, identity: str, device: str, weight
     """The network with checkpoint weights on ``device``, from the per-process model cache
     (:mod:`vggtface.model_cache`, kind ``vggt``): a worker running capture after capture loads
     it once; another key (weights, device, dtype, preset, head) replaces it."""
-    from .model import build_model
-    from .weights import load_into
+    from .model import build_model  # pulls torch
 
     key = (repr(cfg), identity, str(weights_file), device, str(weights_dtype), point_head)
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from vggtface.batch.plan import CPU_POOL
+from vggtface.batch.worker import run_phase
 from vggtface.errors import UserError
 
 LOST = "lost"
@@ -115,8 +116,6 @@ class RayBackend:
                     return os.getpid()
 
                 def run(self, task: dict) -> dict:
-                    from vggtface.batch.worker import run_phase
-
                     return run_phase(task)
 
             self._actor_cls = BatchWorker

@@ -23,7 +23,9 @@ from typing import Any, Callable, Iterable, Mapping
 
 from vggtface.artifacts import LOCK_NAME, Workspace
 from vggtface.batch.captures import Capture, normalise, workspace_url
+from vggtface.batch.local import LocalBackend
 from vggtface.batch.plan import CPU_POOL, Phase, phases, pools
+from vggtface.batch.ray_executor import RayBackend
 from vggtface.batch.summary import BatchSummary, write_csv
 from vggtface.config import load_toml, merge, parse_overrides
 from vggtface.errors import UserError
@@ -94,12 +96,9 @@ def _backend(executor: str, address: str | None, model_gpus: float | None):
     if executor == "local":
         if address:
             raise UserError("--address is for --executor ray; the local executor runs on this machine.")
-        from vggtface.batch.local import LocalBackend
 
         return LocalBackend()
     if executor == "ray":
-        from vggtface.batch.ray_executor import RayBackend
-
         return RayBackend(address=address, model_gpus=model_gpus)
     raise UserError(f"--executor {executor}: use local or ray.")
 

@@ -51,6 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from vggtface.geometry import pixel_centers, rotation_from_vector, unproject_pixels
+from vggtface.synth.face import hotspots
 
 UV_PER_MM = 1.0 / 230.0
 """UV units per millimetre on the 15 cm wide synthetic face (about)."""
@@ -296,8 +297,6 @@ def silhouette_distance(coverage: np.ndarray, size: int) -> np.ndarray:
 def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,512,512,2] (float32, [0,1]) and soft masks [V,518,518]."""
     from scipy.ndimage import gaussian_filter
-
-    from vggtface.synth.face import hotspots
 
     lv = FAMILIES[family][level]
     rng = _rng(family, level, seed, 2)

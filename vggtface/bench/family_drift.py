@@ -26,6 +26,8 @@ import numpy as np
 
 from vggtface.geometry import pixel_centers, rotation_from_vector, unproject_pixels
 
+from .families import face_uv_of_view, silhouette_distance, write_official_layout
+
 MM_UV = 1.0 / 230.0  # UV units per mm on the 15 cm synthetic face
 
 
@@ -121,8 +123,6 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,hu,wu,2] and soft masks [V,h,w] (float32)."""
     from scipy.ndimage import distance_transform_edt
 
-    from .families import face_uv_of_view, silhouette_distance
-
     lv = DRIFT_LEVELS[level]
     rng = _rng(level, seed, 2)
     v, us, size = capture.views, capture.uv_size, capture.size
@@ -158,7 +158,5 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_drift_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``drift`` observations in the official layout. Returns the folder."""
-    from .families import write_official_layout
-
     info = {"family": "drift", "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(DRIFT_LEVELS[level])}
     return write_official_layout(out_dir, capture, drift_geometry(capture, level, seed), drift_uv(capture, level, seed), info)

@@ -27,6 +27,25 @@ from typing import Any, Callable
 
 import numpy as np
 
+from vggtface.evaluation import chamfer_mm, similarity_transform
+from vggtface.geometry import apply_similarity, fill_from_template
+from vggtface.pipeline import Pipeline
+from vggtface.plugin import Params
+from vggtface.plugins.fusion.fusion import min_reprojection_fusion
+from vggtface.plugins.solve.alternating import AlternatingParams, alternating
+from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
+from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
+from vggtface.plugins.solve.laplacian import adjacency
+from vggtface.plugins.solve.none import no_solve
+from vggtface.plugins.solve.problem import from_inputs, reject_tracks
+from vggtface.stages import DEFAULT_PLUGINS
+from vggtface.synth.capture import load_capture, make_capture, write_capture
+
+from .families import write_layout
+from .family_drift import write_drift_layout
+from .problems import make_case
+
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 
 # name -> (level, views, modification of the problem: None, "eyes" or "occluded")
@@ -72,30 +91,16 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 
 def _solver(name: str) -> tuple[Callable, type]:
     if name == "none":
-        from vggtface.plugin import Params
-
-        from vggtface.plugins.solve.none import no_solve
-
         return (lambda problem, params: no_solve(problem)), Params
     if name == "ceres-ba":
-        from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
-
         return ceres_ba, CeresBAParams
     if name == "ceres-topba":
-        from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
-
         return ceres_topba, CeresTopBAParams
     if name == "topba-paper":
-        from vggtface.plugins.solve.ceres_topba import PaperTopBAParams, ceres_topba
-
         return ceres_topba, PaperTopBAParams
     if name == "joint-lm":
-        from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
-
         return joint_lm, JointLMParams
     if name == "alternating":
-        from vggtface.plugins.solve.alternating import AlternatingParams, alternating
-
         return alternating, AlternatingParams
     raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(SOLVERS)} or a variant: {', '.join(VARIANTS)}")
 
@@ -105,10 +110,6 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
     """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m);
     for each named vertex group (bool [N]), its size and the mean per-vertex error inside
     (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
-    from vggtface.evaluation import chamfer_mm, similarity_transform
-
-    from vggtface.geometry import apply_similarity
-
     sim = similarity_transform(points[keep], gt[keep])
     aligned = apply_similarity(points, *sim)
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
@@ -134,9 +135,6 @@ def sparse_groups(problem, keep: np.ndarray | None = None) -> dict[str, np.ndarr
     the start (seen, but the data that survives is thin: mostly lips and eyes); and for each,
     ``<group>_ring`` = the other vertices of its 1-ring (what the Laplacian fills it from).
     ``keep`` (bool [N]): the evaluated vertices; groups and rings are restricted to them."""
-    from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.plugins.solve.problem import reject_tracks
-
     gate, _ = reject_tracks(problem, problem.points, problem.intrinsic, problem.extrinsic, 8.0, 256)
     keep = np.ones(problem.num_points, bool) if keep is None else np.asarray(keep, bool)
     groups = {"unseen2": (problem.visible.sum(0) < 2) & keep, "gated2": (gate.sum(0) < 2) & keep}
@@ -149,8 +147,6 @@ def sparse_groups(problem, keep: np.ndarray | None = None) -> dict[str, np.ndarr
 
 # ------------------------------------------------------------------------------- cases
 def _template(path: str | None, workdir: Path) -> dict[str, np.ndarray]:
-    from vggtface.pipeline import Pipeline
-
     cfg: dict[str, Any] = {"plugin": "flame-face"}
     if path:
         cfg["path"] = path
@@ -180,10 +176,6 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
     view sees, as a hand or hair hides it in the others: its tracks are removed from every view
     but the one that sees most of the patch, and the patch is fused again from what is left
     (min-reprojection; a vertex then seen by no view is filled from the aligned template)."""
-    from vggtface.geometry import fill_from_template
-
-    from vggtface.plugins.fusion.fusion import min_reprojection_fusion
-
     tv = problem.template
     eye_r, eye_l, mouth = (tv[regions[k]].mean(0) for k in ("right_eye", "left_eye", "mouth"))
     eyes = 0.5 * (eye_r + eye_l)
@@ -205,11 +197,6 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
 
 def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean"):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case."""
-    from vggtface.pipeline import Pipeline
-    from vggtface.synth.capture import load_capture, make_capture, write_capture
-
-    from vggtface.plugins.solve.problem import from_inputs
-
     level, views, change = CASES[name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -269,12 +256,6 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs. Returns what :func:`build_case` returns."""
-    from vggtface.pipeline import Pipeline
-    from vggtface.synth.capture import make_capture
-
-    from .families import write_layout
-    from .family_drift import write_drift_layout
-
     level, views, shape = FAMILY_CASES[family][name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -296,7 +277,6 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
     outcomes = pipe.run(["fusion"])
     inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template")}
-    from vggtface.plugins.solve.problem import from_inputs
 
     problem = from_inputs(inputs)
     with np.load(cap_dir / "truth.npz") as z:
@@ -310,8 +290,6 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
 
 def quick_cases():
     """Self-made problems (no template, no pipeline): for --quick."""
-    from .problems import make_case
-
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
@@ -419,8 +397,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--template", default=None, help="FLAME template path (PLY or its folder; default: the flame-face plugin's resolution)")
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
-    from vggtface.stages import DEFAULT_PLUGINS
-
     ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3")
     args = ap.parse_args(argv)

@@ -20,6 +20,9 @@ import sys
 import time
 from typing import Any
 
+from vggtface.device import pick_device
+from vggtface.plugins.vggt.config import resolve_config
+
 KEEP_ALL_CHUNK = 8  # the official DPT head's default frames_chunk_size
 
 
@@ -51,9 +54,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     """Measure one configuration in this process; returns a row of the table."""
     import torch
 
-    from vggtface.plugins.vggt.config import resolve_config
-    from vggtface.plugins.vggt.model import build_model, init_random_
-    from vggtface.device import pick_device
+    from vggtface.plugins.vggt.model import build_model, init_random_  # pulls torch
 
     cfg = resolve_config(spec["preset"])
     device = pick_device(spec["device"])
