@@ -58,3 +58,20 @@ def test_an_import_only_run_never_imports_torch(tmp_path):
     assert geometry.attrs["integrity"]["arrays"]["points"]["derived"] == "unproject_depths"
     assert not (Path(geometry.path) / "points").exists()  # recomputed on read, not stored
     assert geometry.shape("points") == geometry.shape("depth") + (3,)
+
+
+def test_help_and_plugins_import_no_heavy_package(tmp_path):
+    """``vggtface --help`` and ``vggtface plugins`` (which imports every plugin class and asks
+    each for its availability) load no heavy package: those are imported inside the functions
+    that use them (tests/test_imports_layout.py keeps the project's own modules at module top)."""
+    heavy_names = {"torch", "torchvision", "pycolmap", "pyceres", "cv2", "av", "scipy", "trimesh", "pymeshlab", "zarr", "facer", "pillow_heif", "safetensors"}
+    env = {**__import__("os").environ, "VGGTFACE_QUIET": "1", "VGGTFACE_CACHE": str(tmp_path / "cache")}
+    for args in (["--help"], ["plugins"]):
+        report = tmp_path / "modules.json"
+        proc = subprocess.run([sys.executable, "-c", PROBE, str(report), *args], capture_output=True, text=True, timeout=300, env=env)
+        assert proc.returncode == 0, proc.stderr
+        seen = json.loads(report.read_text())
+        assert seen["code"] in (0, None), proc.stdout + proc.stderr
+        assert "vggtface.cli" in seen["modules"] and ("vggtface.plugins.vggt.plugin" in seen["modules"]) == (args == ["plugins"])
+        heavy = {m.split(".")[0] for m in seen["modules"]} & heavy_names
+        assert not heavy, f"vggtface {' '.join(args)} imported {sorted(heavy)}"
