@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar, Union
 
+import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
@@ -79,8 +80,6 @@ class FolderFrames(Plugin):
 
 def run_folder(value: Union[str, list[str]], views: int) -> Result:
     """The selected layout images as square frames with identity crops."""
-    import numpy as np
-
     paths = layout_images(value)
     paths = [paths[i] for i in spread_indices(len(paths), views)]
     if len(paths) < 2:
