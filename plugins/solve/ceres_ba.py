@@ -41,7 +41,7 @@ def ceres_backend(
     threads: int = 1,
     max_iterations: int = 100,
     tolerance: float = 1e-10,
-    trust_region: str = "dogleg",
+    trust_region: str = "auto",
 ):
     """A rounds backend: colmap's reprojection costs (+ focal prior) solved by pyceres; vertices
     outside the BA keep their start."""

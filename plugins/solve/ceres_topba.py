@@ -11,8 +11,12 @@ sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is
 paper's squared-umbrella energy (or its template-delta form), with about N / block_size Python
 calls per evaluation instead of N. Solved by ``pyceres.solve`` (releases the GIL; the
 multithreaded ``CeresBundleAdjuster.solve`` deadlocks with Python costs) with
-SPARSE_NORMAL_CHOLESKY (points are coupled, so colmap's automatic DENSE_SCHUR would explode)
-and a dogleg trust region (colmap_model.solver_options).
+CGNR, conjugate gradients on the normal equations with a Jacobi preconditioner, stopped when
+the linear residual has fallen by ``forcing``, inside a Levenberg-Marquardt trust region
+(colmap_model.solver_options). The points are coupled by the Laplacian, so a Schur complement
+does not apply, and a sparse Cholesky of the normal equations (``linear_solver=
+SPARSE_NORMAL_CHOLESKY``, with a dogleg trust region) pays the fill-in of a 2-D mesh at every
+step: CGNR reaches the same optimum in a fraction of the time (the README has the figures).
 Vertices with fewer than two used tracks are parameters too, held by the Laplacian alone.
 """
 
@@ -35,9 +39,14 @@ from .rounds import solve_topba_rounds
 class CeresTopBAParams(TopBAParams, TrustRegionParams):
     block_size: int = Field(3, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
     linear_solver: str = Field(
-        "SPARSE_NORMAL_CHOLESKY",
+        "CGNR",
         pattern="^(SPARSE_NORMAL_CHOLESKY|SPARSE_SCHUR|ITERATIVE_SCHUR|CGNR)$",
-        description="Ceres linear solver (ITERATIVE_SCHUR and CGNR need trust_region=levenberg-marquardt)",
+        description="Ceres linear solver: CGNR (conjugate gradients, Jacobi-preconditioned) or a factorising one "
+        "(SPARSE_NORMAL_CHOLESKY); ITERATIVE_SCHUR and CGNR need a levenberg-marquardt trust region",
+    )
+    forcing: float = Field(
+        0.1, gt=0.0, lt=1.0,
+        description="iterative linear solvers: each step's linear solve stops when its residual has fallen by this factor (Ceres eta)",
     )
 
     @model_validator(mode="after")
@@ -145,7 +154,8 @@ def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
         bundle = build_bundle(obj, pts, ext, intr, image_size)
         terms = LaplacianBlocks(bundle, obj, pts, params.block_size) if obj.lap is not None else None
         with blas_threads(1):
-            info = run_solver(bundle, solver_options(params.max_iterations, params.tolerance, params.linear_solver, 1, params.trust_region))
+            options = solver_options(params.max_iterations, params.tolerance, params.linear_solver, 1, params.trust_region, params.forcing)
+            info = run_solver(bundle, options)
         out = bundle.points(pts)
         if terms is not None:
             out = terms.points(out)
@@ -165,7 +175,7 @@ class CeresTopBA(Plugin):
 
     stage = "solve"
     name = "ceres-topba"
-    version = "3"
+    version = "4"
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -180,10 +190,12 @@ class CeresTopBA(Plugin):
 PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
-    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined.",
+    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined "
+    "(exact sparse-Cholesky steps: that objective is stiff, and its guard's re-solves need them to converge).",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
+    linear_solver="SPARSE_NORMAL_CHOLESKY",
 )
 
 

@@ -144,16 +144,31 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
     return bundle
 
 
-def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "SPARSE_SCHUR", threads: int = 1, trust_region: str = "dogleg"):
+ITERATIVE_SOLVERS = ("CGNR", "ITERATIVE_SCHUR")
+
+
+def resolve_trust_region(trust_region: str, linear_solver: str) -> str:
+    """``auto``: dogleg with a factorising linear solver, levenberg-marquardt with an iterative
+    one (Ceres' dogleg needs the exact Gauss-Newton step)."""
+    if trust_region == "auto":
+        return "levenberg-marquardt" if linear_solver in ITERATIVE_SOLVERS else "dogleg"
+    return trust_region
+
+
+def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "SPARSE_SCHUR", threads: int = 1,
+                   trust_region: str = "auto", forcing: float = 0.1):
     """pyceres.SolverOptions for our problems (never DENSE_SCHUR; single thread by default).
 
     ``trust_region``: ``dogleg`` (traditional dogleg, initial radius 1e5: after a rejected step
     it shrinks the radius and reuses the Gauss-Newton and Cauchy steps, so it costs no
-    factorisation) or ``levenberg-marquardt`` (initial radius 1e8, close to Gauss-Newton; every
-    rejected step costs a factorisation). The iterative linear solvers only work with the latter.
+    factorisation), ``levenberg-marquardt`` (initial radius 1e8, close to Gauss-Newton; every
+    rejected step costs a new linear solve) or ``auto`` (resolve_trust_region). ``forcing``: the
+    iterative linear solvers stop when the linear residual has fallen by this factor (Ceres'
+    ``eta``); the factorising ones ignore it.
     """
     import pyceres
 
+    trust_region = resolve_trust_region(trust_region, linear_solver)
     so = pyceres.SolverOptions()
     so.linear_solver_type = getattr(pyceres.LinearSolverType, linear_solver)
     so.num_threads = int(threads)
@@ -161,6 +176,7 @@ def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "
     so.function_tolerance = float(tolerance)
     so.gradient_tolerance = 1e-12
     so.parameter_tolerance = 1e-12
+    so.eta = float(forcing)
     # large initial regions (close to Gauss-Newton) and non-monotonic steps: a face BA starts
     # near its optimum, and the focal/distance valley is crossed in far fewer iterations
     if trust_region == "dogleg":

@@ -212,9 +212,10 @@ class _System:
 class JointLMSolver:
     """Dogleg or Levenberg-Marquardt trust-region minimisation of one Objective (see the module doc)."""
 
-    def __init__(self, obj: Objective, max_iterations: int = 100, tolerance: float = 1e-10, trust_region: str = "dogleg"):
+    def __init__(self, obj: Objective, max_iterations: int = 100, tolerance: float = 1e-10, trust_region: str = "auto"):
         import scipy.sparse as sp
 
+        trust_region = "dogleg" if trust_region == "auto" else trust_region  # its linear solver factorises
         if trust_region not in ("dogleg", "levenberg-marquardt"):
             raise ValueError(f"unknown trust region strategy {trust_region!r}")
         self.trust_region = trust_region
@@ -491,7 +492,7 @@ class JointLMSolver:
         return cc + t * ec, cp + t * ep, hcc + t * (hgc - hcc), hcp + t * (hgp - hcp)
 
 
-def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "dogleg"):
+def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "auto"):
     """A rounds backend running JointLMSolver on the round's objective."""
 
     from .threads import blas_threads

@@ -55,8 +55,10 @@ class BundleParams(RejectionParams):
 class TrustRegionParams(Params):
     """The minimiser's trust-region strategy (the Ceres solvers and joint-lm)."""
 
-    trust_region: Literal["dogleg", "levenberg-marquardt"] = Field(
-        "dogleg", description="trust-region strategy: dogleg (a rejected step costs no new factorisation) or levenberg-marquardt"
+    trust_region: Literal["auto", "dogleg", "levenberg-marquardt"] = Field(
+        "auto",
+        description="trust-region strategy: dogleg (a rejected step costs no new factorisation), levenberg-marquardt, "
+        "or auto (dogleg with a factorising linear solver, levenberg-marquardt with an iterative one)",
     )
 
 

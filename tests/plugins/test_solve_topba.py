@@ -151,6 +151,8 @@ def test_patch_matrices_are_the_laplacian_rows_on_their_column_union():
 def test_dogleg_and_levenberg_marquardt_reach_the_same_optimum(noisy, solver):
     fn, pcls = (ceres_topba, CeresTopBAParams) if solver == "ceres-topba" else (joint_lm, JointLMParams)
     kw = dict(**COMMON, lam=0.3, tolerance=1e-10)
+    if solver == "ceres-topba":
+        kw["linear_solver"] = "SPARSE_NORMAL_CHOLESKY"  # dogleg needs a factorising solver
     a = fn(noisy.problem, pcls(**kw, trust_region="dogleg"))
     b = fn(noisy.problem, pcls(**kw, trust_region="levenberg-marquardt"))
     fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
@@ -159,21 +161,39 @@ def test_dogleg_and_levenberg_marquardt_reach_the_same_optimum(noisy, solver):
 
 
 def test_iterative_linear_solvers_need_levenberg_marquardt():
+    from vggtface.plugins.solve.colmap_model import resolve_trust_region
+
     with pytest.raises(ValidationError, match="trust_region=levenberg-marquardt"):
-        CeresTopBAParams(refine_focal=True, linear_solver="CGNR")
-    assert CeresTopBAParams(refine_focal=True, linear_solver="CGNR", trust_region="levenberg-marquardt").linear_solver == "CGNR"
+        CeresTopBAParams(refine_focal=True, linear_solver="CGNR", trust_region="dogleg")
+    default = CeresTopBAParams()
+    assert (default.linear_solver, default.trust_region) == ("CGNR", "auto")
+    assert resolve_trust_region("auto", "CGNR") == "levenberg-marquardt"
+    assert resolve_trust_region("auto", "SPARSE_NORMAL_CHOLESKY") == "dogleg"
+    assert resolve_trust_region("levenberg-marquardt", "SPARSE_NORMAL_CHOLESKY") == "levenberg-marquardt"
 
 
-def test_topba_paper_is_ceres_topba_with_the_papers_two_settings(noisy):
+def test_cgnr_default_reaches_the_cholesky_optimum(noisy):
+    """The default inexact (CGNR) steps end where exact sparse-Cholesky steps end."""
+    kw = dict(**COMMON, lam=0.3, tolerance=1e-10)
+    exact = ceres_topba(noisy.problem, CeresTopBAParams(**kw, linear_solver="SPARSE_NORMAL_CHOLESKY"))
+    cg = ceres_topba(noisy.problem, CeresTopBAParams(**kw))
+    assert cg.report["rounds"][0]["linear_solver"] == "CGNR"
+    fe, fc = exact.report["costs"]["total"]["final"], cg.report["costs"]["total"]["final"]
+    assert abs(fe - fc) <= 1e-5 * fe
+    assert np.abs(exact.points - cg.points).max() * 1000 <= 0.05  # mm
+
+
+def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
     from vggtface.plugins.solve.ceres_topba import PaperTopBAParams
     from vggtface.registry import load
 
     plugin = load("solve", "topba-paper")
     assert plugin.Params is PaperTopBAParams
     p = PaperTopBAParams(min_inliers=50)
-    assert (p.laplacian, p.shared_intrinsics) == ("uniform", False)
+    assert (p.laplacian, p.shared_intrinsics, p.linear_solver) == ("uniform", False, "SPARSE_NORMAL_CHOLESKY")
     a = ceres_topba(noisy.problem, p)
-    b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False))
+    b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False,
+                                                    linear_solver="SPARSE_NORMAL_CHOLESKY"))
     np.testing.assert_array_equal(a.points, b.points)
 
 
