@@ -37,7 +37,7 @@ def colmap_text_model(
     extrinsic [V,3,4] camera-from-world, intrinsic [V,3,3] (pixels, +0.5 centres), image_size
     (width, height). ``points`` [M,3] become points3D; ``observed`` bool [V,M] adds, for each
     true entry, a 2D point at the projection of the point in that image and a track element.
-    Image names default to ``view_000.png``...
+    Image names default to ``view_000.jpg``...
     """
     import pycolmap
 
@@ -45,7 +45,7 @@ def colmap_text_model(
     ks = np.asarray(intrinsic, dtype=np.float64)
     nv = len(ext)
     w, h = int(image_size[0]), int(image_size[1])
-    names = names or [f"view_{i:03d}.png" for i in range(nv)]
+    names = names or [f"view_{i:03d}.jpg" for i in range(nv)]
     rec = pycolmap.Reconstruction()
     pts = None if points is None else np.asarray(points, dtype=np.float64)
     obs = None

@@ -4,8 +4,9 @@ Drops the vertices of ``remove_regions`` (default the mouth interior, as the ref
 its mouth-hole ring) and every face touching them, re-indexes the rest, and writes mesh.ply,
 mesh.obj (per-vertex UVs; mesh.mtl) and the cameras as a COLMAP text model under cameras/.
 The COLMAP image size is the solve's ``image_size`` attr ([w, h]) when present, else twice the
-principal point; the frames the model names are written beside it (``images/view_000.png`` ...,
-the frames stage's crops resized to that size, the resolution the cameras belong to), so COLMAP's
+principal point; the frames the model names are written beside it (``images/view_000.jpg`` ...,
+JPEG quality 95, the frames stage's crops resized to that size, the resolution the cameras belong to;
+the exact pixels stay in the frames artifact), so COLMAP's
 GUI (image path ``images/``, import ``cameras/``) and nerfstudio (``--colmap-path cameras``) open
 the store's ``files/`` folder as it is.
 
@@ -75,7 +76,7 @@ def image_size(attrs: Mapping[str, Any], intrinsic: np.ndarray) -> tuple[int, in
 class TemplateMesh(Plugin):
     stage = "mesh"
     name = "template"
-    version = "3"
+    version = "4"
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
@@ -138,8 +139,8 @@ class TemplateMesh(Plugin):
             attrs["image_size"] = list(size)
             frames = inputs.get("frames") if hasattr(inputs, "get") else None
             if frames is not None:
-                names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [f"view_{i:03d}.png" for i in range(len(ext))]
-                files.update(frame_pngs(np.asarray(frames["images"]), size, names))
+                names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [f"view_{i:03d}.jpg" for i in range(len(ext))]
+                files.update(frame_files(np.asarray(frames["images"]), size, names))
         if params.quality:
             tmpl_v = np.asarray(template["vertices"], dtype=np.float64)[kept]
             attrs["quality"] = quality_report(verts, new_faces, tmpl_v)
@@ -160,8 +161,13 @@ def move_cameras(extrinsic: np.ndarray, scale: float, rotation: np.ndarray, tran
     return np.concatenate([r_new, t_new[..., None]], axis=2)
 
 
-def frame_pngs(images: np.ndarray, size: tuple[int, int], names: list[str]) -> dict[str, bytes]:
-    """``images/<name>`` -> PNG bytes of each frame u8 [V,S,S,3] resized to ``size`` (w, h)."""
+JPEG_QUALITY = 95
+
+
+def frame_files(images: np.ndarray, size: tuple[int, int], names: list[str]) -> dict[str, bytes]:
+    """``images/<name>`` -> the encoded bytes of each frame u8 [V,S,S,3] resized to ``size`` (w, h):
+    JPEG (quality 95; a tenth of a PNG's bytes, encoded several times faster) for a ``.jpg`` or
+    ``.jpeg`` name, else PNG."""
     import io
 
     from PIL import Image
@@ -172,7 +178,10 @@ def frame_pngs(images: np.ndarray, size: tuple[int, int], names: list[str]) -> d
         if pil.size != tuple(size):
             pil = pil.resize(tuple(int(x) for x in size), Image.Resampling.BILINEAR)
         buf = io.BytesIO()
-        pil.save(buf, format="PNG", compress_level=1)
+        if name.lower().endswith((".jpg", ".jpeg")):
+            pil.save(buf, format="JPEG", quality=JPEG_QUALITY)
+        else:
+            pil.save(buf, format="PNG", compress_level=1)
         out[f"images/{name}"] = buf.getvalue()
     return out
 

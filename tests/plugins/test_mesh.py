@@ -189,10 +189,10 @@ def test_colmap_model_writes_the_frames_it_names_at_the_cameras_resolution():
     frames = FakeArtifact({"images": images})
     res = TemplateMesh().run({"solve": solve, "template": template, "frames": frames}, TemplateMeshParams())
     named = [line.split()[-1] for line in res.files["cameras/images.txt"].decode().splitlines()
-             if line and not line.startswith("#") and line.split()[-1].endswith(".png")]
-    assert named == ["view_000.png", "view_001.png", "view_002.png"]
+             if line and not line.startswith("#") and line.split()[-1].endswith(".jpg")]
+    assert named == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
     for i, name in enumerate(named):
         img = Image.open(io.BytesIO(res.files[f"images/{name}"]))
-        assert img.size == (300, 300)  # the geometry resolution the intrinsics belong to
+        assert img.size == (300, 300) and img.format == "JPEG"  # the geometry resolution the intrinsics belong to
         small = np.asarray(img.resize((64, 64), Image.Resampling.BILINEAR), dtype=np.float64)
         assert np.abs(small - images[i]).mean() < 40  # the same picture
