@@ -53,7 +53,7 @@ def test_bad_parameter_value_and_name(capsys, tmp_path):
 def test_a_rule_over_two_parameters_names_both(capsys, tmp_path):
     err = one_sentence_error(
         capsys,
-        ["stage", "run", "solve", "-w", str(tmp_path), "--set", "solve.linear_solver=CGNR"],
+        ["stage", "run", "solve", "-w", str(tmp_path), "--set", "solve.linear_solver=CGNR", "--set", "solve.trust_region=dogleg"],
         "Invalid parameters for the solve plugin 'ceres-topba'",
     )
     assert "solve.trust_region=levenberg-marquardt" in err

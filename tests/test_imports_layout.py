@@ -23,18 +23,7 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/export.py", "vggtface.overlays"): "cycle: overlays imports export (colormap, resize_rgb) at its top",
-    # lead: solve (the solve plugin is reworked by the TopBA issue; these move with it)
-    ("plugins/solve/ceres_ba.py", "vggtface.plugins.solve.colmap_model"): "lead: solve",
-    ("plugins/solve/ceres_topba.py", "vggtface.plugins.solve.colmap_model"): "lead: solve",
-    ("plugins/solve/ceres_topba.py", "vggtface.plugins.solve.threads"): "lead: solve",
-    ("plugins/solve/ceres_topba.py", "vggtface.plugins.solve.laplacian"): "lead: solve",
-    ("plugins/solve/joint_lm.py", "vggtface.plugins.solve.threads"): "lead: solve",
-    ("plugins/solve/joint_lm.py", "vggtface.plugins.solve.report"): "lead: solve",
-    ("plugins/solve/laplacian.py", "vggtface.geometry"): "lead: solve",
-    ("plugins/solve/problem.py", "vggtface.geometry"): "lead: solve",
-    ("plugins/solve/problem.py", "vggtface.plugin"): "lead: solve",
-    ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "lead: solve",
-    ("plugins/solve/rounds.py", "vggtface.plugins.solve.problem"): "lead: solve",
+    ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "cycle: confidence imports problem",
 }
 
 

@@ -434,7 +434,7 @@ def test_api_run_then_cli_run_is_a_full_cache_hit(capsys, capture, tmp_path):
 
     with warnings.catch_warnings():  # zarr warns 'Object at files is not recognized' on a walk; the API does not
         warnings.simplefilter("error")
-        assert "vertices" in mesh.names() and {"images/view_000.png", "images/view_002.png"} <= set(mesh.files())
+        assert "vertices" in mesh.names() and {"images/view_000.jpg", "images/view_002.jpg"} <= set(mesh.files())
     assert api.config(ws)["tracks"]["k"] == 6
     again = api.run_stage("tracks", ws, sets=["k=8"])
     assert again.status == "ran" and api.open_artifact(ws, "tracks").attrs["params"]["k"] == 8

@@ -18,6 +18,7 @@ from pydantic import Field
 from vggtface.errors import UserError
 from vggtface.plugin import Plugin, Result
 
+from .colmap_model import build_bundle, run_solver, solver_options
 from .params import BundleParams, TrustRegionParams
 from .problem import Solution, SolveProblem, from_inputs
 from .rounds import solve_rounds
@@ -45,7 +46,6 @@ def ceres_backend(
 ):
     """A rounds backend: colmap's reprojection costs (+ focal prior) solved by pyceres; vertices
     outside the BA keep their start."""
-    from .colmap_model import build_bundle, run_solver, solver_options
 
     def solve(obj, pts, ext, intr):
         bundle = build_bundle(obj, pts, ext, intr, image_size)

@@ -30,10 +30,13 @@ from pydantic import Field, model_validator
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import ceres_availability
+from .colmap_model import build_bundle, run_solver, solver_options
+from .laplacian import row_clusters
 from .params import TrustRegionParams, TopBAParams, preset
 from .objective import Objective
 from .problem import Solution, SolveProblem, from_inputs
 from .rounds import solve_topba_rounds
+from .threads import blas_threads
 
 
 class CeresTopBAParams(TopBAParams, TrustRegionParams):
@@ -120,8 +123,6 @@ class LaplacianBlocks:
     """The Laplacian residual blocks of one round added to a CeresBundle's problem."""
 
     def __init__(self, bundle, obj: Objective, points: np.ndarray, block_size: int):
-        from .laplacian import row_clusters
-
         cls = _laplacian_cost_class()
         self.bundle = bundle
         self.own = np.array(points, dtype=np.float64, copy=True)  # blocks of vertices outside the BA
@@ -147,9 +148,6 @@ class LaplacianBlocks:
 
 def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
     """A rounds backend: reprojection (C++) + batched Laplacian (Python) + focal prior, pyceres."""
-    from .colmap_model import build_bundle, run_solver, solver_options
-    from .threads import blas_threads
-
     def solve(obj: Objective, pts, ext, intr):
         bundle = build_bundle(obj, pts, ext, intr, image_size)
         terms = LaplacianBlocks(bundle, obj, pts, params.block_size) if obj.lap is not None else None

@@ -27,7 +27,9 @@ from .cameras import focal_of, start_intrinsics
 from .objective import Objective
 from .params import TopBAParams, TrustRegionParams
 from .problem import Solution, SolveProblem, from_inputs
+from .report import robust_rho
 from .rounds import solve_topba_rounds
+from .threads import blas_threads
 
 
 class JointLMParams(TopBAParams, TrustRegionParams):
@@ -248,8 +250,6 @@ class JointLMSolver:
         return res, x, zs, uv
 
     def _reproj_cost(self, res, z):
-        from .report import robust_rho
-
         s = np.sum(res * res, axis=-1)
         s = np.where(self.obj.used, np.where(z > 0, s, np.inf), 0.0)
         return s, 0.5 * float(robust_rho(s, self.obj.loss, self.obj.loss_scale)[self.obj.used].sum())
@@ -494,8 +494,6 @@ class JointLMSolver:
 
 def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "auto"):
     """A rounds backend running JointLMSolver on the round's objective."""
-
-    from .threads import blas_threads
 
     def solve(obj: Objective, pts, ext, intr):
         k0 = start_intrinsics(intr, obj.active, obj.shared_intrinsics)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, umeyama
+from vggtface.geometry import apply_similarity, project_views, umeyama
 
 
 def adjacency(faces: np.ndarray, n: int):
@@ -101,8 +101,6 @@ def laplacian_target(lap, variant: str, template: np.ndarray, points: np.ndarray
 
 def pixels_per_unit(points: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray, mask: np.ndarray) -> float:
     """Median focal / median camera depth of the points over the used tracks (px per world unit)."""
-    from vggtface.geometry import project_views
-
     _, z = project_views(points, intrinsic, extrinsic)
     zs = z[mask & (z > 0)]
     f = np.median(0.5 * (intrinsic[:, 0, 0] + intrinsic[:, 1, 1]))

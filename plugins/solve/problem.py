@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 
 from vggtface.errors import UserError
-from vggtface.plugin import Inputs
+from vggtface.geometry import project_views
+from vggtface.plugin import Inputs, Result
 
 
 @dataclass
@@ -86,8 +87,6 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
 
 def reprojection_errors(points: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray, tracks: np.ndarray) -> np.ndarray:
     """Per-track reprojection error [V,N] in px; points behind a camera get +inf."""
-    from vggtface.geometry import project_views
-
     px, z = project_views(points, intrinsic, extrinsic)
     err = np.linalg.norm(px - tracks, axis=-1)
     return np.where(z > 0, err, np.inf)
@@ -137,9 +136,7 @@ class Solution:
 
     def to_result(self, problem: SolveProblem):
         """The stage Result (float32 arrays, the per-vertex confidence of confidence.py; attrs report and image_size [w, h])."""
-        from vggtface.plugin import Result
-
-        from .confidence import vertex_confidence
+        from .confidence import vertex_confidence  # a cycle: confidence builds on this module
 
         return Result(
             arrays={

@@ -19,7 +19,7 @@ from vggtface.progress import progress
 from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
-from .problem import Solution, SolveProblem
+from .problem import Solution, SolveProblem, reprojection_errors
 from .report import make_report, reprojection_rmse
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
@@ -39,8 +39,6 @@ def follow_frame(start: np.ndarray, solved: np.ndarray, moved: np.ndarray) -> np
 
 def adaptive_gate(problem: SolveProblem, factor: float, ceiling: float, floor: float = 2.0) -> float:
     """factor x the median start reprojection error of the visible tracks, in [floor, ceiling] px."""
-    from .problem import reprojection_errors
-
     err = reprojection_errors(problem.points, problem.intrinsic, problem.extrinsic, problem.tracks)[problem.visible]
     err = err[np.isfinite(err)]
     if err.size == 0:
