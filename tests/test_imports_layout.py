@@ -22,7 +22,6 @@ HEAVY = ("torch", "pycolmap", "pyceres", "cv2", "av", "scipy", "trimesh", "pymes
 ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
-    ("vggtface/export.py", "vggtface.overlays"): "cycle: overlays imports export (colormap, resize_rgb) at its top",
     ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "cycle: confidence imports problem",
 }
 

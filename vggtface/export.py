@@ -50,43 +50,19 @@ import numpy as np
 from vggtface.errors import UserError
 from vggtface.evaluation import per_vertex_error_mm
 from vggtface.geometry import camera_centers
+from vggtface.imaging import colormap, resize_rgb
 from vggtface.inspection import check_stages, input_fingerprints
+from vggtface.overlays import face_depth, render_values, solve_overlay
 from vggtface.plyio import ply_bytes
 
 if TYPE_CHECKING:  # pragma: no cover
     from vggtface.artifacts import Artifact, Workspace
 
-# Viridis sampled at ten evenly spaced points (0, 1/9, ..., 1); linear interpolation between them.
-_VIRIDIS_ANCHORS = np.array(
-    [
-        [0x44, 0x01, 0x54],
-        [0x48, 0x28, 0x78],
-        [0x3E, 0x49, 0x89],
-        [0x31, 0x68, 0x8E],
-        [0x26, 0x82, 0x8E],
-        [0x1F, 0x9E, 0x89],
-        [0x35, 0xB7, 0x79],
-        [0x6E, 0xCE, 0x58],
-        [0xB5, 0xDE, 0x2B],
-        [0xFD, 0xE7, 0x25],
-    ],
-    dtype=np.float64,
-)
 UNSEEN_GREY = 128
 SHEET_TILE = 256
 
 
 # -- colour helpers ---------------------------------------------------------------------------
-
-
-def colormap(t: np.ndarray) -> np.ndarray:
-    """Viridis-like colours u8 [...,3] for values ``t`` (clipped to [0, 1]; NaN -> 0)."""
-    t = np.nan_to_num(np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0), nan=0.0)
-    pos = t * (len(_VIRIDIS_ANCHORS) - 1)
-    i0 = np.minimum(np.floor(pos).astype(np.int64), len(_VIRIDIS_ANCHORS) - 2)
-    frac = (pos - i0)[..., None]
-    rgb = _VIRIDIS_ANCHORS[i0] * (1.0 - frac) + _VIRIDIS_ANCHORS[i0 + 1] * frac
-    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
 
 
 def robust_range(values: np.ndarray, valid: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0) -> tuple[float, float]:
@@ -163,16 +139,6 @@ def draw_dots(image: np.ndarray, xy: np.ndarray, colors: np.ndarray, radius: flo
     inside = (rr >= 0) & (rr < out.shape[0]) & (cc >= 0) & (cc < out.shape[1])
     out[rr[inside], cc[inside]] = cols[inside]
     return out
-
-
-def resize_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Bilinear resize of a u8 RGB image to ``width`` x ``height`` (Pillow)."""
-    from PIL import Image
-
-    image = np.asarray(image, dtype=np.uint8)
-    if image.shape[1] == width and image.shape[0] == height:
-        return image.copy()
-    return np.asarray(Image.fromarray(image).resize((int(width), int(height)), Image.Resampling.BILINEAR))
 
 
 def contact_sheet(tiles: Sequence[np.ndarray], tile: int = SHEET_TILE, cols: int | None = None) -> np.ndarray:
@@ -306,7 +272,6 @@ def _export_geometry(ctx: _Context, art: "Artifact") -> None:
     lo, hi = robust_range(depth, valid)
     ctx.series("geometry", "depth", [colorize(d, m, lo, hi) for d, m in zip(depth, valid)])
 
-    from vggtface.overlays import face_depth  # overlays imports this module (colormap): a cycle at the top
 
     uv = ctx.ws.current("uv")
     faces_px = []
@@ -399,7 +364,6 @@ def _export_points(stage: str) -> Callable[[_Context, "Artifact"], None]:
 
 
 def _export_solve(ctx: _Context, art: "Artifact") -> None:
-    from vggtface.overlays import render_values, solve_overlay  # overlays imports this module (colormap): a cycle at the top
 
     _export_points("solve")(ctx, art)
     template = ctx.upstream(art, "template")

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.export import colormap, resize_rgb
 from vggtface.geometry import look_at, project_views, to_camera
+from vggtface.imaging import colormap, resize_rgb
 from vggtface.synth.raster import rasterize
 
 KEPT = (40, 220, 60)

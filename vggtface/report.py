@@ -25,7 +25,8 @@ import numpy as np
 from vggtface.config import to_toml
 from vggtface.errors import UserError
 from vggtface.evaluation import per_vertex_error_mm
-from vggtface.export import contact_sheet, resize_rgb
+from vggtface.export import contact_sheet
+from vggtface.imaging import resize_rgb
 from vggtface.overlays import face_depth, render_values, solve_overlay
 from vggtface.stages import ORDER
 
