@@ -485,7 +485,9 @@ class Workspace:
             try:
                 if self.fs.exists(tmp):
                     self.fs.rm(tmp, recursive=True)
-                return
+                time.sleep(0.02 * (attempt + 1))  # a write in flight in zarr's IO thread may recreate it
+                if not self.fs.exists(tmp):
+                    return
             except OSError:
                 time.sleep(0.05 * (attempt + 1))
 
