@@ -189,11 +189,13 @@ PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
     "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined "
-    "(exact sparse-Cholesky steps: that objective is stiff, and its guard's re-solves need them to converge).",
+    "(exact sparse-Cholesky steps: that objective is stiff, and its guard's re-solves need them to converge), and a weight of its own: "
+    "a Laplacian of the positions penalises the face's own curvature, so it takes a lam of 0.1 (chosen on the benchmark families, README).",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
     linear_solver="SPARSE_NORMAL_CHOLESKY",
+    lam=0.1,
 )
 
 

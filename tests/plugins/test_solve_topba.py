@@ -190,10 +190,10 @@ def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
     plugin = load("solve", "topba-paper")
     assert plugin.Params is PaperTopBAParams
     p = PaperTopBAParams(min_inliers=50)
-    assert (p.laplacian, p.shared_intrinsics, p.linear_solver) == ("uniform", False, "SPARSE_NORMAL_CHOLESKY")
+    assert (p.laplacian, p.shared_intrinsics, p.linear_solver, p.lam) == ("uniform", False, "SPARSE_NORMAL_CHOLESKY", 0.1)
     a = ceres_topba(noisy.problem, p)
     b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False,
-                                                    linear_solver="SPARSE_NORMAL_CHOLESKY"))
+                                                    linear_solver="SPARSE_NORMAL_CHOLESKY", lam=0.1))
     np.testing.assert_array_equal(a.points, b.points)
 
 
