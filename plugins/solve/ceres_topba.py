@@ -30,7 +30,7 @@ from pydantic import Field, model_validator
 from vggtface.plugin import Plugin, Result
 
 from .ceres_ba import ceres_availability
-from .colmap_model import build_bundle, run_solver, solver_options
+from .colmap_model import ITERATIVE_SOLVERS, build_bundle, run_solver, solver_options
 from .laplacian import row_clusters
 from .params import TrustRegionParams, TopBAParams, preset
 from .objective import Objective
@@ -54,7 +54,7 @@ class CeresTopBAParams(TopBAParams, TrustRegionParams):
 
     @model_validator(mode="after")
     def _iterative_needs_lm(self) -> "CeresTopBAParams":
-        if self.linear_solver in ("ITERATIVE_SCHUR", "CGNR") and self.trust_region == "dogleg":
+        if self.linear_solver in ITERATIVE_SOLVERS and self.trust_region == "dogleg":
             raise ValueError(f"solve.linear_solver={self.linear_solver} needs solve.trust_region=levenberg-marquardt; dogleg needs a factorising solver")
         return self
 
