@@ -84,14 +84,14 @@ def _detail(outcomes, out: Path) -> list[tuple]:
         arrays = {name: art[name] for name in art.names()}
         read_s = time.perf_counter() - t
         files = {name: art.read_file(name) for name in art.files()}
+        derived = [n for n in arrays if art.recomputed(n)]
         scratch = Workspace(out / "scratch")
         t = time.perf_counter()
         with scratch.begin(o.stage, o.fingerprint, dict(art.attrs)) as pending:
-            pending.write(Result(arrays=arrays, files=files), {})
+            pending.write(Result(arrays=arrays, files=files, derived=tuple(derived)), {})  # as the plugin claims them
             pending.commit()
         write_s = time.perf_counter() - t
         size, disk = _du(Path(art.path))
-        derived = [n for n, r in art.attrs.get("integrity", {}).get("arrays", {}).items() if isinstance(r, dict) and r.get("derived")]
         rows.append((o.stage, o.plugin, o.seconds, write_s, read_s, size, disk, derived))
     shutil.rmtree(out / "scratch", ignore_errors=True)
     return rows

@@ -72,6 +72,30 @@ def test_recomputed_points_that_miss_their_checksum_are_damage(tmp_path):
     assert any("points" in p for p in art.verify())
 
 
+def test_points_a_plugin_claims_are_its_depth_unprojected_are_not_recomputed_at_write(tmp_path, monkeypatch):
+    from vggtface import artifacts
+
+    arrays = _geometry()
+    rule = artifacts.DERIVED["geometry"]["points"]
+    monkeypatch.setitem(artifacts.DERIVED["geometry"], "points", (rule[0], lambda *a: pytest.fail("recomputed at write")))
+    ws = Workspace(tmp_path / "ws")
+    with ws.begin("geometry", "f0", {"stage": "geometry"}) as pending:
+        pending.write(Result(arrays=arrays, derived=("points",)), {})
+        pending.commit()
+    monkeypatch.setitem(artifacts.DERIVED["geometry"], "points", rule)
+    art = ws.open("geometry", "f0")
+    assert art.recomputed("points") and not art.recomputed("depth")
+    assert not (tmp_path / "ws" / "geometry" / "f0.zarr" / "points").exists()
+    np.testing.assert_array_equal(art["points"], arrays["points"])
+    # a false claim is caught on read, never silently served
+    wrong = dict(arrays, points=arrays["points"] + np.float32(1e-3))
+    with ws.begin("geometry", "f1", {"stage": "geometry"}) as pending:
+        pending.write(Result(arrays=wrong, derived=("points",)), {})
+        pending.commit()
+    with pytest.raises(ArtifactDamaged, match="does not match its checksum"):
+        ws.open("geometry", "f1")["points"]
+
+
 def test_chunks_of_about_a_mebibyte_and_blosc_for_floats(tmp_path):
     rng = np.random.default_rng(1)
     arrays = {

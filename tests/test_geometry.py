@@ -129,3 +129,22 @@ def test_unproject_depths_with_skew_projects_back_to_the_pixel_centres():
         px, z = project_views(pts[i].reshape(-1, 3), k[i : i + 1], ext[i : i + 1])
         np.testing.assert_allclose(px[0], np.stack([cols, rows], -1).reshape(-1, 2), atol=2e-4)
         np.testing.assert_allclose(z[0], depth[i].reshape(-1), rtol=1e-6)
+
+
+def test_depth_point_map_gives_the_unprojected_maps_bits_at_any_pixels():
+    from vggtface.geometry import DepthPointMap, look_at, unproject_depths
+
+    rng = np.random.default_rng(9)
+    v, h, w = 3, 11, 13
+    k = np.tile(np.array([[90.0, 4.0, 6.4], [0.0, 80.0, 5.6], [0.0, 0.0, 1.0]]), (v, 1, 1))
+    ext = np.stack([look_at(rng.normal(size=3) * 2, np.zeros(3)) for _ in range(v)])
+    depth = rng.uniform(1.0, 3.0, size=(v, h, w)).astype(np.float32)
+    full = unproject_depths(depth, k, ext)
+    lazy = DepthPointMap(depth, k, ext)
+    assert lazy.shape == full.shape
+    for i in range(v):
+        flat = rng.integers(0, h * w, size=(40, 5))
+        got = lazy.at(i, flat)
+        assert got.dtype == np.float32 and got.shape == (40, 5, 3)
+        # bit-identical: the store checks a recomputed point map by its checksum
+        np.testing.assert_array_equal(got, full[i].reshape(-1, 3)[flat])

@@ -27,3 +27,21 @@ def test_a_stored_artifact_and_the_test_double_both_offer_what_a_plugin_may_read
         assert art.names() == ["regions/eyes", "visible"]
         assert art["visible"].dtype == bool and art.attrs["k"] == 1
     assert not isinstance(object(), ArtifactView)
+
+
+def test_the_registry_scans_the_installed_distributions_once_and_agrees_with_importlib(monkeypatch):
+    from importlib.metadata import entry_points
+
+    from vggtface import registry
+
+    scans = []
+    real = registry.entry_points
+    monkeypatch.setattr(registry, "entry_points", lambda: scans.append(1) or real())
+    registry.rescan()
+    for stage in ("frames", "geometry", "uv", "tracks", "fusion", "solve", "mesh", "template"):
+        expected = {ep.name: ep.value for ep in entry_points(group=f"vggtface.{stage}")}
+        assert {name: ep.value for name, ep in registry._entry_points(stage).items()} == expected
+    assert "ceres-topba" in registry.names("solve") and len(scans) == 1
+    registry.rescan()
+    registry.names("solve")
+    assert len(scans) == 2

@@ -85,13 +85,16 @@ def _compressors(arr: np.ndarray):
     return BloscCodec(cname="lz4", clevel=5, shuffle=shuffle)
 
 
-def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, float] | None:
+def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray], claimed: bool = False) -> tuple[np.ndarray, float] | None:
     """(the recomputed array, its largest deviation) when ``arrays[name]`` of ``stage`` can be
-    recomputed on read from the other arrays to float32 round-off; else None."""
+    recomputed on read from the other arrays to float32 round-off; else None. ``claimed``: the
+    plugin computed it by the rule from these arrays (``Result.derived``), so it is not recomputed."""
     rule = DERIVED.get(stage, {}).get(name)
     if rule is None or name not in arrays or not all(d in arrays for d in rule[0]):
         return None
     value = np.asarray(arrays[name])
+    if claimed:
+        return value, 0.0
     try:
         again = np.asarray(rule[1](*(arrays[d] for d in rule[0])))
     except (ValueError, IndexError, TypeError):  # shapes the rule does not take: store the array
@@ -176,6 +179,11 @@ class Artifact:
         if expected is not None and crc32c(data) != expected:
             raise self._damaged(f"array '{name}' does not match its checksum")
         return data
+
+    def recomputed(self, name: str) -> bool:
+        """True when array ``name`` is not stored but recomputed on read (see :data:`DERIVED`):
+        a reader that needs only part of it may compute that part from the sources itself."""
+        return self._derived(name) is not None
 
     def _derived(self, name: str) -> dict[str, Any] | None:
         """The integrity record of an array recomputed on read (see :data:`DERIVED`), or None."""
@@ -620,7 +628,7 @@ class PendingStore:
         derived: dict[str, dict[str, Any]] = {}
         for name, value in result.arrays.items():
             arr = np.ascontiguousarray(value)
-            found = _derivation(self.stage, name, result.arrays)
+            found = _derivation(self.stage, name, result.arrays, claimed=name in result.derived)
             if found is not None:  # recomputed on read: only its checksum is stored
                 again, deviation = found
                 derived[name] = {

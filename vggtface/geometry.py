@@ -74,6 +74,18 @@ def unproject_depth(depth: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndar
     return unproject_pixels(pixel_centers(h, w), depth, intrinsic, extrinsic).astype(np.float32)
 
 
+def _camera_to_world(x_n: np.ndarray, y_n: np.ndarray, z: np.ndarray, e: np.ndarray, out: np.ndarray) -> None:
+    """out[..., c] = (R^T (z [x_n, y_n, 1] - t))_c in float64, stored in ``out``'s dtype.
+
+    The one kernel of :func:`unproject_depths` and :class:`DepthPointMap`: both apply the
+    same operations in the same order to each pixel, so a point read through either is
+    bit-identical (the store checks recomputed point maps by checksum)."""
+    cam = (x_n * z - e[0, 3], y_n * z - e[1, 3], z - e[2, 3])
+    r = e[:, :3]
+    for c in range(3):  # row c of R^T applied to (camera point - t)
+        out[..., c] = r[0, c] * cam[0] + r[1, c] * cam[1] + r[2, c] * cam[2]
+
+
 def unproject_depths(depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> np.ndarray:
     """World point maps [V,h,w,3] (float32) of depth maps [V,h,w] (camera z), +0.5 pixel centres.
 
@@ -90,12 +102,35 @@ def unproject_depths(depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.
     for i in range(views):
         y_n = ((v - k[i, 1, 2]) / k[i, 1, 1])[:, None]
         x_n = (u[None, :] - k[i, 0, 2] - k[i, 0, 1] * y_n) / k[i, 0, 0]
-        z = d[i].astype(np.float64)
-        cam = (x_n * z - e[i, 0, 3], y_n * z - e[i, 1, 3], z - e[i, 2, 3])
-        r = e[i, :, :3]
-        for c in range(3):  # row c of R^T applied to (camera point - t)
-            out[i, :, :, c] = r[0, c] * cam[0] + r[1, c] * cam[1] + r[2, c] * cam[2]
+        _camera_to_world(x_n, y_n, d[i].astype(np.float64), e[i], out[i])
     return out
+
+
+class DepthPointMap:
+    """The point maps of :func:`unproject_depths`, unprojected only at the pixels read.
+
+    ``at(view, flat)`` gives the float32 world points [M,3] of flat pixel indices (row-major
+    over h x w), bit-identical to ``unproject_depths(...)[view].reshape(-1, 3)[flat]``: a
+    stage that needs a few pixels per view (the tracks' neighbours) skips the full maps.
+    """
+
+    def __init__(self, depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray):
+        self.depths = np.asarray(depths)
+        self.intrinsics = np.asarray(intrinsics, dtype=np.float64)
+        self.extrinsics = np.asarray(extrinsics, dtype=np.float64)
+        self.shape = (*self.depths.shape, 3)
+
+    def at(self, view: int, flat: np.ndarray) -> np.ndarray:
+        w = self.depths.shape[2]
+        k = self.intrinsics[view]
+        flat = np.asarray(flat, dtype=np.int64)
+        u = (flat % w).astype(np.float64) + 0.5
+        v = (flat // w).astype(np.float64) + 0.5
+        y_n = (v - k[1, 2]) / k[1, 1]
+        x_n = (u - k[0, 2] - k[0, 1] * y_n) / k[0, 0]
+        out = np.empty(flat.shape + (3,), np.float32)
+        _camera_to_world(x_n, y_n, self.depths[view].reshape(-1)[flat].astype(np.float64), self.extrinsics[view], out)
+        return out
 
 
 def camera_centers(extrinsics: np.ndarray) -> np.ndarray:

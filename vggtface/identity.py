@@ -1,31 +1,79 @@
 """Content identities of external files (inputs, weights, templates) for fingerprints.
 
 One sha256 of a file's bytes, memoised per (path, size, mtime) so that a cached re-run does
-not hash gigabytes of weights or a video again; :func:`quick_identity` hashes only the size and
+not hash gigabytes of weights or a video again: in the process, and across processes in
+``file-sha256.json`` of the user cache (as git's index and DVC do; a file modified less than
+:data:`SETTLE_SECONDS` before it was hashed is not remembered there, since a coarse clock
+could give its next version the same mtime). :func:`quick_identity` hashes only the size and
 the first and last 8 MiB of a checkpoint.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+import time
+import uuid
 from pathlib import Path
 from typing import Sequence
 
-_SHA_CACHE: dict[tuple[str, int, int], str] = {}
+from vggtface.user_cache import user_cache_dir
+
+_SHA_CACHE: dict[str, str] = {}
+_PERSISTED: dict[str, str] | None = None  # the user cache's memo, read once
+_UNSAVED: dict[str, str] = {}
+SETTLE_SECONDS = 2.0
+MEMO_ENTRIES = 20000  # the memo keeps the newest entries
+MEMO_FILE = "file-sha256.json"
+
+
+def _memo() -> dict[str, str]:
+    global _PERSISTED
+    if _PERSISTED is None:
+        try:
+            value = json.loads((user_cache_dir() / MEMO_FILE).read_text())
+            _PERSISTED = {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else {}
+        except (OSError, ValueError):  # absent or unreadable: an empty memo (only costs hashing)
+            _PERSISTED = {}
+    return _PERSISTED
+
+
+def _save_memo() -> None:
+    """Merge this process's new entries into the user cache's memo (atomic replace; best effort)."""
+    if not _UNSAVED:
+        return
+    memo = _memo()
+    memo.update(_UNSAVED)
+    _UNSAVED.clear()
+    while len(memo) > MEMO_ENTRIES:
+        memo.pop(next(iter(memo)))
+    path = user_cache_dir() / MEMO_FILE
+    tmp = path.with_name(f".{MEMO_FILE}.{uuid.uuid4().hex}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(memo))
+        os.replace(tmp, path)
+    except OSError:  # a read-only cache only costs hashing again
+        tmp.unlink(missing_ok=True)
 
 
 def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes (memoised while its size and mtime stay the same)."""
+    """Hex sha256 of a file's bytes (memoised while its path, size and mtime stay the same)."""
     p = Path(path)
     st = p.stat()
-    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
-    if key not in _SHA_CACHE:
+    key = f"{p.resolve()}\0{st.st_size}\0{st.st_mtime_ns}"
+    found = _SHA_CACHE.get(key) or _memo().get(key)
+    if found is None:
         digest = hashlib.sha256()
         with open(p, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 22), b""):
                 digest.update(chunk)
-        _SHA_CACHE[key] = digest.hexdigest()
-    return _SHA_CACHE[key]
+        found = digest.hexdigest()
+        if time.time() - st.st_mtime_ns / 1e9 > SETTLE_SECONDS:
+            _UNSAVED[key] = found
+    _SHA_CACHE[key] = found
+    return found
 
 
 def files_identity(paths: Sequence[Path], names: Sequence[str] | None = None) -> str:
@@ -34,6 +82,7 @@ def files_identity(paths: Sequence[Path], names: Sequence[str] | None = None) ->
     for i, p in enumerate(paths):
         name = names[i] if names is not None else p.name
         h.update(name.encode("utf-8") + b"\0" + file_sha256(p).encode("ascii") + b"\n")
+    _save_memo()
     return "sha256:" + h.hexdigest()
 
 

@@ -67,11 +67,16 @@ class Result:
     attrs: JSON-serialisable values merged into the artifact's group attrs; a list of strings
         under ``warnings`` is also shown to the user (one line each) when the stage runs.
     files: relative file name -> bytes, written beside the arrays (``mesh.ply``).
+    derived: names of arrays the plugin computed by the store's own recomputation rule from
+        the very arrays it returns (``points = unproject_depths(depth, intrinsic, extrinsic)``):
+        the store records their checksum without recomputing them to compare
+        (:data:`vggtface.artifacts.DERIVED`). A wrong claim surfaces as a damaged artifact on read.
     """
 
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
     files: dict[str, bytes] = field(default_factory=dict)
+    derived: tuple[str, ...] = ()
 
 
 class Plugin:

@@ -24,8 +24,22 @@ def register(stage: str, name: str, cls: type[Plugin]) -> None:
     _LOCAL[(stage, name)] = cls
 
 
+_SCANNED = None  # every installed entry point, read once (importlib.metadata.EntryPoints)
+
+
 def _entry_points(stage: str) -> dict[str, EntryPoint]:
-    return {ep.name: ep for ep in entry_points(group=GROUP_PREFIX + stage)}
+    """The installed entry points of ``stage``: the distributions are scanned once per process
+    (about 10 ms a scan, and a run resolves each stage several times); :func:`rescan` forgets it."""
+    global _SCANNED
+    if _SCANNED is None:
+        _SCANNED = entry_points()
+    return {ep.name: ep for ep in _SCANNED.select(group=GROUP_PREFIX + stage)}
+
+
+def rescan() -> None:
+    """Scan the installed distributions again at the next lookup (after a ``pip install`` in this process)."""
+    global _SCANNED
+    _SCANNED = None
 
 
 def names(stage: str) -> list[str]:

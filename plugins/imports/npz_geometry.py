@@ -65,7 +65,7 @@ def _check(name: str, arr: np.ndarray, expected: tuple, where: Path, symbols: st
         raise UserError(f"The geometry file {where}: array '{name}' has shape {list(arr.shape)}, expected [{symbols}] = [{text}].")
     if arr.dtype.kind not in "fiu":
         raise UserError(f"The geometry file {where}: array '{name}' has dtype {arr.dtype}, expected float.")
-    arr = arr.astype(np.float32)
+    arr = arr.astype(np.float32, copy=False)  # arrays fresh from np.load: ours to mask in place
     if name not in _PIXEL_ARRAYS and not np.all(np.isfinite(arr)):
         raise UserError(f"The geometry file {where}: array '{name}' holds non-finite values.")
     return arr
@@ -154,16 +154,16 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list
         k[:, 0, 2] += 0.5
         k[:, 1, 2] += 0.5
     _check_cameras(ext, k, path)
-    out = {"depth": depth.copy(), "extrinsic": ext, "intrinsic": k}
+    out = {"depth": depth, "extrinsic": ext, "intrinsic": k}
     if "depth_conf" in arrays:
-        out["depth_conf"] = _check("depth_conf", arrays["depth_conf"], (v, h, w), path, "V,h,w").copy()
+        out["depth_conf"] = _check("depth_conf", arrays["depth_conf"], (v, h, w), path, "V,h,w")
     else:
         out["depth_conf"] = np.ones_like(depth)
     if "points" in arrays:
-        out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3").copy()
+        out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3")
     note = _mask_invalid(out, path)
     if "points" not in out:
-        out["points"] = unproject_depths(out["depth"], k, ext).astype(np.float32)
+        out["points"] = unproject_depths(out["depth"], k, ext)
     if note and notes is not None:
         notes.append(note)
     return out
@@ -205,4 +205,5 @@ class NpzGeometry(Plugin):
         attrs = {"source": str(path), "pixel_centers": params.pixel_centers, "points_from": points_from}
         if notes:
             attrs["warnings"] = notes
-        return Result(arrays=arrays, attrs=attrs)
+        unprojected = ("points",) if points_from == "depth (unprojected)" else ()  # by the store's own rule
+        return Result(arrays=arrays, attrs=attrs, derived=unprojected)

@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
 from vggtface import plyio
@@ -20,18 +18,22 @@ def obj_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray | None = 
 
     UVs are written as stored (the template's layout); OBJ readers take v=0 at the bottom.
     """
-    out = io.StringIO()
-    out.write(f"# vggtface mesh: {len(vertices)} vertices, {len(faces)} faces\n")
+    out = [f"# vggtface mesh: {len(vertices)} vertices, {len(faces)} faces\n"]
     if mtl:
-        out.write(f"mtllib {mtl}\nusemtl face\n")
-    np.savetxt(out, np.asarray(vertices, dtype=np.float64), fmt="v %.7g %.7g %.7g")
+        out.append(f"mtllib {mtl}\nusemtl face\n")
+    out.append(_lines("v %.7g %.7g %.7g\n", np.asarray(vertices, dtype=np.float64)))
     f1 = np.asarray(faces, dtype=np.int64) + 1
     if uvs is not None:
-        np.savetxt(out, np.asarray(uvs, dtype=np.float64), fmt="vt %.7g %.7g")
-        np.savetxt(out, np.repeat(f1, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        out.append(_lines("vt %.7g %.7g\n", np.asarray(uvs, dtype=np.float64)))
+        out.append(_lines("f %d/%d %d/%d %d/%d\n", np.repeat(f1, 2, axis=1)))
     else:
-        np.savetxt(out, f1, fmt="f %d %d %d")
-    return out.getvalue().encode("ascii")
+        out.append(_lines("f %d %d %d\n", f1))
+    return "".join(out).encode("ascii")
+
+
+def _lines(row_format: str, rows: np.ndarray) -> str:
+    """``row_format`` applied to every row, as ``np.savetxt`` writes it, in one formatting call."""
+    return (row_format * len(rows)) % tuple(rows.ravel().tolist())
 
 
 def mtl_bytes(texture: str | None = None) -> bytes:

@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.geometry import DepthPointMap
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
@@ -75,13 +76,14 @@ def knn_uv_tracks(
     template_uvs: np.ndarray,
     uv: np.ndarray,
     mask: np.ndarray,
-    points: np.ndarray,
+    points: np.ndarray | DepthPointMap,
     params: KnnUVParams = KnnUVParams(),
 ) -> dict[str, np.ndarray]:
     """Tracks for every vertex and view.
 
     template_uvs [N,2]; uv [V,h,w,2] and mask [V,h,w] at the backbone resolution; points
-    [V,h,w,3] backbone world points. Returns tracks [V,N,2] (pixels, +0.5 centres), visible
+    [V,h,w,3] backbone world points, or a :class:`DepthPointMap` that unprojects only the
+    neighbours' pixels (the same values, without the full maps). Returns tracks [V,N,2] (pixels, +0.5 centres), visible
     [V,N], uv_distance [V,N] (the K-th UV distance), points [V,N,3].
     """
     from scipy.spatial import cKDTree
@@ -105,7 +107,8 @@ def knn_uv_tracks(
         weight /= weight.sum(axis=1, keepdims=True)
         centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
         tracks[i] = np.einsum("nk,nkc->nc", weight, centres)
-        cand[i] = np.einsum("nk,nkc->nc", weight, points[i].reshape(-1, 3)[pix].astype(np.float64))
+        near = points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]
+        cand[i] = np.einsum("nk,nkc->nc", weight, near.astype(np.float64))
         dist_k[i] = dist[:, -1]
         visible[i] = dist_k[i] < np.percentile(dist_k[i], params.percentile)
         if params.max_distance_factor > 0:
@@ -124,7 +127,11 @@ class KnnUVTracks(Plugin):
 
     def run(self, inputs: Inputs, params: KnnUVParams) -> Result:
         template, geometry, uvart = inputs["template"], inputs["geometry"], inputs["uv"]
-        points = geometry["points"]
+        recomputed = getattr(geometry, "recomputed", None)  # a store's Artifact; test doubles are dicts
+        if recomputed is not None and recomputed("points"):  # only the neighbours' pixels are unprojected
+            points = DepthPointMap(geometry["depth"], geometry["intrinsic"], geometry["extrinsic"])
+        else:
+            points = geometry["points"]
         _, h, w, _ = points.shape
         if params.resample == "masked":
             uv, mask = resample_masked_uv(uvart["uv"], uvart["mask"], h, w)

@@ -163,11 +163,12 @@ class VGGTGeometry(Plugin):
             "extrinsic": pred["extrinsic"],
             "intrinsic": intrinsic,
         }
+        arrays = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
         if self.use_point_head:
-            arrays["points"] = pred["world_points"]
-            arrays["points_conf"] = pred["world_points_conf"]
-        else:
-            arrays["points"] = unproject_depths(pred["depth"], intrinsic, pred["extrinsic"])
+            arrays["points"] = np.ascontiguousarray(pred["world_points"], dtype=np.float32)
+            arrays["points_conf"] = np.ascontiguousarray(pred["world_points_conf"], dtype=np.float32)
+        else:  # from the stored (float32) cameras, by the store's own rule: recomputed on read
+            arrays["points"] = unproject_depths(arrays["depth"], arrays["intrinsic"], arrays["extrinsic"])
         h, w = pred["depth"].shape[1:]
         attrs = {
             "backbone": {
@@ -183,7 +184,7 @@ class VGGTGeometry(Plugin):
                 "pixel_centres": "+0.5 (VGGT principal point shifted by +0.5)",
             }
         }
-        return Result(arrays={k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}, attrs=attrs)
+        return Result(arrays=arrays, attrs=attrs, derived=() if self.use_point_head else ("points",))
 
 
 class VGGTPointMapGeometry(VGGTGeometry):

@@ -4,6 +4,7 @@ params that shape the result."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -109,3 +110,31 @@ def test_the_key_holds_the_build_code(flame_dir, builds, monkeypatch, tmp_path):
     monkeypatch.setattr(flame_face, "_build_code_identity", lambda: "sha256:edited")  # build.py etc. changed
     again = _template(tmp_path / "ws2", ply)
     assert len(builds) == 2 and again.attrs["build_cache"] == "built"
+
+
+def test_file_hashes_are_remembered_across_processes_in_the_user_cache(tmp_path, monkeypatch):
+    import os
+    import time
+
+    from vggtface import identity
+
+    monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))
+    for name, value in (("_SHA_CACHE", {}), ("_PERSISTED", None), ("_UNSAVED", {})):
+        monkeypatch.setattr(identity, name, value)
+    old, fresh = tmp_path / "old.bin", tmp_path / "fresh.bin"
+    old.write_bytes(b"settled photo")
+    fresh.write_bytes(b"just written")
+    past = time.time() - 60
+    os.utime(old, (past, past))
+    expected = identity.files_identity([old, fresh])
+    memo = json.loads((tmp_path / "cache" / identity.MEMO_FILE).read_text())
+    assert len(memo) == 1 and next(iter(memo)).startswith(str(old.resolve()))  # a fresh file is not remembered
+    # a new process: nothing in memory; the settled file's hash comes from the memo, unread
+    monkeypatch.setattr(identity, "_SHA_CACHE", {})
+    monkeypatch.setattr(identity, "_PERSISTED", None)
+    real_open = open
+    monkeypatch.setattr("builtins.open", lambda p, *a, **k: pytest.fail(f"{p} was read") if str(p) == str(old) else real_open(p, *a, **k))
+    assert identity.files_identity([old, fresh]) == expected
+    monkeypatch.setattr("builtins.open", real_open)
+    old.write_bytes(b"settled photx")  # same size, new mtime: hashed again
+    assert identity.files_identity([old, fresh]) != expected

@@ -128,3 +128,34 @@ def test_max_distance_factor_drops_far_matches_that_the_percentile_keeps():
     assert loose["visible"][0][q[:, 0] > 0.7].any()
     np.testing.assert_array_equal(gated["visible"][0], (d < 3 * np.percentile(d, 20)) & loose["visible"][0])
     assert not gated["visible"][0][q[:, 0] > 0.7].any()
+
+
+def test_plugin_on_a_store_with_a_recomputed_point_map_unprojects_only_the_neighbours(tmp_path, monkeypatch):
+    from tests.helpers import write_artifact
+    from vggtface.artifacts import Workspace
+    from vggtface.artifacts import DERIVED
+    from vggtface.geometry import look_at, unproject_depths
+    from vggtface.plugins.tracks.knn_uv import KnnUVTracks
+
+    rng = np.random.default_rng(3)
+    v, h, w = 2, 24, 24
+    k = np.tile(np.array([[40.0, 0.0, 12.0], [0.0, 40.0, 12.0], [0.0, 0.0, 1.0]]), (v, 1, 1))
+    ext = np.stack([look_at(np.array([0.3 * i, 0.1, 2.0]), np.zeros(3)) for i in range(v)]).astype(np.float32)
+    depth = rng.uniform(1.8, 2.2, size=(v, h, w)).astype(np.float32)
+    points = unproject_depths(depth, k, ext)
+    ws = Workspace(tmp_path / "ws")
+    geo = {"depth": depth, "depth_conf": np.ones_like(depth), "extrinsic": ext, "intrinsic": k.astype(np.float32), "points": points}
+    write_artifact(ws, "geometry", "g" * 16, geo)
+    art = ws.current("geometry")
+    assert art.recomputed("points")  # the store keeps only its checksum
+    uvs = rng.uniform(0.1, 0.9, size=(30, 2)).astype(np.float32)
+    inputs = {
+        "template": {"vertices": np.zeros((30, 3), np.float32), "faces": np.array([[0, 1, 2]], np.int32), "uvs": uvs},
+        "uv": {"uv": np.repeat(linear_uv(h, w)[None], v, 0), "mask": np.ones((v, h, w), np.float32)},
+    }
+    full = KnnUVTracks().run({**inputs, "geometry": geo}, KnnUVParams())
+    sources = DERIVED["geometry"]["points"][0]
+    monkeypatch.setitem(DERIVED["geometry"], "points", (sources, lambda *a: pytest.fail("the full point map was computed")))
+    lazy = KnnUVTracks().run({**inputs, "geometry": art}, KnnUVParams())
+    for name, value in full.arrays.items():
+        np.testing.assert_array_equal(lazy.arrays[name], value, err_msg=name)
