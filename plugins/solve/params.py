@@ -74,6 +74,11 @@ class TopBAParams(BundleParams):
         ge=0.0,
         description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
     )
+    start_check: bool = Field(
+        True,
+        description="before the first gate, a seen vertex whose per-view candidate reprojects into the views that see it with less total error "
+        "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after fusion=min-reprojection)",
+    )
 
 
 def preset(base: type[Params], name: str, doc: str, **defaults: Any) -> type[Params]:

@@ -22,7 +22,9 @@ class SolveProblem:
 
     tracks [V,N,2] px; visible bool [V,N]; points [N,3] (start); seen bool [N];
     extrinsic [V,3,4]; intrinsic [V,3,3]; faces int [F,3]; template [N,3] (template vertices in
-    their own frame and scale, used by ``laplacian=template-delta``); image_size (w, h).
+    their own frame and scale, used by ``laplacian=template-delta``); image_size (w, h);
+    candidates [V,N,3] (the tracks' per-view 3D candidates the start was fused from; None when
+    not known).
     """
 
     tracks: np.ndarray
@@ -34,6 +36,7 @@ class SolveProblem:
     faces: np.ndarray
     template: np.ndarray
     image_size: tuple[int, int]
+    candidates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -45,11 +48,16 @@ class SolveProblem:
         self.faces = np.asarray(self.faces, dtype=np.int64)
         self.template = np.asarray(self.template, dtype=np.float64)
         self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
+        if self.candidates is not None:
+            self.candidates = np.asarray(self.candidates, dtype=np.float64)
         v, n = self.visible.shape
-        if self.tracks.shape != (v, n, 2) or self.points.shape != (n, 3) or self.extrinsic.shape != (v, 3, 4):
+        bad_candidates = self.candidates is not None and self.candidates.shape != (v, n, 3)
+        if self.tracks.shape != (v, n, 2) or self.points.shape != (n, 3) or self.extrinsic.shape != (v, 3, 4) or bad_candidates:
             raise UserError(
                 f"The solve inputs disagree in shape (tracks {list(self.tracks.shape)}, visible [{v},{n}], "
-                f"points {list(self.points.shape)}, extrinsic {list(self.extrinsic.shape)}); re-run the tracks and fusion stages."
+                f"points {list(self.points.shape)}, extrinsic {list(self.extrinsic.shape)}"
+                + (f", candidates {list(self.candidates.shape)}" if self.candidates is not None else "")
+                + "); re-run the tracks and fusion stages."
             )
 
     @property
@@ -82,6 +90,7 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         faces=faces,
         template=template,
         image_size=(w, h),
+        candidates=tr["points"] if "points" in tr else None,
     )
 
 

@@ -21,6 +21,7 @@ from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import Solution, SolveProblem, reprojection_errors
 from .report import make_report, reprojection_rmse
+from .start import checked_start
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
 
@@ -130,7 +131,11 @@ def _solve_rounds_once(
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
     """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
-    report records; shared by every solver of that objective."""
+    report records, from the checked start (start.py) when ``params.start_check``; shared by
+    every solver of that objective."""
+    moved = 0
+    if params.start_check:
+        problem, moved = checked_start(problem)
     return solve_rounds(
         problem,
         params,
@@ -139,5 +144,5 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         lam=params.lam,
         laplacian=params.laplacian,
         weights=params.weights,
-        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights},
+        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
     )
