@@ -1,10 +1,18 @@
 """tracks=knn-uv: per view, the K masked pixels whose predicted UV is nearest each vertex UV.
 
-For template vertex j with UV c_j and view i: the K nearest masked pixels in UV space
-(the UV and mask maps resampled bilinearly to the backbone resolution h x w, as the reference
-does for 512 -> 518) are blended with inverse-UV-distance weights; the track q_ij is the
-blended pixel position (pixels, centres at +0.5) and the 3D candidate X_ij the blended
-backbone point. The vertex counts as visible in view i when its K-th UV distance is below the
+For template vertex j with UV c_j and view i: the K nearest masked pixels k in UV space
+(the UV and mask maps resampled to the backbone resolution h x w, as the reference does for
+512 -> 518), with UVs u_k, pixel centres x_k (+0.5) and backbone points P_k, and weights
+w_k = 1 / (|u_k - c_j| + eps), normalised.
+
+- ``fit=affine`` (default): the weighted least-squares fits x_k ~ b + A (u_k - c_j) and
+  P_k ~ b' + A' (u_k - c_j), with a ridge ``ridge`` * tr(sum w d d^T) on the slopes; the track
+  q_ij = b and the 3D candidate X_ij = b' (the fits at the vertex UV). Sub-pixel and unbiased
+  where the neighbours lie on one side of c_j, which the blend is not (0.1 px mean error on a
+  smooth noise-free UV map, against 0.001 px); a large ridge tends to the blend.
+- ``fit=idw`` (the reference): the blend q_ij = sum w_k x_k, X_ij = sum w_k P_k.
+
+The vertex counts as visible in view i when its K-th UV distance is below the
 ``percentile``-th percentile of that view's K-th distances (the reference's rule).
 
 ``max_distance_factor`` (off by default, as the reference) adds an absolute gate: in a side
@@ -33,6 +41,12 @@ class KnnUVParams(Params):
     max_distance_factor: float = Field(
         0.0, ge=0.0, description="Also require the K-th UV distance below this multiple of the view's 20th-percentile distance (0 = off, the reference)."
     )
+    fit: Literal["idw", "affine"] = Field(
+        "affine",
+        description="idw: the inverse-UV-distance blend of the K neighbours (the reference); affine: the weighted affine fit of their pixel centres "
+        "and points over their UV offsets, evaluated at the vertex UV (sub-pixel, unbiased where the neighbours lie on one side)",
+    )
+    ridge: float = Field(0.01, ge=0.0, description="fit=affine: the slopes' ridge, relative to the neighbours' UV spread (large: towards the idw blend)")
     resample: Literal["masked", "bilinear"] = Field(
         "masked", description="UV maps at another size than the depth: masked = bilinear over face pixels only; bilinear = the reference (blends in off-face UVs at the silhouette)."
     )
@@ -72,6 +86,25 @@ def resample_masked_uv(uv: np.ndarray, mask: np.ndarray, height: int, width: int
     return out_uv, out_mask
 
 
+def affine_at_query(offsets: np.ndarray, weight: np.ndarray, centres: np.ndarray, near: np.ndarray, ridge: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """The weighted affine fits y ~ b + A d of the neighbours' pixel centres and points over
+    their UV offsets d from the query, evaluated at the query (d = 0): (b_pixels [N,2], b_points [N,3]).
+
+    offsets [N,K,2] (UV units), weight [N,K] (sums to 1), centres [N,K,2], near [N,K,3]. The
+    slopes carry a ridge of ``ridge`` x the offsets' weighted second moment, so that neighbours
+    on a line in UV (too few, or a silhouette) fall back towards the weighted mean.
+    """
+    design = np.concatenate([np.ones(offsets.shape[:2] + (1,)), offsets], axis=-1)  # [N,K,3]
+    wd = design * weight[..., None]
+    normal = np.einsum("nki,nkj->nij", wd, design)  # [N,3,3]
+    scale = np.trace(normal[:, 1:, 1:], axis1=1, axis2=2)[:, None] + 1e-30
+    normal[:, 1, 1] += ridge * scale[:, 0]
+    normal[:, 2, 2] += ridge * scale[:, 0]
+    rhs = np.einsum("nki,nkc->nic", wd, np.concatenate([centres, near], axis=-1))  # [N,3,5]
+    coef = np.linalg.solve(normal, rhs)
+    return coef[:, 0, :2], coef[:, 0, 2:]
+
+
 def knn_uv_tracks(
     template_uvs: np.ndarray,
     uv: np.ndarray,
@@ -106,9 +139,13 @@ def knn_uv_tracks(
         weight = 1.0 / (dist + params.eps)
         weight /= weight.sum(axis=1, keepdims=True)
         centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
-        tracks[i] = np.einsum("nk,nkc->nc", weight, centres)
-        near = points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]
-        cand[i] = np.einsum("nk,nkc->nc", weight, near.astype(np.float64))
+        near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(np.float64)
+        if params.fit == "affine":
+            offsets = uv[i].reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
+            tracks[i], cand[i] = affine_at_query(offsets, weight, centres, near, params.ridge)
+        else:
+            tracks[i] = np.einsum("nk,nkc->nc", weight, centres)
+            cand[i] = np.einsum("nk,nkc->nc", weight, near)
         dist_k[i] = dist[:, -1]
         visible[i] = dist_k[i] < np.percentile(dist_k[i], params.percentile)
         if params.max_distance_factor > 0:
@@ -121,7 +158,7 @@ def knn_uv_tracks(
 class KnnUVTracks(Plugin):
     stage = "tracks"
     name = "knn-uv"
-    version = "2"  # 2: no copy of the template in the artifact (fusion and solve read the template stage)
+    version = "3"  # 2: no copy of the template in the artifact; 3: fit=affine the default
     Params = KnnUVParams
     summary = "K nearest masked pixels in UV space, inverse-distance blended (the reference's tracks)"
 

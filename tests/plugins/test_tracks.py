@@ -35,7 +35,8 @@ def test_k4_query_between_four_centres_blends_to_the_midpoint():
     np.testing.assert_allclose(out["points"][0, 0, 0], 3.5, atol=1e-5)
 
 
-def test_mask_excludes_pixels_and_visibility_uses_the_percentile():
+@pytest.mark.parametrize("fit", ["idw", "affine"])
+def test_mask_excludes_pixels_and_visibility_uses_the_percentile(fit):
     h, w = 20, 20
     uv = linear_uv(h, w)[None]
     mask = np.zeros((1, h, w), np.float32)
@@ -43,8 +44,12 @@ def test_mask_excludes_pixels_and_visibility_uses_the_percentile():
     pts = np.zeros((1, h, w, 3), np.float32)
     rng = np.random.default_rng(1)
     q = rng.uniform(0.02, 0.98, size=(200, 2))
-    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=5, percentile=40))
-    assert np.all(out["tracks"][0, :, 0] < 10.0)  # every track lands in the masked half
+    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=5, percentile=40, fit=fit))
+    if fit == "idw":
+        assert np.all(out["tracks"][0, :, 0] < 10.0)  # a blend of masked pixels lands in the masked half
+    else:  # the fit extrapolates for the far (invisible) vertices; the visible ones are where their UV is
+        vis = out["visible"][0]
+        np.testing.assert_allclose(out["tracks"][0][vis], q[vis] * [w, h], atol=0.02)
     d = out["uv_distance"][0]
     np.testing.assert_array_equal(out["visible"][0], d < np.percentile(d, 40))
     assert out["visible"][0].sum() == pytest.approx(0.4 * 200, abs=2)
@@ -159,3 +164,27 @@ def test_plugin_on_a_store_with_a_recomputed_point_map_unprojects_only_the_neigh
     lazy = KnnUVTracks().run({**inputs, "geometry": art}, KnnUVParams())
     for name, value in full.arrays.items():
         np.testing.assert_array_equal(lazy.arrays[name], value, err_msg=name)
+
+
+def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
+    """A smooth, curved UV map: the affine fit of the neighbours finds each query's pixel
+    position and point to a few thousandths of a pixel; the blend is off by a tenth."""
+    h, w = 40, 50
+    ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    warp = lambda x, y: np.stack([x / w + 0.05 * np.sin(y / h * 3), y / h + 0.03 * (x / w) ** 2], -1)
+    uv = warp(xs, ys).astype(np.float32)[None]
+    pts = np.stack([xs * 0.01, ys * 0.01, np.full_like(xs, 2.0)], -1).astype(np.float32)[None]  # a plane, 1 cm per pixel
+    rng = np.random.default_rng(0)
+    px, py = rng.uniform(5, w - 5, 300), rng.uniform(5, h - 5, 300)
+    q = warp(px, py)
+    truth = np.stack([px, py], -1)
+    mask = np.ones((1, h, w), np.float32)
+    affine = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100))  # the default fit
+    idw = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100, fit="idw"))
+    err_affine = np.linalg.norm(affine["tracks"][0] - truth, axis=1)
+    err_idw = np.linalg.norm(idw["tracks"][0] - truth, axis=1)
+    assert err_affine.max() < 0.01 and err_idw.mean() > 0.05
+    np.testing.assert_allclose(affine["points"][0, :, :2], truth * 0.01, atol=1e-4)  # the candidate follows the same fit
+    # a large ridge flattens the slopes: the fit tends to the blend
+    flat = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100, ridge=1e6))
+    np.testing.assert_allclose(flat["tracks"], idw["tracks"], atol=1e-3)

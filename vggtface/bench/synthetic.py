@@ -12,6 +12,8 @@ interior removed as the mesh stage does): per-vertex error mean, chamfer mean/me
 (vggtface.evaluation), the error of the vertices seen by fewer than two views and of the
 others and of their 1-ring neighbours, the same for the vertices with fewer than two tracks
 within the reference's gate, reprojection RMSE px, seconds.
+``alternating`` (the reference scheme, the official code's) runs on the official tracks
+(:data:`REFERENCE_TRACKS`), the other solvers on the pipeline's default (or ``--set tracks.*``).
 ``--quick``: a small offline smoke subset on self-made problems (no template needed).
 """
 
@@ -47,6 +49,10 @@ from .family_drift import write_drift_layout
 from .problems import make_case
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
+REFERENCE = "alternating"
+REFERENCE_TRACKS = {"fit": "idw"}
+"""The reference scheme stands for the official code, so it always runs on the official
+tracks (the K nearest pixels' inverse-distance blend), whatever the upstream of the others."""
 
 # name -> (level, views, modification of the problem: None, "eyes" or "occluded")
 CASES = {
@@ -195,8 +201,9 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
     return problem.with_(visible=visible, points=points, seen=seen_all), int(patch.sum())
 
 
-def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean"):
-    """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case."""
+def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None):
+    """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case;
+    ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``)."""
     level, views, change = CASES[name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -210,6 +217,7 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
         "frames": {"plugin": "auto", "input": str(cap_dir)},
         "geometry": {"plugin": "oracle", "level": level, "seed": seed},
         "uv": {"plugin": "oracle", "level": level, "seed": seed},
+        "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
     pipe = Pipeline(str(workdir / f"ws-{level}-{views}-{seed}"), cfg)
@@ -251,7 +259,7 @@ HELD_OUT = "drift"
 """The family kept out of the choice of the defaults (written last, to report them)."""
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection"):
+def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
     """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
@@ -272,6 +280,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
         "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
         "geometry": {"plugin": "npz", "path": str(cap_dir / "vggt_pred.npz"), "pixel_centers": "half"},
         "uv": {"plugin": "folder", "path": str(cap_dir)},
+        "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
     pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
@@ -398,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
     ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv params (tracks.fit=affine)")
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -418,6 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
     families = list(args.families or FAMILIES)
+    reference_cases: dict[tuple[str, str], tuple] = {}
     if args.quick:
         solvers = list(args.solvers or ("none", "ceres-ba", "ceres-topba", "joint-lm"))
         cases = {("quick", k): v for k, v in quick_cases().items()}
@@ -435,17 +445,19 @@ def main(argv: list[str] | None = None) -> int:
         cases = {}
         for fam in families:
             names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
+            build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
+                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr))
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
-                if fam == "classic":
-                    cases[(fam, name)] = build_case(name, workdir, template, args.seed, args.fusion)
-                else:
-                    cases[(fam, name)] = build_family_case(fam, name, workdir, template, args.seed, args.fusion)
+                cases[(fam, name)] = build(name, overrides.get("tracks"))
+                if REFERENCE in solvers:
+                    reference_cases[(fam, name)] = build(name, REFERENCE_TRACKS)
     rows = []
     for (fam, name), (problem, gt, faces, keep, info) in cases.items():
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
-            row = {"family": fam, "case": name, **run_solver(label, problem, gt, faces, keep, args.samples, overrides)}
+            on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
+            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides)}
             if not args.quick:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k != "upstream"})
