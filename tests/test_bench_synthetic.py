@@ -63,6 +63,16 @@ def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
     assert topba["unseen2_per_vertex_mm"] <= 1.5 * topba["unseen2_rest_per_vertex_mm"]
     assert topba["unseen2_per_vertex_mm"] < 0.7 * ba["unseen2_per_vertex_mm"]
     assert topba["chamfer_mean_mm"] < ba["chamfer_mean_mm"]
+    # the reference scheme's problem: the official tracks (the blend), the same visibility and candidates
+    import numpy as np
+
+    from vggtface.bench.synthetic import REFERENCE_TRACKS
+
+    reference = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection", REFERENCE_TRACKS)[0]
+    np.testing.assert_array_equal(reference.visible, problem.visible)
+    np.testing.assert_array_equal(reference.candidates, problem.candidates)
+    shift = np.linalg.norm(reference.tracks - problem.tracks, axis=-1)[problem.visible]
+    assert 0.01 < np.median(shift) < 1.0  # sub-pixel: the fit moves the tracks, not the matches
 
 
 def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():

@@ -5,12 +5,14 @@ For template vertex j with UV c_j and view i: the K nearest masked pixels k in U
 512 -> 518), with UVs u_k, pixel centres x_k (+0.5) and backbone points P_k, and weights
 w_k = 1 / (|u_k - c_j| + eps), normalised.
 
-- ``fit=affine`` (default): the weighted least-squares fits x_k ~ b + A (u_k - c_j) and
-  P_k ~ b' + A' (u_k - c_j), with a ridge ``ridge`` * tr(sum w d d^T) on the slopes; the track
-  q_ij = b and the 3D candidate X_ij = b' (the fits at the vertex UV). Sub-pixel and unbiased
-  where the neighbours lie on one side of c_j, which the blend is not (0.1 px mean error on a
-  smooth noise-free UV map, against 0.001 px); a large ridge tends to the blend.
-- ``fit=idw`` (the reference): the blend q_ij = sum w_k x_k, X_ij = sum w_k P_k.
+- the 3D candidate X_ij = sum w_k P_k, the blend of the neighbours' backbone points;
+- the track q_ij: with ``fit=affine`` (default) the weighted least-squares fit
+  x_k ~ b + A (u_k - c_j), with a ridge ``ridge`` * tr(sum w d d^T) on the slopes, taken at the
+  vertex UV: q_ij = b. Sub-pixel and unbiased where the neighbours lie on one side of c_j,
+  which a blend is not (on a smooth noise-free UV map 0.001 px mean error against 0.1 px); a
+  large ridge tends to the blend. ``fit=idw`` (the reference): q_ij = sum w_k x_k. The
+  candidate stays a blend in both: a fit of the points extrapolates across depth edges
+  (flying pixels) and leaves far outliers in the fused start.
 
 The vertex counts as visible in view i when its K-th UV distance is below the
 ``percentile``-th percentile of that view's K-th distances (the reference's rule).
@@ -43,8 +45,8 @@ class KnnUVParams(Params):
     )
     fit: Literal["idw", "affine"] = Field(
         "affine",
-        description="idw: the inverse-UV-distance blend of the K neighbours (the reference); affine: the weighted affine fit of their pixel centres "
-        "and points over their UV offsets, evaluated at the vertex UV (sub-pixel, unbiased where the neighbours lie on one side)",
+        description="the track: idw = the inverse-UV-distance blend of the K neighbours' pixel centres (the reference); affine = their weighted "
+        "affine fit over the UV offsets, taken at the vertex UV (sub-pixel, unbiased where the neighbours lie on one side)",
     )
     ridge: float = Field(0.01, ge=0.0, description="fit=affine: the slopes' ridge, relative to the neighbours' UV spread (large: towards the idw blend)")
     resample: Literal["masked", "bilinear"] = Field(
@@ -86,23 +88,22 @@ def resample_masked_uv(uv: np.ndarray, mask: np.ndarray, height: int, width: int
     return out_uv, out_mask
 
 
-def affine_at_query(offsets: np.ndarray, weight: np.ndarray, centres: np.ndarray, near: np.ndarray, ridge: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """The weighted affine fits y ~ b + A d of the neighbours' pixel centres and points over
-    their UV offsets d from the query, evaluated at the query (d = 0): (b_pixels [N,2], b_points [N,3]).
+def affine_at_query(offsets: np.ndarray, weight: np.ndarray, values: np.ndarray, ridge: float = 0.01) -> np.ndarray:
+    """The weighted affine fits y ~ b + A d of the neighbours' values over their UV offsets d
+    from the query, evaluated at the query (d = 0): b [N,C].
 
-    offsets [N,K,2] (UV units), weight [N,K] (sums to 1), centres [N,K,2], near [N,K,3]. The
-    slopes carry a ridge of ``ridge`` x the offsets' weighted second moment, so that neighbours
+    offsets [N,K,2] (UV units), weight [N,K] (sums to 1), values [N,K,C]. The slopes carry a
+    ridge of ``ridge`` x the offsets' weighted second moment (its trace), so that neighbours
     on a line in UV (too few, or a silhouette) fall back towards the weighted mean.
     """
     design = np.concatenate([np.ones(offsets.shape[:2] + (1,)), offsets], axis=-1)  # [N,K,3]
     wd = design * weight[..., None]
     normal = np.einsum("nki,nkj->nij", wd, design)  # [N,3,3]
-    scale = np.trace(normal[:, 1:, 1:], axis1=1, axis2=2)[:, None] + 1e-30
-    normal[:, 1, 1] += ridge * scale[:, 0]
-    normal[:, 2, 2] += ridge * scale[:, 0]
-    rhs = np.einsum("nki,nkc->nic", wd, np.concatenate([centres, near], axis=-1))  # [N,3,5]
-    coef = np.linalg.solve(normal, rhs)
-    return coef[:, 0, :2], coef[:, 0, 2:]
+    spread = np.trace(normal[:, 1:, 1:], axis1=1, axis2=2) + 1e-30
+    normal[:, 1, 1] += ridge * spread
+    normal[:, 2, 2] += ridge * spread
+    coef = np.linalg.solve(normal, np.einsum("nki,nkc->nic", wd, values))  # [N,3,C]
+    return coef[:, 0]
 
 
 def knn_uv_tracks(
@@ -142,10 +143,10 @@ def knn_uv_tracks(
         near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(np.float64)
         if params.fit == "affine":
             offsets = uv[i].reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
-            tracks[i], cand[i] = affine_at_query(offsets, weight, centres, near, params.ridge)
+            tracks[i] = affine_at_query(offsets, weight, centres, params.ridge)
         else:
             tracks[i] = np.einsum("nk,nkc->nc", weight, centres)
-            cand[i] = np.einsum("nk,nkc->nc", weight, near)
+        cand[i] = np.einsum("nk,nkc->nc", weight, near)  # a blend of real points: a fit extrapolates across depth edges
         dist_k[i] = dist[:, -1]
         visible[i] = dist_k[i] < np.percentile(dist_k[i], params.percentile)
         if params.max_distance_factor > 0:

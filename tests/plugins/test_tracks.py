@@ -168,7 +168,7 @@ def test_plugin_on_a_store_with_a_recomputed_point_map_unprojects_only_the_neigh
 
 def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
     """A smooth, curved UV map: the affine fit of the neighbours finds each query's pixel
-    position and point to a few thousandths of a pixel; the blend is off by a tenth."""
+    position to a few thousandths of a pixel; the blend is off by a tenth."""
     h, w = 40, 50
     ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
     warp = lambda x, y: np.stack([x / w + 0.05 * np.sin(y / h * 3), y / h + 0.03 * (x / w) ** 2], -1)
@@ -184,7 +184,7 @@ def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
     err_affine = np.linalg.norm(affine["tracks"][0] - truth, axis=1)
     err_idw = np.linalg.norm(idw["tracks"][0] - truth, axis=1)
     assert err_affine.max() < 0.01 and err_idw.mean() > 0.05
-    np.testing.assert_allclose(affine["points"][0, :, :2], truth * 0.01, atol=1e-4)  # the candidate follows the same fit
+    np.testing.assert_array_equal(affine["points"], idw["points"])  # the candidate stays the blend of real points
     # a large ridge flattens the slopes: the fit tends to the blend
     flat = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100, ridge=1e6))
     np.testing.assert_allclose(flat["tracks"], idw["tracks"], atol=1e-3)
