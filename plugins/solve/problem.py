@@ -24,7 +24,8 @@ class SolveProblem:
     extrinsic [V,3,4]; intrinsic [V,3,3]; faces int [F,3]; template [N,3] (template vertices in
     their own frame and scale, used by ``laplacian=template-delta``); image_size (w, h);
     candidates [V,N,3] (the tracks' per-view 3D candidates the start was fused from; None when
-    not known).
+    not known); start_is_min_reprojection: the start is already each vertex's best-reprojecting
+    visible candidate (``fusion=min-reprojection``), so the start check has nothing to do.
     """
 
     tracks: np.ndarray
@@ -37,6 +38,7 @@ class SolveProblem:
     template: np.ndarray
     image_size: tuple[int, int]
     candidates: np.ndarray | None = None
+    start_is_min_reprojection: bool = False
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -91,7 +93,15 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         template=template,
         image_size=(w, h),
         candidates=tr["points"] if "points" in tr else None,
+        start_is_min_reprojection=_fused_by_min_reprojection(fu),
     )
+
+
+def _fused_by_min_reprojection(fusion) -> bool:
+    """Whether the fusion artifact is ``min-reprojection`` over the visible candidates."""
+    attrs = getattr(fusion, "attrs", {}) or {}
+    params = attrs.get("params") or {}
+    return attrs.get("plugin") == "min-reprojection" and params.get("candidates", "visible") == "visible"
 
 
 def reprojection_errors(points: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray, tracks: np.ndarray) -> np.ndarray:

@@ -43,7 +43,9 @@ def test_a_min_reprojection_start_is_left_exactly_as_it_is(with_candidates):
     checked, moved = checked_start(p.with_(points=start))
     assert moved == 0
     np.testing.assert_array_equal(checked.points, start)
-    assert checked_start(p.with_(candidates=None)) == (p.with_(candidates=None), 0)  # nothing known: nothing done
+    unknown = p.with_(candidates=None)
+    result, moved = checked_start(unknown)
+    assert result is unknown and moved == 0  # nothing known: nothing done
 
 
 def test_ceres_topba_from_the_pulled_start_needs_the_check(with_candidates):
@@ -55,3 +57,23 @@ def test_ceres_topba_from_the_pulled_start_needs_the_check(with_candidates):
     err_on = aligned_error_mm(on.points, case.true_points)[patch].mean()
     err_off = aligned_error_mm(off.points, case.true_points)[patch].mean()
     assert err_on < 0.8 * err_off
+
+
+def test_a_min_reprojection_fusion_artifact_skips_the_check(with_candidates, monkeypatch):
+    from tests.doubles.artifact_double import ArtifactDouble
+    from tests.doubles.solve_inputs import inputs_from_problem
+    from vggtface.plugins.solve import start
+    from vggtface.plugins.solve.problem import from_inputs
+
+    _, p, _ = with_candidates
+    inputs = inputs_from_problem(p)
+    fused = {"points": p.points.astype(np.float32), "seen": p.seen}
+    inputs["fusion"] = ArtifactDouble(fused, attrs={"plugin": "min-reprojection", "params": {"candidates": "visible"}})
+    problem = from_inputs(inputs)
+    assert problem.start_is_min_reprojection and problem.candidates.shape == p.candidates.shape
+    monkeypatch.setattr(start, "min_reprojection_fusion", lambda *a, **k: pytest.fail("the check ran"))
+    result, moved = checked_start(problem)
+    assert result is problem and moved == 0
+    for attrs in ({"plugin": "mean", "params": {}}, {"plugin": "min-reprojection", "params": {"candidates": "all"}}):
+        inputs["fusion"] = ArtifactDouble(fused, attrs=attrs)
+        assert not from_inputs(inputs).start_is_min_reprojection
