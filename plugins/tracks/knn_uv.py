@@ -96,14 +96,20 @@ def affine_at_query(offsets: np.ndarray, weight: np.ndarray, values: np.ndarray,
     ridge of ``ridge`` x the offsets' weighted second moment (its trace), so that neighbours
     on a line in UV (too few, or a silhouette) fall back towards the weighted mean.
     """
-    design = np.concatenate([np.ones(offsets.shape[:2] + (1,)), offsets], axis=-1)  # [N,K,3]
-    wd = design * weight[..., None]
-    normal = np.einsum("nki,nkj->nij", wd, design)  # [N,3,3]
-    spread = np.trace(normal[:, 1:, 1:], axis1=1, axis2=2) + 1e-30
-    normal[:, 1, 1] += ridge * spread
-    normal[:, 2, 2] += ridge * spread
-    coef = np.linalg.solve(normal, np.einsum("nki,nkc->nic", wd, values))  # [N,3,C]
-    return coef[:, 0]
+    dx, dy = offsets[..., 0], offsets[..., 1]
+    wx, wy = weight * dx, weight * dy
+    s0, sx, sy = weight.sum(1), wx.sum(1), wy.sum(1)  # the 3 x 3 normal matrix [[s0 sx sy] [sx sxx sxy] [sy sxy syy]]
+    sxx, sxy, syy = (wx * dx).sum(1), (wx * dy).sum(1), (wy * dy).sum(1)
+    spread = sxx + syy + 1e-30
+    sxx = sxx + ridge * spread
+    syy = syy + ridge * spread
+    # the intercept is the first row of the inverse (cofactors of the symmetric matrix) times the right-hand side
+    c0, c1, c2 = sxx * syy - sxy * sxy, sy * sxy - sx * syy, sx * sxy - sy * sxx
+    det = s0 * c0 + sx * c1 + sy * c2
+    r0 = np.einsum("nk,nkc->nc", weight, values)
+    r1 = np.einsum("nk,nkc->nc", wx, values)
+    r2 = np.einsum("nk,nkc->nc", wy, values)
+    return (c0[:, None] * r0 + c1[:, None] * r1 + c2[:, None] * r2) / det[:, None]
 
 
 def knn_uv_tracks(
