@@ -45,7 +45,7 @@ class BundleParams(RejectionParams):
         description="soft prior of the focal length towards the backbone's: a relative change of this size costs as much as 1 px on every track of the view (smaller = stronger; 0 = no prior)",
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="maximum solver iterations per round")
-    tolerance: float = Field(1e-4, gt=0.0, description="relative cost change of a step at which the solver stops")
+    tolerance: float = Field(3e-4, gt=0.0, description="relative cost change of a step at which the solver stops")
     guard: bool = Field(True, description="detect a degenerate solution (collapsed scale, focal drift, non-finite values, no convergence) and solve again with the focal held")
     focal_bound: float = Field(
         0.25, ge=0.0, le=0.9, description="the focal stays within this relative change from the backbone's (a hard bound in the Ceres solvers; the guard's test; 0 = unbounded, untested)"
