@@ -189,13 +189,19 @@ PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
     "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined "
-    "(exact sparse-Cholesky steps: that objective is stiff, and its guard's re-solves need them to converge), and a weight of its own: "
-    "a Laplacian of the positions penalises the face's own curvature, so it takes a lam of 0.1 (chosen on the benchmark families, README).",
+    "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families (README): "
+    "a Laplacian of the positions penalises the face's own curvature, so lam 0.1; per-view focals are barely determined by a face's "
+    "depth range, so a soft prior holds them (focal_prior 0.01); a Huber loss of 1 px and a second round, since a redescending loss "
+    "lets the positions-Laplacian shrink the scene away from views it then stops paying for.",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
     linear_solver="SPARSE_NORMAL_CHOLESKY",
     lam=0.1,
+    focal_prior=0.01,
+    loss="huber",
+    loss_scale=1.0,
+    rounds=2,
 )
 
 

@@ -6,6 +6,10 @@ A solution is degenerate when
   rho = RMS distance of the points from their centroid / median distance of the active camera
   centres from it changed by more than 1.5x from the start's (a free focal lets a
   positions-Laplacian win by shrinking the face into the focal/distance valley);
+- the whole scene collapsed or blew up: the points' RMS radius changed by more than 10x from
+  the start's in the world frame (view 0's camera), cameras and points together (a
+  redescending loss lets a positions-Laplacian shrink everything towards view 0 while the
+  tracks of the views it leaves behind stop costing);
 - a focal moved ``focal_bound`` (relative) from the backbone's or more (the Ceres solvers hold
   it within that bound, so reaching the bound is the sign);
 - the minimiser stopped without converging (Ceres NO_CONVERGENCE, iteration cap).
@@ -30,6 +34,12 @@ from .problem import Solution, SolveProblem
 from vggtface.errors import UserError
 
 SIZE_RATIO_LIMIT = 1.5
+SCALE_LIMIT = 10.0
+
+
+def rms_radius(points: np.ndarray) -> float:
+    """RMS distance of the points from their centroid (world units)."""
+    return float(np.sqrt(np.mean(np.sum((points - points.mean(0)) ** 2, axis=1))))
 
 
 def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) -> float:
@@ -57,6 +67,9 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) ->
     change = after / max(before, 1e-300)
     if not (1.0 / SIZE_RATIO_LIMIT <= change <= SIZE_RATIO_LIMIT):
         reasons.append(f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras")
+    scale = rms_radius(solution.points) / max(rms_radius(problem.points), 1e-300)
+    if not (1.0 / SCALE_LIMIT <= scale <= SCALE_LIMIT):
+        reasons.append(f"the scene {'shrank' if scale < 1 else 'grew'} to {scale:.2g}x its start size, cameras and mesh together")
     f0, f1 = focal_of(problem.intrinsic)[active], focal_of(solution.intrinsic)[active]
     drift = float(np.max(np.abs(f1 / f0 - 1.0)))
     if focal_bound > 0 and drift > 0.98 * focal_bound:

@@ -41,11 +41,25 @@ def test_degeneracy_names_each_failure(noisy):
     assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05)
 
 
+def test_a_scene_shrunk_with_its_cameras_is_degenerate_though_its_size_ratio_holds(noisy):
+    """Points and cameras scaled together towards view 0 (a redescending loss's collapse): the
+    size relative to the cameras is unchanged, the scene's own size is not."""
+    p = noisy.problem
+    ext = p.extrinsic.copy()
+    ext[:, :, 3] *= 0.004  # world scaled by 0.004 about the origin: X' = s X, t' = s t
+    collapsed = _like(p, points=0.004 * p.points, extrinsic=ext)
+    active = np.ones(p.num_views, bool)
+    assert size_ratio(collapsed.points, ext, active) == pytest.approx(size_ratio(p.points, p.extrinsic, active), rel=1e-9)
+    assert degeneracy(p, collapsed, 0.25) == ["the scene shrank to 0.004x its start size, cameras and mesh together"]
+    ext[:, :, 3] *= 0.25 / 0.004
+    assert degeneracy(p, _like(p, points=0.25 * p.points, extrinsic=ext), 0.25) == []  # a gauge drift of 4x is not a collapse
+
+
 def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy):
     """The uniform Laplacian of the positions with Cauchy and free focals collapses the mesh
     (the data term saturates); the guard solves again and the result keeps its size."""
     p = noisy.problem
-    params = dict(min_inliers=50, loss="cauchy", lam=1.0, rounds=1, tolerance=1e-10)
+    params = dict(min_inliers=50, loss="cauchy", lam=1.0, rounds=1, tolerance=1e-10, focal_prior=0.0)
     raw = ceres_topba(p, PaperTopBAParams(**params, guard=False))
     assert degeneracy(p, raw, 0.25), "the unguarded paper formulation no longer collapses here: pick another case"
     assert raw.report["warnings"] and "degenerate" in raw.report["warnings"][0]
@@ -71,7 +85,7 @@ def test_ceres_holds_the_focal_within_its_bound(noisy):
     from vggtface.plugins.solve.cameras import focal_of
 
     p = noisy.problem
-    sol = ceres_topba(p, PaperTopBAParams(min_inliers=50, loss="none", guard=False, focal_bound=0.1))
+    sol = ceres_topba(p, PaperTopBAParams(min_inliers=50, loss="none", guard=False, focal_bound=0.1, focal_prior=0.0))
     drift = np.abs(focal_of(sol.intrinsic) / focal_of(p.intrinsic) - 1.0)
     assert drift.max() == pytest.approx(0.1, abs=1e-6)
     assert any("focal moved 10 %" in r for r in degeneracy(p, sol, 0.1))

@@ -191,9 +191,11 @@ def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
     assert plugin.Params is PaperTopBAParams
     p = PaperTopBAParams(min_inliers=50)
     assert (p.laplacian, p.shared_intrinsics, p.linear_solver, p.lam) == ("uniform", False, "SPARSE_NORMAL_CHOLESKY", 0.1)
+    assert (p.focal_prior, p.loss, p.loss_scale, p.rounds) == (0.01, "huber", 1.0, 2)
     a = ceres_topba(noisy.problem, p)
     b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False,
-                                                    linear_solver="SPARSE_NORMAL_CHOLESKY", lam=0.1))
+                                                    linear_solver="SPARSE_NORMAL_CHOLESKY", lam=0.1,
+                                                    focal_prior=0.01, loss="huber", loss_scale=1.0, rounds=2))
     np.testing.assert_array_equal(a.points, b.points)
 
 
