@@ -114,14 +114,20 @@ def test_rotation_from_vector_is_rodrigues_batched_and_exact_at_zero():
     np.testing.assert_allclose(skew(a) @ b, np.cross(a, b), atol=1e-15)
 
 
+def _skewed_views(rng, v: int, h: int, w: int):
+    """Intrinsics with skew and an off-centre principal point, random look-at poses, depths 1-3."""
+    k = np.tile(np.array([[90.0, 4.0, w / 2 - 0.1], [0.0, 80.0, h / 2 + 0.1], [0.0, 0.0, 1.0]]), (v, 1, 1))
+    ext = np.stack([look_at(rng.normal(size=3) * 2, np.zeros(3)) for _ in range(v)])
+    depth = rng.uniform(1.0, 3.0, size=(v, h, w)).astype(np.float32)
+    return k, ext, depth
+
+
 def test_unproject_depths_with_skew_projects_back_to_the_pixel_centres():
-    from vggtface.geometry import look_at, project_views, unproject_depths
+    from vggtface.geometry import project_views, unproject_depths
 
     rng = np.random.default_rng(8)
     v, h, w = 3, 5, 7
-    k = np.tile(np.array([[90.0, 4.0, 3.4], [0.0, 80.0, 2.6], [0.0, 0.0, 1.0]]), (v, 1, 1))
-    ext = np.stack([look_at(rng.normal(size=3) * 2, np.zeros(3)) for _ in range(v)])
-    depth = rng.uniform(1.0, 3.0, size=(v, h, w)).astype(np.float32)
+    k, ext, depth = _skewed_views(rng, v, h, w)
     pts = unproject_depths(depth, k, ext)
     assert pts.dtype == np.float32 and pts.shape == (v, h, w, 3)
     cols, rows = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
@@ -132,13 +138,11 @@ def test_unproject_depths_with_skew_projects_back_to_the_pixel_centres():
 
 
 def test_depth_point_map_gives_the_unprojected_maps_bits_at_any_pixels():
-    from vggtface.geometry import DepthPointMap, look_at, unproject_depths
+    from vggtface.geometry import DepthPointMap, unproject_depths
 
     rng = np.random.default_rng(9)
     v, h, w = 3, 11, 13
-    k = np.tile(np.array([[90.0, 4.0, 6.4], [0.0, 80.0, 5.6], [0.0, 0.0, 1.0]]), (v, 1, 1))
-    ext = np.stack([look_at(rng.normal(size=3) * 2, np.zeros(3)) for _ in range(v)])
-    depth = rng.uniform(1.0, 3.0, size=(v, h, w)).astype(np.float32)
+    k, ext, depth = _skewed_views(rng, v, h, w)
     full = unproject_depths(depth, k, ext)
     lazy = DepthPointMap(depth, k, ext)
     assert lazy.shape == full.shape
