@@ -478,7 +478,7 @@ class Workspace:
         tmp = f"{self.stage_dir(stage)}/.tmp-{fingerprint}-{uuid.uuid4().hex[:8]}.zarr"
         try:  # the temporary is removed even when the interrupt lands while it is created
             group = zarr.open_group(self.zarr_url(tmp), mode="w", zarr_format=3)
-            group.attrs.update(to_jsonable({**attrs, "complete": False}))
+            group.update_attributes(to_jsonable({**attrs, "complete": False}))  # one metadata write (attrs.update writes per key)
             yield PendingStore(self, stage, fingerprint, tmp, group)
         except BaseException:
             self._remove_temporary(tmp)
@@ -671,7 +671,7 @@ class PendingStore:
             | derived,
             "files": {rel: crc32c(bytes(data)) for rel, data in result.files.items()},
         }
-        self.group.attrs.update(to_jsonable({**attrs, **result.attrs, "integrity": integrity}))
+        self.group.update_attributes(to_jsonable({**attrs, **result.attrs, "integrity": integrity}))  # one metadata write
 
     def commit(self) -> None:
         """Mark complete (the last attribute written), then move into place.
