@@ -44,10 +44,8 @@ def rms_radius(points: np.ndarray) -> float:
 
 def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) -> float:
     """RMS radius of the points about their centroid / median camera-centre distance to it."""
-    c = points.mean(0)
-    radius = float(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))))
-    dist = np.linalg.norm(camera_centers(extrinsic[active]) - c, axis=1)
-    return radius / max(float(np.median(dist)), 1e-300)
+    dist = np.linalg.norm(camera_centers(extrinsic[active]) - points.mean(0), axis=1)
+    return rms_radius(points) / max(float(np.median(dist)), 1e-300)
 
 
 def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) -> list[str]:
