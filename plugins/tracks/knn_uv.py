@@ -25,6 +25,7 @@ hidden just behind a silhouette; requiring the K-th distance below a multiple of
 
 from __future__ import annotations
 
+import os
 from typing import Literal
 
 import numpy as np
@@ -75,17 +76,31 @@ def resample_masked_uv(uv: np.ndarray, mask: np.ndarray, height: int, width: int
     """
     if uv.shape[1:3] == (height, width):
         return uv.astype(np.float32, copy=False), mask.astype(np.float32, copy=False)
-    import cv2
-
     out_uv = np.empty((len(uv), height, width, 2), np.float32)
     out_mask = np.empty((len(uv), height, width), np.float32)
-    size = (width, height)
     for i in range(len(uv)):
-        m = np.ascontiguousarray(mask[i], dtype=np.float32)
-        out_mask[i] = cv2.resize(m, size, interpolation=cv2.INTER_LINEAR)
-        weighted = cv2.resize(np.ascontiguousarray(uv[i] * m[..., None], dtype=np.float32), size, interpolation=cv2.INTER_LINEAR)
-        np.divide(weighted, np.maximum(out_mask[i], 1e-6)[..., None], out=out_uv[i])
+        _masked_view(uv[i], mask[i], out_uv[i], out_mask[i])
     return out_uv, out_mask
+
+
+def _masked_view(uv: np.ndarray, mask: np.ndarray, out_uv: np.ndarray, out_mask: np.ndarray) -> None:
+    """One view of :func:`resample_masked_uv`, written into ``out_uv`` [h,w,2] and ``out_mask`` [h,w]."""
+    import cv2
+
+    size = (out_mask.shape[1], out_mask.shape[0])
+    m = np.ascontiguousarray(mask, dtype=np.float32)
+    cv2.resize(m, size, dst=out_mask, interpolation=cv2.INTER_LINEAR)
+    weighted = cv2.resize(np.ascontiguousarray(uv * m[..., None], dtype=np.float32), size, interpolation=cv2.INTER_LINEAR)
+    np.divide(weighted, np.maximum(out_mask, 1e-6)[..., None], out=out_uv)
+
+
+def _plain_view(uv: np.ndarray, mask: np.ndarray, out_uv: np.ndarray, out_mask: np.ndarray) -> None:
+    """One view of :func:`resample` of the UV and the mask (the reference's bilinear)."""
+    import cv2
+
+    size = (out_mask.shape[1], out_mask.shape[0])
+    cv2.resize(np.ascontiguousarray(mask, dtype=np.float32), size, dst=out_mask, interpolation=cv2.INTER_LINEAR)
+    out_uv[:] = cv2.resize(np.ascontiguousarray(uv, dtype=np.float32), size, interpolation=cv2.INTER_LINEAR).reshape(out_uv.shape)
 
 
 def affine_at_query(offsets: np.ndarray, weight: np.ndarray, values: np.ndarray, ridge: float = 0.01) -> np.ndarray:
@@ -118,48 +133,83 @@ def knn_uv_tracks(
     mask: np.ndarray,
     points: np.ndarray | DepthPointMap,
     params: KnnUVParams = KnnUVParams(),
+    workers: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Tracks for every vertex and view.
 
-    template_uvs [N,2]; uv [V,h,w,2] and mask [V,h,w] at the backbone resolution; points
-    [V,h,w,3] backbone world points, or a :class:`DepthPointMap` that unprojects only the
-    neighbours' pixels (the same values, without the full maps). Returns tracks [V,N,2] (pixels, +0.5 centres), visible
+    template_uvs [N,2]; uv [V,hu,wu,2] and mask [V,hu,wu]; points [V,h,w,3] backbone world
+    points, or a :class:`DepthPointMap` that unprojects only the neighbours' pixels (the same
+    values, without the full maps). UV maps of another size than the points are resampled to
+    h x w one view at a time (``params.resample``), so the resampled maps of all views never
+    exist at once. Views run on ``workers`` threads (default: up to 4 cores); each view's
+    result does not depend on it. Returns tracks [V,N,2] (pixels, +0.5 centres), visible
     [V,N], uv_distance [V,N] (the K-th UV distance), points [V,N,3].
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    v, h, w = points.shape[:3]
+    n = len(template_uvs)
+    out = {
+        "tracks": np.zeros((v, n, 2), np.float32),
+        "visible": np.zeros((v, n), bool),
+        "uv_distance": np.full((v, n), np.inf, np.float32),
+        "points": np.zeros((v, n, 3), np.float32),
+    }
+    queries = np.asarray(template_uvs, np.float64)
+    same_size = uv.shape[1:3] == (h, w)
+    resample_view = _masked_view if params.resample == "masked" else _plain_view
+    workers = max(1, min(v, workers or min(4, os.cpu_count() or 1)))
+    scratch = [(np.empty((h, w, 2), np.float32), np.empty((h, w), np.float32)) for _ in range(workers)]
+
+    def one(i: int, slot: int) -> None:
+        if same_size:
+            uv_i, mask_i = uv[i].astype(np.float32, copy=False), mask[i].astype(np.float32, copy=False)
+        else:
+            uv_i, mask_i = scratch[slot]
+            resample_view(uv[i], mask[i], uv_i, mask_i)
+        _view_tracks(queries, uv_i, mask_i, points, i, params, out)
+
+    if workers == 1:
+        for i in range(v):
+            one(i, 0)
+    else:
+        with ThreadPoolExecutor(workers) as pool:  # cv2, the KD-tree and numpy release the GIL
+            list(pool.map(lambda chunk: [one(i, chunk) for i in range(chunk, v, workers)], range(workers)))
+    dist_k = out["uv_distance"]
+    dist_k[~np.isfinite(dist_k)] = np.float32(np.finfo(np.float32).max)
+    return out
+
+
+def _view_tracks(queries: np.ndarray, uv: np.ndarray, mask: np.ndarray, points, i: int, params: KnnUVParams, out: dict[str, np.ndarray]) -> None:
+    """View ``i`` of :func:`knn_uv_tracks` from its UV [h,w,2] and mask [h,w] at the points'
+    resolution, written into row ``i`` of ``out``'s arrays."""
     from scipy.spatial import cKDTree
 
-    v, h, w = mask.shape
-    n = len(template_uvs)
-    tracks = np.zeros((v, n, 2), np.float32)
-    cand = np.zeros((v, n, 3), np.float32)
-    dist_k = np.full((v, n), np.inf, np.float32)
-    visible = np.zeros((v, n), bool)
-    queries = np.asarray(template_uvs, np.float64)
-    for i in range(v):
-        flat = np.flatnonzero(mask[i].reshape(-1) > params.mask_threshold)
-        if len(flat) < params.k:
-            continue
-        tree = cKDTree(uv[i].reshape(-1, 2)[flat].astype(np.float64), balanced_tree=False, compact_nodes=False)
-        dist, idx = tree.query(queries, k=params.k)
-        dist = dist.reshape(n, params.k)
-        pix = flat[idx.reshape(n, params.k)]  # flat pixel index of each neighbour
-        weight = 1.0 / (dist + params.eps)
-        weight /= weight.sum(axis=1, keepdims=True)
-        centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
-        near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(np.float64)
-        if params.fit == "affine":
-            offsets = uv[i].reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
-            tracks[i] = affine_at_query(offsets, weight, centres, params.ridge)
-        else:
-            tracks[i] = np.einsum("nk,nkc->nc", weight, centres)
-        cand[i] = np.einsum("nk,nkc->nc", weight, near)  # a blend of real points: a fit extrapolates across depth edges
-        dist_k[i] = dist[:, -1]
-        visible[i] = dist_k[i] < np.percentile(dist_k[i], params.percentile)
-        if params.max_distance_factor > 0:
-            footprint = np.percentile(dist_k[i], 20.0)  # the K-th distance of well-matched vertices
-            visible[i] &= dist_k[i] < params.max_distance_factor * footprint
-    dist_k[~np.isfinite(dist_k)] = np.float32(np.finfo(np.float32).max)
-    return {"tracks": tracks, "visible": visible, "uv_distance": dist_k, "points": cand}
+    n, w = len(queries), mask.shape[1]
+    flat = np.flatnonzero(mask.reshape(-1) > params.mask_threshold)
+    if len(flat) < params.k:
+        return
+    tree = cKDTree(uv.reshape(-1, 2)[flat].astype(np.float64), balanced_tree=False, compact_nodes=False)
+    dist, idx = tree.query(queries, k=params.k)
+    dist = dist.reshape(n, params.k)
+    pix = flat[idx.reshape(n, params.k)]  # flat pixel index of each neighbour
+    weight = 1.0 / (dist + params.eps)
+    weight /= weight.sum(axis=1, keepdims=True)
+    centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
+    near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(np.float64)
+    if params.fit == "affine":
+        offsets = uv.reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
+        out["tracks"][i] = affine_at_query(offsets, weight, centres, params.ridge)
+    else:
+        out["tracks"][i] = np.einsum("nk,nkc->nc", weight, centres)
+    out["points"][i] = np.einsum("nk,nkc->nc", weight, near)  # a blend of real points: a fit extrapolates across depth edges
+    dist_k = dist[:, -1].astype(np.float32)
+    out["uv_distance"][i] = dist_k
+    visible = dist_k < np.percentile(dist_k, params.percentile)
+    if params.max_distance_factor > 0:
+        footprint = np.percentile(dist_k, 20.0)  # the K-th distance of well-matched vertices
+        visible &= dist_k < params.max_distance_factor * footprint
+    out["visible"][i] = visible
 
 
 class KnnUVTracks(Plugin):
@@ -177,10 +227,7 @@ class KnnUVTracks(Plugin):
         else:
             points = geometry["points"]
         _, h, w, _ = points.shape
-        if params.resample == "masked":
-            uv, mask = resample_masked_uv(uvart["uv"], uvart["mask"], h, w)
-        else:
-            uv, mask = resample(uvart["uv"], h, w), resample(uvart["mask"], h, w)
+        uv, mask = uvart["uv"], uvart["mask"]
         if uv.shape[0] != points.shape[0]:
             raise UserError(f"The uv artifact has {uv.shape[0]} views but the geometry artifact has {points.shape[0]}; re-run both stages on the same frames.")
         out = knn_uv_tracks(template["uvs"], uv, mask, points, params)

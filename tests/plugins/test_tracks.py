@@ -188,3 +188,30 @@ def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
     # a large ridge flattens the slopes: the fit tends to the blend
     flat = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100, ridge=1e6))
     np.testing.assert_allclose(flat["tracks"], idw["tracks"], atol=1e-3)
+
+
+@pytest.mark.parametrize("mode", ["masked", "bilinear"])
+def test_maps_at_another_size_are_resampled_per_view_to_the_same_tracks_on_any_number_of_threads(mode):
+    """knn_uv_tracks resamples each view just before its KD-tree (the resampled maps of all
+    views never exist at once): the same bits as resampling every view first, on 1 or 3 threads."""
+    from vggtface.plugins.tracks.knn_uv import resample_masked_uv
+
+    rng = np.random.default_rng(4)
+    views, hu, h = 5, 40, 46
+    uv = np.stack([linear_uv(hu, hu) + rng.normal(0, 0.002, (hu, hu, 2)).astype(np.float32) for _ in range(views)])
+    mask = np.zeros((views, hu, hu), np.float32)
+    for i in range(views):
+        mask[i, 4 + i : 34, 6 : 36 - i] = 1.0
+    pts = rng.normal(size=(views, h, h, 3)).astype(np.float32)
+    q = rng.uniform(0.15, 0.85, size=(300, 2))
+    params = KnnUVParams(resample=mode)
+    if mode == "masked":
+        uv_b, mask_b = resample_masked_uv(uv, mask, h, h)
+    else:
+        uv_b, mask_b = resample(uv, h, h), resample(mask, h, h)
+    first = knn_uv_tracks(q, uv_b, mask_b, pts, params, workers=1)
+    assert first["visible"].sum() > 0.5 * views * len(q)
+    for workers in (1, 3):
+        again = knn_uv_tracks(q, uv, mask, pts, params, workers=workers)
+        for name, value in first.items():
+            np.testing.assert_array_equal(again[name], value, err_msg=f"{name}, {workers} threads")
