@@ -74,12 +74,11 @@ def _laplacian_cost_class():
             self.set_parameter_block_sizes([3] * rows_l.shape[1])
 
         def Evaluate(self, parameters, residuals, jacobians):
-            p = np.array(parameters)
-            residuals[:] = (self.l @ p - self.b).reshape(-1)
+            np.subtract(np.dot(self.l, np.array(parameters)), self.b, out=residuals.reshape(self.b.shape))
             if jacobians is not None:
-                for k, jk in enumerate(jacobians):
+                for jk, constant in zip(jacobians, self.jac):
                     if jk is not None:
-                        jk[:] = self.jac[k]
+                        jk[:] = constant
             return True
 
     return PatchLaplacian
