@@ -119,3 +119,16 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
     assert choose(list(summary.values()), ["a"]) == "s1"
+
+
+def test_bench_refuses_a_set_that_no_solver_of_the_run_would_read(tmp_path, capsys):
+    """A misspelt or misplaced --set would otherwise bench the defaults under the change's name."""
+    from vggtface.bench.synthetic import check_overrides, main
+
+    assert main(["--quick", "--solvers", "ceres-topba", "--set", "solve.tolerance=1e-3"]) == 2
+    assert "'solve' is not a solver of this run (ceres-topba)" in capsys.readouterr().err
+    assert main(["--quick", "--solvers", "ceres-topba", "--set", "ceres-topba.tolrance=1e-3"]) == 2
+    assert "ceres-topba has no parameter 'tolrance'" in capsys.readouterr().err
+    assert check_overrides({"ceres-topba": {"tolerance": 1e-3}, "tracks": {"fit": "idw"}}, ["ceres-topba"]) is None
+    assert check_overrides({"topba-paper": {"lam": 0.2}}, ["topba-paper"]) is None
+    assert "no parameter 'kk'" in check_overrides({"tracks": {"kk": 6}}, ["ceres-topba"])

@@ -308,6 +308,27 @@ def quick_cases():
 
 
 # ------------------------------------------------------------------------------- running
+def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | None:
+    """Why ``--set`` overrides cannot apply to the solvers run (one sentence), or None: each key
+    names ``tracks`` or a solver plugin the run uses (directly or through a variant), and each
+    parameter one of its fields; a silently dropped override would bench the default as the change."""
+    from vggtface.plugins.tracks.knn_uv import KnnUVParams
+
+    used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
+    for solver, params in overrides.items():
+        if solver == "tracks":
+            fields = KnnUVParams.model_fields
+        elif solver in used:
+            fields = _solver(solver)[1].model_fields
+        else:
+            return (f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
+                    "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE.")
+        bad = [k for k in params if k not in fields]
+        if bad:
+            return f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+    return None
+
+
 def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict) -> dict[str, Any]:
     solver, params = VARIANTS.get(label, (label, {}))
     fn, pcls = _solver(solver)
@@ -426,6 +447,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
+    problem_with_sets = check_overrides(overrides, solvers)
+    if problem_with_sets:
+        print(problem_with_sets, file=sys.stderr)
+        return 2
     families = list(args.families or FAMILIES)
     reference_cases: dict[tuple[str, str], tuple] = {}
     if args.quick:
