@@ -2,8 +2,9 @@
 
 Inside a function, ``plugins/``, ``stages/`` and ``vggtface/`` may import the project's own
 modules only where ALLOWED names the pair (importing file, target module) with the reason:
-the target pulls a heavy package (torch, ...) at its top, or importing it at the top would
-make a cycle. Everything else (the project's light modules) is imported at module top, so the
+the target pulls a heavy package (torch, ...) at its top, importing it at the top would make a
+cycle, or (``start-up:``) it serves one command only and ``import vggtface.cli`` (every
+command's start, a cached ``run`` included) must not pay for it. Everything else (the project's light modules) is imported at module top, so the
 dependencies of a module are read in its first lines.
 """
 
@@ -23,6 +24,15 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "cycle: confidence imports problem",
+    ("vggtface/cli.py", "vggtface.batch.command"): "start-up: vggtface batch",
+    ("vggtface/cli.py", "vggtface.evaluation"): "start-up: vggtface eval, --gt",
+    ("vggtface/cli.py", "vggtface.export"): "start-up: vggtface inspect --export",
+    ("vggtface/cli.py", "vggtface.inspection"): "start-up: vggtface inspect",
+    ("vggtface/cli.py", "vggtface.report"): "start-up: vggtface report",
+    ("vggtface/demo.py", "vggtface.plugins.synthetic.oracle"): "start-up: a run on a synthetic capture (api imports demo)",
+    ("vggtface/demo.py", "vggtface.synth"): "start-up: the demo's renderer (api imports demo)",
+    ("vggtface/demo.py", "vggtface.evaluation"): "start-up: the demo's errors (api imports demo)",
+    ("vggtface/bench/synthetic.py", "vggtface.plugins.tracks.knn_uv"): "start-up: --set tracks.* only",
 }
 
 
@@ -122,3 +132,13 @@ def test_the_allowed_cycles_are_cycles():
         tops = {_target(n, by_name[t].relative_to(ROOT)) for n in tree.body if isinstance(n, ast.ImportFrom)}
         tops |= {a.name for n in tree.body if isinstance(n, ast.Import) for a in n.names}
         assert me in tops, f"{f} imports {t} in a function for a cycle, but {t} no longer imports {me} at its top: move it up"
+
+
+def test_the_start_up_targets_stay_out_of_the_cli_import():
+    """A ``start-up:`` entry holds only while ``import vggtface.cli`` does not import its target
+    (some other top-level import would make the function-level one pointless)."""
+    targets = sorted({t for (f, t), why in ALLOWED.items() if why.startswith("start-up:") and not f.startswith("vggtface/bench/")})
+    probe = f"import json, sys\nimport vggtface.cli\nprint(json.dumps([m for m in {targets!r} if m in sys.modules]))"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == []

@@ -1,7 +1,8 @@
 """The ``vggtface`` command line (typer).
 
-Heavy modules (torch, pycolmap, model code, zarr) are imported inside the commands, so
-``vggtface --help`` and ``vggtface plugins`` answer quickly. A user mistake raises
+Heavy modules (torch, pycolmap, model code, zarr) and the modules of one command only
+(batch, export, report, evaluation) are imported inside the commands, so ``vggtface
+--help``, ``vggtface plugins`` and a cached ``run`` answer quickly. A user mistake raises
 :class:`vggtface.plugin.UserError`; :func:`main` prints its one sentence and exits with 2.
 """
 
@@ -15,16 +16,11 @@ import typer
 
 from vggtface import api, registry
 from vggtface.artifacts import Workspace
-from vggtface.batch.command import batch_command
 from vggtface.config import to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
-from vggtface.evaluation import evaluate, load_mesh
-from vggtface.export import export as export_views
-from vggtface.inspection import summarize
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
-from vggtface.report import write_report
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
 app = typer.Typer(
@@ -246,8 +242,10 @@ def inspect(
     if stage is not None:
         _stage_index(stage)
     gt_vertices = _gt_vertices(gt)
+    from vggtface.inspection import summarize
     _echo(summarize(ws, stage))
     if export is not None:
+        from vggtface.export import export as export_views
         paths = export_views(ws, export, None if stage is None else [stage], gt=gt_vertices)
         _echo(f"wrote {len(paths)} files to {export}")
 
@@ -259,6 +257,7 @@ def _gt_vertices(gt: Optional[Path]):
 
     if not gt.is_file():
         raise UserError(f"--gt file {gt} does not exist.")
+    from vggtface.evaluation import load_mesh
     return load_mesh(gt)["vertices"]
 
 
@@ -276,6 +275,7 @@ def report(
         if "://" in str(workspace) and not str(workspace).startswith("file://"):
             raise UserError(f"Workspace {workspace} is not a local folder; pass -o FILE for the report.")
         out = Path(str(workspace).removeprefix("file://")) / "report.html"
+    from vggtface.report import write_report
     info = write_report(ws, out, _gt_vertices(gt))
     _echo(f"wrote {info['path']} ({info['bytes'] / 1e6:.2f} MB, {info['images']} images, {info['seconds']:.2f} s)")
 
@@ -324,6 +324,7 @@ def eval_(
     for p, what in ((mesh, "MESH"), (gt, "--gt")):
         if not p.is_file():
             raise UserError(f"{what} file {p} does not exist.")
+    from vggtface.evaluation import evaluate
     metrics = evaluate(mesh, gt)
     for key, value in metrics.items():
         _echo(f"{key:<28} {value:.4f}" if isinstance(value, float) else f"{key:<28} {value}")
@@ -365,6 +366,7 @@ def batch(
     status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
 ) -> None:
     """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    from vggtface.batch.command import batch_command
     code = batch_command(
         list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),
         sets=set_, until=until, workers=workers, model_gpus=model_gpus, retries=retries, strict=strict, status=status,

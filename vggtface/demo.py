@@ -17,11 +17,8 @@ import numpy as np
 
 from vggtface.config import defaults, merge, parse_overrides
 from vggtface.errors import UserError
-from vggtface.evaluation import chamfer_mm, per_vertex_error_mm, similarity_align
 from vggtface.pipeline import Pipeline, ResolvedStage, fingerprint
-from vggtface.plugins.synthetic.oracle import recorded_template
 from vggtface.registry import load, make_params
-from vggtface.synth import load_capture, make_capture, write_capture
 
 
 DEMO_TEXTURE_SIZE = 1024
@@ -67,6 +64,8 @@ def with_capture_template(config: dict[str, Any], saved: dict[str, Any] | None =
     oracles = [s for s in ("geometry", "uv") if planned.get(s, {}).get("plugin") == "oracle"]
     if not oracles:
         return config
+    from vggtface.plugins.synthetic.oracle import recorded_template  # a synthetic capture's record (imports the renderer)
+
     folder = next((planned[s]["capture"] for s in oracles if planned[s].get("capture")), None) or planned.get("frames", {}).get("input")
     if isinstance(folder, (list, tuple)):
         folder = str(Path(folder[0]).parent) if folder else None
@@ -87,6 +86,8 @@ def make_synthetic_capture(
     size: int = 518,
 ) -> Path:
     """Render a synthetic capture of a deformed template into ``out`` and return the folder."""
+    from vggtface.synth import make_capture, write_capture
+
     template_cfg = _template_config(template, [s for s in template_sets if s.startswith("template")])
     arrays = load_template_arrays(template_cfg)
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
@@ -112,6 +113,9 @@ def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, see
 
 def errors_mm(workspace, capture_dir: Path) -> dict[str, float]:
     """Per-vertex error of the solved vertices and chamfer of the mesh against the ground truth (mm)."""
+    from vggtface.evaluation import chamfer_mm, per_vertex_error_mm, similarity_align
+    from vggtface.synth import load_capture
+
     capture = load_capture(capture_dir)
     solve = workspace.current("solve")
     mesh = workspace.current("mesh")
