@@ -18,8 +18,13 @@ outputs; ``--inputs oracle`` uses the oracle plugins (``--level``). Printed:
   template from the user cache, which a first untimed run fills), a fully cached re-run, and
   the workspace size (file bytes; disk blocks in brackets).
 
-The machine's load average is printed with the tables: on a shared machine the figures are
-noisy.
+The machine's load average and speed are printed with the tables: on a shared machine the
+figures are noisy, and this 2-core VM's speed drifts by up to 2x from one minute to the next,
+so each row carries ``speed s``, the seconds of a fixed pure-Python and numpy workload taken
+just before it (compare rows whose speed agrees). The project's own modules are byte-compiled
+first (``compileall``), as every run after a user's first finds them: with
+``PYTHONDONTWRITEBYTECODE=1`` (set in this sandbox) each new process would otherwise compile
+about 70-150 modules again (0.1-0.25 s).
 """
 
 from __future__ import annotations
@@ -44,6 +49,36 @@ def _du(path: Path) -> tuple[int, int]:
 
 def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _speed() -> float:
+    """Seconds of a fixed workload (a pure-Python loop and numpy matrix products, one thread's
+    worth each): the machine's speed at this moment, best of three."""
+    import numpy as np
+
+    x = np.random.default_rng(0).random((400, 400))
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        total = 0
+        for i in range(1_500_000):
+            total += i
+        for _ in range(20):
+            x @ x
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _byte_compile() -> None:
+    """Byte-compile the project's modules (vggtface, its plugins and stages) in place."""
+    import compileall
+
+    import vggtface
+    import vggtface.plugins
+    import vggtface.stages
+
+    for folder in {Path(vggtface.__file__).parent, *map(Path, vggtface.plugins.__path__), *map(Path, vggtface.stages.__path__)}:
+        compileall.compile_dir(str(folder), quiet=1)
 
 
 def _config(args, capture: Path, layout: Path | None) -> dict:
@@ -124,14 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ, VGGTFACE_QUIET="1", VGGTFACE_CACHE=str(out / "user-cache"))
     os.environ["VGGTFACE_CACHE"] = env["VGGTFACE_CACHE"]  # the in-process runs share the bench's cache
 
+    if args.runs > 0:
+        _byte_compile()
     summary = []
     for views in args.views:
-        t0 = time.perf_counter()
+        speed = _speed()
         capture = make_synthetic_capture(out / f"capture-{views}", template=args.template, template_sets=args.template_sets, views=views, seed=0)
         layout = None
         if args.inputs == "imported":
             layout = write_layout(out / f"official-{views}", load_capture(capture), "blobs", "typical", 0)
-        synth_s = time.perf_counter() - t0
         cfg = _config(args, capture, layout)
         pipe = Pipeline(out / f"workspace-{views}", cfg)
         outcomes = pipe.run(["mesh"])
@@ -163,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             if proc.returncode != 0 or proc.stdout.count("cached") < len(outcomes):
                 print(f"the re-run at {views} views was not fully cached:\n{proc.stdout}{proc.stderr}", file=sys.stderr)
         size, disk = _du(Path(ws.root))
-        summary.append((views, med, wall, first, cached_s, size, disk, synth_s))
+        summary.append((views, med, wall, first, cached_s, size, disk, speed))
         for r in range(args.runs):
             shutil.rmtree(out / f"cli-{views}-{r}", ignore_errors=True)
         _table(args, summary)
@@ -173,12 +209,13 @@ def main(argv: list[str] | None = None) -> int:
 def _table(args, summary: list[tuple]) -> None:
     """The per-view-count table (printed again after every view count, so a cut run keeps its rows)."""
     print(f"\ngeometry half (median of {args.repeat}) and whole runs (median of {args.runs}), {args.inputs} inputs, seconds; load average {_load()}")
-    head = "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB |"
+    head = "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB | speed s |"
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
-    for views, med, wall, first, cached_s, size, disk, _ in summary:
+    for views, med, wall, first, cached_s, size, disk, speed in summary:
         whole = f"{statistics.median(wall):.2f}" if wall else "-"
-        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} | {size / 1e6:.1f} ({disk / 1e6:.1f}) |", flush=True)
+        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} "
+              f"| {size / 1e6:.1f} ({disk / 1e6:.1f}) | {speed:.3f} |", flush=True)
 
 
 if __name__ == "__main__":
