@@ -59,11 +59,17 @@ def resample(maps: np.ndarray, height: int, width: int) -> np.ndarray:
     """Bilinear resampling of [V,hu,wu,C] or [V,hu,wu] maps to [V,h,w,...] (half-pixel centres)."""
     if maps.shape[1:3] == (height, width):
         return maps.astype(np.float32, copy=False)
-    import cv2
-
     out = np.empty((len(maps), height, width) + maps.shape[3:], np.float32)
     for i, m in enumerate(maps):
-        out[i] = cv2.resize(np.ascontiguousarray(m, dtype=np.float32), (width, height), interpolation=cv2.INTER_LINEAR).reshape(out.shape[1:])
+        _resize(m, out[i])
+    return out
+
+
+def _resize(image: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``image`` [hu,wu] or [hu,wu,C] bilinearly resampled (OpenCV, half-pixel centres) into ``out`` [h,w,...]; returns ``out``."""
+    import cv2
+
+    out[...] = cv2.resize(np.ascontiguousarray(image, dtype=np.float32), (out.shape[1], out.shape[0]), interpolation=cv2.INTER_LINEAR).reshape(out.shape)
     return out
 
 
@@ -85,22 +91,16 @@ def resample_masked_uv(uv: np.ndarray, mask: np.ndarray, height: int, width: int
 
 def _masked_view(uv: np.ndarray, mask: np.ndarray, out_uv: np.ndarray, out_mask: np.ndarray) -> None:
     """One view of :func:`resample_masked_uv`, written into ``out_uv`` [h,w,2] and ``out_mask`` [h,w]."""
-    import cv2
-
-    size = (out_mask.shape[1], out_mask.shape[0])
-    m = np.ascontiguousarray(mask, dtype=np.float32)
-    cv2.resize(m, size, dst=out_mask, interpolation=cv2.INTER_LINEAR)
-    weighted = cv2.resize(np.ascontiguousarray(uv * m[..., None], dtype=np.float32), size, interpolation=cv2.INTER_LINEAR)
-    np.divide(weighted, np.maximum(out_mask, 1e-6)[..., None], out=out_uv)
+    m = np.asarray(mask, dtype=np.float32)
+    _resize(m, out_mask)
+    _resize(uv * m[..., None], out_uv)  # the resampled uv * mask, divided below by the resampled mask
+    np.divide(out_uv, np.maximum(out_mask, 1e-6)[..., None], out=out_uv)
 
 
 def _plain_view(uv: np.ndarray, mask: np.ndarray, out_uv: np.ndarray, out_mask: np.ndarray) -> None:
     """One view of :func:`resample` of the UV and the mask (the reference's bilinear)."""
-    import cv2
-
-    size = (out_mask.shape[1], out_mask.shape[0])
-    cv2.resize(np.ascontiguousarray(mask, dtype=np.float32), size, dst=out_mask, interpolation=cv2.INTER_LINEAR)
-    out_uv[:] = cv2.resize(np.ascontiguousarray(uv, dtype=np.float32), size, interpolation=cv2.INTER_LINEAR).reshape(out_uv.shape)
+    _resize(mask, out_mask)
+    _resize(uv, out_uv)
 
 
 def affine_at_query(offsets: np.ndarray, weight: np.ndarray, values: np.ndarray, ridge: float = 0.01) -> np.ndarray:
