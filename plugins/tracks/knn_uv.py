@@ -147,6 +147,8 @@ def knn_uv_tracks(
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    from scipy.spatial import cKDTree  # imported here, once, before the threads start
+
     v, h, w = points.shape[:3]
     n = len(template_uvs)
     out = {
@@ -167,7 +169,7 @@ def knn_uv_tracks(
         else:
             uv_i, mask_i = scratch[slot]
             resample_view(uv[i], mask[i], uv_i, mask_i)
-        _view_tracks(queries, uv_i, mask_i, points, i, params, out)
+        _view_tracks(queries, uv_i, mask_i, points, i, params, out, cKDTree)
 
     if workers == 1:
         for i in range(v):
@@ -180,16 +182,15 @@ def knn_uv_tracks(
     return out
 
 
-def _view_tracks(queries: np.ndarray, uv: np.ndarray, mask: np.ndarray, points, i: int, params: KnnUVParams, out: dict[str, np.ndarray]) -> None:
+def _view_tracks(queries: np.ndarray, uv: np.ndarray, mask: np.ndarray, points, i: int, params: KnnUVParams, out: dict[str, np.ndarray],
+                 kdtree) -> None:
     """View ``i`` of :func:`knn_uv_tracks` from its UV [h,w,2] and mask [h,w] at the points'
-    resolution, written into row ``i`` of ``out``'s arrays."""
-    from scipy.spatial import cKDTree
-
+    resolution, written into row ``i`` of ``out``'s arrays; ``kdtree`` is scipy's cKDTree."""
     n, w = len(queries), mask.shape[1]
     flat = np.flatnonzero(mask.reshape(-1) > params.mask_threshold)
     if len(flat) < params.k:
         return
-    tree = cKDTree(uv.reshape(-1, 2)[flat].astype(np.float64), balanced_tree=False, compact_nodes=False)
+    tree = kdtree(uv.reshape(-1, 2)[flat].astype(np.float64), balanced_tree=False, compact_nodes=False)
     dist, idx = tree.query(queries, k=params.k)
     dist = dist.reshape(n, params.k)
     pix = flat[idx.reshape(n, params.k)]  # flat pixel index of each neighbour
