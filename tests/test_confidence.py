@@ -28,7 +28,7 @@ def solved():
     tracks[::2][:, bad] += np.array([5.0, -3.0])  # half the views see the patch 6 px off (passes the gate)
     problem = p.with_(visible=visible, tracks=tracks, template=template)
     sol = ceres_topba(problem, CeresTopBAParams(min_inliers=10, refine_focal=True, tolerance=1e-5))  # the case perturbs the start focal; converged
-    conf = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, sol.report)
+    conf = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, sol.objective)
     err = aligned_error_mm(sol.points, true)
     rest = np.setdiff1d(np.arange(p.num_points), np.r_[occ, bad])
     return problem, sol, conf, err, occ, bad, rest

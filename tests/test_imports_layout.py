@@ -23,7 +23,6 @@ HEAVY = ("torch", "pycolmap", "pyceres", "cv2", "av", "scipy", "trimesh", "pymes
 ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
-    ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "cycle: confidence imports problem",
     ("vggtface/cli.py", "vggtface.batch.command"): "start-up: vggtface batch",
     ("vggtface/cli.py", "vggtface.evaluation"): "start-up: vggtface eval, --gt",
     ("vggtface/cli.py", "vggtface.export"): "start-up: vggtface inspect --export",

@@ -52,6 +52,19 @@ def project_views(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.nda
     return px, z
 
 
+def squared_reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+    """||pi_i(p_j) - q_ij||^2 [V,N] (px^2) of points [N,3] projected into every view against tracks
+    [V,N,2] (px); +inf where a point is behind the camera."""
+    px, z = project_views(points, intrinsics, extrinsics)
+    s = np.sum((px - tracks) ** 2, axis=-1)
+    return np.where(z > 0, s, np.inf)
+
+
+def reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+    """||pi_i(p_j) - q_ij|| [V,N] (px): the square root of :func:`squared_reprojection_errors`."""
+    return np.sqrt(squared_reprojection_errors(points, intrinsics, extrinsics, tracks))
+
+
 def unproject_pixels(pixels: np.ndarray, depth: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
     """World points [...,3] of pixel positions [...,2] (+0.5 centres) at camera depth z [...]."""
     k = np.asarray(intrinsic, dtype=np.float64)

@@ -27,8 +27,10 @@ from vggtface.plugin import Plugin, Result
 from .ceres_ba import CeresBAParams, ceres_availability, ceres_ba
 from .params import preset
 from .laplacian import adjacency, aligned_template
-from .problem import Solution, SolveProblem, from_inputs
-from .report import reprojection_cost, reprojection_rmse
+from .objective import reprojection_cost
+from .problem import SolveProblem, from_inputs
+from .report import reprojection_rmse
+from .solution import Solution
 
 
 class _AlternatingFields(CeresBAParams):
@@ -136,7 +138,7 @@ def alternating(problem: SolveProblem, params: AlternatingParams) -> Solution:
         )
         fitted = fitted * scale
         reports.append({"ba": sol.report, "fit": info, "vertices_fitted_to": int(moved.sum())})
-        sol = Solution(fitted, sol.extrinsic, sol.intrinsic, sol.inliers, sol.report)
+        sol = Solution(fitted, sol.extrinsic, sol.intrinsic, sol.inliers, sol.report, sol.objective)
         cur = problem.with_(points=fitted, extrinsic=sol.extrinsic, intrinsic=sol.intrinsic)
     assert sol is not None
     first, last = reports[0]["ba"], reports[-1]["ba"]
@@ -162,7 +164,7 @@ def alternating(problem: SolveProblem, params: AlternatingParams) -> Solution:
         "initial": report["costs"]["reprojection"]["initial"],
         "final": report["costs"]["reprojection"]["final"],
     }
-    return Solution(sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, report)
+    return Solution(sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, report, sol.objective)
 
 
 class Alternating(Plugin):

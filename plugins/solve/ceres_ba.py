@@ -20,8 +20,9 @@ from vggtface.plugin import Plugin, Result
 
 from .colmap_model import build_bundle, run_solver, solver_options
 from .params import BundleParams, TrustRegionParams
-from .problem import Solution, SolveProblem, from_inputs
+from .problem import SolveProblem, from_inputs
 from .rounds import solve_rounds
+from .solution import Solution
 
 
 class CeresBAParams(BundleParams, TrustRegionParams):

@@ -34,8 +34,9 @@ from .colmap_model import ITERATIVE_SOLVERS, build_bundle, run_solver, solver_op
 from .laplacian import row_clusters
 from .params import TrustRegionParams, TopBAParams, preset
 from .objective import Objective
-from .problem import Solution, SolveProblem, from_inputs
+from .problem import SolveProblem, from_inputs
 from .rounds import solve_topba_rounds
+from .solution import Solution
 from .threads import blas_threads
 
 

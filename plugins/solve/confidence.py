@@ -20,21 +20,23 @@ For vertex j, with the solution's used tracks ``inliers[:, j]``:
   cost share is reported but left out of the product: a vertex that fits its tracks exactly has
   almost no reprojection cost, so a large share there does not mean it is poorly determined.
 
-Pure numpy/scipy; reads only the problem, the solution and the report's ``lam``/``laplacian``/
-``weights``/``rounds[-1].mu``/``loss``/``loss_scale`` when present.
+L, mu and the Laplacian variant are those of the objective the solve's last round minimised
+(objective.py), b is that variant's target at the solved points; the loss and its scale are the
+bundle parameters' defaults (a solve without an objective, ``none``, has no Laplacian term).
+Pure numpy/scipy.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from .laplacian import laplacian_matrix, laplacian_target
-from .problem import SolveProblem
-from .report import robust_rho, squared_reprojection
+from vggtface.geometry import squared_reprojection_errors
 
-DEFAULT_LOSS = ("cauchy", 2.0)
+from .laplacian import laplacian_target
+from .objective import Objective
+from .params import BundleParams
+from .problem import SolveProblem
+from .robust_loss import rho
 
 
 def vertex_confidence(
@@ -43,33 +45,24 @@ def vertex_confidence(
     extrinsic: np.ndarray,
     intrinsic: np.ndarray,
     inliers: np.ndarray,
-    report: dict[str, Any] | None = None,
+    objective: Objective | None = None,
 ) -> dict[str, np.ndarray]:
     """The per-vertex arrays of the module doc: tracks_used, views_seen (i4 [N]), residual_px,
-    laplacian_share, confidence (f4 [N])."""
-    report = report or {}
+    laplacian_share, confidence (f4 [N]); ``objective``: the last round's (None: no solve)."""
     pts = np.asarray(points, dtype=np.float64)
     used = np.asarray(inliers, dtype=bool)
     n = pts.shape[0]
-    s2 = squared_reprojection(pts, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), problem.tracks)
+    s2 = squared_reprojection_errors(pts, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), problem.tracks)
     s2 = np.where(used & np.isfinite(s2), s2, 0.0)
     tracks_used = used.sum(0)
     residual = np.sqrt(s2.sum(0) / np.maximum(tracks_used, 1))
-    loss = str(report.get("loss", DEFAULT_LOSS[0]))
-    scale = float(report.get("loss_scale", DEFAULT_LOSS[1]))
-    if loss not in ("none", "huber", "cauchy", "soft-l1"):
-        loss = "none"
-    rho = np.where(used, robust_rho(s2, loss, scale), 0.0)
-    e_rep = 0.5 * rho.sum(0)
-    e_lap = np.zeros(n)
-    lam = float(report.get("lam", 0.0) or 0.0)
-    rounds = report.get("rounds") or []
-    mu = float(rounds[-1].get("mu", 0.0) or 0.0) if rounds else 0.0
-    if lam > 0 and mu > 0:
-        lap = laplacian_matrix(problem.faces, n, str(report.get("weights", "uniform")), problem.template)
-        target = laplacian_target(lap, str(report.get("laplacian", "uniform")), problem.template, pts, used.any(0))
-        r = lap @ pts - target
-        e_lap = 0.5 * mu * np.sum(r * r, axis=1)
+    loss = BundleParams.model_fields["loss"].default
+    scale = BundleParams.model_fields["loss_scale"].default
+    if objective is not None and objective.lap is not None and objective.mu > 0:
+        e_rep = 0.5 * np.where(used, rho(s2, loss, scale), 0.0).sum(0)
+        target = laplacian_target(objective.lap, objective.params.laplacian, problem.template, pts, used.any(0))
+        r = objective.lap @ pts - target
+        e_lap = 0.5 * objective.mu * np.sum(r * r, axis=1)
         share = np.where(tracks_used > 0, e_lap / np.maximum(e_lap + e_rep, 1e-300), 1.0)
         share = np.where((tracks_used > 0) & (e_lap + e_rep <= 0), 0.0, share)
     else:

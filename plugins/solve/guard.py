@@ -26,12 +26,13 @@ from typing import Callable
 
 import numpy as np
 
+from vggtface.errors import UserError
 from vggtface.geometry import camera_centers
 
 from .cameras import focal_of
 from .params import BundleParams
-from .problem import Solution, SolveProblem
-from vggtface.errors import UserError
+from .problem import SolveProblem
+from .solution import Solution
 
 SIZE_RATIO_LIMIT = 1.5
 SCALE_LIMIT = 10.0
@@ -116,4 +117,4 @@ def _with_guard(solution: Solution, first: list[str], fallback: list[str] | None
     report = dict(solution.report)
     report["guard"] = {"first_attempt": first, "fallback": "focal held" if fallback is not None else None, "fallback_problems": fallback}
     report["warnings"] = [*report.get("warnings", []), warning]
-    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective)

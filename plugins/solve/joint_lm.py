@@ -26,26 +26,15 @@ from vggtface.plugin import Plugin, Result
 from .cameras import focal_of, start_intrinsics
 from .objective import Objective
 from .params import TopBAParams, TrustRegionParams
-from .problem import Solution, SolveProblem, from_inputs
-from .report import robust_rho
+from .problem import SolveProblem, from_inputs
+from . import robust_loss
 from .rounds import solve_topba_rounds
+from .solution import Solution
 from .threads import blas_threads
 
 
 class JointLMParams(TopBAParams, TrustRegionParams):
     """The TopBA objective's parameters and the trust-region strategy."""
-
-
-def _rho_weights(s: np.ndarray, loss: str, scale: float) -> np.ndarray:
-    """rho'(s) of Ceres' losses (IRLS weights)."""
-    if loss == "none":
-        return np.ones_like(s)
-    a2 = scale * scale
-    if loss == "huber":
-        return np.where(s <= a2, 1.0, scale / np.sqrt(np.maximum(s, a2)))
-    if loss == "cauchy":
-        return 1.0 / (1.0 + s / a2)
-    raise ValueError(loss)
 
 
 class _Layout:
@@ -252,7 +241,7 @@ class JointLMSolver:
     def _reproj_cost(self, res, z):
         s = np.sum(res * res, axis=-1)
         s = np.where(self.obj.used, np.where(z > 0, s, np.inf), 0.0)
-        return s, 0.5 * float(robust_rho(s, self.obj.loss, self.obj.loss_scale)[self.obj.used].sum())
+        return s, 0.5 * float(robust_loss.rho(s, self.obj.loss, self.obj.loss_scale)[self.obj.used].sum())
 
     def _other_cost(self, st: _State) -> float:
         c = 0.0
@@ -274,7 +263,7 @@ class JointLMSolver:
         v, n = obj.used.shape
         res, x, z, uv = self._residuals(st)
         s, cost = self._reproj_cost(res, z)
-        w = np.sqrt(_rho_weights(s, obj.loss, obj.loss_scale)) * self.mask  # [V,N]
+        w = np.sqrt(robust_loss.rho_prime(s, obj.loss, obj.loss_scale)) * self.mask  # [V,N]
         f = st.focal[:, None]
         a = np.zeros((v, n, 2, 3))
         a[..., 0, 0] = a[..., 1, 1] = f / z

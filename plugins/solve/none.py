@@ -5,11 +5,12 @@ from __future__ import annotations
 import time
 from typing import Mapping
 
-
 from vggtface.plugin import Params, Plugin, Result
 
-from .problem import Solution, SolveProblem, from_inputs
-from .report import make_report, reprojection_cost, reprojection_rmse
+from .objective import reprojection_cost
+from .problem import SolveProblem, from_inputs
+from .report import make_report, reprojection_rmse
+from .solution import Solution
 
 
 def no_solve(problem: SolveProblem) -> Solution:

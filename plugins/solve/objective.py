@@ -1,14 +1,13 @@
 """The TopBA objective, set up identically for every joint solver (ceres-topba, joint-lm).
 
-E = 1/2 sum_{ij used} rho(||pi(K_i, R_i, t_i, p_j) - q_ij||^2)           (px^2)
+E = 1/2 sum_{ij used} rho(||pi(K_i, R_i, t_i, p_j) - q_ij||^2)           (px^2, robust_loss.py)
   + 1/2 mu sum_j ||(L p)_j - b_j||^2                                       (laplacian.py)
   + 1/2 sum_g ((f_g - f0_g) / sigma_g)^2                                   (focal prior, optional)
 over the cameras of the active views (SIMPLE_PINHOLE: one focal, principal point fixed) and all
 template vertices. Used tracks: the reference's gate (problem.reject_tracks) on vertices with
-at least two inliers. A single track is not used: colmap's BA needs two, and on the benchmark
-it does not help even where it is all there is (typical-16-occluded, vertices only one view
-sees: 0.714 mm with their one track, 0.694 mm held by the Laplacian alone), nor as the lone
-inlier of a vertex seen more often (typical per-vertex 0.853 -> 0.868 mm). Gauge: colmap's TWO_CAMS_FROM_WORLD (cameras.gauge_of).
+at least two inliers; a vertex's single track is not used (colmap's BA needs two). The Laplacian
+term is there for the TopBA parameters (params.TopBAParams) with lam > 0. Gauge: colmap's
+TWO_CAMS_FROM_WORLD (cameras.gauge_of).
 """
 
 from __future__ import annotations
@@ -17,17 +16,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vggtface.geometry import squared_reprojection_errors
+
 from .cameras import focal_of, gauge_of
 from .laplacian import laplacian_cost, laplacian_matrix, laplacian_target, laplacian_weight
-from .params import BundleParams
+from .params import BundleParams, TopBAParams
 from .problem import SolveProblem, check_solvable, reject_tracks
-from .report import reprojection_cost
+from .robust_loss import rho
+
+
+def reprojection_cost(points, intrinsic, extrinsic, tracks, mask, loss: str = "none", scale: float = 1.0) -> float:
+    """1/2 sum over ``mask`` [V,N] of rho(squared reprojection error) (px^2)."""
+    if not mask.any():
+        return 0.0
+    s = squared_reprojection_errors(points, intrinsic, extrinsic, tracks)[mask]
+    return float(0.5 * rho(s, loss, scale).sum())
 
 
 @dataclass
 class Objective:
-    """Everything that defines E for one round (see the module doc)."""
+    """Everything that defines E for one round (see the module doc): the solver's parameters and
+    what the round derived from them and from its start."""
 
+    params: BundleParams
     tracks: np.ndarray  # [V,N,2]
     used: np.ndarray  # [V,N]
     active: np.ndarray  # [V]
@@ -35,13 +46,32 @@ class Objective:
     lap: object  # CSR [N,N] or None (no Laplacian term)
     target: np.ndarray  # [N,3]
     mu: float
-    loss: str
-    loss_scale: float
-    shared_intrinsics: bool
-    refine_focal: bool
-    focal_prior: float
     focal0: np.ndarray  # [V] prior means (backbone focal)
-    focal_bound: float = 0.0  # hard bound on |f / f0 - 1| (Ceres solvers; 0 = none)
+
+    @property
+    def loss(self) -> str:
+        return self.params.loss
+
+    @property
+    def loss_scale(self) -> float:
+        return self.params.loss_scale
+
+    @property
+    def shared_intrinsics(self) -> bool:
+        return self.params.shared_intrinsics
+
+    @property
+    def refine_focal(self) -> bool:
+        return self.params.refine_focal
+
+    @property
+    def focal_prior(self) -> float:
+        return self.params.focal_prior
+
+    @property
+    def focal_bound(self) -> float:
+        """Hard bound on |f / f0 - 1| (Ceres solvers; 0 = none)."""
+        return self.params.focal_bound
 
     def prior_groups(self) -> list[np.ndarray]:
         act = np.flatnonzero(self.active)
@@ -73,14 +103,11 @@ def make_objective(
     extrinsic: np.ndarray,
     intrinsic: np.ndarray,
     params: BundleParams,
-    lam: float = 0.0,
-    laplacian: str = "uniform",
-    weights: str = "uniform",
     lap=None,
     gate: float | None = None,
 ) -> Objective:
     """Gate the tracks against the given state (``gate`` px, default ``params.max_reproj_error``)
-    and set up E (``lam`` = 0: no Laplacian term)."""
+    and set up E; ``lap``: the Laplacian of an earlier round, reused."""
     gate = params.max_reproj_error if gate is None else gate
     inliers, active = reject_tracks(problem, points, intrinsic, extrinsic, gate, params.min_inliers)
     check_solvable(problem, inliers, active, f"{int(inliers.sum())} inlier tracks in {int(active.sum())} views")
@@ -89,14 +116,15 @@ def make_objective(
     if active.sum() < 2:
         check_solvable(problem, used, active, "fewer than two views keep tracks of vertices seen twice")
     n = problem.num_points
-    if lam > 0:
+    if isinstance(params, TopBAParams) and params.lam > 0:
         if lap is None:
-            lap = laplacian_matrix(problem.faces, n, weights, problem.template)
-        target = laplacian_target(lap, laplacian, problem.template, points, used.any(0))
-        mu = laplacian_weight(lam, points, intrinsic, extrinsic, used)
+            lap = laplacian_matrix(problem.faces, n, params.weights, problem.template)
+        target = laplacian_target(lap, params.laplacian, problem.template, points, used.any(0))
+        mu = laplacian_weight(params.lam, points, intrinsic, extrinsic, used)
     else:
         lap, target, mu = None, np.zeros((n, 3)), 0.0
     return Objective(
+        params=params,
         tracks=problem.tracks,
         used=used,
         active=active,
@@ -104,11 +132,5 @@ def make_objective(
         lap=lap,
         target=target,
         mu=mu,
-        loss=params.loss,
-        loss_scale=params.loss_scale,
-        shared_intrinsics=params.shared_intrinsics,
-        refine_focal=params.refine_focal,
-        focal_prior=params.focal_prior,
         focal0=focal_of(problem.intrinsic),
-        focal_bound=params.focal_bound,
     )

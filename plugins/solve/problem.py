@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from vggtface.errors import UserError
-from vggtface.geometry import project_views
-from vggtface.plugin import Inputs, Result
+from vggtface.geometry import reprojection_errors
+from vggtface.plugin import Inputs
 
 
 @dataclass
@@ -104,13 +104,6 @@ def _fused_by_min_reprojection(fusion) -> bool:
     return attrs.get("plugin") == "min-reprojection" and params.get("candidates", "visible") == "visible"
 
 
-def reprojection_errors(points: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray, tracks: np.ndarray) -> np.ndarray:
-    """Per-track reprojection error [V,N] in px; points behind a camera get +inf."""
-    px, z = project_views(points, intrinsic, extrinsic)
-    err = np.linalg.norm(px - tracks, axis=-1)
-    return np.where(z > 0, err, np.inf)
-
-
 def reject_tracks(
     problem: SolveProblem,
     points: np.ndarray,
@@ -140,34 +133,4 @@ def check_solvable(problem: SolveProblem, inliers: np.ndarray, active: np.ndarra
         raise UserError(
             f"Fewer than two views keep enough inlier tracks after rejection; lower solve.min_inliers "
             f"or raise solve.max_reproj_error ({param_hint})."
-        )
-
-
-@dataclass
-class Solution:
-    """A solver's output: points [N,3], extrinsic [V,3,4], intrinsic [V,3,3], inliers [V,N], report."""
-
-    points: np.ndarray
-    extrinsic: np.ndarray
-    intrinsic: np.ndarray
-    inliers: np.ndarray
-    report: dict
-
-    def to_result(self, problem: SolveProblem):
-        """The stage Result (float32 arrays, the per-vertex confidence of confidence.py; attrs report and image_size [w, h])."""
-        from .confidence import vertex_confidence  # a cycle: confidence builds on this module
-
-        return Result(
-            arrays={
-                "points": np.asarray(self.points, dtype=np.float32),
-                "extrinsic": np.asarray(self.extrinsic, dtype=np.float32),
-                "intrinsic": np.asarray(self.intrinsic, dtype=np.float32),
-                "inliers": np.asarray(self.inliers, dtype=bool),
-                **vertex_confidence(problem, self.points, self.extrinsic, self.intrinsic, self.inliers, self.report),
-            },
-            attrs={
-                "report": self.report,
-                "image_size": [int(problem.image_size[0]), int(problem.image_size[1])],
-                "warnings": list(self.report.get("warnings", [])),
-            },
         )

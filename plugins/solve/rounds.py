@@ -13,14 +13,15 @@ from typing import Callable
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, umeyama
+from vggtface.geometry import apply_similarity, reprojection_errors, umeyama
 from vggtface.progress import progress
 
 from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
-from .problem import Solution, SolveProblem, reprojection_errors
+from .problem import SolveProblem
 from .report import make_report, reprojection_rmse
+from .solution import Solution
 from .start import checked_start
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
@@ -52,16 +53,11 @@ def solve_rounds(
     params: BundleParams,
     solver_name: str,
     backend: Backend,
-    lam: float = 0.0,
-    laplacian: str = "uniform",
-    weights: str = "uniform",
     extra_report: dict | None = None,
 ) -> Solution:
-    """Run ``params.rounds`` rounds of ``backend`` under the degeneracy guard (guard.py) and
-    build the Solution with its report."""
-    return guarded_solve(
-        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report)
-    )
+    """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
+    under the degeneracy guard (guard.py) and build the Solution with its report and last objective."""
+    return guarded_solve(problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report))
 
 
 def _solve_rounds_once(
@@ -69,9 +65,6 @@ def _solve_rounds_once(
     params: BundleParams,
     solver_name: str,
     backend: Backend,
-    lam: float,
-    laplacian: str,
-    weights: str,
     extra_report: dict | None,
 ) -> Solution:
     t0 = time.perf_counter()
@@ -84,7 +77,7 @@ def _solve_rounds_once(
         gate = params.regate if (r > 0 and params.regate > 0) else params.max_reproj_error
         if r == 0 and params.adaptive_gate > 0 and params.max_reproj_error > 0:
             gate = adaptive_gate(problem, params.adaptive_gate, params.max_reproj_error)
-        obj = make_objective(problem, pts, ext, intr, params, lam, laplacian, weights, lap, gate)
+        obj = make_objective(problem, pts, ext, intr, params, lap, gate)
         lap = obj.lap
         c_init = obj.costs(pts, ext, intr)
         rmse0 = reprojection_rmse(pts, intr, ext, problem.tracks, obj.used)
@@ -126,13 +119,13 @@ def _solve_rounds_once(
         views_used=int(obj.active.sum()),
         **(extra_report or {}),
     )
-    return Solution(pts, ext, intr, obj.used.copy(), report)
+    return Solution(pts, ext, intr, obj.used.copy(), report, obj)
 
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
-    """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
-    report records, from the checked start (start.py) when ``params.start_check``; shared by
-    every solver of that objective."""
+    """``solve_rounds`` on the TopBA objective of ``params`` (the report records lam, laplacian and
+    weights), from the checked start (start.py) when ``params.start_check``; shared by every
+    solver of that objective."""
     moved = 0
     if params.start_check:
         problem, moved = checked_start(problem)
@@ -141,8 +134,5 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params,
         solver_name,
         backend,
-        lam=params.lam,
-        laplacian=params.laplacian,
-        weights=params.weights,
         extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
     )

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from vggtface.geometry import reprojection_errors
 from vggtface.plugins.fusion.fusion import min_reprojection_fusion
 
-from .problem import SolveProblem, reprojection_errors
+from .problem import SolveProblem
 
 
 def total_start_error(problem: SolveProblem, points: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from vggtface.errors import UserError
 from vggtface.plugins.solve.ceres_ba import CeresBA, CeresBAParams, ceres_ba
 from vggtface.plugins.solve.cameras import gauge_of
 from vggtface.plugins.solve.none import NoSolve, no_solve
-from vggtface.plugins.solve.problem import reprojection_errors
+from vggtface.geometry import reprojection_errors
 from vggtface.bench.problems import aligned_error_mm, make_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT

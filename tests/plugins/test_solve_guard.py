@@ -9,7 +9,7 @@ from vggtface.bench.problems import make_case
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
 from vggtface.plugins.solve.guard import degeneracy, size_ratio
 from vggtface.plugins.solve.none import no_solve
-from vggtface.plugins.solve.problem import Solution
+from vggtface.plugins.solve.solution import Solution
 
 
 @pytest.fixture(scope="module")
