@@ -4,6 +4,8 @@ biased UV tracks, the confidence ranks both below the rest; the arrays reach the
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -75,3 +77,32 @@ def test_the_solve_result_carries_the_confidence_arrays(solved):
         spec = STAGES["solve"].arrays[name]
         assert result.arrays[name].dtype == np.dtype(spec.dtype) and result.arrays[name].shape == (problem.num_points,)
         np.testing.assert_array_equal(result.arrays[name], conf[name])
+
+
+def test_the_laplacian_share_and_the_fit_are_those_of_the_last_rounds_objective(solved):
+    problem, sol, conf, *_ = solved
+    obj = sol.objective
+    used = sol.inliers
+    j = int(np.argmax(used.sum(0)))
+    # the share: the vertex's own row of the term the round minimised (its target b, its mu)
+    r = obj.lap @ sol.points - obj.target
+    e_lap = 0.5 * obj.mu * np.sum(r[j] ** 2)
+    from vggtface.geometry import squared_reprojection_errors
+
+    s = squared_reprojection_errors(sol.points, sol.intrinsic, sol.extrinsic, problem.tracks)[used[:, j], j]
+    a2 = obj.loss_scale**2
+    e_rep = 0.5 * np.sum(a2 * np.log1p(s / a2))  # the default loss: Cauchy
+    assert conf["laplacian_share"][j] == pytest.approx(e_lap / (e_lap + e_rep), rel=1e-4)
+    # a solve with a 1 px loss scale: its fit halves at 1 px, not at the default 2 px
+    one_px = dataclasses.replace(obj, params=obj.params.model_copy(update={"loss_scale": 1.0}))
+    c1 = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, used, one_px)
+    n = int(used[:, j].sum())
+    assert c1["confidence"][j] == pytest.approx((1 - 0.5 ** (n - 1)) / (1 + c1["residual_px"][j] ** 2), rel=1e-4)
+    assert (c1["confidence"] <= conf["confidence"]).all() and (c1["confidence"] < conf["confidence"]).any()
+
+
+def test_a_solve_without_an_objective_has_no_laplacian_share(solved):
+    problem, sol, conf, *_ = solved
+    bare = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, None)
+    assert np.all(bare["laplacian_share"] == 0.0)
+    np.testing.assert_array_equal(bare["confidence"], conf["confidence"])  # the default 2 px scale either way

@@ -172,7 +172,7 @@ class Alternating(Plugin):
 
     stage = "solve"
     name = "alternating"
-    version = "2"
+    version = "3"
     Params = AlternatingParams
     summary = "reference baseline: pycolmap BA, then a large-steps Laplacian template fit (alternated)"
 

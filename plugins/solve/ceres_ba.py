@@ -68,7 +68,7 @@ class CeresBA(Plugin):
 
     stage = "solve"
     name = "ceres-ba"
-    version = "3"
+    version = "4"
     Params = CeresBAParams
     summary = "pycolmap bundle adjustment of cameras and seen vertices (w/o Laplacian ablation)"
 

@@ -173,7 +173,7 @@ class CeresTopBA(Plugin):
 
     stage = "solve"
     name = "ceres-topba"
-    version = "4"
+    version = "5"
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 

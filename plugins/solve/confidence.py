@@ -20,10 +20,9 @@ For vertex j, with the solution's used tracks ``inliers[:, j]``:
   cost share is reported but left out of the product: a vertex that fits its tracks exactly has
   almost no reprojection cost, so a large share there does not mean it is poorly determined.
 
-L, mu and the Laplacian variant are those of the objective the solve's last round minimised
-(objective.py), b is that variant's target at the solved points; the loss and its scale are the
-bundle parameters' defaults (a solve without an objective, ``none``, has no Laplacian term).
-Pure numpy/scipy.
+The loss, its scale, L, b and mu are those of the objective the solve's last round minimised
+(objective.py); a solve without one (``none``) has no Laplacian term and the bundle parameters'
+default loss scale. Pure numpy.
 """
 
 from __future__ import annotations
@@ -32,7 +31,6 @@ import numpy as np
 
 from vggtface.geometry import squared_reprojection_errors
 
-from .laplacian import laplacian_target
 from .objective import Objective
 from .params import BundleParams
 from .problem import SolveProblem
@@ -56,12 +54,10 @@ def vertex_confidence(
     s2 = np.where(used & np.isfinite(s2), s2, 0.0)
     tracks_used = used.sum(0)
     residual = np.sqrt(s2.sum(0) / np.maximum(tracks_used, 1))
-    loss = BundleParams.model_fields["loss"].default
-    scale = BundleParams.model_fields["loss_scale"].default
+    scale = objective.loss_scale if objective is not None else BundleParams.model_fields["loss_scale"].default
     if objective is not None and objective.lap is not None and objective.mu > 0:
-        e_rep = 0.5 * np.where(used, rho(s2, loss, scale), 0.0).sum(0)
-        target = laplacian_target(objective.lap, objective.params.laplacian, problem.template, pts, used.any(0))
-        r = objective.lap @ pts - target
+        e_rep = 0.5 * np.where(used, rho(s2, objective.loss, scale), 0.0).sum(0)
+        r = objective.lap @ pts - objective.target
         e_lap = 0.5 * objective.mu * np.sum(r * r, axis=1)
         share = np.where(tracks_used > 0, e_lap / np.maximum(e_lap + e_rep, 1e-300), 1.0)
         share = np.where((tracks_used > 0) & (e_lap + e_rep <= 0), 0.0, share)

@@ -510,7 +510,7 @@ class JointLM(Plugin):
 
     stage = "solve"
     name = "joint-lm"
-    version = "3"
+    version = "4"
     Params = JointLMParams
     summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
 
