@@ -9,9 +9,12 @@ from vggtface.geometry import (
     pixel_centers,
     project,
     project_views,
+    reprojection_errors,
     rotation_to_quaternion_xyzw,
+    squared_reprojection_errors,
     umeyama,
     unproject_depth,
+    vertex_normals,
 )
 
 K = np.array([[600.0, 0, 259.0], [0, 600.0, 259.0], [0, 0, 1]])
@@ -152,3 +155,29 @@ def test_depth_point_map_gives_the_unprojected_maps_bits_at_any_pixels():
         assert got.dtype == np.float32 and got.shape == (40, 5, 3)
         # bit-identical: the store checks a recomputed point map by its checksum
         np.testing.assert_array_equal(got, full[i].reshape(-1, 3)[flat])
+
+
+def test_reprojection_errors_are_pixel_distances_and_infinite_behind_the_camera():
+    ext = np.stack([np.eye(3, 4), np.eye(3, 4)])
+    ext[1, 2, 3] = -3.0  # view 1 sits in front of the points: they are behind it
+    intr = np.stack([K, K])
+    points = np.array([[0.0, 0.0, 2.0], [0.1, -0.2, 1.0]])
+    px, _ = project_views(points, intr, ext)
+    tracks = px + np.array([3.0, 4.0])
+    err = reprojection_errors(points, intr, ext, tracks)
+    np.testing.assert_allclose(err[0], [5.0, 5.0])
+    assert np.isinf(err[1]).all()
+    np.testing.assert_allclose(squared_reprojection_errors(points, intr, ext, tracks)[0], [25.0, 25.0])
+
+
+def test_vertex_normals_weight_the_faces_by_area_and_follow_the_winding():
+    # a fold along the y axis: a large face in z = 0 (normal +z) and a small one in x = 0 (normal +x)
+    v = np.array([[0.0, 0, 0], [0, 1, 0], [2, 0, 0], [0, 0, 0.5]])
+    f = np.array([[0, 2, 1], [0, 1, 3]])
+    n = vertex_normals(v, f)
+    big, small = np.array([0, 0, 2.0 * 1 / 2]), np.array([0.5 * 1 / 2, 0, 0])  # area vectors
+    expect = (big + small) / np.linalg.norm(big + small)
+    np.testing.assert_allclose(n[0], expect)
+    np.testing.assert_allclose(n[2], [0, 0, 1])
+    np.testing.assert_allclose(n[3], [1, 0, 0])
+    np.testing.assert_allclose(vertex_normals(v, f[:, ::-1])[2], [0, 0, -1])

@@ -70,7 +70,7 @@ def test_an_occluded_view_does_not_paint_the_surface_behind(capture):
     changed = np.abs(bake.texture.astype(int) - ref.texture.astype(int)).sum(-1) > 30
     # the texels view 1 sees: rasterise the capture's truth in view 1 and look them up in UV
     from vggtface.geometry import to_camera
-    from vggtface.synth.raster import rasterize
+    from vggtface.raster import rasterize
 
     r = rasterize(to_camera(cap.vertices_gt, cap.extrinsic[1]), cap.faces, cap.intrinsic[1], 256, 256)
     uv = r.interpolate(cap.faces, cap.uvs)[r.covered & cap.mask[1]]

@@ -152,6 +152,18 @@ def camera_centers(extrinsics: np.ndarray) -> np.ndarray:
     return -np.einsum("vji,vj->vi", e[:, :, :3], e[:, :, 3])
 
 
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals [N,3] (float64) of a triangle mesh, oriented by the
+    faces' winding (counter-clockwise seen from the side the normal points to)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], cr)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+
+
 def umeyama(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity (s, R, t) minimising sum w ||s R source + t - target||^2 (Umeyama 1991).
 

@@ -9,7 +9,7 @@ bar, and renders of the mesh coloured by a per-vertex value (``vggtface inspect 
 - :func:`face_depth`: a depth map coloured over the range of the face pixels (the uv stage's
   mask, 1st-99th percentile), the rest dimmed, with a colour bar in the depth's units.
 - :func:`render_values`: the mesh from several yaw angles (the project's numpy z-buffer
-  rasteriser, vggtface.synth.raster; headlight Lambert shading) coloured by a per-vertex value,
+  rasteriser, vggtface.raster; headlight Lambert shading) coloured by a per-vertex value,
   with a colour bar.
 
 Pixel convention as everywhere: x right, y down, centres at +0.5. All outputs u8 RGB.
@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import look_at, project_views, to_camera
+from vggtface.geometry import look_at, project_views, to_camera, vertex_normals
 from vggtface.imaging import colormap, resize_rgb
-from vggtface.synth.raster import rasterize
+from vggtface.raster import rasterize
 
 KEPT = (40, 220, 60)
 REJECTED = (235, 40, 40)
@@ -181,16 +181,6 @@ def _legend(image: np.ndarray, items: list[tuple[tuple[int, int, int], str, str]
             draw.line((5 * scale, y + 5 * scale, 17 * scale, y + 5 * scale), fill=col, width=2 * scale)
         draw.text((22 * scale, y - scale), text, fill=(255, 255, 255), font=font)
     return np.asarray(img)
-
-
-def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals [N,3]."""
-    f = np.asarray(faces, np.int64)
-    cr = np.cross(points[f[:, 1]] - points[f[:, 0]], points[f[:, 2]] - points[f[:, 0]])
-    n = np.zeros_like(points, dtype=np.float64)
-    for k in range(3):
-        np.add.at(n, f[:, k], cr)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
 def orbit_cameras(points: np.ndarray, yaws_deg: tuple[float, ...], size: int, forward: np.ndarray | None = None,

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vggtface.synth.raster import rasterize
+from vggtface.geometry import vertex_normals
+from vggtface.raster import rasterize
 
 
 @dataclass
@@ -80,17 +81,6 @@ def uv_raster(uvs: np.ndarray, faces: np.ndarray, size: int) -> UVRaster:
     b = np.maximum(b, 0.0)
     b /= np.maximum(b.sum(1, keepdims=True), 1e-12)
     return UVRaster(size, index.astype(np.int64), tri, b.astype(np.float32))
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals [N,3] (winding's orientation)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], cr)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
 def remap_linear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -15,10 +15,11 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
+from vggtface.geometry import vertex_normals
 from vggtface.plugin import Inputs, Params, Plugin, Result
 from vggtface.plugins.mesh.mesh_files import mtl_bytes, obj_bytes
 
-from .bake import bake_texture, vertex_normals
+from .bake import bake_texture
 from .gltf import glb_bytes
 
 

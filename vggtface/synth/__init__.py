@@ -10,9 +10,8 @@ Imports only numpy at module level (scipy, trimesh and PIL inside functions).
 from .capture import LEVELS, SyntheticCapture, load_capture, make_capture, write_capture
 from .noise import LEVELS as NOISE_LEVELS
 from .noise import NoiseLevel, geometry_observation, noise_level, uv_observation
-from .raster import Raster, rasterize
 
 __all__ = [
-    "LEVELS", "NOISE_LEVELS", "NoiseLevel", "Raster", "SyntheticCapture", "geometry_observation", "load_capture",
-    "make_capture", "noise_level", "rasterize", "uv_observation", "write_capture",
+    "LEVELS", "NOISE_LEVELS", "NoiseLevel", "SyntheticCapture", "geometry_observation", "load_capture",
+    "make_capture", "noise_level", "uv_observation", "write_capture",
 ]

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.geometry import to_camera
+from vggtface.geometry import to_camera, vertex_normals
+from vggtface.raster import rasterize
 
 from .cameras import intrinsic_matrix, phone_cameras, rebase, scale_intrinsic
 from .face import face_frame, hotspots, metric_scale, person_deformation
-from .raster import rasterize
 from .shade import albedo, feature_colours, shade
 
 LEVELS = ("none", "low", "typical", "hard", "stress")
@@ -82,14 +82,6 @@ class SyntheticCapture:
         return np.stack([scale_intrinsic(k, size / self.size) for k in self.intrinsic])
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], cr)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-
-
 def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, views: int = 16,
                  level: str = "typical", seed: int = 0, size: int = 518, uv_size: int = 512,
                  regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None,
@@ -124,7 +116,7 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
 
     cr = np.cross(gt_m[f[:, 1]] - gt_m[f[:, 0]], gt_m[f[:, 2]] - gt_m[f[:, 0]])
     winding = 1.0 if float(cr.sum(0) @ frame.front) >= 0 else -1.0
-    normals_w = winding * _vertex_normals(gt, f)
+    normals_w = winding * vertex_normals(gt, f)
     k = intrinsic_matrix(size)
     k_uv = scale_intrinsic(k, uv_size / size)
     hot, hot_mouth = hotspots(uv_v, f, regions)

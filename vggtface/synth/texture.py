@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from vggtface.geometry import to_camera
+from vggtface.raster import rasterize
 
 from .capture import SyntheticCapture
-from .raster import rasterize
 
 
 def pattern_texture(size: int = 512, seed: int = 0) -> np.ndarray:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from vggtface.geometry import look_at, pixel_centers, to_camera, unproject_pixels
-from vggtface.synth import raster as raster_mod
-from vggtface.synth.raster import rasterize
+from vggtface import raster as raster_mod
+from vggtface.raster import rasterize
 from vggtface.synth.shapes import half_ellipsoid
 
 SIZE = 56
