@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detail", type=int, default=16, help="the view count whose per-artifact table is printed")
     args = ap.parse_args(argv)
 
-    from vggtface.bench.families import write_layout
+    from vggtface.synth.families import write_layout
     from vggtface.demo import errors_mm, make_synthetic_capture
     from vggtface.pipeline import Pipeline
     from vggtface.synth import load_capture

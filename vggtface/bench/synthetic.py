@@ -43,9 +43,9 @@ from vggtface.plugins.solve.none import no_solve
 from vggtface.plugins.solve.problem import from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
+from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.families import write_layout
 
-from .families import write_layout
-from .family_drift import write_drift_layout
 from .problems import make_case
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
@@ -260,7 +260,7 @@ HELD_OUT = "drift"
 
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
-    """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
+    """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs. Returns what :func:`build_case` returns."""

@@ -82,6 +82,7 @@ from vggtface.geometry import pixel_centers, project, rotation_from_vector, unpr
 
 from .cameras import rebase
 from .fields import fourier_field, image_field, uv_field_lookup
+from .views import TrueView, observe_views
 
 LEVEL_NAMES = ("none", "low", "typical", "hard", "stress")
 
@@ -203,10 +204,7 @@ def geometry_observation(capture, level: str = "typical", seed: int = 0, return_
 
     lv = noise_level(level)
     rng = _rng(capture, level, seed, 1)
-    views, size = capture.views, capture.size
-    gt_depth = np.asarray(capture.depth, dtype=np.float64)
-    k_gt = np.asarray(capture.intrinsic, dtype=np.float64)
-    e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
+    size = capture.size
     center = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
 
     sym = rng.normal(size=(3, 3)) * lv.stretch
@@ -225,23 +223,20 @@ def geometry_observation(capture, level: str = "typical", seed: int = 0, return_
 
     focal_common = 1.0 + lv.focal_common * rng.normal()
     pix = pixel_centers(size, size)
-    depth = np.zeros((views, size, size))
-    conf = np.ones((views, size, size))
-    intr = k_gt.copy()
-    extr = e_gt.copy()
-    for i in range(views):
-        valid = gt_depth[i] > 0
-        k_i = k_gt[i].copy()
+
+    def observe(view: TrueView):
+        i, valid, k_gt, e_gt = view.index, view.valid, view.intrinsic, view.extrinsic
+        k_i = k_gt.copy()
         k_i[0, 0] *= focal_common * (1.0 + lv.focal_view * rng.normal())
-        k_i[1, 1] = k_i[0, 0] * k_gt[i, 1, 1] / k_gt[i, 0, 0]
-        d_i = gt_depth[i].copy()
-        e_i = e_gt[i]
-        if (warped or k_i[0, 0] != k_gt[i, 0, 0]) and valid.any():
+        k_i[1, 1] = k_i[0, 0] * k_gt[1, 1] / k_gt[0, 0]
+        d_i = view.depth.copy()
+        e_i = e_gt
+        if (warped or k_i[0, 0] != k_gt[0, 0]) and valid.any():
             px = pix[valid]
-            world = unproject_pixels(px, gt_depth[i][valid], k_gt[i], e_gt[i])
+            world = unproject_pixels(px, view.depth[valid], k_gt, e_gt)
             world = warp(world, np.asarray(capture.tri_id[i])[valid])
             sub = rng.choice(len(world), size=min(3000, len(world)), replace=False)
-            e_i = fit_pose(k_i, e_gt[i], world[sub], px[sub])
+            e_i = fit_pose(k_i, e_gt, world[sub], px[sub])
             d_i[valid] = world @ e_i[2, :3] + e_i[2, 3]
         if lv.rot_deg > 0 or lv.trans > 0:
             axis = rng.normal(size=3)
@@ -266,10 +261,11 @@ def geometry_observation(capture, level: str = "typical", seed: int = 0, return_
             fly = edge & (rng.random(d_i.shape) < lv.flying)
             d_i = np.where(fly, lo + rng.random(d_i.shape) * (hi - lo), d_i)
             conf_i[fly] = 1.5
-        depth[i], conf[i], intr[i], extr[i] = d_i, conf_i, k_i, e_i
+        return d_i, conf_i, k_i, e_i
 
+    depth, conf, intr, extr = observe_views(capture, observe)
     extr, _ = rebase(extr, np.zeros((1, 3)))
-    surface = gt_depth > 0
+    surface = np.asarray(capture.depth) > 0
     pts = unproject_depths(depth.astype(np.float32), intr, extr)
     mean_norm = float(np.linalg.norm(pts[surface], axis=-1).mean()) if surface.any() else 1.0
     scale = float(np.exp(lv.scale_jitter * rng.normal())) / mean_norm

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from vggtface.bench.families import FAMILIES, UV_PER_MM, write_layout
+from vggtface.synth.families import FAMILIES, UV_PER_MM, write_layout
 from vggtface.plugins.template.procedural import face_surface
 from vggtface.synth.capture import make_capture
 
@@ -21,7 +21,7 @@ def capture():
 
 @pytest.mark.parametrize("family", [*sorted(FAMILIES), "drift"])
 def test_layout_files_and_shapes(tmp_path, capture, family):
-    from vggtface.bench.family_drift import write_drift_layout
+    from vggtface.synth.drift import write_drift_layout
 
     if family == "drift":
         out = write_drift_layout(tmp_path / family, capture, "typical", 0)
@@ -48,7 +48,7 @@ def _uv_errors(capture, uv_maps):
 def test_blobs_family_has_structured_uv_outliers_and_bend_few(tmp_path, capture):
     """blobs: isolated random UVs (3 % of the face) and shifted blobs far beyond the smooth
     warp; bend: a smooth warp of about its magnitude and almost no outliers."""
-    from vggtface.bench.families import uv_observation
+    from vggtface.synth.families import uv_observation
 
     far = 0.06  # UV units: far beyond both families' smooth warps (even 2.5x in the eye/mouth windows)
     blobs = uv_observation(capture, "blobs", "typical", 0)["uv"]

@@ -1,4 +1,4 @@
-"""The benchmark's ``drift`` family: a third independent observation model, kept out of the
+"""The solver benchmark's ``drift`` family: a third independent observation model, kept out of the
 choice of the solver defaults and used only to report them.
 
 What goes wrong here, unlike ``classic``, ``bend`` and ``blobs``:
@@ -14,7 +14,7 @@ What goes wrong here, unlike ``classic``, ``bend`` and ``blobs``:
   confuses the two sides), plus ``isolated`` random-UV pixels;
 - masks: each view's soft mask eroded or dilated by a constant ``mask_offset`` px (1 sigma).
 Written in the official layout by :func:`write_drift_layout` (same files as
-``vggtface.bench.families.write_layout``).
+``vggtface.synth.families.write_layout``; the per-view loop: ``vggtface.synth.views``).
 """
 
 from __future__ import annotations
@@ -24,12 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.geometry import pixel_centers, rotation_from_vector, unproject_pixels
+from vggtface.geometry import rotation_from_vector
 
-from .families import face_uv_of_view, silhouette_distance, write_official_layout
-
-MM_UV = 1.0 / 230.0  # UV units per mm on the 15 cm synthetic face
-
+from .families import UV_PER_MM, face_uv_of_view, silhouette_distance, write_official_layout
+from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 @dataclass(frozen=True)
 class DriftLevel:
@@ -65,58 +63,39 @@ def drift_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
     lv = DRIFT_LEVELS[level]
     rng = _rng(level, seed, 1)
-    v, size = capture.views, capture.size
-    gt_depth = np.asarray(capture.depth, dtype=np.float64)
-    k_gt = np.asarray(capture.intrinsic, dtype=np.float64)
-    e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
     centre = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
     common = 1.0 + lv.focal * rng.normal()
-    depth = np.zeros((v, size, size))
-    conf = np.ones((v, size, size))
-    intr = k_gt.copy()
-    extr = e_gt.copy()
-    for i in range(v):
-        valid = gt_depth[i] > 0
-        k_i = k_gt[i].copy()
-        f = common * (1.0 + lv.focal_view * rng.normal())
-        k_i[0, 0] *= f
-        k_i[1, 1] *= f
+
+    def observe(view: TrueView):
+        valid, e_gt = view.valid, view.extrinsic
+        k_i = scaled_focal(view.intrinsic, common * (1.0 + lv.focal_view * rng.normal()))
         # the camera orbits the face centre with its depth map: world points of this view move
         # rigidly by the inverse orbit
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
         q = rotation_from_vector(axis * np.deg2rad(lv.orbit_deg * rng.normal()))
-        r_i = e_gt[i, :, :3] @ q.T
-        c_true = -e_gt[i, :, :3].T @ e_gt[i, :, 3]
+        r_i = e_gt[:, :3] @ q.T
+        c_true = -e_gt[:, :3].T @ e_gt[:, 3]
         c_new = centre + q @ (c_true - centre)
         e_i = np.concatenate([r_i, (-r_i @ c_new)[:, None]], axis=1)
-        d_i = gt_depth[i].copy()
+        d_i = view.depth.copy()
         med = float(np.median(d_i[valid])) if valid.any() else 1.0
         d_i = np.where(valid, (1.0 + lv.depth_gain * rng.normal()) * d_i + lv.depth_offset * med * rng.normal(), 0.0)
         # depth in the focal-changed camera: keep the same world point at the same pixel ray
         far = 2.0 * med
+        conf_i = np.ones(d_i.shape)
         if valid.any() and not valid.all():
             dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
             band = (~valid) & (dist <= 2.0)
             t = rng.random(d_i.shape)
             d_i = np.where(valid, d_i, np.where(band, d_i[iy, ix] + t * (far - d_i[iy, ix]), far))
-            conf[i] = np.where(valid, 10.0, np.where(band, 1.5, 1.0))
+            conf_i = np.where(valid, 10.0, np.where(band, 1.5, 1.0))
         else:
             d_i = np.where(valid, d_i, far)
-        depth[i], intr[i], extr[i] = d_i, k_i, e_i
-    r0, t0 = extr[0, :, :3].copy(), extr[0, :, 3].copy()
-    r = extr[:, :, :3] @ r0.T
-    t = extr[:, :, 3] - np.einsum("vij,j->vi", r, t0)
-    extr = np.concatenate([r, t[..., None]], axis=2)
-    extr[0] = np.eye(3, 4)
-    pix = pixel_centers(size, size)
-    norms = [np.linalg.norm(unproject_pixels(pix[gt_depth[i] > 0], depth[i][gt_depth[i] > 0], intr[i], extr[i]), axis=1)
-             for i in range(v) if (gt_depth[i] > 0).any()]
-    scale = 1.0 / float(np.concatenate(norms).mean()) if norms else 1.0
-    extr[:, :, 3] *= scale
-    depth *= scale
-    return {"depth": depth.astype(np.float32), "depth_conf": conf.astype(np.float32),
-            "extrinsic": extr.astype(np.float32), "intrinsic": intr.astype(np.float32)}
+        return d_i, conf_i, k_i, e_i
+
+    depth, conf, intr, extr = observe_views(capture, observe)
+    return unit_scene(depth, conf, intr, extr, np.asarray(capture.depth) > 0)
 
 
 def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
@@ -135,10 +114,10 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
         cov, uv_t = face_uv_of_view(capture, i)
         a = np.deg2rad(lv.uv_rot_deg * rng.normal())
         rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * (1.0 + lv.uv_scale * rng.normal())
-        shift = lv.uv_shift_mm * MM_UV * rng.normal(size=2)
+        shift = lv.uv_shift_mm * UV_PER_MM * rng.normal(size=2)
         uv_i = uv_c + (uv_t - uv_c) @ rot.T + shift
         rim = distance_transform_edt(cov)
-        lag = np.clip(1.0 - rim / 12.0, 0.0, 1.0)[..., None] * (lv.rim_lag_mm * MM_UV)
+        lag = np.clip(1.0 - rim / 12.0, 0.0, 1.0)[..., None] * (lv.rim_lag_mm * UV_PER_MM)
         towards = uv_c - uv_i
         uv_i = uv_i + lag * towards / np.maximum(np.linalg.norm(towards, axis=-1, keepdims=True), 1e-9)
         ys, xs = np.nonzero(cov)

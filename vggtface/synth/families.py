@@ -1,11 +1,11 @@
 """Independent observation models for the solver benchmark: what a VGGT-like backbone and a
 Pixel3DMM-like UV network report, written in the official VGGTFace input layout.
 
-``vggtface.synth.noise`` (family ``classic``) is the model the defaults were first tuned on.
-The two generators here were written separately, with other error structures, so that a
+``vggtface.synth.noise`` (family ``classic``) is the model the defaults were first tuned on;
+``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with other error structures, so that a
 default chosen on some families can be reported on one that took no part in the choice. Both
 start from the same ground-truth render (``vggtface.synth.capture``: depth, UV, coverage and
-shaded images of a person-specific FLAME face) and differ in what goes wrong:
+shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop: ``vggtface.synth.views``):
 
 ``bend`` (a distorted but self-consistent backbone; smooth, view-dependent UV bias)
   - scene: the whole scene bent (quadratic in the face's right/up coordinates, along its
@@ -51,7 +51,9 @@ from pathlib import Path
 import numpy as np
 
 from vggtface.geometry import pixel_centers, rotation_from_vector, unproject_pixels
-from vggtface.synth.face import hotspots
+
+from .face import hotspots
+from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 UV_PER_MM = 1.0 / 230.0
 """UV units per millimetre on the 15 cm wide synthetic face (about)."""
@@ -171,36 +173,29 @@ def geometry_observation(capture, family: str, level: str, seed: int = 0) -> dic
     intrinsic [V,3,3] (float32; pixel centres at +0.5; world = reported view 0, unit scale)."""
     lv = FAMILIES[family][level]
     rng = _rng(family, level, seed, 1)
-    v, size = capture.views, capture.size
-    gt_depth = np.asarray(capture.depth, dtype=np.float64)
-    k_gt = np.asarray(capture.intrinsic, dtype=np.float64)
+    size = capture.size
     e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
     verts = np.asarray(capture.vertices_gt, dtype=np.float64)
     centre, axes, half = _face_axes(verts, e_gt[0])
     distort = _distortion(rng, lv, centre, axes, half)
     focal = 1.0 + lv.focal * rng.normal()
     pix = pixel_centers(size, size)
-    depth = np.zeros((v, size, size))
-    conf = np.ones((v, size, size))
-    intr = k_gt.copy()
-    extr = e_gt.copy()
     yy, xx = np.meshgrid((np.arange(size) + 0.5) / size * 2 - 1, (np.arange(size) + 0.5) / size * 2 - 1, indexing="ij")
-    for i in range(v):
-        valid = gt_depth[i] > 0
-        k_i = k_gt[i].copy()
-        k_i[0, 0] *= focal
-        k_i[1, 1] *= focal
-        d_i = gt_depth[i].copy()
-        e_i = e_gt[i].copy()
+
+    def observe(view: TrueView):
+        valid = view.valid
+        k_i = scaled_focal(view.intrinsic, focal)
+        d_i = view.depth.copy()
+        e_i = view.extrinsic.copy()
         if valid.any():
             px = pix[valid]
-            world = distort(unproject_pixels(px, gt_depth[i][valid], k_gt[i], e_gt[i]))
+            world = distort(unproject_pixels(px, view.depth[valid], view.intrinsic, view.extrinsic))
             if family == "bend":
                 sub = rng.choice(len(world), size=min(2000, len(world)), replace=False)
-                e_i = _fit_camera(k_i, e_gt[i], world[sub], px[sub])
+                e_i = _fit_camera(k_i, view.extrinsic, world[sub], px[sub])
                 d_i[valid] = world @ e_i[2, :3] + e_i[2, 3]
             else:  # blobs: the depth of the true camera, a camera the depth does not follow
-                d_i[valid] = world @ e_gt[i, 2, :3] + e_gt[i, 2, 3]
+                d_i[valid] = world @ view.extrinsic[2, :3] + view.extrinsic[2, 3]
         if lv.rot_deg > 0:
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
@@ -222,27 +217,10 @@ def geometry_observation(capture, family: str, level: str, seed: int = 0) -> dic
         d_i, fly = _flying(rng, d_i, valid, lv.flying)
         conf_i = np.where(valid, 8.0 + 4.0 * rng.random(d_i.shape), 1.0)
         conf_i[fly] = 1.2
-        depth[i], conf[i], intr[i], extr[i] = d_i, conf_i, k_i, e_i
-    r0, t0 = extr[0, :, :3].copy(), extr[0, :, 3].copy()
-    r = extr[:, :, :3] @ r0.T
-    t = extr[:, :, 3] - np.einsum("vij,j->vi", r, t0)
-    extr = np.concatenate([r, t[..., None]], axis=2)
-    extr[0] = np.concatenate([np.eye(3), np.zeros((3, 1))], axis=1)
-    surf = gt_depth > 0
-    norms = []
-    for i in range(v):
-        if surf[i].any():
-            w = unproject_pixels(pix[surf[i]], depth[i][surf[i]], intr[i], extr[i])
-            norms.append(np.linalg.norm(w, axis=1))
-    scale = 1.0 / float(np.concatenate(norms).mean()) if norms else 1.0
-    extr[:, :, 3] *= scale
-    depth *= scale
-    return {
-        "depth": depth.astype(np.float32),
-        "depth_conf": conf.astype(np.float32),
-        "extrinsic": extr.astype(np.float32),
-        "intrinsic": intr.astype(np.float32),
-    }
+        return d_i, conf_i, k_i, e_i
+
+    depth, conf, intr, extr = observe_views(capture, observe)
+    return unit_scene(depth, conf, intr, extr, np.asarray(capture.depth) > 0)
 
 
 def _window_weight(uv: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
