@@ -1,4 +1,5 @@
-"""Test helpers: write hand-made artifacts, run the CLI in a subprocess, register example plugins."""
+"""Test helpers: write hand-made artifacts, run the CLI in a subprocess, register example plugins,
+solve problems with a known answer."""
 
 from __future__ import annotations
 
@@ -6,10 +7,15 @@ import os
 import subprocess
 import sys
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from vggtface.artifacts import Workspace
 from vggtface.plugin import Result
+from vggtface.plugins.solve.problem import SolveProblem
+from vggtface.synth.problems import make_case
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_PLUGIN = PROJECT_ROOT / "examples" / "median-fusion-plugin"
@@ -49,3 +55,21 @@ def run_cli(args: list[str], *, extra_path: list[Path] = (), env: dict | None = 
         e["PYTHONPATH"] = os.pathsep.join([str(p) for p in extra_path] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else []))
     e.update(env or {})
     return subprocess.run([sys.executable, "-m", "vggtface", *args], capture_output=True, text=True, env=e, timeout=timeout)
+
+
+
+@dataclass
+class SolveCase:
+    """A self-made solve problem (``problem``) and its ground truth (same world frame)."""
+
+    problem: SolveProblem
+    true_points: np.ndarray
+    true_extrinsic: np.ndarray
+    true_intrinsic: np.ndarray
+    outliers: np.ndarray
+
+
+def solve_case(**kw) -> SolveCase:
+    """``vggtface.synth.problems.make_case(**kw)`` with its arrays as the solve plugins' SolveProblem."""
+    case = make_case(**kw)
+    return SolveCase(SolveProblem(**case.arrays), case.true_points, case.true_extrinsic, case.true_intrinsic, case.outliers)

@@ -80,9 +80,9 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 
     from vggtface.bench.synthetic import sparse_groups
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.bench.problems import make_case
+    from tests.helpers import solve_case
 
-    problem = make_case(views=8, rows=14, cols=12, seed=2).problem
+    problem = solve_case(views=8, rows=14, cols=12, seed=2).problem
     visible = problem.visible.copy()
     visible[1:, 40] = False  # vertex 40: one view left
     visible[:, 41] = False  # vertex 41: none

@@ -9,7 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.synth.problems import aligned_error_mm
+from tests.helpers import solve_case
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.confidence import vertex_confidence
 from vggtface.stages import STAGES
@@ -17,7 +18,7 @@ from vggtface.stages import STAGES
 
 @pytest.fixture(scope="module")
 def solved():
-    case = make_case(views=8, rows=16, cols=14, noise_px=0.5, seed=1)
+    case = solve_case(views=8, rows=16, cols=14, noise_px=0.5, seed=1)
     p, true = case.problem, case.true_points
     centre = true.mean(0)
     occ = np.argsort(np.linalg.norm(true - (0.6 * true[np.argmax(true[:, 0])] + 0.4 * centre), axis=1))[:12]

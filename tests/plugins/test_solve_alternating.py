@@ -7,7 +7,8 @@ import pytest
 from pydantic import ValidationError
 
 from vggtface.plugins.solve.alternating import Alternating, AlternatingParams, alternating, combinatorial_laplacian, largesteps_fit
-from vggtface.bench.problems import aligned_error_mm, face_surface, make_case
+from vggtface.synth.problems import aligned_error_mm, face_surface
+from tests.helpers import solve_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
@@ -31,7 +32,7 @@ def test_largesteps_fit_follows_the_points_and_fills_the_rest():
 
 
 def test_alternating_runs_rounds_and_keeps_the_ba_cameras():
-    case = make_case(views=10, rows=24, cols=20, noise_px=0.3, seed=7)
+    case = solve_case(views=10, rows=24, cols=20, noise_px=0.3, seed=7)
     p = case.problem
     params = AlternatingParams(min_inliers=50, rounds=2, steps=200)
     sol = alternating(p, params)

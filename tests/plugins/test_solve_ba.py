@@ -12,7 +12,8 @@ from vggtface.plugins.solve.ceres_ba import CeresBA, CeresBAParams, ceres_ba
 from vggtface.plugins.solve.cameras import gauge_of
 from vggtface.plugins.solve.none import NoSolve, no_solve
 from vggtface.geometry import reprojection_errors
-from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.synth.problems import aligned_error_mm
+from tests.helpers import solve_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
@@ -20,7 +21,7 @@ from vggtface.stages.solve import CONTRACT
 
 @pytest.fixture(scope="module")
 def exact():
-    return make_case(views=12, rows=26, cols=22, noise_px=0.0, seed=1)
+    return solve_case(views=12, rows=26, cols=22, noise_px=0.0, seed=1)
 
 
 def test_none_returns_the_start_and_reports_its_error(exact):
@@ -65,7 +66,7 @@ def test_gauge_fixes_one_translation_coordinate_of_the_second_view(exact):
 
 
 def test_rejection_gate_drops_outliers_and_weak_views():
-    case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.08, seed=2)
+    case = solve_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.08, seed=2)
     p = case.problem
     sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, max_reproj_error=15.0, adaptive_gate=0.0))
     # the gate: visible tracks within 15 px of the start's projection, on vertices with two of them
@@ -84,7 +85,7 @@ def test_rejection_gate_drops_outliers_and_weak_views():
 
 
 def test_rounds_rerejects_against_the_solution():
-    case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, start_rot_deg=1.5, seed=3)
+    case = solve_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, start_rot_deg=1.5, seed=3)
     p = case.problem
     ref = dict(min_inliers=50, loss="none", shared_intrinsics=False, tolerance=1e-10, regate=0.0)
     one = ceres_ba(p, CeresBAParams(refine_focal=True, **ref, max_reproj_error=60.0, rounds=1))
@@ -141,7 +142,7 @@ def test_batched_projection_matches_single_view_projection(exact):
 
 
 def test_adaptive_gate_scales_with_the_start_error():
-    case = make_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, seed=8)
+    case = solve_case(views=10, rows=24, cols=20, noise_px=0.3, outlier_fraction=0.05, seed=8)
     p = case.problem
     err = reprojection_errors(p.points, p.intrinsic, p.extrinsic, p.tracks)[p.visible]
     sol = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, adaptive_gate=2.0))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vggtface.bench.problems import make_case
+from tests.helpers import solve_case
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
 from vggtface.plugins.solve.guard import degeneracy, size_ratio
 from vggtface.plugins.solve.none import no_solve
@@ -14,7 +14,7 @@ from vggtface.plugins.solve.solution import Solution
 
 @pytest.fixture(scope="module")
 def noisy():
-    return make_case(views=10, rows=24, cols=20, noise_px=0.5, outlier_fraction=0.03, seed=4)
+    return solve_case(views=10, rows=24, cols=20, noise_px=0.5, outlier_fraction=0.03, seed=4)
 
 
 def _like(problem, **changes) -> Solution:

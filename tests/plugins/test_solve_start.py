@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.synth.problems import aligned_error_mm
+from tests.helpers import solve_case
 from vggtface.plugins.fusion.fusion import mean_fusion, min_reprojection_fusion
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.start import checked_start, total_start_error
@@ -16,7 +17,7 @@ from vggtface.plugins.solve.start import checked_start, total_start_error
 def with_candidates():
     """A noise-free problem whose per-view candidates are the truth plus 1 mm, except one view's
     candidates of a patch of vertices, 8 cm off (a blob of wrong UVs); the start is their mean."""
-    case = make_case(views=10, rows=22, cols=18, noise_px=0.3, seed=2)
+    case = solve_case(views=10, rows=22, cols=18, noise_px=0.3, seed=2)
     p = case.problem
     rng = np.random.default_rng(5)
     cand = case.true_points[None] + rng.normal(scale=0.001, size=(p.num_views, p.num_points, 3))

@@ -10,7 +10,8 @@ from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 from vggtface.plugins.solve.ceres_topba import CeresTopBA, CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.joint_lm import JointLM, JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import laplacian_matrix, row_clusters
-from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.synth.problems import aligned_error_mm
+from tests.helpers import solve_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
 
@@ -20,12 +21,12 @@ COMMON = dict(min_inliers=50, shared_intrinsics=True)
 
 @pytest.fixture(scope="module")
 def noisy():
-    return make_case(views=10, rows=24, cols=20, noise_px=0.5, outlier_fraction=0.03, seed=4)
+    return solve_case(views=10, rows=24, cols=20, noise_px=0.5, outlier_fraction=0.03, seed=4)
 
 
 @pytest.fixture(scope="module")
 def exact():
-    return make_case(views=12, rows=26, cols=22, noise_px=0.0, seed=1)
+    return solve_case(views=12, rows=26, cols=22, noise_px=0.0, seed=1)
 
 
 @pytest.mark.parametrize(
@@ -77,7 +78,7 @@ def test_lambda_zero_is_the_ceres_ba_ablation(exact):
 
 
 def test_lambda_is_free_of_scene_scale_and_image_size():
-    case = make_case(views=8, rows=20, cols=16, noise_px=0.5, seed=5)
+    case = solve_case(views=8, rows=20, cols=16, noise_px=0.5, seed=5)
     p = case.problem
     params = JointLMParams(refine_focal=True, **COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1)
     base = joint_lm(p, params)
@@ -94,7 +95,7 @@ def test_lambda_is_free_of_scene_scale_and_image_size():
 
 
 def test_row_clusters_partition_every_row_once():
-    case = make_case(views=4, rows=16, cols=14, seed=6)
+    case = solve_case(views=4, rows=16, cols=14, seed=6)
     lap = laplacian_matrix(case.problem.faces, case.problem.num_points)
     groups = row_clusters(lap, 8)
     allrows = np.sort(np.concatenate(groups))

@@ -40,13 +40,12 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParam
 from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.none import no_solve
-from vggtface.plugins.solve.problem import from_inputs, reject_tracks
+from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
 from vggtface.synth.drift import write_drift_layout
 from vggtface.synth.families import write_layout
-
-from .problems import make_case
+from vggtface.synth.problems import make_case
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -302,8 +301,9 @@ def quick_cases():
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
-        keep = np.ones(case.problem.num_points, bool)
-        out[name] = (case.problem, case.true_points, case.problem.faces, keep, {})
+        problem = SolveProblem(**case.arrays)
+        keep = np.ones(problem.num_points, bool)
+        out[name] = (problem, case.true_points, problem.faces, keep, {})
     return out
 
 

@@ -1,26 +1,29 @@
-"""Small self-made solve problems with a known answer (unit tests, ``bench --quick``).
+"""Small self-made solve problems with a known answer (the solver tests, ``vggtface bench synthetic --quick``).
 
 A face-like height field (metres, about 15 cm wide), cameras from ``look_at`` around it,
 tracks = exact projections (+0.5 pixel-centre convention) plus optional noise and outliers,
-and a perturbed start (cameras, focal, points). World = view 0's camera frame.
+and a perturbed start (cameras, focal, points). World = view 0's camera frame. The problem is
+plain arrays named as the solve plugins' ``SolveProblem`` fields: ``SolveProblem(**case.arrays)``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from vggtface.geometry import apply_similarity, look_at, project_views, rotation_from_vector, umeyama
 
-from vggtface.plugins.solve.problem import SolveProblem
-
 
 @dataclass
 class SyntheticCase:
-    """A generated problem and its ground truth (same world frame as the problem)."""
+    """A generated problem and its ground truth (same world frame as the problem).
 
-    problem: SolveProblem
+    arrays: tracks [V,N,2] px, visible bool [V,N], points [N,3] (the start), seen bool [N],
+    extrinsic [V,3,4], intrinsic [V,3,3], faces [F,3], template [N,3], image_size (w, h)."""
+
+    arrays: dict[str, Any]
     true_points: np.ndarray  # [N,3]
     true_extrinsic: np.ndarray  # [V,3,4]
     true_intrinsic: np.ndarray  # [V,3,3]
@@ -132,18 +135,18 @@ def make_case(
     pts0 = pts + start_points * smooth + 0.2 * start_points * rng.normal(size=pts.shape)
     seen = visible.any(0)
     template = obj + 0.004 * np.sin(obj @ rng.normal(size=(3, 3)) * 15.0)  # another person's shape, object frame
-    problem = SolveProblem(
-        tracks=tracks,
-        visible=visible,
-        points=pts0,
-        seen=seen,
-        extrinsic=ext0,
-        intrinsic=intr0,
-        faces=faces,
-        template=template,
-        image_size=(size, size),
-    )
-    return SyntheticCase(problem, pts, ext, intr, outliers)
+    arrays = {
+        "tracks": tracks,
+        "visible": visible,
+        "points": pts0,
+        "seen": seen,
+        "extrinsic": ext0,
+        "intrinsic": intr0,
+        "faces": faces,
+        "template": template,
+        "image_size": (size, size),
+    }
+    return SyntheticCase(arrays, pts, ext, intr, outliers)
 
 
 def aligned_error_mm(points: np.ndarray, truth: np.ndarray, fit: np.ndarray | None = None) -> np.ndarray:
