@@ -57,7 +57,6 @@ def run_cli(args: list[str], *, extra_path: list[Path] = (), env: dict | None = 
     return subprocess.run([sys.executable, "-m", "vggtface", *args], capture_output=True, text=True, env=e, timeout=timeout)
 
 
-
 @dataclass
 class SolveCase:
     """A self-made solve problem (``problem``) and its ground truth (same world frame)."""

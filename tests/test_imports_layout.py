@@ -23,6 +23,7 @@ HEAVY = ("torch", "pycolmap", "pyceres", "cv2", "av", "scipy", "trimesh", "pymes
 ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("vggtface/bench/batch.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/cli.py", "vggtface.batch.command"): "start-up: vggtface batch",
     ("vggtface/cli.py", "vggtface.evaluation"): "start-up: vggtface eval, --gt",
     ("vggtface/cli.py", "vggtface.export"): "start-up: vggtface inspect --export",

@@ -332,9 +332,16 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+def _bench_summary(ep) -> str:
+    """The first line of a benchmark module's docstring, without its ```vggtface bench NAME``:` prefix."""
+    main = ep.load()
+    line = ((sys.modules[main.__module__].__doc__ or "").strip().splitlines() or [ep.name])[0]
+    return line.split(": ", 1)[1] if line.startswith("`") and ": " in line else line
+
+
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
-def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: synthetic or vggt.")) -> None:
-    """Benchmark tables (solvers on synthetic captures; VGGT speed and memory). Extra args go to it."""
+def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `vggtface bench help` lists them.")) -> None:
+    """Benchmark tables (solvers on synthetic captures, VGGT, the pipeline, batch, ...). Extra args go to it."""
     from importlib.metadata import entry_points
 
     eps = {ep.name: ep for ep in entry_points(group="vggtface.bench")}
@@ -342,7 +349,7 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
         _echo("Usage: vggtface bench NAME [ARGS]...\n")
         _echo("Benchmark tables; `vggtface bench NAME --help` lists the arguments of one.\n")
         for ep_name in sorted(eps):
-            _echo(f"  {ep_name:<12} {ep_name == 'synthetic' and 'solvers on synthetic captures (mm, px, s)' or ep_name == 'vggt' and 'VGGT speed and memory' or ep_name}")
+            _echo(f"  {ep_name:<15} {_bench_summary(eps[ep_name])}")
         return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")

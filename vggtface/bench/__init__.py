@@ -1,5 +1,9 @@
-"""Benchmarks behind ``vggtface bench``: synthetic solver families, VGGT memory/speed.
+"""Every benchmark of the project, each run as ``vggtface bench NAME [ARGS]``.
 
-Tools, not plugins: they drive the pipeline and the synthetic generators. Entry points in the
-group ``vggtface.bench`` name a ``main(argv) -> int`` each.
+One module per benchmark with a ``main(argv) -> int``, registered as an entry point of the group
+``vggtface.bench`` (pyproject.toml): ``synthetic`` (the solvers on the synthetic families),
+``vggt`` (VGGT speed and memory), ``pipeline`` (seconds per stage, store costs), ``batch``
+(`vggtface run` in a loop against `vggtface batch`), ``frames`` (the frames stage on the
+development data), ``texture-report`` (the texture stage and the report). Tools, not plugins:
+they drive the pipeline and the synthetic generators (vggtface.synth).
 """

@@ -1,7 +1,9 @@
-"""Texture and report benchmark: seconds of the texture stage and of `vggtface report`, file sizes,
-and the bake's PSNR against a known texture.
+"""`vggtface bench texture-report`: the texture stage and the report (seconds, sizes), the bake's PSNR.
 
-    python benchmarks/bench_texture_report.py [--template flame-face|procedural] [--views 16]
+Seconds of the texture stage and of `vggtface report`, file sizes, and the bake's PSNR against a
+known texture.
+
+    vggtface bench texture-report [--template flame-face|procedural] [--views 16]
         [--size 2048] [--out /tmp/vggtface-bench-texture] [--repeat 3]
 
 1. A synthetic capture (16 views, 518 px) through the pipeline with the oracle backbone and UV
@@ -25,9 +27,19 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from vggtface.artifacts import Workspace
+from vggtface.demo import demo_config, make_synthetic_capture
+from vggtface.pipeline import Pipeline
+from vggtface.plugins.texture.bake import bake_texture
+from vggtface.report import write_report
+from vggtface.synth import load_capture
+from vggtface.synth.texture import pattern_texture, render_textured
+
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="vggtface bench texture-report", description=__doc__.splitlines()[0])
     ap.add_argument("--template", default="flame-face")
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--size", type=int, default=2048)
@@ -35,17 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
 
-    import numpy as np
-
-    from vggtface.artifacts import Workspace
-    from vggtface.demo import demo_config, make_synthetic_capture
-    from vggtface.pipeline import Pipeline
-    from vggtface.plugins.texture.bake import bake_texture
-    from vggtface.report import write_report
-    from vggtface.synth import load_capture
-    from vggtface.synth.texture import pattern_texture, render_textured
-
-    shared = Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+    shared = Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[3] / "shared"))
     ply = shared / "data" / "flame_face" / "flame_face_template.ply"
     if args.template == "flame-face" and not ply.is_file():
         print(f"{ply} not found (set VGGTFACE_SHARED); use --template procedural", file=sys.stderr)
@@ -105,5 +107,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

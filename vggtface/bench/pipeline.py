@@ -1,6 +1,6 @@
-"""Pipeline benchmark: seconds per stage across view counts, store costs, whole-run wall time.
+"""`vggtface bench pipeline`: seconds per stage across view counts, store costs, whole-run wall time.
 
-    python benchmarks/bench_pipeline.py [--views 8 16 32 64] [--repeat 3] [--runs 3]
+    vggtface bench pipeline [--views 8 16 32 64] [--repeat 3] [--runs 3]
         [--inputs imported|oracle] [--template flame-face|procedural] [--level typical]
         [--solve ceres-topba] [--detail 16] [--out /tmp/vggtface-bench-pipeline]
 
@@ -38,6 +38,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+import vggtface
+import vggtface.plugins
+import vggtface.stages
+from vggtface.artifacts import Workspace
+from vggtface.demo import _template_config, demo_config, errors_mm, make_synthetic_capture
+from vggtface.pipeline import Pipeline
+from vggtface.plugin import Result
+from vggtface.synth import load_capture
+from vggtface.synth.families import write_layout
+
 HALF = ["tracks", "fusion", "solve", "mesh"]
 
 
@@ -54,8 +66,6 @@ def _load() -> str:
 def _speed() -> float:
     """Seconds of a fixed workload (a pure-Python loop and numpy matrix products, one thread's
     worth each): the machine's speed at this moment, best of three."""
-    import numpy as np
-
     x = np.random.default_rng(0).random((400, 400))
     best = float("inf")
     for _ in range(3):
@@ -73,17 +83,11 @@ def _byte_compile() -> None:
     """Byte-compile the project's modules (vggtface, its plugins and stages) in place."""
     import compileall
 
-    import vggtface
-    import vggtface.plugins
-    import vggtface.stages
-
     for folder in {Path(vggtface.__file__).parent, *map(Path, vggtface.plugins.__path__), *map(Path, vggtface.stages.__path__)}:
         compileall.compile_dir(str(folder), quiet=1)
 
 
 def _config(args, capture: Path, layout: Path | None) -> dict:
-    from vggtface.demo import _template_config, demo_config
-
     template = _template_config(args.template, args.template_sets)
     if layout is None:
         return demo_config(capture, template, args.level, 0, [f"solve={args.solve}"])
@@ -109,9 +113,6 @@ def _cli(cfg: dict, workspace: Path, env: dict) -> tuple[float, subprocess.Compl
 
 def _detail(outcomes, out: Path) -> list[tuple]:
     """Per artifact: run s, write s (again, to a scratch store), read s (every array), size."""
-    from vggtface.artifacts import Workspace
-    from vggtface.plugin import Result
-
     rows = []
     for o in outcomes:
         art = o.artifact
@@ -133,7 +134,7 @@ def _detail(outcomes, out: Path) -> list[tuple]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="vggtface bench pipeline", description=__doc__.splitlines()[0])
     ap.add_argument("--template", default="flame-face")
     ap.add_argument("--views", type=int, nargs="+", default=[8, 16, 32, 64])
     ap.add_argument("--inputs", choices=["imported", "oracle"], default="imported")
@@ -144,11 +145,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=3, help="timed whole `vggtface run`s (new process, new workspace) whose median is reported; 0: none")
     ap.add_argument("--detail", type=int, default=16, help="the view count whose per-artifact table is printed")
     args = ap.parse_args(argv)
-
-    from vggtface.synth.families import write_layout
-    from vggtface.demo import errors_mm, make_synthetic_capture
-    from vggtface.pipeline import Pipeline
-    from vggtface.synth import load_capture
 
     out = Path(args.out)
     shutil.rmtree(out, ignore_errors=True)
@@ -218,5 +214,5 @@ def _table(args, summary: list[tuple]) -> None:
               f"| {size / 1e6:.1f} ({disk / 1e6:.1f}) | {speed:.3f} |", flush=True)
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

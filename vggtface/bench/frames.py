@@ -1,6 +1,6 @@
-"""Time the frames stage on the development data and write contact sheets of the crops.
+"""`vggtface bench frames`: the frames stage on the development data, and contact sheets of the crops.
 
-    python benchmarks/bench_frames.py [--sheets DIR] [--repeat N]
+    vggtface bench frames [--sheets DIR] [--repeat N]
 
 Rows: frames + crop of the 16 NeRSemble photos (centre and face crops) and 16 frames sampled
 from the 128-frame clip (window middles, sharpest-in-window, face crop). Needs the shared
@@ -16,9 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from vggtface.plugins.frames.auto import AutoFrames
+
 
 def shared_root() -> Path:
-    return Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[1].parent / "shared")).resolve()
+    """The development data: $VGGTFACE_SHARED, default ``shared`` beside the checkout."""
+    return Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[3] / "shared")).resolve()
 
 
 def contact_sheet(images: np.ndarray, labels: list[str], cols: int = 4, tile: int = 256) -> np.ndarray:
@@ -37,13 +40,11 @@ def contact_sheet(images: np.ndarray, labels: list[str], cols: int = 4, tile: in
     return sheet
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vggtface bench frames", description=__doc__.splitlines()[0])
     ap.add_argument("--sheets", default="", help="folder for crops_nersemble.png and crops_video.png")
     ap.add_argument("--repeat", type=int, default=3, help="runs per row (the best is reported)")
-    args = ap.parse_args()
-
-    from vggtface.plugins.frames.auto import AutoFrames
+    args = ap.parse_args(argv)
 
     root = shared_root()
     photos, video = root / "data" / "nersemble_example1", root / "data" / "video" / "ex1.mp4"
@@ -87,7 +88,8 @@ def main() -> None:
             sheet = contact_sheet(res.arrays["images"], labels)
             cv2.imwrite(str(out / name), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
             print("wrote", out / name)
+    return 0
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,7 +1,7 @@
-"""Batch throughput: a loop of `vggtface run` against `vggtface batch` (local and Ray executors).
+"""`vggtface bench batch`: a loop of `vggtface run` against `vggtface batch` (local and Ray executors).
 
-    python benchmarks/bench_batch.py [--captures 8] [--views 16] [--size 256] [--executors loop,local,ray]
-                                     [--geometry vggt-tiny|oracle] [--image-size 224] [--out DIR]
+    vggtface bench batch [--captures 8] [--views 16] [--size 256] [--executors loop,local,ray]
+                         [--geometry vggt-tiny|oracle] [--image-size 224] [--out DIR]
 
 Synthesises N captures (procedural template, coarse), then reconstructs them from scratch
 (fresh roots) three ways and prints one table:
@@ -33,13 +33,16 @@ import tempfile
 import time
 from pathlib import Path
 
+from vggtface.batch import run_batch
+from vggtface.demo import make_synthetic_capture
+from vggtface.plugins.vggt.config import PRESETS
+
 
 def _tiny_checkpoint(path: Path) -> Path:
     """The tiny VGGT preset with random weights and a camera head that gives sane cameras."""
     import torch
     from safetensors.torch import save_file
 
-    from vggtface.plugins.vggt.config import PRESETS
     from vggtface.plugins.vggt.model import build_model, init_random_
 
     model = init_random_(build_model(PRESETS["tiny"], point_head=False), seed=7)
@@ -82,7 +85,7 @@ def overlap_share(timeline: list[dict]) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="vggtface bench batch", description=__doc__.splitlines()[0])
     ap.add_argument("--captures", type=int, default=8)
     ap.add_argument("--views", type=int, default=16)
     ap.add_argument("--size", type=int, default=256)
@@ -91,9 +94,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--image-size", type=int, default=224, help="VGGT input size (multiple of 14)")
     ap.add_argument("--out", default=None, help="work folder (default: a temporary one)")
     args = ap.parse_args(argv)
-
-    from vggtface.batch import run_batch
-    from vggtface.demo import make_synthetic_capture
 
     work = Path(args.out or tempfile.mkdtemp(prefix="vggtface-bench-batch-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -155,5 +155,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
