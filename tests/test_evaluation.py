@@ -172,3 +172,92 @@ def test_evaluate_reads_kept_from_the_mesh_artifact(face, tmp_path):
     (tmp_path / "loose.ply").write_bytes(ply_bytes(v[kept], kf))
     with pytest.raises(UserError, match="not a mesh file inside a mesh artifact"):
         evaluate(tmp_path / "loose.ply", tmp_path / "gt.ply", correspondence="kept")
+
+
+def _store(root, kept, vertices, faces, n_removed=None, template=None):
+    """A hand-made mesh store (<root>/mesh/<fp>.zarr) holding ``kept`` and files/mesh.ply."""
+    import zarr
+
+    store = root / "mesh" / "0123abcd.zarr"
+    group = zarr.open_group(str(store), mode="w")
+    group.create_array("kept", data=np.asarray(kept, dtype=np.int32))
+    if n_removed is not None:
+        group.attrs.update({"n_removed_vertices": int(n_removed), "inputs": {"template": template or "t" * 16}})
+    (store / "files").mkdir(parents=True)
+    (store / "files" / "mesh.ply").write_bytes(ply_bytes(vertices, faces))
+    return store / "files" / "mesh.ply"
+
+
+def _scan(v, f, seed=3):
+    """The surface subdivided once with its vertices shuffled: other vertices, another count."""
+    fv, ff, _, _ = subdivide(v, f, (), 1)
+    order = np.random.default_rng(seed).permutation(len(fv))
+    return fv[order], np.argsort(order)[ff]
+
+
+def test_kept_pairs_only_a_ground_truth_of_the_template_topology(face, tmp_path):
+    """A store's kept indices lie inside a scan's vertex range; the faces tell it is no template
+    copy, so eval aligns by ICP, as it does for the same mesh copied out of the store."""
+    v, f = face["vertices"].astype(np.float64), face["faces"]
+    kept, kf = remove_vertices(f, len(v), face["regions/mouth_interior"])
+    pred = _similar(v[kept], seed=4, scale=1.0)
+    inside = _store(tmp_path / "ws", kept, pred, kf, n_removed=len(v) - len(kept))
+    (tmp_path / "copied.ply").write_bytes(ply_bytes(pred, kf))
+    sv, sf = _scan(v, f)
+    (tmp_path / "scan.ply").write_bytes(ply_bytes(sv, sf))
+    assert kept.max() < len(sv)  # what fooled the old test of the index range
+    a = evaluate(inside, tmp_path / "scan.ply", samples=2000)
+    b = evaluate(tmp_path / "copied.ply", tmp_path / "scan.ply", samples=2000)
+    assert a["correspondence"] == b["correspondence"] == "icp" and a["n_matched"] == 0
+    assert a["chamfer_mean_mm"] == pytest.approx(b["chamfer_mean_mm"], rel=1e-12) and a["chamfer_mean_mm"] < 0.05
+    with pytest.raises(UserError, match="do not share the template"):
+        evaluate(inside, tmp_path / "scan.ply", correspondence="kept")
+    # the template itself: kept pairs the vertices exactly
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f))
+    good = evaluate(inside, tmp_path / "gt.ply", samples=2000)
+    assert good["correspondence"] == "kept" and good["per_vertex_max_mm"] < 1e-3
+    # a ground truth with the template's faces but one vertex more: not the template's count
+    (tmp_path / "plus.ply").write_bytes(ply_bytes(np.vstack([v, v[:1]]), f))
+    assert evaluate(inside, tmp_path / "plus.ply", samples=2000)["correspondence"] == "icp"
+
+
+def test_kept_pairs_two_stores_of_the_same_template(face, tmp_path):
+    v, f = face["vertices"].astype(np.float64), face["faces"]
+    kept, kf = remove_vertices(f, len(v), face["regions/mouth_interior"])
+    pred = _store(tmp_path / "a", kept, _similar(v[kept]), kf, n_removed=len(v) - len(kept), template="f" * 16)
+    every = np.arange(len(v))  # a ground truth in a store that removed nothing: its own kept
+    gt = _store(tmp_path / "b", every, v, f, n_removed=0, template="f" * 16)
+    res = evaluate(pred, gt, samples=2000)
+    assert res["correspondence"] == "kept" and res["n_matched"] == len(kept) and res["per_vertex_max_mm"] < 1e-3
+    other = _store(tmp_path / "c", every, v, f, n_removed=0, template="e" * 16)  # made with another template
+    assert evaluate(pred, other, samples=2000)["correspondence"] == "icp"
+
+
+def test_index_and_uv_need_the_same_faces(face, tmp_path):
+    v, f, uv = face["vertices"].astype(np.float64), face["faces"], face["uvs"]
+    order = np.random.default_rng(1).permutation(len(v))  # the same count, other vertex order
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v[order], np.argsort(order)[f]))
+    (tmp_path / "pred.ply").write_bytes(ply_bytes(_similar(v), f))
+    res = evaluate(tmp_path / "pred.ply", tmp_path / "gt.ply", samples=2000)
+    assert res["correspondence"] == "icp" and res["chamfer_mean_mm"] < 0.05
+    # equal UVs on a subdivided surface (its original vertices keep their UVs): not the same faces
+    fv, ff, (fuv,), _ = subdivide(v, f, (uv,), 1)
+    (tmp_path / "fine.obj").write_bytes(obj_bytes(fv, ff, fuv))
+    (tmp_path / "pred.obj").write_bytes(obj_bytes(_similar(v), f, uv))
+    assert evaluate(tmp_path / "pred.obj", tmp_path / "fine.obj", samples=2000)["correspondence"] == "icp"
+
+
+def test_eval_refuses_non_finite_vertices_a_folder_and_bad_faces(face, tmp_path):
+    v, f = face["vertices"].astype(np.float64), face["faces"]
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f))
+    bad = v.copy()
+    bad[3] = [np.nan, 0, np.inf]
+    np.savez(tmp_path / "nan.npz", vertices=bad, faces=f)
+    for a, b in (("nan.npz", "gt.ply"), ("gt.ply", "nan.npz")):
+        with pytest.raises(UserError, match=r"nan.npz has 1 of \d+ vertices with non-finite coordinates"):
+            evaluate(tmp_path / a, tmp_path / b)
+    with pytest.raises(UserError, match="is a folder"):
+        evaluate(tmp_path / "gt.ply", tmp_path)
+    np.savez(tmp_path / "faces.npz", vertices=v, faces=f + len(v))
+    with pytest.raises(UserError, match="damaged"):
+        evaluate(tmp_path / "faces.npz", tmp_path / "gt.ply")

@@ -312,20 +312,27 @@ def demo(
     run_demo(out, level=level, views=views, template=template or "procedural", sets=set_, seed=seed, echo=_echo, on_event=_printer())
 
 
+MESH_FILE = "<ws>/mesh/<run>.zarr/files/mesh.ply"
+
+
 @app.command("eval")
 def eval_(
     mesh: Path = typer.Argument(..., help="Mesh to evaluate (PLY/OBJ)."),
     gt: Path = typer.Option(..., "--gt", help="Ground-truth mesh (PLY/OBJ), metres."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the metrics as JSON."),
+    samples: int = typer.Option(20000, "--samples", min=100, help="Area-uniform chamfer samples per surface."),
 ) -> None:
-    """Similarity-align MESH to GT; per-vertex error and chamfer in mm."""
+    """Similarity-align MESH to GT; per-vertex error and chamfer in mm (per-vertex pairs only when
+    both share the template; otherwise ICP)."""
     import json
 
     for p, what in ((mesh, "MESH"), (gt, "--gt")):
+        if p.is_dir():
+            raise UserError(f"{what} {p} is a folder; give a mesh file (.ply, .obj, .glb or .npz), e.g. {MESH_FILE}.")
         if not p.is_file():
             raise UserError(f"{what} file {p} does not exist.")
     from vggtface.evaluation import evaluate
-    metrics = evaluate(mesh, gt)
+    metrics = evaluate(mesh, gt, samples=samples)
     for key, value in metrics.items():
         _echo(f"{key:<28} {value:.4f}" if isinstance(value, float) else f"{key:<28} {value}")
     if json_out is not None:

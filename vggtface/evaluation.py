@@ -1,10 +1,13 @@
 """Mesh evaluation against a ground truth: alignment, per-vertex error and chamfer, in mm.
 
 Alignment: a similarity (scale, rotation, translation; Umeyama) of the predicted vertices onto
-corresponding ground-truth vertices, found by vertex index (same vertex count), by the
-``kept`` array of the mesh artifact the file was written into, or by equal per-vertex UVs;
-without correspondences, a similarity ICP (point-to-plane, trimmed) onto the ground-truth
-surface from principal-axes starts.
+corresponding ground-truth vertices when both meshes are known to share the template: the same
+vertex count and the same faces (``index``), the ``kept`` array of the mesh artifact the file
+was written into with a ground truth of the template's vertex count whose faces hold every
+predicted face mapped through ``kept`` (or a ground truth in a mesh artifact of the same
+template), or equal per-vertex UVs under which the faces agree likewise (``uv``). Otherwise
+(a scan, another topology) a similarity ICP (point-to-plane, trimmed) onto the ground-truth
+surface from principal-axes starts, and no per-vertex error.
 
 Distances are exact point-to-triangle distances, with candidate triangles from scipy cKDTrees
 on the triangle centroids (one per radius class) and a bound that proves no other triangle is
@@ -316,29 +319,51 @@ def icp_align(
 
 def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
     """vertices [N,3] f8, faces [F,3] i8 and per-vertex uvs [N,2] (or None) of a PLY/OBJ/...
-    (trimesh, vertex order kept) or an .npz with ``vertices``, ``faces`` (and ``uvs``)."""
+    (trimesh, vertex order kept) or an .npz with ``vertices``, ``faces`` (and ``uvs``).
+
+    A folder, an unreadable file, non-finite vertices or faces indexing no vertex are a
+    :class:`UserError` naming the file."""
     p = Path(path)
+    if p.is_dir():
+        raise UserError(f"The mesh file {p} is a folder; give a mesh file (.ply, .obj, .glb or .npz).")
     if not p.is_file():
         raise UserError(f"The mesh file {p} does not exist.")
     if p.suffix.lower() == ".npz":
-        with np.load(p, allow_pickle=False) as z:
-            if "vertices" not in z or "faces" not in z:
-                raise UserError(f"The mesh file {p} must hold arrays 'vertices' and 'faces'.")
-            uv = np.asarray(z["uvs"], dtype=np.float64) if "uvs" in z else None
-            return {"vertices": np.asarray(z["vertices"], dtype=np.float64), "faces": np.asarray(z["faces"], dtype=np.int64), "uvs": uv}
-    import trimesh
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if "vertices" not in z or "faces" not in z:
+                    raise UserError(f"The mesh file {p} must hold arrays 'vertices' and 'faces'.")
+                uv = np.asarray(z["uvs"], dtype=np.float64) if "uvs" in z else None
+                v, f = np.asarray(z["vertices"], dtype=np.float64), np.asarray(z["faces"], dtype=np.int64)
+        except UserError:
+            raise
+        except Exception as exc:  # not an npz, object arrays, wrong dtypes
+            raise UserError(f"The mesh file {p} could not be read ({exc}).") from None
+    else:
+        import trimesh
 
-    try:
-        kw = {"maintain_order": True} if p.suffix.lower() == ".obj" else {}
-        mesh = trimesh.load(str(p), process=False, force="mesh", **kw)
-    except Exception as exc:  # trimesh raises many types on bad files
-        raise UserError(f"The mesh file {p} could not be read ({exc}).") from None
-    v = np.asarray(mesh.vertices, dtype=np.float64)
-    f = np.asarray(mesh.faces, dtype=np.int64)
-    if len(v) == 0 or len(f) == 0:
-        raise UserError(f"The mesh file {p} holds no triangles.")
-    uv = getattr(mesh.visual, "uv", None)
-    uv = np.asarray(uv, dtype=np.float64) if uv is not None and len(uv) == len(v) else None
+        try:
+            kw = {"maintain_order": True} if p.suffix.lower() == ".obj" else {}
+            mesh = trimesh.load(str(p), process=False, force="mesh", **kw)
+        except Exception as exc:  # trimesh raises many types on bad files
+            raise UserError(f"The mesh file {p} could not be read ({exc}).") from None
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        uv = getattr(mesh.visual, "uv", None)
+        uv = np.asarray(uv, dtype=np.float64) if uv is not None and len(uv) == len(v) else None
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(v) == 0 or len(f) == 0:
+        raise UserError(f"The mesh file {p} holds no triangles (vertices {list(v.shape)}, faces {list(f.shape)}).")
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        raise UserError(
+            f"The mesh file {p} has {int(bad.sum())} of {len(v)} vertices with non-finite coordinates "
+            f"(NaN or infinity, first vertex {int(np.flatnonzero(bad)[0])}); fix or re-export the mesh."
+        )
+    if f.min() < 0 or f.max() >= len(v):
+        wrong = int(f.max() if f.max() >= len(v) else f.min())
+        raise UserError(f"The mesh file {p} has faces that name vertex {wrong} of {len(v)}; the file is damaged.")
+    if uv is not None and (uv.shape != (len(v), 2) or not np.isfinite(uv).all()):
+        uv = None  # unusable UVs only rule out the uv correspondence
     return {"vertices": v, "faces": f, "uvs": uv}
 
 
@@ -353,9 +378,11 @@ def match_by_uv(pred_uvs: np.ndarray, gt_uvs: np.ndarray, tol: float = 1e-5) -> 
     return idx.astype(np.int64)
 
 
-def artifact_kept(mesh_path: str | Path) -> np.ndarray | None:
-    """The ``kept`` array (template index of each vertex) of the mesh artifact a mesh file was
-    written into (``<ws>/mesh/<fingerprint>.zarr/files/mesh.ply``), or None."""
+def artifact_info(mesh_path: str | Path) -> dict[str, Any] | None:
+    """What the mesh artifact a mesh file was written into (``<ws>/mesh/<fingerprint>.zarr/
+    files/mesh.ply``) says of its template: ``kept`` (template index of each vertex, i8),
+    ``n_template`` (the template's vertex count, when recorded) and ``template`` (the template
+    stage's fingerprint, when recorded); None when the file is not in a readable mesh store."""
     p = Path(mesh_path).resolve()
     store = p.parent.parent
     if p.parent.name != "files" or store.suffix != ".zarr" or not (store / "kept").exists():
@@ -363,9 +390,71 @@ def artifact_kept(mesh_path: str | Path) -> np.ndarray | None:
     try:
         import zarr
 
-        return np.asarray(zarr.open_group(str(store), mode="r")["kept"][...], dtype=np.int64)
+        group = zarr.open_group(str(store), mode="r")
+        kept = np.asarray(group["kept"][...], dtype=np.int64).reshape(-1)
+        attrs = dict(group.attrs)
     except Exception:  # not a readable store: no correspondence from it
         return None
+    removed = attrs.get("n_removed_vertices")
+    inputs = attrs.get("inputs") if isinstance(attrs.get("inputs"), dict) else {}
+    template = inputs.get("template")
+    return {
+        "kept": kept,
+        "n_template": len(kept) + int(removed) if isinstance(removed, int) else None,
+        "template": template if isinstance(template, str) else None,
+    }
+
+
+def artifact_kept(mesh_path: str | Path) -> np.ndarray | None:
+    """The ``kept`` array of the mesh artifact a mesh file was written into, or None."""
+    info = artifact_info(mesh_path)
+    return None if info is None else info["kept"]
+
+
+def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:
+    """One int64 per face, independent of the corner order (sorted corners in base ``n``)."""
+    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
+    return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
+
+
+def faces_agree(pred_faces: np.ndarray, match: np.ndarray, gt_faces: np.ndarray, n_gt: int) -> bool:
+    """Whether every predicted face, its corners mapped to ground-truth vertices by ``match``,
+    is a face of the ground truth: the two meshes then share the template's connectivity, so
+    the vertex pairs are correspondences and not an accident of the index ranges."""
+    mapped = np.asarray(match, dtype=np.int64)[np.asarray(pred_faces, dtype=np.int64)]
+    if len(np.unique(match)) != len(match):
+        return False
+    return bool(np.isin(_face_keys(mapped, n_gt), _face_keys(gt_faces, n_gt)).all())
+
+
+def _same_faces(pred_faces: np.ndarray, gt_faces: np.ndarray, n: int) -> bool:
+    """Whether two meshes of ``n`` vertices have the same faces (corner order free)."""
+    return len(pred_faces) == len(gt_faces) and faces_agree(pred_faces, np.arange(n), gt_faces, n)
+
+
+def _kept_match(pred_info: dict[str, Any] | None, gt_info: dict[str, Any] | None, pf: np.ndarray,
+                gf: np.ndarray, n_pred: int, n_gt: int) -> np.ndarray | None:
+    """Ground-truth vertex of each predicted vertex through the mesh artifacts' ``kept`` arrays,
+    or None unless the meshes are known to share the template: a ground truth of the template's
+    vertex count (when the store records it) whose faces hold the predicted faces, or a ground
+    truth in a mesh store of the same template fingerprint."""
+    if pred_info is None or len(pred_info["kept"]) != n_pred:
+        return None
+    kept = pred_info["kept"]
+    if gt_info is not None and len(gt_info["kept"]) == n_gt:
+        if pred_info["template"] is None or pred_info["template"] != gt_info["template"]:
+            return None
+        position = np.full(max(int(kept.max(initial=0)), int(gt_info["kept"].max(initial=0))) + 1, -1, dtype=np.int64)
+        position[gt_info["kept"]] = np.arange(n_gt)
+        match = position[kept]
+        if (match < 0).any():
+            return None  # the ground truth removed vertices the prediction kept: pair what both have via `given`
+        return match if faces_agree(pf, match, gf, n_gt) else None
+    if pred_info["n_template"] is not None and pred_info["n_template"] != n_gt:
+        return None
+    if len(kept) and (kept.min() < 0 or kept.max() >= n_gt):
+        return None
+    return kept if faces_agree(pf, kept, gf, n_gt) else None
 
 
 def _submesh_faces(faces: np.ndarray, n: int, keep: np.ndarray) -> np.ndarray:
@@ -388,10 +477,12 @@ def evaluate(
 ) -> dict[str, Any]:
     """Align a predicted mesh to a ground-truth mesh and measure it, lengths in mm.
 
-    correspondence: ``index`` (same vertex order), ``kept`` (the file lies in a mesh artifact
-    of this toolkit, whose ``kept`` array maps its vertices to template = ground-truth
-    indices), ``uv`` (equal per-vertex UVs, e.g. our mesh with the mouth removed against a
-    full-topology ground truth with UVs), ``icp`` (none), or ``auto`` (the first of these that
+    correspondence: ``index`` (same vertex order; ``auto`` takes it only when the faces are
+    the same too), ``kept`` (the file lies in a mesh artifact of this toolkit whose ``kept``
+    array maps its vertices to the template's, and the ground truth is that template's
+    topology: its faces hold every mapped face), ``uv`` (equal per-vertex UVs on the same
+    faces, e.g. our mesh with the mouth removed against a full-topology ground truth with
+    UVs), ``icp`` (none: a scan or another topology), or ``auto`` (the first of these that
     applies). ``pred_indices`` [N'] (e.g. the mesh artifact's ``kept``) gives the ground-truth
     vertex of each predicted vertex directly (correspondence "given"). With correspondences the chamfer compares against the ground-truth faces over
     the matched vertices only (so removed regions do not count as missing surface).
@@ -415,27 +506,36 @@ def evaluate(
                 f"The vertex indices given for {mesh_path} must be {len(pv)} indices into the {len(gv)} vertices of {gt_path}."
             )
         mode = "given"
-    elif mode in ("auto", "index") and len(pv) == len(gv):
-        match, mode = np.arange(len(pv)), "index"
     elif mode == "index":
-        raise UserError(
-            f"correspondence 'index' needs equal vertex counts, but {mesh_path} has {len(pv)} and {gt_path} has {len(gv)}."
-        )
+        if len(pv) != len(gv):
+            raise UserError(
+                f"correspondence 'index' needs equal vertex counts, but {mesh_path} has {len(pv)} "
+                f"and {gt_path} has {len(gv)}."
+            )
+        match = np.arange(len(pv))
+    elif mode == "auto" and len(pv) == len(gv) and _same_faces(pf, gf, len(gv)):
+        match, mode = np.arange(len(pv)), "index"
     if mode in ("auto", "kept") and match is None:
-        kept = artifact_kept(mesh_path)
-        if kept is not None and len(kept) == len(pv) and (len(kept) == 0 or kept.max() < len(gv)):
-            match, mode = kept, "kept"
+        found = _kept_match(artifact_info(mesh_path), artifact_info(gt_path), pf, gf, len(pv), len(gv))
+        if found is not None:
+            match, mode = found, "kept"
         elif mode == "kept":
             raise UserError(
-                f"correspondence 'kept': {mesh_path} is not a mesh file inside a mesh artifact whose 'kept' indexes the {len(gv)} vertices of {gt_path}."
+                f"correspondence 'kept': {mesh_path} is not a mesh file inside a mesh artifact whose 'kept' maps its "
+                f"faces onto faces of {gt_path} ({len(gv)} vertices), so the two do not share the template; "
+                "use correspondence icp."
             )
     if mode in ("auto", "uv") and match is None:
         if pred["uvs"] is not None and gt["uvs"] is not None:
             match = match_by_uv(pred["uvs"], gt["uvs"])
+            if match is not None and not faces_agree(pf, match, gf, len(gv)):
+                match = None  # equal UVs on another connectivity (e.g. a subdivided scan): not the same vertices
         if match is not None:
             mode = "uv"
         elif mode == "uv":
-            raise UserError(f"correspondence 'uv': the UVs of {mesh_path} do not all match UVs of {gt_path}.")
+            raise UserError(
+                f"correspondence 'uv': the UVs of {mesh_path} do not all match UVs of {gt_path} on the same faces."
+            )
         else:
             mode = "icp"
     out: dict[str, Any] = {
