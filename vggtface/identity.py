@@ -1,11 +1,14 @@
 """Content identities of external files (inputs, weights, templates) for fingerprints.
 
-One sha256 of a file's bytes, memoised per (path, size, mtime) so that a cached re-run does
-not hash gigabytes of weights or a video again: in the process, and across processes in
-``file-sha256.json`` of the user cache (as git's index and DVC do; a file modified less than
-:data:`SETTLE_SECONDS` before it was hashed is not remembered there, since a coarse clock
-could give its next version the same mtime). :func:`quick_identity` hashes only the size and
-the first and last 8 MiB of a checkpoint.
+One sha256 of a file's bytes, memoised per (path, size, mtime_ns, inode, ctime_ns) so that a
+cached re-run does not hash gigabytes of weights or a video again: in the process, and across
+processes in ``file-sha256.json`` of the user cache (as git's index does; a file modified less
+than :data:`SETTLE_SECONDS` before it was hashed is not remembered there, since a coarse clock
+could give its next version the same times). The status-change time is part of the key because
+no user tool can set it: a file rewritten in place with its size and mtime restored (``touch
+-r``, ``cp -p``, an editor that keeps times) has a new ctime and is hashed again; a chmod or a
+rename only costs a re-hash, never a different identity. :func:`quick_identity` hashes only the
+size and the first and last 8 MiB of a checkpoint.
 """
 
 from __future__ import annotations
@@ -58,11 +61,16 @@ def _save_memo() -> None:
         tmp.unlink(missing_ok=True)
 
 
+def memo_key(path: Path, st: os.stat_result) -> str:
+    """The memo's key of a file: its resolved path, size, mtime, inode and status-change time (ns)."""
+    return f"{path.resolve()}\0{st.st_size}\0{st.st_mtime_ns}\0{st.st_ino}\0{st.st_ctime_ns}"
+
+
 def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes (memoised while its path, size and mtime stay the same)."""
+    """Hex sha256 of a file's bytes (memoised while its :func:`memo_key` stays the same)."""
     p = Path(path)
     st = p.stat()
-    key = f"{p.resolve()}\0{st.st_size}\0{st.st_mtime_ns}"
+    key = memo_key(p, st)
     found = _SHA_CACHE.get(key) or _memo().get(key)
     if found is None:
         digest = hashlib.sha256()
@@ -70,7 +78,7 @@ def file_sha256(path: str | Path) -> str:
             for chunk in iter(lambda: fh.read(1 << 22), b""):
                 digest.update(chunk)
         found = digest.hexdigest()
-        if time.time() - st.st_mtime_ns / 1e9 > SETTLE_SECONDS:
+        if time.time() - max(st.st_mtime_ns, st.st_ctime_ns) / 1e9 > SETTLE_SECONDS:
             _UNSAVED[key] = found
     _SHA_CACHE[key] = found
     return found
@@ -86,9 +94,21 @@ def files_identity(paths: Sequence[Path], names: Sequence[str] | None = None) ->
     return "sha256:" + h.hexdigest()
 
 
+OS_METADATA = frozenset({"thumbs.db", "ehthumbs.db", "desktop.ini", "icon\r"})
+"""File names (lower case) that file managers write into folders: never a user's data."""
+
+
+def is_user_file(path: Path) -> bool:
+    """A regular file that is not hidden (``.DS_Store``, ``._IMG_1.jpg``, ``.nfs...``) nor an OS
+    metadata file (:data:`OS_METADATA`)."""
+    name = path.name
+    return not name.startswith(".") and name.lower() not in OS_METADATA and path.is_file()
+
+
 def folder_identity(folder: Path) -> str:
-    """Identity of every regular file directly in ``folder`` (photos and sidecar files alike)."""
-    files = sorted((p for p in Path(folder).iterdir() if p.is_file()), key=lambda p: p.name)
+    """Identity of the user files directly in ``folder`` (:func:`is_user_file`; hidden files and
+    OS metadata left out)."""
+    files = sorted((p for p in Path(folder).iterdir() if is_user_file(p)), key=lambda p: p.name)
     return files_identity(files)
 
 

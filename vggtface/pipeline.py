@@ -131,6 +131,15 @@ class Pipeline:
             raise UserError(f"The plugin '{name}' is a {plugin.stage} plugin, not a {stage} plugin.")
         return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
 
+    def _others(self, resolved: Mapping[str, ResolvedStage]) -> dict[str, tuple[Plugin, Any]]:
+        """stage -> (plugin, params) of this configuration for ``resources_in``: ``resolved``,
+        plus the frames stage (whose input a downstream plugin may read)."""
+        out = {s: (r.plugin, r.params) for s, r in resolved.items()}
+        if "frames" not in out:
+            frames = self.resolve("frames")
+            out["frames"] = (frames.plugin, frames.params)
+        return out
+
     # running -------------------------------------------------------------------------------
     def run(self, stages: list[str] | None = None, force: set[str] | frozenset[str] = frozenset()) -> list[StageOutcome]:
         """Run ``stages`` (default: all, in order) and whatever they need that is not current.
@@ -183,7 +192,8 @@ class Pipeline:
             stored = False
             if stage not in force and all(i in fps for i in STAGES[stage].inputs):
                 try:
-                    fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+                    resources = dict(rs.plugin.resources_in(rs.params, others))
+                    fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, resources)
                 except UserError as exc:  # e.g. a weights file that does not exist
                     problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {exc}")
                     continue
@@ -208,9 +218,11 @@ class Pipeline:
         ws = self.workspace
         fps: dict[str, str] = {}
         out = []
+        others = self._others(resolved)
         for stage in needed:
             rs = resolved[stage]
-            fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+            resources = dict(rs.plugin.resources_in(rs.params, others))
+            fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, resources)
             fps[stage] = fp
             try:
                 rec = ws.current_record(stage)
@@ -304,7 +316,7 @@ class Pipeline:
         contract = STAGES[stage]
         inputs = {name: upstream[name].artifact for name in contract.inputs}
         input_fps = {name: art.fingerprint for name, art in inputs.items()}
-        resources = dict(rs.plugin.resources(rs.params))
+        resources = dict(rs.plugin.resources_in(rs.params, self._others({stage: rs})))
         fp = fingerprint(stage, rs, input_fps, resources)
         ws = self.workspace
         if not force and ws.is_complete(stage, fp):

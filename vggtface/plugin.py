@@ -117,6 +117,12 @@ class Plugin:
         the fingerprint, e.g. ``{"weights": "sha256:..."}``. Default: none."""
         return {}
 
+    def resources_in(self, params: Params, others: Mapping[str, tuple["Plugin", Params]]) -> dict[str, str]:
+        """:meth:`resources` in a run whose stages chose ``others`` (stage -> (plugin, params)):
+        for a plugin that reads files another stage's params name (the oracle reads the capture
+        folder the frames stage reads). What the runner calls; default: :meth:`resources`."""
+        return self.resources(params)
+
     def run(self, inputs: Inputs, params: Params) -> Result:
         """Compute this stage's arrays from the upstream artifacts (keyed by stage name).
 

@@ -30,7 +30,7 @@ class AutoFrames(Plugin):
         kind = input_kind(params.input)
         if kind == "folder":
             return FolderFrames().resources(FolderFrames.Params(input=params.input))
-        return {"input": input_identity(params.input), "kind": kind}
+        return {"input": input_identity(params.input, params.views), "kind": kind}
 
     def run(self, inputs: Inputs, params: VideoFramesParams) -> Result:
         kind = input_kind(params.input)

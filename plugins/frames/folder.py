@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from vggtface.errors import UserError
-from vggtface.identity import folder_identity
+from vggtface.identity import files_identity, folder_identity, is_user_file
 from vggtface.plugin import Inputs, Params, Plugin, Result
 
 from .readers import read_photo, spread_indices
@@ -47,7 +47,7 @@ def layout_images(value: Union[str, list[str]]) -> list[Path]:
     """The layout's images, sorted by file name (the official loader's order)."""
     folder = image_folder(value)
 
-    paths = sorted((p for p in folder.iterdir() if p.is_file() and is_image(p)), key=lambda p: p.name)
+    paths = sorted((p for p in folder.iterdir() if is_image(p) and is_user_file(p)), key=lambda p: p.name)
     if not paths:
         raise UserError(f"The folder {folder} holds no images.")
     return paths
@@ -68,7 +68,7 @@ class FolderFrames(Plugin):
         """The mv_image files, and the layout's uv/ and mask/ files too: ``uv=folder`` without
         ``uv.path`` reads them through this artifact's input, so they must enter its fingerprint."""
         images = image_folder(params.input)
-        out = {"input": folder_identity(images)}
+        out = {"input": files_identity(layout_images(params.input))}
         for sub in ("uv", "mask"):
             if (images.parent / sub).is_dir():
                 out[sub] = folder_identity(images.parent / sub)

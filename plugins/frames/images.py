@@ -10,7 +10,7 @@ from .build import build_frames
 from .detect import LICENCE as HAAR_LICENCE
 from .params import FramesParams
 from .readers import read_photos, spread_indices
-from .sources import input_identity, photo_paths
+from .sources import ignored_videos, photo_paths, photos_identity
 
 
 class ImageFrames(Plugin):
@@ -25,7 +25,7 @@ class ImageFrames(Plugin):
     licence: ClassVar[str | None] = HAAR_LICENCE
 
     def resources(self, params: FramesParams) -> dict[str, str]:
-        return {"input": input_identity(params.input)}
+        return {"input": photos_identity(params.input, params.views)}
 
     def run(self, inputs: Inputs, params: FramesParams) -> Result:
         return run_photos(params)
@@ -42,4 +42,12 @@ def run_photos(params: FramesParams) -> Result:
         keep = set(chosen)
         extra["dropped"] += [{"source": str(p), "reason": f"not selected: {why}"} for i, p in enumerate(paths) if i not in keep]
         extra["warnings"] = [f"{why}; set frames.views=0 to use all {len(paths)}."]
+    videos = ignored_videos(params.input)
+    if videos:  # a folder of photos with a clip beside them: the photos are the input, say so
+        names = ", ".join(v.name for v in videos[:3]) + (" ..." if len(videos) > 3 else "")
+        extra.setdefault("warnings", []).append(
+            f"The folder {params.input} holds photos and {len(videos)} video(s) ({names}): the {len(paths)} photos "
+            "are used and the video is not; give the video file itself as the input to use it."
+        )
+        extra["ignored_videos"] = [str(v) for v in videos]
     return build_frames(frames, params, params.input, extra)

@@ -1,13 +1,24 @@
-"""Resolve a ``frames.input`` value to photo files or a video file, and hash it for the cache."""
+"""Resolve a ``frames.input`` value to photo files or a video file, and hash it for the cache.
+
+What keys the input (:func:`input_identity`) is what the frames stage reads: for photos the
+names of the photo files in their sorted order (they decide the selection and are listed in
+the artifact) and the bytes of the photos that ``frames.views`` selects; for a video, its bytes.
+Hidden files, OS metadata (``.DS_Store``, ``Thumbs.db``, ``._IMG_1.jpg``), files that are no
+photo (``notes.txt``, a workspace inside the folder) and file times or permissions do not
+enter it; the frame-selection parameters enter the fingerprint as params.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 from typing import Sequence, Union
 
-from vggtface.identity import files_identity, folder_identity
 from vggtface.errors import UserError
+from vggtface.identity import files_identity, is_user_file
+
+from .readers import spread_indices
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff", ".heic", ".heif")
 HEIF_EXTS = (".heic", ".heif")  # phone photos; read through pillow-heif
@@ -28,6 +39,16 @@ def is_image(path: Path) -> bool:
 
 def is_video(path: Path) -> bool:
     return path.suffix.lower() in VIDEO_EXTS
+
+
+def folder_photos(folder: Path) -> list[Path]:
+    """The photos directly in ``folder`` (user files with a photo extension), naturally sorted."""
+    return sorted((p for p in folder.iterdir() if is_image(p) and is_user_file(p)), key=lambda p: natural_key(p.name))
+
+
+def folder_videos(folder: Path) -> list[Path]:
+    """The videos directly in ``folder`` (user files with a video extension), sorted by name."""
+    return sorted(p for p in folder.iterdir() if is_video(p) and is_user_file(p))
 
 
 def _require_input(value: InputValue) -> None:
@@ -60,7 +81,7 @@ def photo_paths(value: InputValue) -> list[Path]:
         if not path.exists():
             raise UserError(f"The input {path} does not exist: give a folder of photos, a photo list or a video.")
         if path.is_dir():
-            paths = sorted((p for p in path.iterdir() if p.is_file() and is_image(p)), key=lambda p: natural_key(p.name))
+            paths = folder_photos(path)
             if not paths:
                 raise UserError(
                     f"The folder {path} holds no photos ({', '.join(IMAGE_EXTS)}): give a folder of photos or a video."
@@ -87,7 +108,7 @@ def video_path(value: InputValue) -> Path:
         value = value[0]
     path = Path(value).expanduser()
     if path.is_dir():
-        vids = sorted(p for p in path.iterdir() if p.is_file() and is_video(p))
+        vids = folder_videos(path)
         if len(vids) != 1:
             raise UserError(f"The folder {path} holds {len(vids)} videos; give the video file itself as the input.")
         return vids[0]
@@ -113,29 +134,42 @@ def input_kind(value: InputValue) -> str:
             f"The input {path} is neither a photo ({', '.join(IMAGE_EXTS)}), a photo list (.txt) nor a video "
             f"({', '.join(VIDEO_EXTS)})."
         )
-    if (path / "mv_image").is_dir() and not any(is_image(p) for p in path.iterdir() if p.is_file()):
+    photos = folder_photos(path)
+    if (path / "mv_image").is_dir() and not photos:
         return "folder"
-    files = [p for p in path.iterdir() if p.is_file()]
-    if any(is_image(p) for p in files):
+    if photos:
         return "images"
-    if sum(is_video(p) for p in files) == 1:
+    videos = folder_videos(path)
+    if len(videos) == 1:
         return "video"
-    raise UserError(f"The folder {path} holds no photos and no single video: give a folder of photos or a video file.")
+    if videos:
+        raise UserError(
+            f"The folder {path} holds {len(videos)} videos and no photos: give one video file itself as the input."
+        )
+    raise UserError(f"The folder {path} holds no photos and no video: give a folder of photos or a video file.")
 
 
-def input_identity(value: InputValue) -> str:
-    """Identity of the input files: a folder hashes all its files (so a sidecar such as
-    ``synthetic.npz`` counts), a list hashes the list file and each listed photo, a video its file."""
-    _require_input(value)
+def ignored_videos(value: InputValue) -> list[Path]:
+    """Videos in a photo folder given as the input: the photos are used, these are not."""
     if not isinstance(value, str):
-        paths = photo_paths(value)
-        return files_identity(paths, [f"{i}:{p.name}" for i, p in enumerate(paths)])  # order + names + bytes, not where
+        return []
     path = Path(value).expanduser()
-    if path.is_dir():
-        return folder_identity(path)
-    if not path.is_file():
-        raise UserError(f"The input {path} does not exist: give a folder of photos, a photo list or a video.")
-    if path.suffix.lower() in LIST_EXTS:
-        listed = photo_paths(value)
-        return files_identity([path, *listed], [path.name, *[f"{i}:{p.name}" for i, p in enumerate(listed)]])
-    return files_identity([path])
+    return folder_videos(path) if path.is_dir() and folder_photos(path) else []
+
+
+def photos_identity(value: InputValue, views: int = 0) -> str:
+    """Identity of the photos the frames stage reads of ``value``: the photo names in their
+    order and the bytes of the ``views`` photos selected (0: all). Where the files are is not
+    part of it (a moved folder keeps its cache)."""
+    paths = photo_paths(value)
+    chosen = spread_indices(len(paths), views)
+    names = hashlib.sha256("\0".join(p.name for p in paths).encode("utf-8")).hexdigest()
+    return f"photos:{names}:" + files_identity([paths[i] for i in chosen], [f"{i}:{paths[i].name}" for i in chosen])
+
+
+def input_identity(value: InputValue, views: int = 0) -> str:
+    """Identity of what the frames stage reads of ``value`` (see the module docstring): the
+    video's bytes for a video input, else :func:`photos_identity`."""
+    if input_kind(value) == "video":
+        return files_identity([video_path(value)])
+    return photos_identity(value, views)

@@ -71,21 +71,52 @@ def _load(inputs: Inputs, params: OracleParams):
     if frames is not None:
         n = int(frames.shape("images")[0])
         if n != capture.views:
-            raise UserError(f"The frames stage has {n} views but {folder / 'synthetic.npz'} has {capture.views}: run on the capture folder with all its views (frames.max_views or a selection changed the count).")
+            raise UserError(
+                f"The frames stage has {n} views but {folder / 'synthetic.npz'} has {capture.views}: run on the "
+                "capture folder with all its views (frames.views or a selection changed the count)."
+            )
     return folder, capture
 
 
 def recorded_template(folder: str | Path) -> dict | None:
     """The template a capture folder was made with (``capture.json``'s ``template``:
-    ``{"config": {...}, "fingerprint": ...}``), or None for an older capture or no capture."""
+    ``{"config": {...}, "fingerprint": ...}``), or None for an older capture (no ``template``
+    recorded, or an empty one) or no capture; a capture.json that cannot be read as such is a UserError (its
+    template check must not be skipped)."""
     import json
 
     path = Path(folder).expanduser() / "capture.json"
-    try:
-        record = json.loads(path.read_text(encoding="utf-8")).get("template")
-    except (OSError, ValueError, AttributeError):
+    if not path.is_file():
         return None
-    return record if isinstance(record, dict) and record.get("fingerprint") else None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        record = doc.get("template") or None if isinstance(doc, dict) else None  # {} or null: not recorded
+        config = record.get("config", {}) if isinstance(record, dict) else None
+        if record is not None and not (
+            isinstance(record, dict) and isinstance(record.get("fingerprint"), str)
+            and isinstance(config, dict) and isinstance(config.get("plugin", ""), str)
+        ):
+            raise ValueError("its 'template' entry is not {config, fingerprint}")
+        if not isinstance(doc, dict):
+            raise ValueError("it is not a JSON object")
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise UserError(
+            f"The capture file {path} is damaged ({exc}), so the template the capture was made with is unknown: "
+            "write the capture again with `vggtface synth`."
+        ) from None
+    return record
+
+
+def _planned_folder(params: OracleParams, others) -> str | None:
+    """The capture folder a run will read: ``capture``, else the frames stage's input folder
+    (the folder of a listed photo), from the run's choices (stage -> (plugin, params))."""
+    folder = params.capture
+    if not folder and "frames" in others:
+        given = getattr(others["frames"][1], "input", None)
+        folder = given[0] if isinstance(given, (list, tuple)) and given else given
+        if folder and Path(str(folder)).expanduser().is_file():
+            folder = str(Path(str(folder)).expanduser().parent)
+    return str(folder) if folder else None
 
 
 def _describe(config: dict) -> str:
@@ -104,12 +135,7 @@ class _Oracle(Plugin):
         """The capture must have been made with the template this run uses (its ground truth
         and UV maps are that template's vertices): compare the template stage's fingerprint
         with the one ``vggtface synth`` recorded. Older captures (none recorded) pass."""
-        folder = params.capture
-        if not folder and "frames" in others:
-            given = getattr(others["frames"][1], "input", None)
-            folder = given[0] if isinstance(given, (list, tuple)) and given else given
-            if folder and Path(str(folder)).is_file():
-                folder = str(Path(str(folder)).parent)
+        folder = _planned_folder(params, others)
         if not folder or "template" not in others:
             return None
         record = recorded_template(str(folder))
@@ -131,10 +157,16 @@ class _Oracle(Plugin):
                 f"run with --set template={made.get('plugin', '?')}{setting}, or make the capture again with this template.")
 
     def resources(self, params: OracleParams) -> dict[str, str]:
-        if params.capture:
-            path = Path(params.capture).expanduser() / "synthetic.npz"
-            return {"capture": "sha256:" + file_sha256(path) if path.is_file() else f"missing:{path}"}
-        return {}
+        return self.resources_in(params, {})
+
+    def resources_in(self, params: OracleParams, others) -> dict[str, str]:
+        """synthetic.npz by content: of ``capture``, else of the folder the frames stage reads
+        (the frames stage keys only its photos, so the ground truth enters here)."""
+        folder = _planned_folder(params, others)
+        if not folder or "://" in str(folder):
+            return {}
+        path = Path(str(folder)).expanduser() / "synthetic.npz"
+        return {"capture": "sha256:" + file_sha256(path) if path.is_file() else "missing"}
 
 
 class OracleGeometry(_Oracle):

@@ -42,18 +42,56 @@ def test_auto_on_synthetic_capture_is_identity(tmp_path):
     assert res.attrs["input"] == str(tmp_path / "cap") and res.attrs["input_kind"] == "images"
 
 
-def test_identity_covers_sidecar_files(tmp_path):
+def test_identity_is_the_photos_the_stage_reads(tmp_path):
+    """The photos' names and bytes key the input; sidecars, junk, hidden files and times do not."""
+    import os
+
     _synthetic_capture(tmp_path / "cap")
     plugin = AutoFrames()
     params = plugin.Params(input=str(tmp_path / "cap"))
     first = plugin.resources(params)
-    assert first["input"].startswith("sha256:")
+    assert first["input"].startswith("photos:") and plugin.resources(params) == first
+    np.savez(tmp_path / "cap" / "synthetic.npz", vertices=np.ones((3, 3)))  # read by the oracle, which keys it itself
+    (tmp_path / "cap" / ".DS_Store").write_bytes(b"Bud1")
+    (tmp_path / "cap" / "._view_01.png").write_bytes(b"\x00\x05\x16\x07")
+    (tmp_path / "cap" / "Thumbs.db").write_bytes(b"\xd0\xcf")
+    (tmp_path / "cap" / "notes.txt").write_text("x")
+    (tmp_path / "cap" / "ws").mkdir()
+    os.utime(tmp_path / "cap" / "view_00.png", ns=(10**9, 10**9))
     assert plugin.resources(params) == first
-    np.savez(tmp_path / "cap" / "synthetic.npz", vertices=np.ones((3, 3)))
+    assert [Path(s).name for s in plugin.run({}, params).attrs["sources"]] == [f"view_{i:02d}.png" for i in range(4)]
+    Image.fromarray(_rgb(99, 64, 64)).save(tmp_path / "cap" / "view_01.png")
     second = plugin.resources(params)
     assert second != first
-    Image.fromarray(_rgb(99, 64, 64)).save(tmp_path / "cap" / "view_01.png")
+    (tmp_path / "cap" / "view_01.png").rename(tmp_path / "cap" / "view_09.png")  # a name is part of it
     assert plugin.resources(params) not in (first, second)
+
+
+def test_identity_reads_only_the_selected_photos(tmp_path):
+    for i in range(5):
+        Image.fromarray(_rgb(i, 8, 8)).save(tmp_path / f"v{i}.png")
+    p = ImageFrames()
+    three = p.Params(input=str(tmp_path), views=3)  # v0, v2, v4
+    first = p.resources(three)
+    Image.fromarray(_rgb(50, 8, 8)).save(tmp_path / "v1.png")  # not selected: not read, not keyed
+    assert p.resources(three) == first
+    assert p.resources(p.Params(input=str(tmp_path), views=0)) != first
+    Image.fromarray(_rgb(51, 8, 8)).save(tmp_path / "v2.png")
+    assert p.resources(three) != first
+
+
+def test_the_oracle_keys_the_capture_it_reads(tmp_path):
+    from vggtface.plugins.synthetic.oracle import OracleGeometry
+
+    _synthetic_capture(tmp_path / "cap")
+    frames = AutoFrames()
+    others = {"frames": (frames, frames.Params(input=str(tmp_path / "cap")))}
+    oracle = OracleGeometry()
+    first = oracle.resources_in(oracle.Params(), others)
+    assert first["capture"].startswith("sha256:")
+    assert oracle.resources_in(oracle.Params(capture=str(tmp_path / "cap")), {}) == first  # the same file, named
+    np.savez(tmp_path / "cap" / "synthetic.npz", vertices=np.ones((3, 3)))
+    assert oracle.resources_in(oracle.Params(), others) != first
 
 
 def test_natural_sort_and_view_selection(tmp_path):
