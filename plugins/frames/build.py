@@ -17,6 +17,9 @@ from .readers import Frame
 
 log = logging.getLogger("vggtface.frames")
 
+ENLARGED = 2.0
+"""A crop enlarged more than this factor to the common stored size is reported in the warnings."""
+
 
 def _describe(source: Any) -> str:
     if isinstance(source, dict):
@@ -68,6 +71,15 @@ def build_frames(frames: Sequence[Frame], params: FramesParams, input_value: Any
         faces_info = [b.to_json() if b is not None else None for b in boxes]
         attrs["faces_found"] = found
     images, crop = extract_crops([f.image for f in frames], squares, params.max_size)
+    enlarged = np.flatnonzero(crop[:, 3] > ENLARGED)
+    if enlarged.size:  # photos of mixed resolution: say which views hold less detail than the stored size
+        worst = int(enlarged[np.argmax(crop[enlarged, 3])])
+        attrs.setdefault("warnings", []).append(
+            f"{enlarged.size} of {len(frames)} crops are enlarged more than {ENLARGED:g}x to the common "
+            f"{images.shape[1]} px (most: {_describe(frames[worst].source)}, a {int(crop[worst, 2])} px crop, "
+            f"{float(crop[worst, 3]):.1f}x): "
+            "those views hold less detail than the others; use photos of similar resolution."
+        )
     attrs.update(
         {
             "sources": [f.source for f in frames],

@@ -80,12 +80,13 @@ def resize_square(square: np.ndarray, size: int) -> np.ndarray:
 
 
 def extract_crops(images: Sequence[np.ndarray], squares: np.ndarray, max_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cut and resize every square to one size S = min(max_size, smallest side).
+    """Cut and resize every square to one size S = min(max_size, largest side): no crop loses
+    detail below ``max_size``; a smaller crop (a photo of lower resolution) is enlarged.
 
     Returns images u8 [V,S,S,3] and crop f4 [V,4] = (x0, y0, side, S/side).
     """
     squares = np.asarray(squares, dtype=np.int64).reshape(-1, 3)
-    s = int(min(max_size, int(squares[:, 2].min())))
+    s = int(min(max_size, int(squares[:, 2].max())))
     out = np.empty((len(images), s, s, 3), dtype=np.uint8)
     for i, (img, (x0, y0, side)) in enumerate(zip(images, squares)):
         out[i] = resize_square(cut_square(img, int(x0), int(y0), int(side)), s)

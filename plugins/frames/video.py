@@ -37,5 +37,10 @@ def run_video(params: VideoFramesParams) -> Result:
     path = video_path(params.input)
     views = params.views if params.views > 0 else 16
     frames, total = sample_video(path, views, params.sharpest)
-    extra = {"video_frames": total, "sampling": "sharpest-in-window" if params.sharpest else "window-middle"}
+    extra: dict = {"video_frames": total, "sampling": "sharpest-in-window" if params.sharpest else "window-middle"}
+    if views > total:  # never a silent cut: the clip has fewer frames than asked for
+        extra["warnings"] = [
+            f"frames.views={views} asks for more frames than the video {path.name} holds: "
+            f"all its {total} frames are used."
+        ]
     return build_frames(frames, params, params.input, extra)

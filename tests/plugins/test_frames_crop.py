@@ -35,8 +35,11 @@ def test_extract_crops_common_size_and_record():
     b = np.zeros((80, 80, 3), np.uint8)
     squares = np.array([[10, 0, 40], [0, 0, 80]])
     imgs, crop = extract_crops([a, b], squares, max_size=1024)
-    assert imgs.shape == (2, 40, 40, 3) and crop.dtype == np.float32
-    np.testing.assert_allclose(crop, [[10, 0, 40, 1.0], [0, 0, 80, 0.5]])
+    assert imgs.shape == (2, 80, 80, 3) and crop.dtype == np.float32  # the largest crop's size: none loses detail
+    np.testing.assert_allclose(crop, [[10, 0, 40, 2.0], [0, 0, 80, 1.0]])
+    imgs, crop = extract_crops([a, b], squares, max_size=64)
+    assert imgs.shape == (2, 64, 64, 3)
+    np.testing.assert_allclose(crop[:, 3], [64 / 40, 64 / 80])
     imgs, crop = extract_crops([a, b], squares, max_size=16)
     assert imgs.shape == (2, 16, 16, 3)
     np.testing.assert_allclose(crop[:, 3], [16 / 40, 16 / 80])
