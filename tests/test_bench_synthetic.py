@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -132,3 +133,34 @@ def test_bench_refuses_a_set_that_no_solver_of_the_run_would_read(tmp_path, caps
     assert check_overrides({"ceres-topba": {"tolerance": 1e-3}, "tracks": {"fit": "idw"}}, ["ceres-topba"]) is None
     assert check_overrides({"topba-paper": {"lam": 0.2}}, ["topba-paper"]) is None
     assert "no parameter 'kk'" in check_overrides({"tracks": {"kk": 6}}, ["ceres-topba"])
+
+
+def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, monkeypatch, capsys):
+    """Without --workdir the captures and workspaces go to a temporary folder, removed at the end."""
+    import tempfile
+
+    from vggtface.bench import synthetic
+
+    made = tmp_path / "vggtface-bench-x"
+
+    def mkdtemp(prefix=""):
+        made.mkdir()
+        return str(made)
+
+    quick = next(iter(synthetic.quick_cases().values()))
+
+    def build_case(name, workdir, *args):  # the preparation writes its captures into the workdir
+        (Path(workdir) / name).mkdir()
+        (Path(workdir) / name / "synthetic.npz").write_bytes(b"\0" * 4096)
+        return quick
+
+    monkeypatch.setattr(tempfile, "mkdtemp", mkdtemp)
+    monkeypatch.setattr(synthetic, "build_case", build_case)
+    case = next(iter(synthetic.CASES))
+    assert synthetic.main(["--family", "classic", "--cases", case, "--solvers", "none", "--samples", "500"]) == 0
+    assert f"preparing classic/{case} in {made}" in capsys.readouterr().err and not made.exists()
+    assert synthetic.main(["--family", "classic", "--solvers", "ceres-topba", "--set", "ceres-topba.lam=-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("--set ceres-topba.lam=-1: Input should be greater than or equal to 0")
+    assert "preparing" not in err
+    assert not made.exists()  # refused before the temporary folder was made

@@ -55,7 +55,9 @@ def test_photo_rewritten_in_place_reruns_frames_and_downstream(tmp_path):
 
 def _npz(path, depth: float) -> None:
     k = np.tile(np.array([[4, 0, 2], [0, 4, 2], [0, 0, 1]], np.float32), (2, 1, 1))
-    np.savez(path, depth=np.full((2, 4, 4), depth, np.float32), extrinsic=np.tile(np.eye(3, 4, dtype=np.float32), (2, 1, 1)), intrinsic=k)
+    ext = np.tile(np.eye(3, 4, dtype=np.float32), (2, 1, 1))
+    ext[1, 0, 3] = 0.1  # the second view stands beside the first (a baseline)
+    np.savez(path, depth=np.full((2, 4, 4), depth, np.float32), extrinsic=ext, intrinsic=k)
 
 
 def test_npz_rewritten_in_place_reruns_geometry_only(tmp_path):

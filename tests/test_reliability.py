@@ -149,6 +149,7 @@ def _npz(path, v=2, h=4, w=5, **change):
     k = np.tile(np.array([[10.0, 0, 2], [0, 10.0, 1.5], [0, 0, 1]], np.float32), (v, 1, 1))
     ext = np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1))
     ext[:, 2, 3] = 0.5
+    ext[:, 0, 3] = 0.1 * np.arange(v)  # the views stand apart (a baseline)
     arrays = {"depth": np.full((v, h, w), 2.0, np.float32), "extrinsic": ext, "intrinsic": k}
     for name, fn in change.items():
         arrays[name] = fn(arrays[name].copy())

@@ -88,6 +88,7 @@ def make_synthetic_capture(
     """Render a synthetic capture of a deformed template into ``out`` and return the folder."""
     from vggtface.synth import make_capture, write_capture
 
+    check_seed(seed)
     template_cfg = _template_config(template, [s for s in template_sets if s.startswith("template")])
     arrays = load_template_arrays(template_cfg)
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
@@ -96,6 +97,12 @@ def make_synthetic_capture(
     out = Path(out)
     write_capture(capture, out)
     return out
+
+
+def check_seed(seed: int) -> None:
+    """A seed must be a non-negative integer (numpy's generators take no other)."""
+    if int(seed) < 0:
+        raise UserError(f"--seed {seed}: give a seed of 0 or more.")
 
 
 def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]) -> dict[str, Any]:
@@ -141,6 +148,7 @@ def run_demo(
     on_event=None,
 ) -> dict[str, Any]:
     """Synthesise a capture in ``out/capture`` and run the pipeline in ``out/workspace``."""
+    check_seed(seed)
     out = Path(out)
     sets = list(sets)
     template_cfg = _template_config(template, [s for s in sets if s.startswith("template")])

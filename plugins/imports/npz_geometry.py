@@ -89,6 +89,29 @@ def _check_cameras(ext: np.ndarray, k: np.ndarray, where: Path) -> None:
         raise UserError(f"The geometry file {where}: intrinsic of view {int(badk[0])} has focal lengths {f[badk[0]].tolist()}; they must be positive pixels.")
 
 
+BASELINE = 1e-3
+"""The smallest spread of the camera centres, as a fraction of the median depth, that can triangulate."""
+
+
+def _check_baseline(ext: np.ndarray, depth: np.ndarray, where: Path) -> None:
+    """Cameras that all stand at one point (identical poses, or rotations about one centre)
+    cannot triangulate a track: refuse them at import instead of failing in the solve."""
+    r, t = ext[:, :, :3].astype(np.float64), ext[:, :, 3].astype(np.float64)
+    centres = -np.einsum("vji,vj->vi", r, t)  # C = -R^T t
+    spread = float(np.linalg.norm(centres - centres[0], axis=1).max()) if len(centres) else 0.0
+    valid = depth[depth > 0]  # masked pixels are 0
+    scale = float(np.median(valid)) if valid.size else 1.0
+    if len(centres) >= 2 and spread <= BASELINE * scale:
+        same = np.allclose(ext, ext[0], atol=1e-6)
+        n = len(ext)
+        what = f"all {n} cameras are identical" if same else f"all {n} camera centres coincide (rotation only)"
+        raise UserError(
+            f"The geometry file {where}: {what} (largest distance between centres {spread:.3g}, "
+            f"median depth {scale:.3g}), "
+            "so no view has a baseline to triangulate from; give the per-view poses of the capture."
+        )
+
+
 def _mask_invalid(out: dict[str, np.ndarray], where: Path) -> str | None:
     """Zero depth, confidence and point of every pixel with a non-finite value (in place); a
     view left with no valid pixel, or any negative depth, stops with a UserError. Returns the
@@ -134,7 +157,15 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list
     except Exception as exc:
         raise UserError(f"Cannot read {path} as .npz ({type(exc).__name__}: {exc}).") from None
     with data:
-        arrays = {k: np.asarray(data[k]) for k in data.files if k in _NDIM or k == _POINTS_ALIAS}
+        try:
+            arrays = {k: np.asarray(data[k]) for k in data.files if k in _NDIM or k == _POINTS_ALIAS}
+        except ValueError as exc:  # object arrays need pickle, which is never loaded
+            raise UserError(
+                f"The geometry file {path} holds object arrays (saved from Python objects or ragged lists; {exc}); "
+                "save depth, extrinsic and intrinsic as numeric arrays (np.savez with float arrays)."
+            ) from None
+        except Exception as exc:  # a damaged member of the zip
+            raise UserError(f"Cannot read {path} as .npz ({type(exc).__name__}: {exc}).") from None
     if "points" not in arrays and _POINTS_ALIAS in arrays:
         arrays["points"] = arrays.pop(_POINTS_ALIAS)
     arrays = {k: _drop_batch(k, a) for k, a in arrays.items() if k in _NDIM}
@@ -162,6 +193,7 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list
     if "points" in arrays:
         out["points"] = _check("points", arrays["points"], (v, h, w, 3), path, "V,h,w,3")
     note = _mask_invalid(out, path)
+    _check_baseline(ext, out["depth"], path)
     if "points" not in out:
         out["points"] = unproject_depths(out["depth"], k, ext)
     if note and notes is not None:

@@ -103,6 +103,26 @@ def test_npz_geometry_validation_names_array_and_shape(tmp_path):
     assert "geometry.path" in p.availability(p.Params())
 
 
+def test_npz_geometry_refuses_object_arrays_and_cameras_without_a_baseline(tmp_path):
+    depth, k, ext = _geometry(v=3)
+    p = NpzGeometry()
+    ragged = np.empty(3, dtype=object)
+    ragged[:] = [e for e in ext]
+    np.savez(tmp_path / "o.npz", depth=depth, intrinsic=k, extrinsic=ragged)
+    with pytest.raises(UserError, match=r"o.npz holds object arrays"):
+        p.run({}, p.Params(path=str(tmp_path / "o.npz")))
+    np.savez(tmp_path / "same.npz", depth=depth, intrinsic=k, extrinsic=np.repeat(ext[:1], 3, axis=0))
+    with pytest.raises(UserError, match="all 3 cameras are identical .* no view has a baseline"):
+        p.run({}, p.Params(path=str(tmp_path / "same.npz")))
+    turned = np.stack([np.hstack([_rot(0.2 * i), _rot(0.2 * i) @ np.array([[0.0], [0.0], [0.5]])]) for i in range(3)])
+    # C = -R^T t is one point for every view: turned about one centre
+    np.savez(tmp_path / "turned.npz", depth=depth, intrinsic=k, extrinsic=turned.astype(np.float32))
+    with pytest.raises(UserError, match=r"camera centres coincide \(rotation only\)"):
+        p.run({}, p.Params(path=str(tmp_path / "turned.npz")))
+    np.savez(tmp_path / "ok.npz", depth=depth, intrinsic=k, extrinsic=ext)
+    assert p.run({}, p.Params(path=str(tmp_path / "ok.npz"))).arrays["extrinsic"].shape == (3, 3, 4)
+
+
 def _layout(root, names=("b", "a", "c"), s=32, su=16):
     rng = np.random.default_rng(0)
     for d in ("mv_image", "uv", "mask"):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import os
 import sys
 import time
@@ -314,18 +315,29 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
     parameter one of its fields; a silently dropped override would bench the default as the change."""
     from vggtface.plugins.tracks.knn_uv import KnnUVParams
 
+    from pydantic import ValidationError
+
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
         if solver == "tracks":
-            fields = KnnUVParams.model_fields
+            model = KnnUVParams
         elif solver in used:
-            fields = _solver(solver)[1].model_fields
+            model = _solver(solver)[1]
         else:
             return (f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
                     "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE.")
+        fields = model.model_fields
         bad = [k for k in params if k not in fields]
         if bad:
             return f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+        try:  # the values as the run will build them, before the cases are prepared
+            model(**params)
+        except ValidationError as exc:
+            first = exc.errors()[0] if exc.errors() else {}
+            loc = first.get("loc") or ()
+            key = str(loc[0]) if loc and str(loc[0]) in params else next(iter(params))
+            what = fields[key].description or "see vggtface plugins"
+            return f"--set {solver}.{key}={params[key]}: {first.get('msg', exc)}; {what}."
     return None
 
 
@@ -413,7 +425,18 @@ def format_summary(summary: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the benchmark; print the table (mm, px, s) and the per-family summary; ``--json OUT`` writes the rows."""
+    """Run the benchmark; print the table (mm, px, s) and the per-family summary; ``--json OUT`` writes the rows.
+
+    Without ``--workdir`` the captures and workspaces go to a temporary folder, removed at the end."""
+    made: list[Path] = []
+    try:
+        return _main(argv, made)
+    finally:
+        for folder in made:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
                     help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
@@ -459,7 +482,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         import tempfile
 
-        workdir = Path(args.workdir or tempfile.mkdtemp(prefix="vggtface-bench-"))
+        if args.workdir:
+            workdir = Path(args.workdir)
+        else:
+            workdir = Path(tempfile.mkdtemp(prefix="vggtface-bench-"))
+            made.append(workdir)
         workdir.mkdir(parents=True, exist_ok=True)
         template = args.template or os.environ.get("VGGTFACE_TEMPLATE")
         known = set(CASES) | {c for f in FAMILY_CASES.values() for c in f}
