@@ -202,3 +202,29 @@ def test_a_worker_killed_mid_stage_is_replaced_and_its_capture_retried(tmp_path_
     assert killed.get("pid") and row["status"] == "failed" and "was lost 1 times" in row["error"]
     with open(root / "batch.csv", newline="") as fh:
         assert [r["status"] for r in csv.DictReader(fh)] == ["failed"]
+
+
+def test_a_bom_manifest_duplicates_and_the_end_table(tmp_path):
+    from vggtface.batch.captures import dedupe, normalise
+    from vggtface.batch.summary import format_table
+
+    (tmp_path / "a").mkdir()
+    manifest = "input,name,set\na,,\na,,\na,b,solve.lam=3\n"
+    (tmp_path / "m.csv").write_bytes(manifest.encode("utf-8-sig"))  # with a byte-order mark: Excel's "CSV UTF-8"
+    caps, notes = dedupe(normalise(read_manifest(tmp_path / "m.csv")))
+    assert [(c.name, c.sets) for c in caps] == [("a", []), ("b", ["solve.lam=3"])]  # other settings stay
+    assert notes == [f"{tmp_path / 'a'} is given twice with the same settings (captures 'a' and 'a-2'): "
+                     "it is computed once, in 'a'."]
+    (tmp_path / "latin.csv").write_bytes("input\nd\xe9j\xe0\n".encode("latin-1"))
+    with pytest.raises(UserError, match="is not UTF-8 text"):
+        read_manifest(tmp_path / "latin.csv")
+    rows = [{"name": "a-capture-name-longer-than-twenty", "status": "done", "attempts": 1, "seconds": 12.34,
+             "rmse_px": 0.5, "ran": "frames template geometry uv tracks", "mesh": "/r/x/mesh.ply"},
+            {"name": "b", "status": "failed", "attempts": 3, "seconds": 1.0, "error": "it broke."}]
+    lines = format_table(rows).splitlines()
+    import re
+
+    assert re.split(r"\s{2,}", lines[1]) == ["a-capture-name-longer-than-twenty", "done", "1", "12.3", "0.500",
+                                       "frames template geometry uv tracks", "/r/x/mesh.ply"]
+    assert lines[0].index("status") == lines[1].index("done") == lines[2].index("failed")
+    assert lines[0].index("mesh / error") == lines[1].index("/r/x/mesh.ply") == lines[2].index("it broke.")

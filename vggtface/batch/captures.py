@@ -67,7 +67,12 @@ def read_manifest(path: str | Path) -> list[Capture]:
     p = Path(path)
     if not p.is_file():
         raise UserError(f"The manifest {p} does not exist; give a CSV or text file with one capture per line.")
-    text = p.read_text(encoding="utf-8")
+    try:
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheets' CSV) is not part of the header
+    except UnicodeDecodeError as exc:
+        raise UserError(
+            f"The manifest {p} is not UTF-8 text ({exc.reason} at byte {exc.start}); save it as UTF-8 (CSV UTF-8)."
+        ) from None
     base = p.resolve().parent
     out: list[Capture] = []
     if p.suffix.lower() in (".csv", ".tsv"):
@@ -146,6 +151,26 @@ def normalise(captures: Iterable[Capture | str]) -> list[Capture]:
         seen.add(name)
         cap.name = name
     return caps
+
+
+def dedupe(captures: Sequence[Capture]) -> tuple[list[Capture], list[str]]:
+    """The captures with each (input, settings) once, the first one kept, and one line per
+    capture left out: the same input with the same settings would compute the same workspace
+    twice. The same input with other settings stays (a comparison of settings)."""
+    kept: list[Capture] = []
+    first: dict[tuple[str, tuple[str, ...]], Capture] = {}
+    notes: list[str] = []
+    for cap in captures:
+        key = (cap.input, tuple(cap.sets))
+        if key in first:
+            notes.append(
+                f"{cap.input} is given twice with the same settings (captures '{first[key].name}' and '{cap.name}'): "
+                f"it is computed once, in '{first[key].name}'."
+            )
+            continue
+        first[key] = cap
+        kept.append(cap)
+    return kept, notes
 
 
 def workspace_url(root: str, name: str) -> str:

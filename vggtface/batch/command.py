@@ -35,6 +35,8 @@ class _Progress:
             self.phases = len(info["phases"])
             workers = ", ".join(f"{k} x{v}" for k, v in info["workers"].items())
             self.echo(f"batch of {len(info['captures'])} captures into {info['root']} on {info['executor']} (workers: {workers})")
+            for note in info.get("notes") or []:
+                self.echo(f"  note: {note}")
             if enabled():
                 from rich.console import Console
                 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

@@ -1,6 +1,6 @@
 """The local executor: long-lived worker processes on this machine (no Ray needed).
 
-Each worker is a fresh interpreter (``python -m vggtface.batch.worker``, so the caller's
+Each worker is a fresh interpreter (``python -m vggtface.batch.worker_main``, so the caller's
 ``__main__`` is never re-imported) running :func:`vggtface.batch.worker.serve` on two pipes of
 its own; the scheduler gives it one task at a time, so when a process dies (killed,
 out of memory) the task it was running is known and retried on a fresh process.
@@ -73,7 +73,7 @@ class LocalBackend:
         from_worker_r, from_worker_w = os.pipe()
         t0, wall = time.perf_counter(), time.time()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "vggtface.batch.worker", str(to_worker_r), str(from_worker_w)],
+            [sys.executable, "-m", "vggtface.batch.worker_main", str(to_worker_r), str(from_worker_w)],
             pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, close_fds=True, env=worker_env(),
         )
         os.close(to_worker_r)

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 from vggtface.artifacts import LOCK_NAME, Workspace
-from vggtface.batch.captures import Capture, normalise, workspace_url
+from vggtface.batch.captures import Capture, dedupe, normalise, workspace_url
 from vggtface.batch.local import LocalBackend
 from vggtface.batch.plan import CPU_POOL, Phase, phases, pools
 from vggtface.batch.ray_executor import RayBackend
@@ -32,7 +32,8 @@ from vggtface.errors import UserError
 from vggtface.stages import ORDER
 
 BatchEvent = Callable[[str, dict], None]
-"""``on_event(kind, info)``: kind is ``start`` (captures, phases, workers, executor),
+"""``on_event(kind, info)``: kind is ``start`` (captures, phases, workers, executor, root, notes: a
+line per capture left out as a duplicate),
 ``dispatch`` (capture, phase, worker, pid), ``phase`` (capture, phase, answer), ``retry``
 (capture, phase, worker, reason), ``capture`` (its summary row) or ``end`` (summary)."""
 
@@ -130,10 +131,12 @@ def run_batch(
     (pools ``geometry``, ``uv``, ``cpu``; default from the resources). ``model_gpus``: GPUs
     declared per model worker (Ray; default: a share of one GPU, 0 without GPUs).
     ``retries``: how many times a capture whose worker died is run again. ``until``: last stage.
+    The same input with the same settings given twice is computed once (the first capture's
+    name; the ``start`` event's ``notes`` say so).
     The summary is also written to ``ROOT/batch.csv`` as captures finish.
     """
     start = time.perf_counter()
-    caps = normalise(captures)
+    caps, duplicates = dedupe(normalise(captures))
     if not caps:
         raise UserError("The batch has no capture; give capture folders, videos or a manifest.")
     if retries < 0:
@@ -179,7 +182,7 @@ def run_batch(
             h.id: {"id": h.id, "pool": h.pool, "pids": [h.pid], "tasks": 0, "loads": {}, "start_seconds": None} for h in handles
         }
         emit("start", {"captures": [c.name for c in caps], "phases": [p.name for p in plan], "workers": counts,
-                       "executor": backend.describe(), "root": root_url})
+                       "executor": backend.describe(), "root": root_url, "notes": duplicates})
         idle: dict[str, deque] = {p: deque(h for h in handles if h.pool == p) for p in used}
         ready: dict[str, list[_State]] = {p: [] for p in used}
         for st in states:

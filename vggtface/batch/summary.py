@@ -108,18 +108,31 @@ def _fmt_seconds(value: Any) -> str:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """The end-of-batch table: name, status, tries, wall seconds, what ran, RMSE, mesh or error."""
-    head = f"{'capture':<20}{'status':<8}{'tries':>6}{'seconds':>9}{'rmse px':>9}  {'ran':<22}mesh / error"
-    lines = [head]
+    """The end-of-batch table: name, status, tries, wall seconds, RMSE, what ran, mesh or error;
+    each column as wide as its longest cell, two spaces between columns."""
+    header = ["capture", "status", "tries", "seconds", "rmse px", "ran", "mesh / error"]
+    right = {2, 3, 4}  # numbers are right-aligned
+    cells = []
     for r in rows:
         rmse = "" if r.get("rmse_px") in (None, "") else f"{float(r['rmse_px']):.3f}"
         ran = r.get("ran") or ("(all cached)" if r.get("status") == "cached" else "")
         if ran and set(ran.split()) >= set(ORDER):
             ran = "all stages"
         tail = r.get("error") if r.get("status") == "failed" else r.get("mesh", "")
-        lines.append(f"{str(r['name']):<20}{str(r['status']):<8}{str(r.get('attempts', '')):>6}{_fmt_seconds(r.get('seconds')):>9}{rmse:>9}  {ran:<22}{tail}")
+        seconds = _fmt_seconds(r.get("seconds"))
+        tries = str(r.get("attempts", ""))
+        cells.append([str(r["name"]), str(r["status"]), tries, seconds, rmse, ran, str(tail or "")])
+    widths = [max(len(c[i]) for c in [header, *cells]) for i in range(len(header))]
+
+    def line(values: list[str]) -> str:
+        parts = [v.rjust(widths[i]) if i in right else v.ljust(widths[i]) for i, v in enumerate(values)]
+        return "  ".join(parts).rstrip()
+
+    lines = [line(header)]
+    for r, c in zip(rows, cells):
+        lines.append(line(c))
         if r.get("warnings"):
-            lines.append(f"{'':<20}warnings: {r['warnings']}")
+            lines.append(" " * (widths[0] + 2) + f"warnings: {r['warnings']}")
     counts = {s: sum(1 for r in rows if r.get("status") == s) for s in ("done", "cached", "failed")}
     lines.append(f"{len(rows)} captures: {counts['done']} done, {counts['cached']} cached, {counts['failed']} failed")
     return "\n".join(lines)

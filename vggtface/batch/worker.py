@@ -11,7 +11,7 @@ Tasks and answers are plain dicts (picklable, JSON-like):
 task: ``capture``, ``workspace`` (URL), ``phase``, ``stages`` (list), and either ``config``
 (the capture's whole configuration, for every phase after the first) or ``overrides`` (the
 batch's and the capture's settings, merged onto the workspace's config.json by the first
-phase exactly as ``vggtface run`` does).
+phase exactly as ``vggtface run`` does, a synthetic capture's template included).
 
 answer: ``ok``, ``outcomes`` (stage, plugin, fingerprint, status ran/cached, seconds),
 ``config``, ``warnings``, ``pid``, ``loads`` (kind -> loads in this process), ``seconds``
@@ -31,7 +31,8 @@ from typing import Any
 from vggtface.artifacts import Workspace
 from vggtface.errors import UserError
 from vggtface.model_cache import load_counts
-from vggtface.pipeline import Pipeline
+from vggtface.demo import with_capture_template
+from vggtface.pipeline import CONFIG_FILE, Pipeline
 
 
 def _facts(outcomes) -> dict[str, Any]:
@@ -64,8 +65,10 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
         ws = Workspace(task["workspace"])
         if task.get("config") is not None:
             pipe = Pipeline(ws, task["config"], on_event=on_event)
-        else:
-            pipe = Pipeline.from_workspace(ws, task.get("overrides") or {}, on_event=on_event)
+        else:  # the first phase: the workspace's config.json, then the settings, as `vggtface run` layers them
+            saved = ws.read_json(CONFIG_FILE) if ws.exists() else None
+            overrides = with_capture_template(task.get("overrides") or {}, saved)
+            pipe = Pipeline.from_workspace(ws, overrides, on_event=on_event)
         stages = list(task["stages"])
         outcomes = pipe.run(stages)
         mine = [o for o in outcomes if o.stage in stages or o.status == "ran"]
@@ -105,26 +108,3 @@ def serve(conn) -> None:
         if task is None:
             return
         conn.send(run_phase(task))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m vggtface.batch.worker READ_FD WRITE_FD``: a local executor's worker process."""
-    import sys
-    from multiprocessing.connection import Connection
-
-    args = sys.argv[1:] if argv is None else argv
-    reader, writer = Connection(int(args[0]), writable=False), Connection(int(args[1]), readable=False)
-
-    class _Conn:
-        def send(self, obj) -> None:
-            writer.send(obj)
-
-        def recv(self):
-            return reader.recv()
-
-    serve(_Conn())
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
