@@ -73,14 +73,12 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     assert doc["accessors"][prim["indices"]]["count"] == 3 * len(mesh["faces"])
     loaded = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh")
     assert len(loaded.faces) == len(mesh["faces"]) and loaded.visual.material.baseColorTexture.size == (256, 256)
-    # glTF is y up, the viewer on +z: the mesh as view 0 saw it (camera y down, z forward, turned)
-    r0 = mesh["extrinsic"][0, :, :3] if "extrinsic" in mesh else np.eye(3)
-    expected = mesh["vertices"] @ (np.diag([1.0, -1.0, -1.0]) @ r0).T
-    np.testing.assert_allclose(np.sort(loaded.vertices[:, 1]), np.sort(expected[:, 1]), atol=1e-5)
-    # and view 0's camera, turned the same way, is on the viewer's side (+z) of the whole face
-    cam0 = -r0.T @ (mesh["extrinsic"][0, :, 3] if "extrinsic" in mesh else np.zeros(3))
-    c = (np.diag([1.0, -1.0, -1.0]) @ r0) @ cam0
-    assert c[2] > loaded.vertices[:, 2].max()  # the camera is on +z of every vertex
+    # mesh.glb holds mesh.ply's vertices, in its frame (the template's: y up, the face towards +z, as glTF)
+    ply = trimesh.load(io.BytesIO(mesh.read_file("mesh.ply")), file_type="ply", process=False)
+    same = trimesh.load(io.BytesIO(glb), file_type="glb", force="mesh", process=False)
+    assert mesh.attrs["frame"] == "template" and len(same.vertices) == len(ply.vertices)
+    np.testing.assert_allclose(same.vertices, ply.vertices, atol=1e-6)  # the same points, in the same order
+    np.testing.assert_array_equal(same.faces, ply.faces)
 
 
 GLTF_VALIDATOR = Path(os.environ.get("VGGTFACE_GLTF_VALIDATOR", Path.home() / ".cache" / "vggtface-ci-node" / "node_modules" / "gltf-validator"))

@@ -2,11 +2,11 @@
 
 One scene, one node, one mesh primitive with POSITION, NORMAL, TEXCOORD_0 and uint32 indices,
 one double-sided PBR material (metallic 0, roughness 1) whose base colour is the embedded PNG.
-glTF is +y up with the viewer on +z: vertices (and normals) are turned by ``rotation`` (default
-diag(1, -1, -1), the OpenCV camera frame's y down and z forward to glTF's; the texture plugin
-passes diag(1, -1, -1) R_0 so that the scene is seen as view 0 saw it, whatever the mesh's frame),
-a proper rotation, so handedness and winding are kept. glTF's texture coordinates have
-v = 0 at the top of the image, which is the baking convention, so UVs are written as stored.
+Vertices and normals are written as given, in the caller's frame and units, with no node
+transform: the file holds the same points as the mesh it was made from. glTF viewers take +y
+up and look from +z, which is the template frame's convention (y up, z out of the face).
+glTF's texture coordinates have v = 0 at the top of the image, which is the baking
+convention, so UVs are written as stored.
 """
 
 from __future__ import annotations
@@ -25,12 +25,11 @@ def _pad(data: bytes, fill: bytes = b"\x00") -> bytes:
 
 
 def glb_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, png: bytes,
-              normals: np.ndarray | None = None, name: str = "vggtface", rotation: np.ndarray | None = None) -> bytes:
-    """The .glb file of a mesh: vertices [N,3], faces [F,3], uvs [N,2] (v down), ``png`` the
-    texture image's PNG bytes; normals [N,3] optional (same frame as vertices); ``rotation``
-    [3,3] from the vertices' frame to glTF's (see the module doc)."""
-    rot = np.diag([1.0, -1.0, -1.0]) if rotation is None else np.asarray(rotation, dtype=np.float64)
-    pos = (np.asarray(vertices, dtype=np.float64) @ rot.T).astype(np.float32)
+              normals: np.ndarray | None = None, name: str = "vggtface") -> bytes:
+    """The .glb file of a mesh: vertices [N,3] (written as float32, as given), faces [F,3],
+    uvs [N,2] (v down), ``png`` the texture image's PNG bytes; normals [N,3] optional (same
+    frame as vertices)."""
+    pos = np.asarray(vertices, dtype=np.float32)
     idx = np.asarray(faces, dtype=np.uint32).reshape(-1)
     tex = np.asarray(uvs, dtype=np.float32)
     chunks: list[bytes] = []
@@ -57,7 +56,7 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, png: byt
     ]
     attributes = {"POSITION": 0, "TEXCOORD_0": 1}
     if normals is not None:
-        nrm = np.asarray(normals, dtype=np.float64) @ rot.T
+        nrm = np.asarray(normals, dtype=np.float64)
         nrm = (nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-20)).astype(np.float32)
         accessors.append({"bufferView": add(nrm.tobytes(), _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(nrm), "type": "VEC3"})
         attributes["NORMAL"] = len(accessors) - 1

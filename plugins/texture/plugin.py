@@ -65,7 +65,7 @@ def png_bytes(image: np.ndarray, compression: int = 3) -> bytes:
 class BakeTexture(Plugin):
     stage = "texture"
     name = "bake"
-    version = "4"
+    version = "5"  # 5: mesh.glb in the mesh's own frame (was turned by view 0's rotation)
     Params = BakeParams
     summary = "texture baked from the frames: z-buffer visibility, angle/distance/mask weights, banded blend, colour balance, pull-push fill"
 
@@ -105,9 +105,8 @@ class BakeTexture(Plugin):
             "texture.png": png,
             "mesh.obj": obj_bytes(vertices, faces, obj_uvs, mtl="mesh.mtl"),
             "mesh.mtl": mtl_bytes("texture.png"),
-            # glTF: y up, the viewer on +z, as view 0 saw the face (whatever the mesh's frame)
-            "mesh.glb": glb_bytes(vertices, faces, uvs, png, normals=vertex_normals(vertices, faces),
-                                  rotation=np.diag([1.0, -1.0, -1.0]) @ ext[0, :, :3]),
+            # the mesh stage's vertices as they are (mesh.ply's frame): the template frame is glTF's y up, +z
+            "mesh.glb": glb_bytes(vertices, faces, uvs, png, normals=vertex_normals(vertices, faces)),
         }
         gains = np.ones((len(ext), 3), dtype=np.float32)
         gains[sel] = bake.gains

@@ -218,7 +218,8 @@ class KnnUVTracks(Plugin):
     name = "knn-uv"
     version = "3"  # 2: no copy of the template in the artifact; 3: fit=affine the default
     Params = KnnUVParams
-    summary = "K nearest masked pixels in UV space, inverse-distance blended (the reference's tracks)"
+    summary = ("K nearest masked pixels in UV space, a weighted affine fit at the vertex UV "
+               "(fit=idw: the reference's inverse-distance blend)")
 
     def run(self, inputs: Inputs, params: KnnUVParams) -> Result:
         template, geometry, uvart = inputs["template"], inputs["geometry"], inputs["uv"]
