@@ -411,25 +411,22 @@ def artifact_kept(mesh_path: str | Path) -> np.ndarray | None:
     return None if info is None else info["kept"]
 
 
-def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:
-    """One int64 per face, independent of the corner order (sorted corners in base ``n``)."""
-    f = np.sort(np.asarray(faces, dtype=np.int64), axis=1)
-    return (f[:, 0] * n + f[:, 1]) * n + f[:, 2]
-
-
-def faces_agree(pred_faces: np.ndarray, match: np.ndarray, gt_faces: np.ndarray, n_gt: int) -> bool:
+def faces_agree(pred_faces: np.ndarray, match: np.ndarray, gt_faces: np.ndarray) -> bool:
     """Whether every predicted face, its corners mapped to ground-truth vertices by ``match``,
     is a face of the ground truth: the two meshes then share the template's connectivity, so
     the vertex pairs are correspondences and not an accident of the index ranges."""
     mapped = np.asarray(match, dtype=np.int64)[np.asarray(pred_faces, dtype=np.int64)]
     if len(np.unique(match)) != len(match):
         return False
-    return bool(np.isin(_face_keys(mapped, n_gt), _face_keys(gt_faces, n_gt)).all())
+    rows = np.sort(np.concatenate([mapped, np.asarray(gt_faces, dtype=np.int64)]), axis=1)  # corner order free
+    _, label = np.unique(rows, axis=0, return_inverse=True)
+    label = label.reshape(-1)
+    return bool(np.isin(label[: len(mapped)], label[len(mapped):]).all())
 
 
 def _same_faces(pred_faces: np.ndarray, gt_faces: np.ndarray, n: int) -> bool:
     """Whether two meshes of ``n`` vertices have the same faces (corner order free)."""
-    return len(pred_faces) == len(gt_faces) and faces_agree(pred_faces, np.arange(n), gt_faces, n)
+    return len(pred_faces) == len(gt_faces) and faces_agree(pred_faces, np.arange(n), gt_faces)
 
 
 def _kept_match(pred_info: dict[str, Any] | None, gt_info: dict[str, Any] | None, pf: np.ndarray,
@@ -448,13 +445,13 @@ def _kept_match(pred_info: dict[str, Any] | None, gt_info: dict[str, Any] | None
         position[gt_info["kept"]] = np.arange(n_gt)
         match = position[kept]
         if (match < 0).any():
-            return None  # the ground truth removed vertices the prediction kept: pair what both have via `given`
-        return match if faces_agree(pf, match, gf, n_gt) else None
+            return None  # the ground truth's store removed vertices this one kept: no pair for them
+        return match if faces_agree(pf, match, gf) else None
     if pred_info["n_template"] is not None and pred_info["n_template"] != n_gt:
         return None
     if len(kept) and (kept.min() < 0 or kept.max() >= n_gt):
         return None
-    return kept if faces_agree(pf, kept, gf, n_gt) else None
+    return kept if faces_agree(pf, kept, gf) else None
 
 
 def _submesh_faces(faces: np.ndarray, n: int, keep: np.ndarray) -> np.ndarray:
@@ -528,7 +525,7 @@ def evaluate(
     if mode in ("auto", "uv") and match is None:
         if pred["uvs"] is not None and gt["uvs"] is not None:
             match = match_by_uv(pred["uvs"], gt["uvs"])
-            if match is not None and not faces_agree(pf, match, gf, len(gv)):
+            if match is not None and not faces_agree(pf, match, gf):
                 match = None  # equal UVs on another connectivity (e.g. a subdivided scan): not the same vertices
         if match is not None:
             mode = "uv"
