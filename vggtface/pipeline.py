@@ -132,12 +132,16 @@ class Pipeline:
         return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
 
     def _others(self, resolved: Mapping[str, ResolvedStage]) -> dict[str, tuple[Plugin, Any]]:
-        """stage -> (plugin, params) of this configuration for ``resources_in``: ``resolved``,
-        plus the frames stage (whose input a downstream plugin may read)."""
-        out = {s: (r.plugin, r.params) for s, r in resolved.items()}
-        if "frames" not in out:
-            frames = self.resolve("frames")
-            out["frames"] = (frames.plugin, frames.params)
+        """stage -> (plugin, params) of every stage of this configuration, for ``resources_in``
+        (the same whichever stages a command runs): ``resolved``, and the others resolved here
+        (a stage whose plugin does not load is left out)."""
+        out = {}
+        for stage in ORDER:
+            try:
+                rs = resolved[stage] if stage in resolved else self.resolve(stage)
+            except UserError:
+                continue
+            out[stage] = (rs.plugin, rs.params)
         return out
 
     # running -------------------------------------------------------------------------------
