@@ -126,6 +126,10 @@ def test_file_hashes_are_remembered_across_processes_in_the_user_cache(tmp_path,
     fresh.write_bytes(b"just written")
     past = time.time() - 60
     os.utime(old, (past, past))
+    real_time = time.time
+    monkeypatch.setattr(identity.time, "time", lambda: real_time() + 60)  # old's status change (ctime) settled too
+    identity.files_identity([old])
+    monkeypatch.setattr(identity.time, "time", real_time)
     expected = identity.files_identity([old, fresh])
     memo = json.loads((tmp_path / "cache" / identity.MEMO_FILE).read_text())
     assert len(memo) == 1 and next(iter(memo)).startswith(str(old.resolve()))  # a fresh file is not remembered
