@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from vggtface.geometry import reprojection_errors
-from vggtface.plugins.fusion.fusion import min_reprojection_fusion
+from vggtface.min_reprojection import min_reprojection_fusion
 
 from .problem import SolveProblem
 

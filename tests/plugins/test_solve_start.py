@@ -8,7 +8,8 @@ import pytest
 
 from vggtface.synth.problems import aligned_error_mm
 from tests.helpers import solve_case
-from vggtface.plugins.fusion.fusion import mean_fusion, min_reprojection_fusion
+from vggtface.min_reprojection import min_reprojection_fusion
+from vggtface.plugins.fusion.fusion import mean_fusion
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.start import checked_start, total_start_error
 

@@ -32,9 +32,9 @@ import numpy as np
 
 from vggtface.evaluation import chamfer_mm, similarity_transform
 from vggtface.geometry import apply_similarity, fill_from_template
+from vggtface.min_reprojection import min_reprojection_fusion
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Params
-from vggtface.plugins.fusion.fusion import min_reprojection_fusion
 from vggtface.plugins.solve.alternating import AlternatingParams, alternating
 from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
