@@ -20,7 +20,8 @@ from vggtface.evaluation import (
     similarity_transform,
 )
 from vggtface.errors import UserError
-from vggtface.plugins.mesh.mesh_files import obj_bytes, ply_bytes
+from vggtface.objio import obj_bytes
+from vggtface.plyio import ply_bytes
 from vggtface.plugins.mesh.template_mesh import remove_vertices
 from vggtface.plugins.template.procedural import ProceduralParams, ProceduralTemplate
 from vggtface.plugins.template.subdivide import subdivide
@@ -104,7 +105,7 @@ def test_icp_recovers_a_similarity_without_correspondences(face):
 
 def test_evaluate_files_index_uv_and_icp(face, tmp_path):
     v, f, uv = face["vertices"].astype(np.float64), face["faces"], face["uvs"]
-    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uv))
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uvs=uv))
     rng = np.random.default_rng(0)
     noise = rng.normal(0, 0.0005, v.shape)  # 0.5 mm per axis
     pred = _similar(v + noise)
@@ -142,7 +143,7 @@ def test_evaluate_files_index_uv_and_icp(face, tmp_path):
 
 def test_evaluate_user_errors(face, tmp_path):
     v, f, uv = face["vertices"], face["faces"], face["uvs"]
-    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uv))
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uvs=uv))
     with pytest.raises(UserError, match="does not exist"):
         evaluate(tmp_path / "missing.ply", tmp_path / "gt.ply")
     with pytest.raises(UserError, match="Unknown correspondence"):

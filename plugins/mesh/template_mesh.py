@@ -28,10 +28,11 @@ from pydantic import Field
 
 from vggtface.errors import UserError
 from vggtface.geometry import apply_similarity, umeyama
+from vggtface.objio import mtl_bytes, obj_bytes
 from vggtface.plugin import Inputs, Params, Plugin, Result
+from vggtface.plyio import ply_bytes
 
 from .colmap_export import colmap_text_model
-from .mesh_files import mtl_bytes, obj_bytes, ply_bytes
 from .quality import quality_report, quality_warnings
 
 
@@ -110,7 +111,7 @@ class TemplateMesh(Plugin):
             ext = move_cameras(ext, sc, rot, tr)
             similarity = {"scale": float(sc), "rotation": rot.tolist(), "translation": tr.tolist()}
         files = {
-            "mesh.ply": ply_bytes(verts, new_faces, kuvs),
+            "mesh.ply": ply_bytes(verts, new_faces, uvs=kuvs),
             "mesh.obj": obj_bytes(verts, new_faces, kuvs, mtl="mesh.mtl"),
             "mesh.mtl": mtl_bytes(),
         }

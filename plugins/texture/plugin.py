@@ -16,8 +16,8 @@ from pydantic import Field
 
 from vggtface.errors import UserError
 from vggtface.geometry import vertex_normals
+from vggtface.objio import mtl_bytes, obj_bytes
 from vggtface.plugin import Inputs, Params, Plugin, Result
-from vggtface.plugins.mesh.mesh_files import mtl_bytes, obj_bytes
 
 from .bake import bake_texture
 from .gltf import glb_bytes

@@ -279,7 +279,7 @@ def test_k_ring_grows_by_edges():
 
 
 def test_flame_face_loads_any_ply_with_uvs_and_derives_regions(no_env, tmp_path):
-    from vggtface.plugins.mesh.mesh_files import ply_bytes
+    from vggtface.plyio import ply_bytes
 
     v, f, uv = face_surface()
     (tmp_path / "my_face.ply").write_bytes(ply_bytes(v, f))

@@ -1,16 +1,9 @@
-"""Mesh files with per-vertex UVs: binary PLY (``s``/``t`` vertex properties) and Wavefront OBJ
-(``vt`` lines sharing the vertex indices). Plain numpy writers; bytes out."""
+"""Wavefront OBJ text with per-vertex UVs (``vt`` lines sharing the vertex indices) and its
+minimal MTL material; plain numpy, bytes out. The PLY writer is :mod:`vggtface.plyio`."""
 
 from __future__ import annotations
 
 import numpy as np
-
-from vggtface import plyio
-
-
-def ply_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray | None = None, comment: str = "vggtface") -> bytes:
-    """Binary little-endian PLY: float x, y, z (and s, t), uchar-count int face lists."""
-    return plyio.ply_bytes(vertices, faces, uvs=uvs, comment=comment)
 
 
 def obj_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray | None = None, mtl: str | None = None) -> bytes:
