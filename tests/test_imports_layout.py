@@ -29,9 +29,8 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("vggtface/cli.py", "vggtface.export"): "start-up: vggtface inspect --export",
     ("vggtface/cli.py", "vggtface.inspection"): "start-up: vggtface inspect",
     ("vggtface/cli.py", "vggtface.report"): "start-up: vggtface report",
-    ("vggtface/demo.py", "vggtface.plugins.synthetic.oracle"): "start-up: a run on a synthetic capture (api imports demo)",
-    ("vggtface/demo.py", "vggtface.synth"): "start-up: the demo's renderer (api imports demo)",
-    ("vggtface/demo.py", "vggtface.evaluation"): "start-up: the demo's errors (api imports demo)",
+    ("vggtface/demo.py", "vggtface.synth"): "start-up: the demo's renderer (cli imports demo)",
+    ("vggtface/demo.py", "vggtface.evaluation"): "start-up: the demo's errors (cli imports demo)",
     ("vggtface/bench/synthetic.py", "vggtface.plugins.tracks.knn_uv"): "start-up: --set tracks.* only",
 }
 

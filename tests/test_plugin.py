@@ -45,3 +45,34 @@ def test_the_registry_scans_the_installed_distributions_once_and_agrees_with_imp
     registry.rescan()
     registry.names("solve")
     assert len(scans) == 2
+
+
+class _FileParams(plugin.Params):
+    path: str = "a.ply"
+    scale: float = 1.0
+    rows: int = 3
+
+
+class _FilePlugin(plugin.Plugin):
+    stage = "template"
+    name = "file"
+    version = "4"
+    Params = _FileParams
+    location_params = ("path",)
+
+    def resources(self, params):
+        return {"z": "sha256:2", "ply": f"sha256:{params.path}"}
+
+
+def test_changed_params_leave_out_the_defaults_and_the_location_params():
+    p = _FilePlugin()
+    assert p.changed_params(_FileParams(path="b.ply", scale=2.0, rows=3)) == {"scale": 2.0}
+    assert p.changed_params(_FileParams()) == {}
+
+
+def test_a_plugins_identity_is_its_name_version_changed_params_and_resources():
+    p = _FilePlugin()
+    ident = p.identity(_FileParams(path="b.ply", rows=5))
+    assert ident == {"plugin": "file", "version": "4", "settings": {"rows": 5}, "resources": {"ply": "sha256:b.ply", "z": "sha256:2"}}
+    assert list(ident["resources"]) == ["ply", "z"]  # sorted, as JSON compares them
+    assert plugin.Plugin().suggested_config(plugin.Params(), {}) == {}  # the default hook suggests nothing

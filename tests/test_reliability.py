@@ -242,17 +242,19 @@ def capture(tmp_path_factory):
 
 
 def test_synth_records_its_template_and_the_readme_line_runs_on_it(capsys, capture, tmp_path):
+    from vggtface.plugins.template.procedural import ProceduralTemplate
     from vggtface.synth import load_capture
 
     record = json.loads((capture / "capture.json").read_text())["template"]
-    assert record["config"]["plugin"] == "procedural" and len(record["fingerprint"]) == 16
+    assert record["config"]["plugin"] == "procedural"
+    assert record["identity"] == {"plugin": "procedural", "version": ProceduralTemplate.version, "settings": {}, "resources": {}}
     assert load_capture(capture, images=False).template == record  # also in synthetic.npz's meta
     ws = tmp_path / "ws"
     # the README line as written (until tracks, the first stage that joins template and oracle maps)
     assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "tracks"]) == 0
     w = Workspace(ws)
     assert w.current("template").attrs["plugin"] == "procedural"
-    assert w.current("template").fingerprint == record["fingerprint"]
+    assert w.current("template").attrs["params"] == {k: v for k, v in record["config"].items() if k != "plugin"}
     assert w.current("tracks") is not None
 
 

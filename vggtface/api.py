@@ -28,10 +28,10 @@ from typing import Any, Iterable, Mapping
 
 from vggtface.artifacts import Artifact, Workspace
 from vggtface.config import Config, load_toml, merge, parse_overrides
-from vggtface.demo import with_capture_template
 from vggtface.errors import UserError
 from vggtface.pipeline import CONFIG_FILE, EventHook, Pipeline, StageOutcome
 from vggtface.stages import ORDER
+from vggtface.suggestions import with_suggestions
 
 __all__ = ["config", "open_artifact", "run", "run_stage", "UserError"]
 
@@ -77,8 +77,9 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
     """Run the pipeline on ``input`` in ``workspace`` (``vggtface run``); cached stages are reused.
 
     The configuration starts from the workspace's ``config.json`` (``fresh``: the defaults),
-    then ``config``, then ``sets``; a synthetic capture run with an oracle plugin and no
-    template chosen uses the capture's template. ``until``: the last stage to run; ``force``:
+    then ``config``, then ``sets``; a stage none of them chooses takes what the run's plugins
+    suggest (:mod:`vggtface.suggestions`: a synthetic capture run with an oracle plugin uses the
+    capture's template). ``until``: the last stage to run; ``force``:
     stages to re-run (and what follows them). Returns one outcome per stage run or verified,
     in order (``outcome.artifact`` is the store).
     """
@@ -89,7 +90,7 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
     stages = ORDER if until is None else ORDER[: ORDER.index(until) + 1]
     cfg = merge(_layers(config, sets), {"frames": {"input": input_path(input)}})
     ws = _workspace(workspace)
-    cfg = with_capture_template(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
+    cfg = with_suggestions(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
     pipe = Pipeline(ws, cfg, on_event=on_event) if fresh else Pipeline.from_workspace(ws, cfg, on_event=on_event)
     return pipe.run(list(stages), force=set(force))
 

@@ -15,9 +15,9 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from vggtface.config import defaults, merge, parse_overrides
+from vggtface.config import merge, parse_overrides
 from vggtface.errors import UserError
-from vggtface.pipeline import Pipeline, ResolvedStage, fingerprint
+from vggtface.pipeline import Pipeline
 from vggtface.registry import load, make_params
 
 
@@ -43,37 +43,13 @@ def load_template_arrays(template_cfg: dict[str, Any]) -> dict[str, np.ndarray]:
 
 def template_record(template_cfg: dict[str, Any]) -> dict[str, Any]:
     """What a capture records of its template: the configuration (plugin and every param, so
-    ``vggtface run`` can use the same one) and the template stage's fingerprint (plugin,
-    version, params, the files' checksums: the identity the oracle plugins compare)."""
+    ``vggtface run`` can use the same one) and the plugin's identity (name, version, changed
+    params, the files' checksums: :meth:`vggtface.plugin.Plugin.identity`, what the oracle
+    plugins compare)."""
     entry = dict(template_cfg)
     plugin = load("template", entry.pop("plugin"))
-    rs = ResolvedStage("template", plugin, make_params("template", plugin, entry))
-    return {"config": {"plugin": plugin.name, **rs.params_json},
-            "fingerprint": fingerprint("template", rs, {}, dict(plugin.resources(rs.params)))}
-
-
-def with_capture_template(config: dict[str, Any], saved: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``config`` plus the template a synthetic capture was made with, when the run uses an
-    oracle plugin and neither ``config`` (``--set``/``--config``) nor the workspace's saved
-    configuration chooses a template: so ``vggtface synth capture/ && vggtface run capture/
-    --set geometry=oracle --set uv=oracle`` runs on the capture's own template, offline."""
-    saved = saved or {}
-    if "template" in config or "template" in saved:
-        return config
-    planned = merge(defaults(), saved, config)
-    oracles = [s for s in ("geometry", "uv") if planned.get(s, {}).get("plugin") == "oracle"]
-    if not oracles:
-        return config
-    from vggtface.plugins.synthetic.oracle import recorded_template  # a synthetic capture's record (imports the renderer)
-
-    folder = next((planned[s]["capture"] for s in oracles if planned[s].get("capture")), None) or planned.get("frames", {}).get("input")
-    if isinstance(folder, (list, tuple)):
-        folder = str(Path(folder[0]).parent) if folder else None
-    if not folder or "://" in str(folder):
-        return config
-    path = Path(str(folder))
-    record = recorded_template(path.parent if path.is_file() else path)
-    return merge({"template": dict(record["config"])}, config) if record else config
+    params = make_params("template", plugin, entry)
+    return {"config": {"plugin": plugin.name, **params.model_dump(mode="json")}, "identity": plugin.identity(params)}
 
 
 def make_synthetic_capture(

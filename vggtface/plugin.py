@@ -123,6 +123,33 @@ class Plugin:
         folder the frames stage reads). What the runner calls; default: :meth:`resources`."""
         return self.resources(params)
 
+    def suggested_config(self, params: Params, others: Mapping[str, tuple["Plugin", Params]]) -> dict[str, dict[str, Any]]:
+        """Configuration entries (stage -> ``{"plugin": ..., param: value}``) this plugin suggests
+        for the run whose stages chose ``others`` (stage -> (plugin, params), as planned): the
+        runner applies an entry only to a stage that neither the given configuration nor the
+        workspace's saved one chooses, the earliest stage's suggestion first
+        (:func:`vggtface.suggestions.with_suggestions`). The oracle plugins suggest the template
+        a synthetic capture was made with. Cheap, like :meth:`consistency`; default: none."""
+        return {}
+
+    def changed_params(self, params: Params) -> dict[str, Any]:
+        """The params (JSON values) other than :attr:`location_params` that differ from the
+        defaults: what ``--set`` must give to choose this configuration again."""
+        given = params.model_dump(mode="json")
+        try:
+            default = self.Params().model_dump(mode="json")
+        except ValueError:  # a params model without defaults for every field: all of them count
+            default = {}
+        return {k: v for k, v in given.items() if k not in self.location_params and default.get(k, object()) != v}
+
+    def identity(self, params: Params) -> dict[str, Any]:
+        """What this plugin's output depends on besides its inputs, as JSON: its name, version,
+        :meth:`changed_params` and :meth:`resources` (the files' checksums). A record that can be
+        compared later without the runner: a synthetic capture keeps its template's, and the
+        oracle plugins compare it with the template of the run."""
+        return {"plugin": self.name, "version": self.version, "settings": self.changed_params(params),
+                "resources": dict(sorted(self.resources(params).items()))}
+
     def run(self, inputs: Inputs, params: Params) -> Result:
         """Compute this stage's arrays from the upstream artifacts (keyed by stage name).
 

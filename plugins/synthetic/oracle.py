@@ -17,9 +17,7 @@ from pydantic import Field
 
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
-from vggtface.pipeline import ResolvedStage, fingerprint
 from vggtface.plugin import Inputs, Params, Plugin, Result
-from vggtface.registry import load
 from vggtface.synth import geometry_observation, load_capture, uv_observation
 
 Level = Literal["none", "low", "typical", "hard", "stress"]
@@ -49,18 +47,6 @@ def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
     return folder
 
 
-def _changed(config: dict) -> dict:
-    """The params of a template config (plugin + params) that are not location params and
-    differ from the plugin's defaults (all of them if the plugin is not installed)."""
-    params = {k: v for k, v in config.items() if k != "plugin"}
-    try:
-        plugin = load("template", str(config.get("plugin")))
-        default = plugin.Params().model_dump(mode="json")
-    except (UserError, ValueError):
-        return params
-    return {k: v for k, v in params.items() if k not in plugin.location_params and default.get(k, object()) != v}
-
-
 def _load(inputs: Inputs, params: OracleParams):
     folder = _capture_folder(inputs, params)
     try:
@@ -80,9 +66,10 @@ def _load(inputs: Inputs, params: OracleParams):
 
 def recorded_template(folder: str | Path) -> dict | None:
     """The template a capture folder was made with (``capture.json``'s ``template``:
-    ``{"config": {...}, "fingerprint": ...}``), or None for an older capture (no ``template``
-    recorded, or an empty one) or no capture; a capture.json that cannot be read as such is a UserError (its
-    template check must not be skipped)."""
+    ``{"config": {"plugin": ..., every param}, "identity": Plugin.identity}``; a capture written
+    before the identity was recorded has a ``fingerprint`` instead), or None for an older capture
+    (no ``template`` recorded, or an empty one) or no capture; a capture.json that cannot be read
+    as such is a UserError (its template check must not be skipped)."""
     import json
 
     path = Path(folder).expanduser() / "capture.json"
@@ -92,11 +79,12 @@ def recorded_template(folder: str | Path) -> dict | None:
         doc = json.loads(path.read_text(encoding="utf-8"))
         record = doc.get("template") or None if isinstance(doc, dict) else None  # {} or null: not recorded
         config = record.get("config", {}) if isinstance(record, dict) else None
+        identity = record.get("identity") if isinstance(record, dict) else None
         if record is not None and not (
-            isinstance(record, dict) and isinstance(record.get("fingerprint"), str)
-            and isinstance(config, dict) and isinstance(config.get("plugin", ""), str)
+            isinstance(record, dict) and isinstance(config, dict) and isinstance(config.get("plugin", ""), str)
+            and (_is_identity(identity) or (identity is None and isinstance(record.get("fingerprint"), str)))
         ):
-            raise ValueError("its 'template' entry is not {config, fingerprint}")
+            raise ValueError("its 'template' entry is not {config, identity}")
         if not isinstance(doc, dict):
             raise ValueError("it is not a JSON object")
     except (OSError, UnicodeDecodeError, ValueError) as exc:
@@ -105,6 +93,11 @@ def recorded_template(folder: str | Path) -> dict | None:
             "write the capture again with `vggtface synth`."
         ) from None
     return record
+
+
+def _is_identity(value) -> bool:
+    return (isinstance(value, dict) and isinstance(value.get("plugin"), str) and isinstance(value.get("version"), str)
+            and isinstance(value.get("settings"), dict) and isinstance(value.get("resources"), dict))
 
 
 def _planned_folder(params: OracleParams, others) -> str | None:
@@ -119,10 +112,10 @@ def _planned_folder(params: OracleParams, others) -> str | None:
     return str(folder) if folder else None
 
 
-def _describe(config: dict) -> str:
-    name = str(config.get("plugin", "?"))
-    shown = _changed(config)
-    return f"'{name}'" + (f" ({', '.join(f'{k}={v}' for k, v in sorted(shown.items()))})" if shown else "")
+def _describe(identity: dict) -> str:
+    """'plugin' (its changed params), as the template check names a template."""
+    shown = identity["settings"]
+    return f"'{identity['plugin']}'" + (f" ({', '.join(f'{k}={v}' for k, v in sorted(shown.items()))})" if shown else "")
 
 
 class _Oracle(Plugin):
@@ -133,28 +126,43 @@ class _Oracle(Plugin):
 
     def consistency(self, params: OracleParams, others) -> str | None:
         """The capture must have been made with the template this run uses (its ground truth
-        and UV maps are that template's vertices): compare the template stage's fingerprint
-        with the one ``vggtface synth`` recorded. Older captures (none recorded) pass."""
+        and UV maps are that template's vertices): the template's identity (plugin, version,
+        changed params, files' checksums: :meth:`Plugin.identity`) against the one ``vggtface
+        synth`` recorded. Older captures (none recorded, or no identity) pass."""
         folder = _planned_folder(params, others)
         if not folder or "template" not in others:
             return None
         record = recorded_template(str(folder))
-        if record is None:
+        if record is None or record.get("identity") is None:
             return None
+        made = record["identity"]
         plugin, tparams = others["template"]
-        rs = ResolvedStage("template", plugin, tparams)
-        made = dict(record.get("config") or {})
+        used = {"plugin": plugin.name, "settings": plugin.changed_params(tparams)}
+        if (made["plugin"], made["settings"]) != (used["plugin"], used["settings"]):
+            setting = "".join(f" --set template.{k}={v}" for k, v in made["settings"].items())
+            return (f"The synthetic capture {folder} was made with the template {_describe(made)} "
+                    f"but this run uses the template {_describe(used)}, so the oracle's ground truth would not match it: "
+                    f"run with --set template={made['plugin']}{setting}, or make the capture again with this template.")
         try:
-            current = fingerprint("template", rs, {}, dict(plugin.resources(tparams)))
+            current = plugin.identity(tparams)
         except UserError:  # its files are missing: the template stage reports that itself
-            current = None
-        if current == record["fingerprint"] or (current is None and made.get("plugin") == plugin.name):
             return None
-        used = {"plugin": plugin.name, **rs.params_json}
-        setting = "".join(f" --set template.{k}={v}" for k, v in _changed(made).items())
-        return (f"The synthetic capture {folder} was made with the template {_describe(made)} "
-                f"but this run uses the template {_describe(used)}, so the oracle's ground truth would not match it: "
-                f"run with --set template={made.get('plugin', '?')}{setting}, or make the capture again with this template.")
+        if (current["version"], current["resources"]) == (made["version"], made["resources"]):
+            return None
+        return (f"The synthetic capture {folder} was made with the template {_describe(made)} as this run, but its "
+                f"files had other contents or the plugin another version (made with version {made['version']}, "
+                f"{made['resources'] or 'no files'}; this run: version {current['version']}, {current['resources'] or 'no files'}), "
+                "so the oracle's ground truth would not match it: make the capture again with `vggtface synth`, "
+                "or use the template files it was made with.")
+
+    def suggested_config(self, params: OracleParams, others) -> dict[str, dict]:
+        """The template the capture was made with (its recorded configuration), for a run that
+        chooses none: a synthetic capture runs on its own template, offline."""
+        folder = _planned_folder(params, others)
+        if not folder or "://" in str(folder):
+            return {}
+        record = recorded_template(str(folder))
+        return {"template": dict(record["config"])} if record else {}
 
     def resources(self, params: OracleParams) -> dict[str, str]:
         return self.resources_in(params, {})

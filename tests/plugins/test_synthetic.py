@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from importlib.metadata import entry_points
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from vggtface.errors import UserError
+from vggtface.plugin import Params, Plugin
 from vggtface.plugins.synthetic.oracle import OracleGeometry, OracleUV
 from vggtface.synth import make_capture, write_capture
 from vggtface.synth.shapes import half_ellipsoid
@@ -119,3 +122,71 @@ def test_user_errors(folder, tmp_path):
         OracleGeometry.Params(level="medium")
     with pytest.raises(ValidationError, match="seed"):
         OracleUV.Params(seed=-1)
+
+
+class _TemplateParams(Params):
+    path: str = "face.ply"
+    spacing: float = 0.01
+
+
+class _FileTemplate(Plugin):
+    """A template plugin whose identity names its file (the content is the path here)."""
+
+    stage = "template"
+    name = "file-face"
+    version = "2"
+    Params = _TemplateParams
+    location_params = ("path",)
+
+    def resources(self, params):
+        if params.path == "missing.ply":
+            raise UserError("missing.ply does not exist")
+        return {"ply": f"sha256:{params.path}"}
+
+
+def _recorded(folder, tmp_path, template_params: _TemplateParams | None):
+    """A copy of the capture whose capture.json records ``template_params`` of _FileTemplate (None: no record)."""
+    out = tmp_path / "recorded"
+    out.mkdir()
+    for p in folder.iterdir():
+        (out / p.name).write_bytes(p.read_bytes())
+    info = json.loads((out / "capture.json").read_text())
+    info["template"] = None if template_params is None else {
+        "config": {"plugin": "file-face", **template_params.model_dump(mode="json")},
+        "identity": _FileTemplate().identity(template_params),
+    }
+    (out / "capture.json").write_text(json.dumps(info))
+    return out
+
+
+def _others(template_params: _TemplateParams):
+    return {"template": (_FileTemplate(), template_params)}
+
+
+def test_the_template_check_compares_the_recorded_identity(folder, tmp_path):
+    made = _TemplateParams(path="a.ply", spacing=0.02)
+    capture = _recorded(folder, tmp_path, made)
+    oracle, params = OracleGeometry(), OracleGeometry.Params(capture=str(capture))
+    assert oracle.consistency(params, _others(_TemplateParams(path="a.ply", spacing=0.02))) is None
+    assert oracle.consistency(params, _others(_TemplateParams(path="missing.ply", spacing=0.02))) is None  # the template stage says so
+    other = oracle.consistency(params, _others(_TemplateParams(path="a.ply")))
+    assert "made with the template 'file-face' (spacing=0.02) but this run uses the template 'file-face'," in other
+    assert "run with --set template=file-face --set template.spacing=0.02" in other
+    files = oracle.consistency(params, _others(_TemplateParams(path="b.ply", spacing=0.02)))
+    assert "as this run, but its files had other contents or the plugin another version" in files
+    assert "{'ply': 'sha256:a.ply'}" in files and "{'ply': 'sha256:b.ply'}" in files
+
+
+def test_the_oracle_suggests_the_recorded_template_for_its_capture(folder, tmp_path):
+    made = _TemplateParams(path="a.ply", spacing=0.02)
+    capture = _recorded(folder, tmp_path, made)
+    oracle = OracleUV()
+    want = {"template": {"plugin": "file-face", "path": "a.ply", "spacing": 0.02}}
+    assert oracle.suggested_config(OracleUV.Params(capture=str(capture)), {}) == want
+    frames = (None, SimpleNamespace(input=str(capture / "view_00.png")))  # a listed photo: its folder
+    assert oracle.suggested_config(OracleUV.Params(), {"frames": frames}) == want
+    assert oracle.suggested_config(OracleUV.Params(capture="s3://bucket/capture"), {}) == {}
+    assert oracle.suggested_config(OracleUV.Params(capture=str(folder)), {}) == {}  # nothing recorded
+    (capture / "capture.json").write_text(json.dumps({"template": {"config": {"plugin": "file-face"}}}))
+    with pytest.raises(UserError, match="capture.json is damaged"):
+        oracle.suggested_config(OracleUV.Params(capture=str(capture)), {})

@@ -11,7 +11,7 @@ Tasks and answers are plain dicts (picklable, JSON-like):
 task: ``capture``, ``workspace`` (URL), ``phase``, ``stages`` (list), and either ``config``
 (the capture's whole configuration, for every phase after the first) or ``overrides`` (the
 batch's and the capture's settings, merged onto the workspace's config.json by the first
-phase exactly as ``vggtface run`` does, a synthetic capture's template included).
+phase exactly as ``vggtface run`` does, the plugins' suggestions included: :mod:`vggtface.suggestions`).
 
 answer: ``ok``, ``outcomes`` (stage, plugin, fingerprint, status ran/cached, seconds),
 ``config``, ``warnings``, ``pid``, ``loads`` (kind -> loads in this process), ``seconds``
@@ -31,8 +31,8 @@ from typing import Any
 from vggtface.artifacts import Workspace
 from vggtface.errors import UserError
 from vggtface.model_cache import load_counts
-from vggtface.demo import with_capture_template
 from vggtface.pipeline import CONFIG_FILE, Pipeline
+from vggtface.suggestions import with_suggestions
 
 
 def _facts(outcomes) -> dict[str, Any]:
@@ -67,7 +67,7 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
             pipe = Pipeline(ws, task["config"], on_event=on_event)
         else:  # the first phase: the workspace's config.json, then the settings, as `vggtface run` layers them
             saved = ws.read_json(CONFIG_FILE) if ws.exists() else None
-            overrides = with_capture_template(task.get("overrides") or {}, saved)
+            overrides = with_suggestions(task.get("overrides") or {}, saved)
             pipe = Pipeline.from_workspace(ws, overrides, on_event=on_event)
         stages = list(task["stages"])
         outcomes = pipe.run(stages)
