@@ -164,3 +164,30 @@ def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, m
     assert err.startswith("--set ceres-topba.lam=-1: Input should be greater than or equal to 0")
     assert "preparing" not in err
     assert not made.exists()  # refused before the temporary folder was made
+
+
+def test_the_bench_finds_solvers_through_the_registry(monkeypatch):
+    """Any registered solve plugin with ``solve(problem, params)`` is benched by its name; one
+    without it is refused, naming it."""
+    from vggtface import registry
+    from vggtface.bench.synthetic import quick_cases, run_solver
+    from vggtface.plugin import Plugin
+    from vggtface.plugins.solve.none import NoSolve
+
+    class Renamed(NoSolve):
+        name = "none-again"
+
+    class RunOnly(Plugin):
+        stage, name = "solve", "run-only"
+
+    monkeypatch.setitem(registry._LOCAL, ("solve", "none-again"), Renamed)
+    monkeypatch.setitem(registry._LOCAL, ("solve", "run-only"), RunOnly)
+    problem, truth, faces, keep, _ = quick_cases()["quick-noisy"]
+    timing = {"solver", "seconds", "cpu_seconds"}
+    want = {k: v for k, v in run_solver("none", problem, truth, faces, keep, 2000, {}).items() if k not in timing}
+    got = {k: v for k, v in run_solver("none-again", problem, truth, faces, keep, 2000, {}).items() if k not in timing}
+    assert got == want and want["per_vertex_mm"] > 0
+    with pytest.raises(SystemExit, match="'run-only' has no solve"):
+        run_solver("run-only", problem, truth, faces, keep, 2000, {})
+    with pytest.raises(SystemExit, match="unknown solver 'nope'; choose from .*ceres-topba"):
+        run_solver("nope", problem, truth, faces, keep, 2000, {})

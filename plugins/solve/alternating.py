@@ -17,18 +17,17 @@ fitted vertices and the BA cameras.
 from __future__ import annotations
 
 import time
-from typing import Mapping
 
 import numpy as np
 from pydantic import Field
 
-from vggtface.plugin import Plugin, Result
 
+from .base import SolverPlugin
 from .ceres_ba import CeresBAParams, ceres_availability, ceres_ba
 from .params import preset
 from .laplacian import adjacency, aligned_template
 from .objective import reprojection_cost
-from .problem import SolveProblem, from_inputs
+from .problem import SolveProblem
 from .report import reprojection_rmse
 from .solution import Solution
 
@@ -167,10 +166,9 @@ def alternating(problem: SolveProblem, params: AlternatingParams) -> Solution:
     return Solution(sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, report, sol.objective)
 
 
-class Alternating(Plugin):
+class Alternating(SolverPlugin):
     """The reference's scheme: pycolmap BA of seen points, then a large-steps template fit."""
 
-    stage = "solve"
     name = "alternating"
     version = "3"
     Params = AlternatingParams
@@ -179,6 +177,5 @@ class Alternating(Plugin):
     def availability(self, params=None) -> str | None:
         return ceres_availability()
 
-    def run(self, inputs: Mapping[str, object], params: AlternatingParams) -> Result:
-        problem = from_inputs(inputs)
-        return alternating(problem, params).to_result(problem)
+    def solve(self, problem: SolveProblem, params: AlternatingParams) -> Solution:
+        return alternating(problem, params)

@@ -11,16 +11,15 @@ Gauge: view 0's pose and the scale (one translation coordinate of the next view)
 from __future__ import annotations
 
 import importlib.util
-from typing import Mapping
 
 from pydantic import Field
 
 from vggtface.errors import UserError
-from vggtface.plugin import Plugin, Result
 
+from .base import SolverPlugin
 from .colmap_model import build_bundle, run_solver, solver_options
 from .params import BundleParams, TrustRegionParams
-from .problem import SolveProblem, from_inputs
+from .problem import SolveProblem
 from .rounds import solve_rounds
 from .solution import Solution
 
@@ -63,10 +62,9 @@ def ceres_ba(problem: SolveProblem, params: CeresBAParams) -> Solution:
     return solve_rounds(problem, params, "ceres-ba", backend)
 
 
-class CeresBA(Plugin):
+class CeresBA(SolverPlugin):
     """pycolmap BA of cameras and seen vertices (w/o Laplacian ablation)."""
 
-    stage = "solve"
     name = "ceres-ba"
     version = "4"
     Params = CeresBAParams
@@ -75,9 +73,8 @@ class CeresBA(Plugin):
     def availability(self, params=None) -> str | None:
         return ceres_availability()
 
-    def run(self, inputs: Mapping[str, object], params: CeresBAParams) -> Result:
-        problem = from_inputs(inputs)
-        return ceres_ba(problem, params).to_result(problem)
+    def solve(self, problem: SolveProblem, params: CeresBAParams) -> Solution:
+        return ceres_ba(problem, params)
 
 
 __all__ = ["CeresBA", "CeresBAParams", "ceres_ba", "ceres_backend", "UserError"]

@@ -22,19 +22,18 @@ Vertices with fewer than two used tracks are parameters too, held by the Laplaci
 
 from __future__ import annotations
 
-from typing import Mapping
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from vggtface.plugin import Plugin, Result
 
+from .base import SolverPlugin
 from .ceres_ba import ceres_availability
 from .colmap_model import ITERATIVE_SOLVERS, build_bundle, run_solver, solver_options
 from .laplacian import row_clusters
 from .params import TrustRegionParams, TopBAParams, preset
 from .objective import Objective
-from .problem import SolveProblem, from_inputs
+from .problem import SolveProblem
 from .rounds import solve_topba_rounds
 from .solution import Solution
 from .threads import blas_threads
@@ -168,10 +167,9 @@ def ceres_topba(problem: SolveProblem, params: CeresTopBAParams) -> Solution:
     return solve_topba_rounds(problem, params, "ceres-topba", topba_backend(problem.image_size, params))
 
 
-class CeresTopBA(Plugin):
+class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
-    stage = "solve"
     name = "ceres-topba"
     version = "5"
     Params = CeresTopBAParams
@@ -180,9 +178,8 @@ class CeresTopBA(Plugin):
     def availability(self, params=None) -> str | None:
         return ceres_availability()
 
-    def run(self, inputs: Mapping[str, object], params: CeresTopBAParams) -> Result:
-        problem = from_inputs(inputs)
-        return ceres_topba(problem, params).to_result(problem)
+    def solve(self, problem: SolveProblem, params: CeresTopBAParams) -> Solution:
+        return ceres_topba(problem, params)
 
 
 PaperTopBAParams = preset(

@@ -16,17 +16,16 @@ oracle of ceres-topba.
 
 from __future__ import annotations
 
-from typing import Mapping
 
 import numpy as np
 
 from vggtface.geometry import rotation_from_vector, skew
-from vggtface.plugin import Plugin, Result
 
+from .base import SolverPlugin
 from .cameras import focal_of, start_intrinsics
 from .objective import Objective
 from .params import TopBAParams, TrustRegionParams
-from .problem import SolveProblem, from_inputs
+from .problem import SolveProblem
 from . import robust_loss
 from .rounds import solve_topba_rounds
 from .solution import Solution
@@ -505,18 +504,16 @@ def joint_lm(problem: SolveProblem, params: JointLMParams) -> Solution:
     return solve_topba_rounds(problem, params, "joint-lm", lm_backend(params.max_iterations, params.tolerance, params.trust_region))
 
 
-class JointLM(Plugin):
+class JointLM(SolverPlugin):
     """TopBA objective minimised by an independent numpy/scipy trust-region solver (dogleg or Levenberg-Marquardt)."""
 
-    stage = "solve"
     name = "joint-lm"
     version = "4"
     Params = JointLMParams
     summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
 
-    def run(self, inputs: Mapping[str, object], params: JointLMParams) -> Result:
-        problem = from_inputs(inputs)
-        return joint_lm(problem, params).to_result(problem)
+    def solve(self, problem: SolveProblem, params: JointLMParams) -> Solution:
+        return joint_lm(problem, params)
 
 
 __all__ = ["JointLM", "JointLMParams", "joint_lm", "JointLMSolver"]

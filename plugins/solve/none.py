@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-from typing import Mapping
 
-from vggtface.plugin import Params, Plugin, Result
+from vggtface.plugin import Params
 
+from .base import SolverPlugin
 from .objective import reprojection_cost
-from .problem import SolveProblem, from_inputs
+from .problem import SolveProblem
 from .report import make_report, reprojection_rmse
 from .solution import Solution
 
@@ -33,15 +33,13 @@ def no_solve(problem: SolveProblem) -> Solution:
     return Solution(problem.points.copy(), problem.extrinsic.copy(), problem.intrinsic.copy(), mask.copy(), report)
 
 
-class NoSolve(Plugin):
+class NoSolve(SolverPlugin):
     """w/o BA: keeps the fusion's points and the backbone's cameras."""
 
-    stage = "solve"
     name = "none"
     version = "2"
     Params = Params
     summary = "no refinement (w/o BA ablation): fused points, backbone cameras"
 
-    def run(self, inputs: Mapping[str, object], params: Params) -> Result:
-        problem = from_inputs(inputs)
-        return no_solve(problem).to_result(problem)
+    def solve(self, problem: SolveProblem, params: Params) -> Solution:
+        return no_solve(problem)

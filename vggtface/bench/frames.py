@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.plugins.frames.auto import AutoFrames
+from vggtface.registry import load
 
 
 def shared_root() -> Path:
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
 
     root = shared_root()
     photos, video = root / "data" / "nersemble_example1", root / "data" / "video" / "ex1.mp4"
-    plugin = AutoFrames()
+    plugin = load("frames", "auto")
     rows = [
         ("nersemble_example1 (16 photos)", "crop=center", dict(input=str(photos), crop="center")),
         ("nersemble_example1 (16 photos)", "crop=face", dict(input=str(photos), crop="face")),

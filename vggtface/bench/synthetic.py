@@ -26,22 +26,19 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from vggtface.evaluation import chamfer_mm, similarity_transform
 from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.min_reprojection import min_reprojection_fusion
+from vggtface.errors import UserError
 from vggtface.pipeline import Pipeline
-from vggtface.plugin import Params
-from vggtface.plugins.solve.alternating import AlternatingParams, alternating
-from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
-from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
-from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
+from vggtface.plugin import Plugin
 from vggtface.plugins.solve.laplacian import adjacency
-from vggtface.plugins.solve.none import no_solve
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
+from vggtface.registry import load, names
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
 from vggtface.synth.drift import write_drift_layout
@@ -95,20 +92,21 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 }
 
 
-def _solver(name: str) -> tuple[Callable, type]:
-    if name == "none":
-        return (lambda problem, params: no_solve(problem)), Params
-    if name == "ceres-ba":
-        return ceres_ba, CeresBAParams
-    if name == "ceres-topba":
-        return ceres_topba, CeresTopBAParams
-    if name == "topba-paper":
-        return ceres_topba, PaperTopBAParams
-    if name == "joint-lm":
-        return joint_lm, JointLMParams
-    if name == "alternating":
-        return alternating, AlternatingParams
-    raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(SOLVERS)} or a variant: {', '.join(VARIANTS)}")
+def _solver(name: str) -> Plugin:
+    """The solve plugin ``name`` from the registry: one with ``solve(problem, params)`` (every solve
+    plugin of this package, :class:`vggtface.plugins.solve.base.SolverPlugin`)."""
+    try:
+        plugin = load("solve", name)
+    except UserError:
+        raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}") from None
+    if not callable(getattr(plugin, "solve", None)):
+        raise SystemExit(f"the solve plugin {name!r} has no solve(problem, params) method, so it cannot be benched on a SolveProblem")
+    return plugin
+
+
+def _known() -> list[str]:
+    """The installed solve plugins."""
+    return names("solve")
 
 
 # ------------------------------------------------------------------------------- evaluation
@@ -313,16 +311,14 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
     """Why ``--set`` overrides cannot apply to the solvers run (one sentence), or None: each key
     names ``tracks`` or a solver plugin the run uses (directly or through a variant), and each
     parameter one of its fields; a silently dropped override would bench the default as the change."""
-    from vggtface.plugins.tracks.knn_uv import KnnUVParams
-
     from pydantic import ValidationError
 
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
         if solver == "tracks":
-            model = KnnUVParams
+            model = load("tracks", "knn-uv").Params
         elif solver in used:
-            model = _solver(solver)[1]
+            model = _solver(solver).Params
         else:
             return (f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
                     "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE.")
@@ -343,11 +339,12 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
 
 def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict) -> dict[str, Any]:
     solver, params = VARIANTS.get(label, (label, {}))
-    fn, pcls = _solver(solver)
+    plugin = _solver(solver)
+    pcls = plugin.Params
     kw = {**params, **overrides.get(solver, {})}
     p = pcls(**{k: v for k, v in kw.items() if k in pcls.model_fields})
     t0, c0 = time.perf_counter(), time.process_time()
-    sol = fn(problem, p)
+    sol = plugin.solve(problem, p)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
@@ -464,9 +461,9 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
             value = val
         overrides.setdefault(solver, {})[param] = value
     solvers = list(args.solvers or SOLVERS)
-    unknown = [s for s in solvers if s not in (*SOLVERS, "topba-paper", *VARIANTS)]
+    unknown = [s for s in solvers if s not in (*_known(), *VARIANTS)]
     if unknown:
-        print(f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(SOLVERS)} or a variant: {', '.join(VARIANTS)}", file=sys.stderr)
+        print(f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}", file=sys.stderr)
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
