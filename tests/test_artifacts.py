@@ -1,12 +1,17 @@
 """The store's choices per array: point maps recomputed on read when they are the depth
-unprojected, fast codecs, chunks of about 1 MiB; checksums kept for all of them."""
+unprojected, fast codecs, chunks of about 1 MiB; checksums kept for all of them. A workspace
+that cannot be written or read (read-only, a file in its place, a damaged current.json) is one
+sentence at the CLI, and nothing complete is lost."""
 
 import json
 
 import numpy as np
 import pytest
 
+from tests import toy_plugins as toy
+from tests.cli_support import TOYS, clean, kept, toy_workspace
 from vggtface.artifacts import ArtifactDamaged, Workspace
+from vggtface.cli import main
 from vggtface.geometry import look_at, unproject_depths
 from vggtface.plugin import Result
 
@@ -111,3 +116,44 @@ def test_chunks_of_about_a_mebibyte_and_blosc_for_floats(tmp_path):
     for name, value in arrays.items():
         np.testing.assert_array_equal(art[name], value)
     assert art.verify() == []
+
+
+@pytest.fixture
+def done(capsys, tmp_path):
+    """A workspace with template, frames and geometry complete (toy plugins); returns its path."""
+    return toy_workspace(capsys, tmp_path)
+
+
+def test_read_only_workspace(capsys, done, monkeypatch):
+    from vggtface.artifacts import Workspace as W
+
+    def read_only(self, path, me):
+        raise PermissionError(13, "Permission denied", path)
+
+    monkeypatch.setattr(W, "_acquire", read_only)
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # fully cached: only reads
+    assert capsys.readouterr().out.count("cached") == 3
+    clean(capsys, ["run", str(done.parent), "-w", str(done), "--until", "geometry", "--set", "geometry.depth=2"], "is not writable")
+    assert kept(done)
+
+
+def test_workspace_path_that_is_a_file_or_lies_under_one(capsys, tmp_path):
+    toy.register_all()
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    clean(capsys, ["run", str(tmp_path), "-w", str(f), *TOYS], "is a file, not a directory")
+    clean(capsys, ["run", str(tmp_path), "-w", str(f / "ws"), *TOYS], "lies under the file")
+    clean(capsys, ["stage", "list", "-w", str(f)], "is a file")
+    assert f.read_text() == "x"
+
+
+def test_current_json_holding_a_list(capsys, done):
+    (done / "geometry" / "current.json").write_text("[1, 2]")
+    clean(capsys, ["stage", "list", "-w", str(done)], "current.json is damaged")
+    (done / "frames" / "current.json").write_text("[1, 2]")
+    clean(capsys, ["stage", "run", "geometry", "-w", str(done)], "frames/current.json is damaged")
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # a run rewrites both from the cache
+    assert " s " not in capsys.readouterr().out and kept(done)  # nothing ran (no seconds column)
+    assert json.loads((done / "geometry" / "current.json").read_text())["fingerprint"] == Workspace(done).current("geometry").fingerprint

@@ -1,5 +1,6 @@
 """The verbs synth, demo, inspect and eval through the CLI entry point, on one small capture:
-what they write to disk, what they print, their exit codes."""
+what they write to disk, what they print, their exit codes; verify and config of a missing
+workspace; what `vggtface plugins` lists."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import re
 import numpy as np
 import pytest
 
+from tests.cli_support import clean, cli_process
 from vggtface.artifacts import Workspace
 from vggtface.cli import main
 
@@ -120,3 +122,28 @@ def test_eval_of_a_missing_file_names_it(tmp_path, capsys):
     assert main(["eval", str(tmp_path / "a.ply"), "--gt", str(tmp_path / "b.ply")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"Error: MESH file {tmp_path / 'a.ply'} does not exist."
+
+
+def test_verify_and_config_of_a_missing_workspace(capsys, tmp_path):
+    clean(capsys, ["verify", str(tmp_path / "none")], "does not exist")
+    clean(capsys, ["config", str(tmp_path / "none")], "does not exist")
+
+
+def test_plugins_says_weights_will_be_downloaded_and_lists_allowed_values_and_defaults(tmp_path):
+    import socket
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    try:
+        port = server.getsockname()[1]
+        proc, _ = cli_process(["plugins", "geometry"], HF_HOME=str(tmp_path / "hf"), HF_ENDPOINT=f"http://127.0.0.1:{port}")
+    finally:
+        server.close()
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    block = out[out.index("  vggt (default)"):out.index("  vggt-pointmap")]
+    assert f"status: weights not cached; will download about 5 GB from http://127.0.0.1:{port}/facebook/VGGT-1B" in block
+    assert "dtype (one of auto|float32|bfloat16|float16) = 'auto'" in block
+    assert "level (one of none|low|typical|hard|stress)" in out and "  oracle (default)" not in out
+    assert sum(line.strip().startswith(tuple(f"{n} (default)" for n in ("vggt",))) for line in out.splitlines()) == 1

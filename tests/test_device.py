@@ -1,4 +1,4 @@
-"""One device answer for every plugin (vggtface.device.pick_device)."""
+"""One device answer for every plugin (vggtface.device.pick_device), one device syntax for their params."""
 
 from __future__ import annotations
 
@@ -33,3 +33,17 @@ def test_cuda_index_beyond_the_gpus_is_refused():
     assert pick_device(f"cuda:{n - 1}") == f"cuda:{n - 1}"
     with pytest.raises(UserError, match=f"torch sees {n} CUDA GPU"):
         pick_device(f"cuda:{n}")
+
+
+@pytest.mark.parametrize("value, ok", [("cuda:1", True), ("cuda", True), ("cpu", True), ("mps", True), ("auto", True),
+                                       ("gpu", False), ("cuda:x", False), ("cuda1", False)])
+def test_one_device_syntax_for_geometry_and_uv(value, ok):
+    from vggtface.registry import load, make_params
+
+    for stage, name in (("geometry", "vggt"), ("uv", "pixel3dmm")):
+        plugin = load(stage, name)
+        if ok:
+            assert make_params(stage, plugin, {"device": value}).device == value
+        else:
+            with pytest.raises(UserError, match=rf"{stage}\.device"):
+                make_params(stage, plugin, {"device": value})

@@ -1,4 +1,4 @@
-"""Cache semantics of the pipeline runner on small in-process plugins."""
+"""Cache semantics of the pipeline runner on small in-process plugins; a failed run leaves config.json as it was."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from vggtface.pipeline import Pipeline
 from vggtface.errors import UserError
 
 from tests import toy_plugins as toy
+from tests.cli_support import TOYS, clean, kept, toy_workspace
 
 STAGES = ["template", "frames", "geometry"]
 
@@ -185,3 +186,10 @@ def test_plugin_warnings_are_told_once_per_run_and_again_from_the_cache(tmp_path
         warnings = [m for s, o, m in events if m.startswith("warning:")]
         assert warnings == ["warning: template: the fan is degenerate"], (expected_status, events)
         assert any(o == expected_status for s, o, m in events if s == "template")
+
+
+def test_config_json_survives_a_failed_run(capsys, tmp_path):
+    done = toy_workspace(capsys, tmp_path)
+    before = json.loads((done / "config.json").read_text())
+    clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, "--set", "geometry.bad_views=true"], "geometry")
+    assert json.loads((done / "config.json").read_text()) == before and kept(done)

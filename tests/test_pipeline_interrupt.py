@@ -1,4 +1,5 @@
-"""SIGKILL a real `vggtface run` in the middle of a stage; the next run resumes to the same result."""
+"""SIGKILL a real `vggtface run` in the middle of a stage; the next run resumes to the same result.
+Ctrl-C exits 130 with one line saying what was kept."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 
 from vggtface.artifacts import Workspace
 
+from tests.cli_support import TOYS, kept
 from tests.helpers import PROJECT_ROOT
 
 
@@ -167,3 +169,29 @@ def test_kill_inside_the_replacement_window_of_commit_keeps_the_previous_store(t
     ws = Workspace(ws_path)
     np.testing.assert_array_equal(ws.current("geometry")["depth"], 7.0)
     assert sorted(p.name for p in (ws_path / "geometry").iterdir()) == [f"{first['geometry'].fingerprint}.zarr", "current.json"]
+
+
+def test_ctrl_c_exits_130_with_one_line_saying_what_was_kept(tmp_path):
+    site = tmp_path / "site" / "toys-0.0.dist-info"
+    site.mkdir(parents=True)
+    (site / "METADATA").write_text("Metadata-Version: 2.1\nName: toys\nVersion: 0.0\n")
+    (site / "entry_points.txt").write_text(
+        "[vggtface.template]\ntoy = tests.toy_plugins:ToyTemplate\n[vggtface.frames]\ntoy = tests.toy_plugins:ToyFrames\n"
+        "[vggtface.geometry]\ntoy = tests.toy_plugins:ToyGeometry\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "site"), str(PROJECT_ROOT)]), VGGTFACE_QUIET="1")
+    ws = tmp_path / "ws"
+    cmd = [sys.executable, "-m", "vggtface", "run", str(tmp_path), "-w", str(ws), *TOYS, "--set", "geometry.sleep=30"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 60
+    while time.time() < deadline and not ((ws / "geometry").is_dir() and any(p.name.startswith(".tmp-") for p in (ws / "geometry").iterdir())):
+        time.sleep(0.02)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert "during stage geometry" in lines[0] and "kept the complete stages template, frames" in lines[0]
+    assert kept(ws, ("template", "frames"))

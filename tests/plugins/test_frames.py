@@ -1,4 +1,5 @@
-"""frames plugins: photos, video, auto, input identity (crops geometry: test_frames_crop.py)."""
+"""frames plugins: photos, video, auto, input identity (crops geometry: test_frames_crop.py); through
+the CLI, more than 16 photos and HEIC photos."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests import toy_plugins as toy
+from vggtface.artifacts import Workspace
+from vggtface.cli import main
 from vggtface.errors import UserError
 from vggtface.plugins.frames.auto import AutoFrames
 from vggtface.plugins.frames.images import ImageFrames
@@ -265,3 +269,38 @@ def test_short_video_gives_all_frames_and_images_refuse_videos(tmp_path):
     assert [s["index"] for s in res.attrs["sources"]] == [0, 1, 2]
     with pytest.raises(UserError, match="is a video: use frames=auto or frames=video"):
         ImageFrames().run({}, ImageFrames.Params(input=str(tmp_path / "short.mp4")))
+
+
+def _photos(folder, n, ext=".png"):
+    from PIL import Image
+
+    folder.mkdir()
+    for i in range(n):
+        Image.fromarray(np.full((24, 24, 3), 10 * i, np.uint8)).save(folder / f"p_{i:02d}{ext}")
+
+
+def test_more_than_16_photos_says_what_was_kept(capsys, tmp_path):
+    toy.register_all()
+    _photos(tmp_path / "photos", 20)
+    capsys.readouterr()
+    ws = tmp_path / "ws"
+    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    err = capsys.readouterr().err
+    assert "keeps 16 of 20 photos" in err and "frames.views=0" in err, err
+    frames = Workspace(ws).current("frames")
+    assert frames.shape("images")[0] == 16
+    dropped = frames.attrs["dropped"]
+    assert len(dropped) == 4 and all(d["reason"].startswith("not selected") for d in dropped)
+
+
+def test_heic_photos_are_read(tmp_path):
+    toy.register_all()
+    import pillow_heif  # a required dependency; the writer below needs its opener registered
+
+    pillow_heif.register_heif_opener()
+    _photos(tmp_path / "photos", 3, ".heic")
+    ws = tmp_path / "ws"
+    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    images = Workspace(ws).current("frames")["images"]
+    assert images.shape[0] == 3
+    np.testing.assert_allclose(images.reshape(3, -1).mean(1), [0, 10, 20], atol=2)

@@ -1,4 +1,5 @@
-"""Imports: geometry=npz, uv=folder and frames=folder (the official VGGTFace preprocessed layout)."""
+"""Imports: geometry=npz, uv=folder and frames=folder (the official VGGTFace preprocessed layout);
+an npz that is physically invalid refused at import through the CLI, non-finite pixels masked."""
 
 from __future__ import annotations
 
@@ -6,7 +7,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.cli_support import TOYS, clean, kept, toy_workspace
 from tests.doubles.artifact_double import ArtifactDouble
+from vggtface.artifacts import Workspace
+from vggtface.cli import main
 from vggtface.errors import UserError
 from vggtface.plugins.frames.auto import AutoFrames
 from vggtface.plugins.frames.folder import FolderFrames
@@ -96,7 +100,7 @@ def test_npz_geometry_validation_names_array_and_shape(tmp_path):
     bad = ext.copy()
     bad[0, 0, 0] = np.nan
     np.savez(tmp_path / "e.npz", depth=depth, intrinsic=k, extrinsic=bad)
-    with pytest.raises(UserError, match="'extrinsic' holds non-finite"):  # (non-finite depth pixels are masked: tests/test_reliability.py)
+    with pytest.raises(UserError, match="'extrinsic' holds non-finite"):  # (non-finite depth pixels are masked: test_npz_non_finite_pixels_are_masked_and_counted)
         p.run({}, p.Params(path=str(tmp_path / "e.npz")))
     with pytest.raises(UserError, match="does not exist"):
         p.run({}, p.Params(path=str(tmp_path / "none.npz")))
@@ -198,3 +202,56 @@ def test_uv_folder_validation(tmp_path):
     frames4 = ArtifactDouble({"images": np.zeros((4, 8, 8, 3), np.uint8)}, {"sources": ["a", "b", "c", "d"]})
     with pytest.raises(UserError, match=r"holds 3 file\(s\)"):
         p.run({"frames": frames4}, p.Params(path=str(tmp_path / "pre")))
+
+
+@pytest.fixture
+def done(capsys, tmp_path):
+    """A workspace with template, frames and geometry complete (toy plugins); returns its path."""
+    return toy_workspace(capsys, tmp_path)
+
+
+def _npz(path, v=2, h=4, w=5, **change):
+    k = np.tile(np.array([[10.0, 0, 2], [0, 10.0, 1.5], [0, 0, 1]], np.float32), (v, 1, 1))
+    ext = np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1))
+    ext[:, 2, 3] = 0.5
+    ext[:, 0, 3] = 0.1 * np.arange(v)  # the views stand apart (a baseline)
+    arrays = {"depth": np.full((v, h, w), 2.0, np.float32), "extrinsic": ext, "intrinsic": k}
+    for name, fn in change.items():
+        arrays[name] = fn(arrays[name].copy())
+    np.savez(path, **arrays)
+    return ["--set", "geometry=npz", "--set", f"geometry.path={path}"]
+
+
+def _set(idx, value):
+    def fn(a):
+        a[idx] = value
+        return a
+
+    return fn
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"depth": _set((1, 2, 3), -1.0)}, "holds 1 negative values (first in view 1)"),
+        ({"extrinsic": lambda a: a * 0}, "extrinsic of view 0 is no rotation"),
+        ({"intrinsic": _set((0, 0, 0), 0.0)}, "intrinsic of view 0 has focal lengths"),
+        ({"depth": _set((1,), np.nan)}, "view 1 has no finite depth"),
+    ],
+)
+def test_npz_physically_invalid_is_rejected_at_import(capsys, done, tmp_path, change, match):
+    before = (done / "config.json").read_text()
+    sets = _npz(tmp_path / "g.npz", **change)
+    clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, *sets], match)
+    assert kept(done) and (done / "config.json").read_text() == before
+
+
+def test_npz_non_finite_pixels_are_masked_and_counted(capsys, done, tmp_path):
+    sets = _npz(tmp_path / "g.npz", depth=_set((0, 1, slice(0, 3)), np.inf))
+    capsys.readouterr()
+    assert main(["run", str(done.parent), "-w", str(done), *TOYS, *sets]) == 0
+    err = capsys.readouterr().err
+    assert "3 non-finite pixels of 40" in err and "masked" in err, err
+    geo = Workspace(done).current("geometry")
+    assert np.all(geo["depth"][0, 1, :3] == 0) and np.all(geo["depth_conf"][0, 1, :3] == 0)
+    assert np.isfinite(geo["points"]).all() and np.all(geo["depth"][1] == 2.0)

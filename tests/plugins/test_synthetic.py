@@ -1,4 +1,5 @@
-"""geometry=oracle and uv=oracle: capture lookup, contract-shaped output, resources, errors."""
+"""geometry=oracle and uv=oracle: capture lookup, contract-shaped output, resources, errors; the
+template check against the capture's recorded identity and the template they suggest."""
 
 from __future__ import annotations
 
@@ -11,6 +12,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from tests.cli_support import clean, synth_capture
+from vggtface.artifacts import Workspace
+from vggtface.cli import main
 from vggtface.errors import UserError
 from vggtface.plugin import Params, Plugin
 from vggtface.plugins.synthetic.oracle import OracleGeometry, OracleUV
@@ -190,3 +194,40 @@ def test_the_oracle_suggests_the_recorded_template_for_its_capture(folder, tmp_p
     (capture / "capture.json").write_text(json.dumps({"template": {"config": {"plugin": "file-face"}}}))
     with pytest.raises(UserError, match="capture.json is damaged"):
         oracle.suggested_config(OracleUV.Params(capture=str(capture)), {})
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return synth_capture(tmp_path_factory.mktemp("synth") / "capture")
+
+
+@pytest.mark.parametrize("sets, used", [(["--set", "template=flame-face"], "'flame-face'"),
+                                        (["--set", "template=procedural", "--set", "template.spacing=0.006"], "'procedural' (spacing=0.006)")])
+def test_oracle_refuses_a_capture_made_with_another_template(capsys, capture, tmp_path, sets, used, shared, monkeypatch):
+    monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))  # flame-face can run
+    ws = tmp_path / "ws"
+    err = clean(capsys, ["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", *sets], "made with the template 'procedural'")
+    assert f"this run uses the template {used}" in err and "--set template=procedural" in err
+    assert not (ws / "template").exists()  # refused before the first stage ran
+
+
+def test_oracle_reads_a_capture_without_a_recorded_template(capsys, capture, tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    for p in capture.iterdir():
+        (old / p.name).write_bytes(p.read_bytes())
+    info = json.loads((old / "capture.json").read_text())
+    del info["template"]
+    (old / "capture.json").write_text(json.dumps(info))
+    assert main(["run", str(old), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
+                 "--set", "uv=oracle", "--until", "uv"]) == 0
+
+
+def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_path, shared, monkeypatch):
+    monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))
+    ws = tmp_path / "ws"
+    assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
+    before = Workspace(ws).current("geometry").fingerprint
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face", "--set", "level=low"], "made with the template 'procedural'")
+    clean(capsys, ["stage", "run", "tracks", "-w", str(ws), "--set", "template=flame-face"], "this run uses the template 'flame-face'")
+    assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None

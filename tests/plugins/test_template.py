@@ -7,12 +7,14 @@ import http.server
 import json
 import shutil
 import threading
+import time
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.cli_support import closed_port
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
 from vggtface.plugins.template import download
@@ -296,3 +298,22 @@ def test_flame_face_loads_any_ply_with_uvs_and_derives_regions(no_env, tmp_path)
         np.testing.assert_array_equal(_regions(res)[name], ref[name])
     digest = FlameFaceTemplate().resources(p)
     assert digest["ply"] == "sha256:" + hashlib.sha256((tmp_path / "my_face.ply").read_bytes()).hexdigest()
+
+
+def test_template_download_is_announced_and_fails_at_once_without_network(tmp_path):
+    plugin = FlameFaceTemplate()
+    down = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{closed_port()}/assets")
+    t0 = time.perf_counter()
+    why = plugin.availability(down)
+    assert time.perf_counter() - t0 < 2 and "are not cached and 127.0.0.1" in why and "cannot be reached" in why
+    assert len(why.splitlines()) == 2 and why.splitlines()[1].startswith("To fix: set template.path")
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        up = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{httpd.server_address[1]}/assets")
+        assert plugin.availability(up) is None
+        note = plugin.notice(up)
+        assert note.startswith("template files not cached; will download flame_template.ply, flame_template_uvs.npy from http://127.0.0.1:")
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

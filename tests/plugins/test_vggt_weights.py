@@ -1,4 +1,5 @@
-"""Loading VGGT checkpoints: formats, strictness, lazy reading, dtype, hub errors (no network)."""
+"""Loading VGGT checkpoints: formats, strictness, lazy reading, dtype, hub errors (no network), and
+through the CLI: no network and no cached weights fail at once."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 import torch  # noqa: E402 (a required dependency: never skipped)
 from safetensors.torch import save_file  # noqa: E402
 
+from tests.cli_support import cli_process, closed_port, synth_capture  # noqa: E402
 from vggtface.errors import UserError  # noqa: E402
 from vggtface.plugins.vggt import weights as W  # noqa: E402
 from vggtface.plugins.vggt.config import PRESETS  # noqa: E402
@@ -192,3 +194,23 @@ def test_loaded_tensors_stay_valid_after_the_file_is_closed(tmp_path, tiny_state
     gc.collect()
     for k, v in model.state_dict().items():
         assert torch.equal(v, tiny_state[k].to(dtype)), k
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return synth_capture(tmp_path_factory.mktemp("synth") / "capture")
+
+
+@pytest.mark.parametrize("offline", ["endpoint", "HF_HUB_OFFLINE"])
+def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, offline):
+    env = {"HF_HOME": str(tmp_path / "hf"), "HF_ENDPOINT": f"http://127.0.0.1:{closed_port()}"}
+    if offline == "HF_HUB_OFFLINE":
+        env["HF_HUB_OFFLINE"] = "1"
+    proc, seconds = cli_process(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "not in the Hugging Face cache" in lines[0] and ("HF_HUB_OFFLINE" in lines[0] or "cannot be reached" in lines[0])
+    assert lines[1].startswith("To fix: `huggingface-cli download facebook/VGGT-1B")
+    assert seconds < 15, seconds  # the interpreter's start-up; huggingface_hub's retries took 28 s
+    assert not (tmp_path / "ws" / "template").exists()

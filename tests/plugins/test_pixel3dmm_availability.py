@@ -1,0 +1,24 @@
+"""uv=pixel3dmm when its packages are missing: one sentence and one line of what to do, through the CLI."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.cli_support import clean, synth_capture
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return synth_capture(tmp_path_factory.mktemp("synth") / "capture")
+
+
+def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
+    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
+                "needs the Pixel3DMM package")
+    first, fix = err.splitlines()
+    assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
+    assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
