@@ -1,4 +1,4 @@
-"""The texture stage (issue 12): baking against a known texture, and the stage's files.
+"""The texture stage: baking against a known texture, and the stage's files.
 
 The synthetic capture is rendered with a known texture (vggtface.synth.texture: unlit, a
 different exposure per view); baking it with the true cameras and mesh must give the texture
@@ -7,8 +7,6 @@ exposures (colour balance)."""
 
 from __future__ import annotations
 
-import json
-import struct
 
 import numpy as np
 import pytest
