@@ -13,8 +13,11 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-MUST_RUN = ("tests.plugins.test_vggt_parity", "tests.plugins.test_solve_", "tests.test_solve_")
+MUST_RUN = ("tests.plugins.test_vggt_parity", "tests.plugins.test_solve_")
+"""Test modules (dotted prefixes) that skip only without the development data; each matches a real
+test file (tests/test_ci_skips.py checks it)."""
 ALWAYS_RUN = ("tests.test_report",)
+"""Test modules that never skip in CI."""
 
 
 def bad_skips(junit: Path, shared_present: bool) -> list[str]:

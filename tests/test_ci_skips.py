@@ -60,7 +60,7 @@ def test_skips_that_must_not_happen_fail_ci(tmp_path):
 
 def test_a_clean_report_passes(tmp_path):
     report = tmp_path / "junit.xml"
-    report.write_text('<?xml version="1.0"?><testsuites><testsuite name="pytest"><testcase classname="tests.test_solve_ba" name="test_a"/></testsuite></testsuites>')
+    report.write_text('<?xml version="1.0"?><testsuites><testsuite name="pytest"><testcase classname="tests.plugins.test_solve_ba" name="test_a"/></testsuite></testsuites>')
     done = _check(report, tmp_path)
     assert done.returncode == 0 and "skip check passed" in done.stdout
 
@@ -71,3 +71,20 @@ def test_ci_runs_the_readme_commands_unchanged_then_the_check():
     commands = [line.strip() for line in script.splitlines() if line.startswith(("python3 -m venv", ". .venv/bin/activate"))]
     assert len(commands) == 2 and all(f"    {c}\n" in readme for c in commands)
     assert script.index("--junitxml") < script.index(commands[1]) < script.index("check_skips.py")
+
+
+def _check_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_skips", CHECK)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_must_run_prefix_names_real_test_modules():
+    """A prefix that matches no test module would let its skips pass unseen (as tests.test_solve_ did)."""
+    check = _check_module()
+    tests = [".".join(p.relative_to(PROJECT_ROOT).with_suffix("").parts) for p in (PROJECT_ROOT / "tests").rglob("test_*.py")]
+    for prefix in (*check.MUST_RUN, *check.ALWAYS_RUN):
+        assert any(t.startswith(prefix) for t in tests), f".ci/check_skips.py: {prefix!r} matches no test module; fix or remove it"
