@@ -72,11 +72,10 @@ def _chunks(arr: np.ndarray) -> tuple[int, ...]:
 
 
 def _compressors(arr: np.ndarray):
-    """The codec of an array, chosen by measurement (16 views at 518 px, oracle and imported
-    inputs): integers and bools the zarr default (zstd level 0, smallest on images and masks);
-    floats Blosc lz4 level 5 with a byte shuffle, bit-shuffled for interleaved vector maps (a
-    trailing axis of 2 or 3: UV maps, point maps). Against zstd level 0 that is 10-25 % smaller
-    on UV and point maps and about 2x faster to write and 3-5x faster to read."""
+    """The codec of an array: integers and bools the zarr default (zstd level 0, smallest on
+    images and masks); floats Blosc lz4 level 5 with a byte shuffle, bit-shuffled for
+    interleaved vector maps (a trailing axis of 2 or 3: UV maps, point maps). Chosen on the
+    store costs ``vggtface bench pipeline`` prints (the figures: the benchmark notes)."""
     if arr.dtype.kind != "f" or arr.size * arr.dtype.itemsize < 4096:
         return "auto"
     from zarr.codecs import BloscCodec

@@ -103,7 +103,7 @@ def unproject_depths(depths: np.ndarray, intrinsics: np.ndarray, extrinsics: np.
     """World point maps [V,h,w,3] (float32) of depth maps [V,h,w] (camera z), +0.5 pixel centres.
 
     X = R^T (z K^-1 [u, v, 1] - t), computed in float64 one view at a time (temporaries of one
-    view; about 20 ms per 518 x 518 view); ``intrinsics`` [V,3,3] may have skew.
+    view); ``intrinsics`` [V,3,3] may have skew.
     """
     d = np.asarray(depths)
     k = np.asarray(intrinsics, dtype=np.float64)

@@ -28,11 +28,10 @@ def min_reprojection_fusion(
     ``only_visible=False``). Returns fused [N,3] float64 and seen [N].
 
     Only the candidates in the running are projected, by the projection matrices
-    P_k = K_k [R_k|t_k] applied coordinate by coordinate (elementwise float64; faster than a
-    thin matrix product on a loaded machine), in chunks of about ``chunk_elements``
-    (candidate, view) entries, so the temporaries stay a few MB whatever the number of views
-    (no V x V x N array). The work is sum_j (candidates of j) x V. Ties go to the lowest view
-    index.
+    P_k = K_k [R_k|t_k] applied coordinate by coordinate (elementwise float64), in chunks of
+    about ``chunk_elements`` (candidate, view) entries, so the temporaries stay a few MB whatever
+    the number of views (no V x V x N array). The work is sum_j (candidates of j) x V. Ties go
+    to the lowest view index.
     """
     v, n, _ = candidates.shape
     vis = np.asarray(visible, bool)

@@ -1,10 +1,7 @@
 """Binary little-endian PLY bytes: float x, y, z, optional per-vertex UV (s, t) and colour
-(uchar red, green, blue), optional triangles (uchar-count int lists). Plain numpy.
-
-Kept instead of ``trimesh.Trimesh.export(file_type="ply")`` by measurement: for the FLAME mesh
-(5346 vertices with UVs, 10400 faces) this writes 242 KB in 0.19 ms, trimesh 285 KB in
-0.48 ms (measured on random arrays of that size). trimesh reads these files back
-(tests/test_export.py)."""
+(uchar red, green, blue), optional triangles (uchar-count int lists). Plain numpy, used
+instead of trimesh's PLY export (smaller files, written faster: the benchmark notes); trimesh
+reads these files back (tests/test_export.py)."""
 
 from __future__ import annotations
 

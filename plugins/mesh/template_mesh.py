@@ -167,8 +167,8 @@ JPEG_QUALITY = 95
 
 def frame_files(images: np.ndarray, size: tuple[int, int], names: list[str]) -> dict[str, bytes]:
     """``images/<name>`` -> the encoded bytes of each frame u8 [V,S,S,3] resized to ``size`` (w, h):
-    JPEG (quality 95; a quarter of a PNG's bytes, encoded ten times faster) for a ``.jpg`` or
-    ``.jpeg`` name, else PNG."""
+    JPEG (quality 95; smaller and faster to encode than PNG) for a ``.jpg`` or ``.jpeg`` name,
+    else PNG."""
     import io
 
     from PIL import Image

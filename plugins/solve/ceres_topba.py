@@ -4,7 +4,7 @@ Minimises the TopBA objective (objective.py) over the cameras and all template v
 colmap's C++ reprojection costs (pycolmap's bundle adjuster problem) plus the Laplacian term as
 *batched* Python cost functions: the rows of L are grouped into compact patches of about
 ``block_size`` vertices (speed only: one block per vertex is dominated by Python calls,
-large patches couple more vertices and slow the Cholesky; the README has the timings); one residual block per patch
+large patches couple more vertices and slow the Cholesky: ``vggtface bench synthetic`` times them); one residual block per patch
 holds the 3 x |patch| residuals
 sqrt(mu) ((L p)_j - b_j) over the patch's 1-ring union, with a constant Jacobian
 sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is exactly the
@@ -16,7 +16,7 @@ the linear residual has fallen by ``forcing``, inside a Levenberg-Marquardt trus
 (colmap_model.solver_options). The points are coupled by the Laplacian, so a Schur complement
 does not apply, and a sparse Cholesky of the normal equations (``linear_solver=
 SPARSE_NORMAL_CHOLESKY``, with a dogleg trust region) pays the fill-in of a 2-D mesh at every
-step: CGNR reaches the same optimum in a fraction of the time (the README has the figures).
+step: CGNR reaches the same optimum in a fraction of the time (``vggtface bench synthetic``).
 Vertices with fewer than two used tracks are parameters too, held by the Laplacian alone.
 """
 
@@ -186,7 +186,7 @@ PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
     "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined "
-    "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families (README): "
+    "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families (`vggtface bench synthetic --variants`): "
     "a Laplacian of the positions penalises the face's own curvature, so lam 0.1; per-view focals are barely determined by a face's "
     "depth range, so a soft prior holds them (focal_prior 0.01); a Huber loss of 1 px and a second round, since a redescending loss "
     "lets the positions-Laplacian shrink the scene away from views it then stops paying for.",

@@ -2,7 +2,7 @@
 
 Solvers compose these models; a solver whose formulation differs (the paper's TopBA, the
 reference's alternating scheme) is a *preset*: the same fields with other defaults, made by
-:func:`preset`, so a parameter reads the same everywhere. Benchmark figures live in the README.
+:func:`preset`, so a parameter reads the same everywhere. Benchmark figures live in the benchmark notes.
 """
 
 from __future__ import annotations

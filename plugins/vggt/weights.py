@@ -48,7 +48,7 @@ def hub_endpoint() -> str:
 def hub_reachable(timeout: float = 1.0) -> bool:
     """Whether a TCP connection to the hub's host opens within ``timeout`` seconds: a quick
     probe, so that a machine without network fails in a second instead of after
-    huggingface_hub's retries (about 28 s)."""
+    huggingface_hub's retries."""
     import socket
     from urllib.parse import urlsplit
 

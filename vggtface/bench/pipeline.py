@@ -18,13 +18,11 @@ outputs; ``--inputs oracle`` uses the oracle plugins (``--level``). Printed:
   template from the user cache, which a first untimed run fills), a fully cached re-run, and
   the workspace size (file bytes; disk blocks in brackets).
 
-The machine's load average and speed are printed with the tables: on a shared machine the
-figures are noisy, and this 2-core VM's speed drifts by up to 2x from one minute to the next,
-so each row carries ``speed s``, the seconds of a fixed pure-Python and numpy workload taken
-just before it (compare rows whose speed agrees). The project's own modules are byte-compiled
-first (``compileall``), as every run after a user's first finds them: with
-``PYTHONDONTWRITEBYTECODE=1`` (set in this sandbox) each new process would otherwise compile
-about 70-150 modules again (0.1-0.25 s).
+The machine's load average and speed are printed with the tables: a shared machine's speed
+drifts, so each row carries ``speed s``, the seconds of a fixed pure-Python and numpy workload
+taken just before it (compare rows whose speed agrees). The project's own modules are
+byte-compiled first (``compileall``), as every run after a user's first finds them: with
+``PYTHONDONTWRITEBYTECODE=1`` each new process would otherwise compile them again.
 """
 
 from __future__ import annotations

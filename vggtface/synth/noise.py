@@ -38,12 +38,8 @@ template's eye/mouth regions or holes), garbage off the face (a smooth random UV
 to 0.15 UV over 15 px outside the silhouette), and a soft mask (a sigmoid of the signed distance
 to the true silhouette over 0.6 px, the silhouette shifted by a smooth field of ``mask_shift`` px
 RMS). One UV unit is about 23 cm on a 15 cm wide face, so 0.003 UV is about one pixel at 0.7 m.
-
-What the levels give on the FLAME face template (5346 vertices, 16 views at 518 px), measured
-with the knn-uv tracks (K=5, percentile 70): track error against the true projections, median /
-90th percentile, 0.17 / 0.71 px (none), 0.61 / 1.7 (low), 1.7 / 4.4 (typical), 3.4 / 8.9 (hard);
-the fused points of perfect tracks reproject into the noisy cameras at a median 0.13, 0.57,
-1.4, 2.6 and 12 px (none ... stress).
+(What each level gives as track and reprojection errors on the FLAME template: the benchmark
+notes.)
 
 Magnitudes per level (1 sigma / RMS):
 
