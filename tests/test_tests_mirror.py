@@ -15,6 +15,8 @@ TOPICS = {
     "ci_skips": "the CI's skip check (.ci/check_skips.py)",
     "imports_layout": "where the project's imports sit (module top or function)",
     "layers": "which way the project's imports point",
+    "contributing": "CONTRIBUTING.md names real files and names in them",
+    "packaging": "pyproject.toml against the tree (packages, entry points, version)",
     "tests_mirror": "this file",
 }
 """Top-level test files that mirror no single module: name -> what they test."""
