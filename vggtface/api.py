@@ -87,6 +87,12 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
     if until is not None:
         _check_stages([until], "--until")
     stages = ORDER if until is None else ORDER[: ORDER.index(until) + 1]
+    late = [f for f in force if f not in stages]
+    if late:
+        raise UserError(
+            f"--force {', '.join(late)}: {'that stage comes' if len(late) == 1 else 'those stages come'} after --until {until}, "
+            f"so this run would not run {'it' if len(late) == 1 else 'them'}; drop the --force or give a later --until."
+        )
     cfg = merge(_layers(config, sets), {"frames": {"input": input_path(input)}})
     ws = _workspace(workspace)
     cfg = with_capture_template(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
@@ -99,8 +105,10 @@ def run_stage(stage: str, workspace: str | Path | Workspace, *, sets: Iterable[s
               on_event: EventHook | None = None) -> StageOutcome:
     """Run one ``stage`` on the workspace's current upstream artifacts (``vggtface stage run``).
 
-    A bare ``param=value`` in ``sets`` applies to ``stage``; ``plugin`` chooses its plugin.
-    Stale upstream stages are rebuilt first, so results of two configurations never mix.
+    A bare ``param=value`` in ``sets`` applies to ``stage``; ``plugin`` chooses its plugin; a
+    value for another stage that changes it is refused (:func:`_refuse_other_stages`). Stale
+    upstream stages, and deleted ones a stage below was built from, are rebuilt first with the
+    workspace's configuration, so results of two configurations never mix.
     """
     _check_stages([stage], "stage")
     ws = _workspace(workspace)
@@ -114,8 +122,39 @@ def run_stage(stage: str, workspace: str | Path | Workspace, *, sets: Iterable[s
     items = [qualified(s) for s in sets]
     if plugin:
         items = [f"{stage}={plugin}"] + items
-    pipe = Pipeline.from_workspace(ws, _layers(config, items), on_event=on_event)
+    layers = _layers(config, items)
+    _refuse_other_stages(stage, ws, config, items, layers)
+    pipe = Pipeline.from_workspace(ws, layers, on_event=on_event)
     return pipe.run_stage(stage, force=force)
+
+
+def _refuse_other_stages(stage: str, ws: Workspace, config: Any, items: list[str], layers: Config) -> None:
+    """``stage run STAGE`` runs STAGE only: a --set or --config value that would change another
+    stage's plugin or params is refused rather than ignored (it would only take effect if that
+    stage happened to be rebuilt as stale). Values equal to the workspace's pass."""
+    saved = ws.read_json(CONFIG_FILE)
+    saved = saved if isinstance(saved, dict) else {}
+    before, after = Pipeline(ws, saved), Pipeline(ws, merge(saved, layers))
+    for other in layers:
+        if other == stage:
+            continue
+        try:
+            old = before.resolve(other)
+            old_key = (old.plugin.name, old.params_json)
+        except UserError:  # the saved value itself is bad: validation reports it
+            old_key = None
+        new = after.resolve(other)
+        if old_key == (new.plugin.name, new.params_json):
+            continue
+        given = [i for i in items if i.split("=", 1)[0].strip().split(".", 1)[0] == other]
+        if given:
+            source = " ".join(f"--set {i}" for i in given)
+        else:
+            source = f"--config {config}" if isinstance(config, (str, Path)) else "the configuration given"
+        raise UserError(
+            f"`vggtface stage run {stage}` runs only the {stage} stage, but {source} changes the {other} stage; "
+            f"give it to `vggtface stage run {other} -w {ws.url}` or to `vggtface run INPUT -w {ws.url}` instead."
+        )
 
 
 def open_artifact(workspace: str | Path | Workspace, stage: str, fingerprint: str | None = None) -> Artifact:

@@ -31,6 +31,17 @@ from vggtface.geometry import unproject_depths
 from vggtface.plugin import Result
 
 LOCK_NAME = ".vggtface.lock"
+DAMAGED_NAME = "damaged.json"
+"""Written inside a store by ``vggtface verify`` when its contents fail their checksums: the
+runner then treats the store as damaged (recomputes it) instead of serving it as cached."""
+_FINGERPRINT_CHARS = frozenset("0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ_-")
+
+
+def is_fingerprint(value: Any) -> bool:
+    """True for a string that can name a store: 1 to 64 letters, digits, ``-`` or ``_`` (the
+    runner writes 16 hex digits; hand-made stores in tests use short names). Nothing else is
+    joined into a store path, so a crafted ``current.json`` (``../../x``) cannot point outside."""
+    return isinstance(value, str) and 0 < len(value) <= 64 and set(value) <= _FINGERPRINT_CHARS
 
 
 def _json_default(value: Any) -> Any:
@@ -209,12 +220,17 @@ class Artifact:
         return ArtifactDamaged(self.stage, self.fingerprint, self.workspace.display(self.path), what)
 
     def quick_check(self) -> str | None:
-        """What is wrong with the chunk files (missing, added, resized), or None; lists the
-        store once and reads no data. Stores without integrity records pass."""
+        """What is wrong with the chunk files (missing, added, resized), or that ``vggtface
+        verify`` marked the store damaged, or None; lists the store once and reads no data.
+        Stores without integrity records pass."""
         record = self._integrity()
+        listing = self.workspace.fs.find(self.path, detail=True)
+        marker = f"{self.path.rstrip('/')}/{DAMAGED_NAME}"
+        if any(p.rstrip("/") == marker for p in listing):
+            return self._marked_damaged()
         if not record:
             return None
-        found = _inventory(self.workspace.fs, self.path)
+        found = _inventory(self.workspace.fs, self.path, listing)
         for name, rec in record.get("arrays", {}).items():
             have = found.get(name, (0, 0))
             if have != (rec.get("chunks"), rec.get("bytes")):
@@ -224,11 +240,25 @@ class Artifact:
                 return f"file '{name}' is missing"
         return None
 
+    def _marked_damaged(self) -> str:
+        try:
+            what = json.loads(self.workspace.fs.cat_file(f"{self.path}/{DAMAGED_NAME}")).get("problems")
+        except (OSError, ValueError, AttributeError):
+            what = None
+        shown = "; ".join(what) if isinstance(what, list) and what else "its contents do not match their checksums"
+        return f"`vggtface verify` found it damaged: {shown}"
+
+    def mark_damaged(self, problems: list[str]) -> None:
+        """Record in the store that its contents failed :meth:`verify`, so the next run
+        recomputes it instead of serving it as cached (see :data:`DAMAGED_NAME`)."""
+        self.workspace.fs.pipe_file(f"{self.path}/{DAMAGED_NAME}", json.dumps({"problems": problems}).encode())
+
     def verify(self) -> list[str]:
-        """Every problem found by reading all arrays and files against their checksums."""
+        """Every problem found by reading all arrays and files against their checksums (a mark
+        left by an earlier :meth:`mark_damaged` is not one: the contents are checked again)."""
         problems: list[str] = []
         quick = self.quick_check()
-        if quick:
+        if quick and not quick.startswith("`vggtface verify`"):
             problems.append(quick)
         for name in self._integrity().get("arrays", {}):
             try:
@@ -306,15 +336,17 @@ class Artifact:
         return self.workspace.display(self.path + "/files/" + name)
 
 
-def _inventory(fs, store: str) -> dict[str, tuple[int, int]]:
-    """Array name -> (number of chunk files, their total bytes) of a store, from one listing.
+def _inventory(fs, store: str, listing: dict[str, Any] | None = None) -> dict[str, tuple[int, int]]:
+    """Array name -> (number of chunk files, their total bytes) of a store, from one listing
+    (``fs.find(store, detail=True)``, made here unless given).
 
     A chunk file is any file below ``<store>/<array>/c`` (zarr v3 default chunk keys); an
     array's name is the path of the folder holding its ``zarr.json``.
     """
     out: dict[str, list[int]] = {}
     base = store.rstrip("/") + "/"
-    listing = fs.find(store, detail=True)
+    if listing is None:
+        listing = fs.find(store, detail=True)
     arrays = set()
     for path, info in listing.items():
         rel = path[len(base):] if path.startswith(base) else path
@@ -356,6 +388,23 @@ class Workspace:
             parent = os.path.dirname(parent)
         if parent and not os.path.isdir(parent):
             raise UserError(f"The workspace {self.root} lies under the file {parent}; give a directory path to -w.")
+        try:
+            name_max = os.pathconf(parent or "/", "PC_NAME_MAX")
+            path_max = os.pathconf(parent or "/", "PC_PATH_MAX")
+        except (OSError, ValueError):
+            name_max, path_max = 255, 4096
+        for part in self.root.split(os.sep):
+            if len(os.fsencode(part)) > name_max:
+                raise UserError(
+                    f"The workspace path has a folder name of {len(os.fsencode(part))} bytes ({part[:24]}...), "
+                    f"longer than the {name_max} its file system allows; give -w a shorter name."
+                )
+        room = 120  # <stage>/<fingerprint>.zarr/<array>/c/0/0/0 and the temporary names below the root
+        if len(os.fsencode(self.root)) + room > path_max:
+            raise UserError(
+                f"The workspace path is {len(os.fsencode(self.root))} bytes long; its stores need about {room} more "
+                f"within the {path_max} its file system allows: give -w a shorter path."
+            )
 
     def __repr__(self) -> str:
         return f"Workspace({self.url!r})"
@@ -374,6 +423,8 @@ class Workspace:
         return f"{self.root}/{stage}"
 
     def store_path(self, stage: str, fingerprint: str) -> str:
+        if not is_fingerprint(fingerprint):
+            raise UserError(f"'{fingerprint}' is not a fingerprint of a {stage} store (letters and digits, as `vggtface stage list` shows).")
         return f"{self.stage_dir(stage)}/{fingerprint}.zarr"
 
     def exists(self) -> bool:
@@ -411,10 +462,10 @@ class Workspace:
             rec = json.loads(raw)
         except ValueError:
             rec = None
-        if not isinstance(rec, dict) or not isinstance(rec.get("fingerprint"), str):
+        if not isinstance(rec, dict) or not is_fingerprint(rec.get("fingerprint")):
             raise UserError(
-                f"The file {self.display(path)} is damaged (it must be a JSON object naming a fingerprint); "
-                f"delete it and re-run the {stage} stage."
+                f"The file {self.display(path)} is damaged (it must be a JSON object naming a fingerprint: "
+                f"letters and digits only); delete it and re-run the {stage} stage."
             )
         return rec
 
@@ -444,11 +495,18 @@ class Workspace:
         if self.is_local:
             os.makedirs(os.path.dirname(path), exist_ok=True)
             tmp = f"{path}.tmp-{uuid.uuid4().hex[:8]}"
-            with open(tmp, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
+            try:
+                with open(tmp, "w", encoding="utf-8") as fh:
+                    fh.write(text)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.replace(tmp, path)
+            except BaseException:  # a full disk, an interrupt: the old file stays, the partial one goes
+                try:
+                    os.remove(tmp)
+                except OSError:
+                    pass
+                raise
         else:
             self.fs.pipe_file(path, text.encode("utf-8"))
 
@@ -551,11 +609,17 @@ class Workspace:
             self.fs.makedirs(self.root, exist_ok=True)
             self._acquire(path, me)
         except OSError as exc:
-            if exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
-                raise
-            raise UserError(
-                f"The workspace {self.display(self.root)} is not writable; make it writable or give another -w (a fully cached run only reads)."
-            ) from None
+            if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+                raise UserError(
+                    f"The workspace {self.display(self.root)} is not writable ({exc.strerror}); make it writable or give "
+                    f"another -w (a fully cached run only reads)."
+                ) from None
+            if exc.errno in (errno.ENOENT, errno.ENOTDIR, errno.EINVAL, errno.EEXIST):  # /proc/x, /sys/x ...
+                raise UserError(
+                    f"The workspace {self.display(self.root)} cannot be created ({exc.strerror}); give -w a folder on a "
+                    f"disk (not under /proc, /sys or /dev)."
+                ) from None
+            raise
         try:
             yield
         finally:
@@ -580,27 +644,55 @@ class Workspace:
                 self.fs.pipe_file(path, body)
                 return
             holder = self._holder(path)
-            if holder is not None and self._is_stale(holder):
+            if holder == {} and not self.fs.exists(path):  # released meanwhile: try again
+                continue
+            if holder == {}:  # created an instant ago, its holder not written yet
+                raise UserError(
+                    f"Workspace {self.display(self.root)} is in use by another process; wait for it to finish, "
+                    f"or delete {self.display(path)} if no vggtface process is running."
+                )
+            if holder is None:
+                raise UserError(
+                    f"The lock file {self.display(path)} of workspace {self.display(self.root)} is not one vggtface wrote "
+                    f"(no process id and host in it); delete it if no vggtface process is using the workspace."
+                )
+            if self._is_stale(holder):
                 self.fs.rm(path)
                 continue
-            who = f"process {holder.get('pid')} on {holder.get('host')}" if holder else "another process"
             raise UserError(
-                f"Workspace {self.display(self.root)} is in use by {who}; wait for it to finish, "
-                f"or delete {self.display(path)} if that process is gone."
+                f"Workspace {self.display(self.root)} is in use by process {holder['pid']} on {holder['host']}; "
+                f"wait for it to finish, or delete {self.display(path)} if that process is gone."
             )
         raise UserError(f"Could not take the lock {self.display(path)}; delete it if no vggtface process is running.")
 
     def _holder(self, path: str) -> dict[str, Any] | None:
+        """The lock's holder ``{"pid": int, "host": str, ...}``; ``{}`` for an empty file (a
+        writer that has just created it); None for a file that is not a lock vggtface wrote
+        (not JSON, no integer pid or no host)."""
         try:
-            return json.loads(self.fs.cat_file(path))
-        except (OSError, ValueError):
+            raw = self.fs.cat_file(path)
+        except FileNotFoundError:
+            return {}
+        except OSError:
             return None
+        if not raw.strip():
+            return {}
+        try:
+            holder = json.loads(raw)
+        except ValueError:
+            return None
+        if not isinstance(holder, dict):
+            return None
+        pid, host = holder.get("pid"), holder.get("host")
+        if isinstance(pid, bool) or not isinstance(pid, int) or not isinstance(host, str) or not host:
+            return None
+        return holder
 
     @staticmethod
     def _is_stale(holder: dict[str, Any]) -> bool:
         if holder.get("host") != socket.gethostname():
             return False
-        pid = int(holder.get("pid", -1))
+        pid = int(holder["pid"])
         if pid <= 0:
             return True
         try:

@@ -18,7 +18,7 @@ from vggtface import api, registry
 from vggtface.artifacts import Workspace
 from vggtface.config import to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
-from vggtface.errors import UserError
+from vggtface.errors import UserError, environment_fault
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
@@ -29,8 +29,14 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Photos or a phone video of a face -> a mesh with the FLAME face topology (VGGTFace).",
 )
-stage_app = typer.Typer(no_args_is_help=True, help="Run or list single stages of a workspace.")
+stage_app = typer.Typer(invoke_without_command=True, help="Run or list single stages of a workspace.")
 app.add_typer(stage_app, name="stage")
+
+
+@stage_app.callback()
+def _stage_needs_a_command(ctx: typer.Context) -> None:
+    if ctx.invoked_subcommand is None:  # (no_args_is_help would print the whole help, then fail)
+        raise UserError("`vggtface stage` needs a command, run or list; see `vggtface stage --help`.")
 
 SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
 
@@ -167,7 +173,7 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    checked, damaged = 0, []
+    checked, damaged, unmarked = 0, [], []
     for stage in ORDER:
         for fp in ws.runs(stage):
             art = ws.open(stage, fp)
@@ -177,8 +183,18 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
             _echo(f"  {stage:<9} {fp}  {'damaged: ' + '; '.join(problems) if problems else 'ok'}{unchecked}")
             if problems:
                 damaged.append(f"{stage}/{fp}")
+                try:  # so the next run recomputes it rather than serving it as cached
+                    art.mark_damaged(problems)
+                except OSError:
+                    unmarked.append(stage)
+    if unmarked:
+        raise UserError(
+            f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}) and the workspace is not writable, "
+            f"so they could not be marked: make it writable and run verify again, or re-run with "
+            f"{' '.join('--force ' + s for s in dict.fromkeys(unmarked))}."
+        )
     if damaged:
-        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); the next run recomputes them.")
+        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, and the next run that uses them recomputes them.")
     _echo(f"{checked} stores ok")
 
 
@@ -204,7 +220,8 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
         _echo(f"[{name}]")
         for info in registry.describe(name):
             if info.cls is None:
-                _echo(f"  {info.name:<18} BROKEN  {info.error} ({info.target}); reinstall the package that provides it")
+                why = info.error if info.error.endswith(".") else f"{info.error} ({info.target}); reinstall the package that provides it"
+                _echo(f"  {info.name:<18} BROKEN  {why}")
                 continue
             cls = info.cls
             plugin = cls()
@@ -375,58 +392,153 @@ def batch(
     raise typer.Exit(code)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Console entry point: user mistakes print one sentence and exit 2, no traceback."""
-    import click
-    import signal
-    import threading
+ISSUES_PLACEHOLDER = "<the project's issue tracker>"
 
-    previous = None
-    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        previous = signal.signal(signal.SIGINT, _on_sigint)  # typer would turn KeyboardInterrupt into a silent Exit(130)
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point, the one error path of every command.
+
+    Exit status 0: done (``vggtface`` alone and ``--help`` print the help). 2: a usage error, a
+    user error or a fault of the environment (disk full, permission denied, read-only file
+    system, a name too long, out of memory), told in one sentence on stderr. 130 / 143: Ctrl-C /
+    SIGTERM, one line. 1: a bug of vggtface: its traceback and a line asking to report it.
+    """
+    from vggtface import signals
+
+    previous = signals.install()
     try:
         code = app(args=argv, prog_name="vggtface", standalone_mode=False)
         return code if isinstance(code, int) else 0
-    except _Interrupted:
-        typer.echo(_interrupt_line(), err=True)
+    except signals.Interrupted as sig:
+        typer.echo(_interrupt_line(sig.name), err=True)
+        return sig.exit_code
+    except KeyboardInterrupt:
+        typer.echo(_interrupt_line("Ctrl-C"), err=True)
         return 130
     except UserError as err:
-        typer.echo(f"Error: {err}", err=True)
-        return 2
-    except click.exceptions.Exit as ex:
-        return int(ex.exit_code or 0)
-    except click.ClickException as err:
-        err.show()
-        return err.exit_code
-    except click.exceptions.Abort:
-        typer.echo("Aborted.", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo(_interrupt_line(), err=True)
-        return 130
+        return _fail(str(err))
+    except BrokenPipeError:  # `vggtface plugins | head`: the reader has gone, nothing to tell
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except SystemExit:
+        raise
+    except BaseException as exc:  # click's and typer's exceptions (either copy), the environment's, ours
+        kind = _click_kind(exc)
+        if kind == "exit":
+            return int(getattr(exc, "exit_code", 0) or 0)
+        if kind == "abort":
+            typer.echo(_interrupt_line("Ctrl-C"), err=True)
+            return 130
+        if kind == "help":
+            ctx = getattr(exc, "ctx", None)
+            if ctx is None or ctx.parent is None:  # `vggtface` alone: the help, as --help
+                text = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+                if text.strip():  # (typer's rich help has already printed itself)
+                    typer.echo(text)
+                return 0
+            subs = sorted(getattr(ctx.command, "commands", {}) or {})
+            return _fail(f"`{ctx.command_path}` needs a command ({', '.join(subs) or 'see its help'}); "
+                         f"see `{ctx.command_path} --help`.")
+        if kind in ("usage", "click"):
+            return _fail(_usage_sentence(exc, argv))
+        fault = environment_fault(exc, _PROGRESS.get("workspace"))
+        if fault is not None:
+            return _fail(fault)
+        import traceback
+
+        traceback.print_exception(exc)
+        typer.echo(f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
+                   f"with the command you ran and the traceback above.", err=True)
+        return 1
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        signals.restore(previous)
 
 
-class _Interrupted(BaseException):
-    """Ctrl-C, raised by our SIGINT handler (not a KeyboardInterrupt, which typer swallows)."""
+def _fail(sentence: str) -> int:
+    """Print the error of the command (one sentence on one line; a list of problems found
+    before any stage ran keeps its lines); exit status 2."""
+    text = sentence.strip()
+    typer.echo(f"Error: {text if chr(10) in text else ' '.join(text.split())}", err=True)
+    return 2
 
 
-def _on_sigint(signum, frame) -> None:
-    import signal
+def _click_kind(exc: BaseException) -> str | None:
+    """What a click exception (click's own or the copy typer vendors) is, by its class names:
+    "exit", "abort", "help" (no arguments where some are needed), "usage" or "click"."""
+    names = {cls.__name__ for cls in type(exc).__mro__}
+    module = type(exc).__module__ or ""
+    if not (module.startswith(("click", "typer")) or "click" in module):
+        return None
+    if "NoArgsIsHelpError" in names:
+        return "help"
+    if "Exit" in names:
+        return "exit"
+    if "Abort" in names:
+        return "abort"
+    if "UsageError" in names:
+        return "usage"
+    if "ClickException" in names:
+        return "click"
+    return None
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the clean-up
-    raise _Interrupted()
+
+def _usage_sentence(exc: BaseException, argv: list[str] | None) -> str:
+    """One sentence for a usage error: click's message, a hint, and the --help to read."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(str(message).split()).rstrip(".")
+    ctx = getattr(exc, "ctx", None)
+    args = list(sys.argv[1:] if argv is None else argv)
+    path = getattr(ctx, "command_path", None) or _command_path(args)
+    hint = ""
+    option = getattr(exc, "option_name", None)
+    if type(exc).__name__ == "NoSuchOption" and option and not option.startswith("--"):
+        dashed = next((a for a in args if a.startswith(option) and len(a) > 2 and not a.startswith("--")), None)
+        if dashed is not None:
+            hint = f" (to give the path {dashed}, write it as ./{dashed} or after `--`)"
+    return f"{message}{hint}; see `{path} --help`."
 
 
-def _interrupt_line() -> str:
-    """One line: what was interrupted and what was kept."""
+def _command_path(args: list[str]) -> str:
+    """``vggtface`` and the (sub)command named at the start of ``args`` (an error raised before
+    click made a context for it)."""
+    words = ["vggtface"]
+    if args and args[0] in _commands():
+        words.append(args[0])
+        if args[0] == "stage" and len(args) > 1 and args[1] in ("run", "list"):
+            words.append(args[1])
+    return " ".join(words)
+
+
+def _commands() -> set[str]:
+    names = {c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands}
+    return names | {g.name for g in app.registered_groups if g.name}
+
+
+def _issues_url() -> str:
+    """The issue tracker from the installed package's metadata (a ``Project-URL`` named like
+    issues, bugs or tracker), else a placeholder."""
+    try:
+        from importlib.metadata import metadata
+
+        for entry in metadata("vggtface").get_all("Project-URL") or []:
+            label, _, url = entry.partition(",")
+            if any(w in label.lower() for w in ("issue", "bug", "tracker")) and url.strip():
+                return url.strip()
+    except Exception:  # no metadata (a source checkout): the placeholder
+        pass
+    return ISSUES_PLACEHOLDER
+
+
+def _interrupt_line(what: str = "Ctrl-C") -> str:
+    """One line: what was interrupted, by what, and what was kept."""
     done, running, ws = _PROGRESS["done"], _PROGRESS["running"], _PROGRESS["workspace"]
     kept = f"kept the complete stages {', '.join(done)}" if done else "no stage had completed"
     where = f" in {ws}" if ws else ""
     during = f" during stage {running} (its partial store was removed)" if running else ""
-    return f"Interrupted{during}; {kept}{where}; re-run to resume."
+    by = "" if what == "Ctrl-C" else f" by {what}"
+    return f"Interrupted{by}{during}; {kept}{where}; re-run to resume."
 
 
 if __name__ == "__main__":  # pragma: no cover

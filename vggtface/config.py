@@ -66,12 +66,16 @@ def _normalise(raw: Mapping[str, Any], source: str) -> Config:
 def load_toml(path: str | Path) -> Config:
     """Read a TOML configuration file; errors name the file."""
     p = Path(path)
+    if p.is_dir():
+        raise UserError(f"Config file {p} is a directory; pass a TOML file to --config.")
     if not p.is_file():
         raise UserError(f"Config file {p} does not exist; pass an existing TOML file to --config.")
     try:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UserError(f"Config file {p} is not valid TOML ({exc}).") from None
+    except OSError as exc:
+        raise UserError(f"Config file {p} cannot be read ({exc.strerror or exc}); check its permissions.") from None
     return _normalise(raw, str(p))
 
 
@@ -84,11 +88,16 @@ def parse_overrides(items: Iterable[str]) -> Config:
             raise UserError(f"--set '{item}' must look like stage=plugin or stage.param=value.")
         key, value = item.split("=", 1)
         key = key.strip()
-        stage, _, param = key.partition(".")
+        stage, dot, param = key.partition(".")
         if stage not in stages:
             raise UserError(f"--set '{item}': unknown stage '{stage}'; stages are: {', '.join(stages)}.")
+        param = param.strip()
+        if dot and not param:
+            raise UserError(f"--set '{item}' names no parameter after '{stage}.'; write {stage}=PLUGIN or {stage}.PARAM=VALUE.")
         entry = out.setdefault(stage, {})
         if not param or param == "plugin":
+            if not value.strip():
+                raise UserError(f"--set '{item}' names no plugin; write {stage}=PLUGIN (`vggtface plugins {stage}` lists them).")
             if entry.get("plugin") not in (None, value):
                 entry.clear()
             entry["plugin"] = value.strip()

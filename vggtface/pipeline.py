@@ -20,7 +20,7 @@ from vggtface.artifacts import Artifact, ArtifactDamaged, Workspace, to_jsonable
 from vggtface.config import Config, defaults, merge
 from vggtface.errors import UserError
 from vggtface.plugin import Params, Plugin
-from vggtface.registry import load, make_params
+from vggtface.registry import ParamsError, load, make_params
 from vggtface.stages import ORDER, STAGES, downstream_of, upstream_closure
 
 CONFIG_FILE = "config.json"
@@ -114,13 +114,53 @@ class Pipeline:
         self.workspace = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
         self.config: Config = merge(defaults(), config or {})
         self.on_event = on_event
+        self._saved: Config | None = None  # the workspace's config.json the configuration started from
+        self._overrides: Config = dict(config or {})
 
     @classmethod
     def from_workspace(cls, workspace: str | Workspace, overrides: Mapping[str, Mapping[str, Any]] | None = None, on_event: EventHook | None = None) -> "Pipeline":
         """A pipeline with the configuration last used in ``workspace`` plus ``overrides``."""
         ws = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
-        saved = ws.read_json(CONFIG_FILE) or {}
-        return cls(ws, merge(saved, overrides or {}), on_event)
+        saved = ws.read_json(CONFIG_FILE)
+        saved = saved if isinstance(saved, dict) else {}
+        pipe = cls(ws, merge(saved, overrides or {}), on_event)
+        pipe._saved, pipe._overrides = saved, dict(overrides or {})
+        return pipe
+
+    # validation ----------------------------------------------------------------------------
+    def validate(self) -> dict[str, ResolvedStage]:
+        """Every stage of the configuration with its plugin loaded and its params validated,
+        whichever stages a run will reach (``--until``): a bad value is refused before the
+        first stage runs and never saved to config.json. A value the workspace's config.json
+        holds (an earlier version's, a file edited by hand) is refused with a sentence naming
+        that file and the command that resets it."""
+        out: dict[str, ResolvedStage] = {}
+        for stage in ORDER:
+            try:
+                out[stage] = self.resolve(stage)
+            except UserError as exc:
+                raise self._blame_saved(stage, exc) from None
+        return out
+
+    def _blame_saved(self, stage: str, exc: UserError) -> UserError:
+        """``exc`` reworded when the saved config.json, not this run's options, holds the bad value."""
+        if not self._saved or stage not in self._saved:
+            return exc
+        try:
+            Pipeline(self.workspace, self._overrides).resolve(stage)
+        except UserError:
+            return exc  # the options of this run are at fault too
+        ws = self.workspace
+        where = ws.display(f"{ws.root}/{CONFIG_FILE}")
+        given = self.config.get("frames", {}).get("input")
+        source = given if isinstance(given, str) and given else "INPUT"
+        param = getattr(exc, "param", None) if isinstance(exc, ParamsError) else None
+        fix = f"--set {param}=VALUE" if param else f"--set {stage}=PLUGIN"
+        return UserError(
+            f"{str(exc).rstrip('.')}; that value is saved in {where} (the configuration the next run starts from): "
+            f"reset it with `vggtface run {source} -w {ws.url} {fix}`, or start from the defaults with "
+            f"`vggtface run {source} -w {ws.url} --fresh`."
+        )
 
     # resolution ----------------------------------------------------------------------------
     def resolve(self, stage: str) -> ResolvedStage:
@@ -142,7 +182,8 @@ class Pipeline:
         wanted = stages or ORDER
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
-        resolved = {s: self.resolve(s) for s in needed}
+        every = self.validate()
+        resolved = {s: every[s] for s in needed}
         self.preflight(needed, resolved, force)
         cached = None if force else self._all_cached(needed, resolved)
         if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
@@ -243,14 +284,12 @@ class Pipeline:
         rebuilt first with this configuration, so the stage never mixes results of two
         configurations.
         """
-        resolved = self.resolve(stage)
+        every = self.validate()
+        resolved = every[stage]
         chain = upstream_closure(stage)[:-1]
-        chosen = {s: (resolved if s == stage else self.resolve(s)) for s in [*chain, stage]}
+        chosen = {s: every[s] for s in [*chain, stage]}
         if "template" not in chosen:  # e.g. an oracle geometry: its capture must fit the template in use
-            try:
-                chosen["template"] = self.resolve("template")
-            except UserError:
-                pass
+            chosen["template"] = every["template"]
         others = {s: (r.plugin, r.params) for s, r in chosen.items()}
         for name in [*chain, stage]:
             why = chosen[name].plugin.consistency(chosen[name].params, others)
@@ -270,8 +309,16 @@ class Pipeline:
             for _ in range(len(chain) + 2):
                 try:
                     upstream: dict[str, StageOutcome] = {}
+                    current = {name: self.workspace.current(name) for name in chain}
+                    rebuild = self._missing_to_rebuild(stage, chain, current)
                     for name in chain:
-                        art = self.workspace.current(name)
+                        art = current[name]
+                        if art is None and name in rebuild:  # deleted, but a stage below was built from it
+                            for i in STAGES[name].inputs:
+                                if i not in upstream:
+                                    raise missing(i)
+                            upstream[name] = self._run_one(self.resolve(name), upstream, force=False)
+                            continue
                         if art is None:  # not needed unless a stale stage below must be rebuilt
                             continue
                         recorded = art.attrs.get("inputs")
@@ -298,6 +345,21 @@ class Pipeline:
                     saved[name] = self.config[name]
             self.workspace.write_json(CONFIG_FILE, saved)
             return outcome
+
+    @staticmethod
+    def _missing_to_rebuild(stage: str, chain: list[str], current: Mapping[str, Artifact | None]) -> set[str]:
+        """The upstream stages of ``stage run STAGE`` that have no current store but must be
+        rebuilt: a current stage below records it as its input (its store was deleted, so
+        ``stage list`` calls the stages below stale), or another stage to rebuild needs it."""
+        rebuild: set[str] = set()
+        for name in reversed(chain):
+            below = [s for s in [*chain, stage] if name in STAGES[s].inputs and s != stage]
+            for s in below:
+                art = current.get(s)
+                recorded = art.attrs.get("inputs") if art is not None else None
+                if current.get(name) is None and (s in rebuild or (isinstance(recorded, dict) and name in recorded)):
+                    rebuild.add(name)
+        return rebuild
 
     def _run_one(self, rs: ResolvedStage, upstream: Mapping[str, StageOutcome], force: bool) -> StageOutcome:
         stage = rs.stage

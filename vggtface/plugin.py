@@ -18,20 +18,59 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic_core import PydanticCustomError
 
 from vggtface.errors import UserError
 
 __all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError"]
 
 
+def _scalar_kind(annotation: Any) -> str | None:
+    """``"bool"`` for a bool field, ``"number"`` for an int or float field (``Optional`` and
+    ``Annotated`` included), else None: the kinds whose values :class:`Params` checks strictly."""
+    import typing
+
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _scalar_kind(typing.get_args(annotation)[0])
+    if origin is typing.Union or type(annotation).__name__ == "UnionType":
+        kinds = {_scalar_kind(a) for a in typing.get_args(annotation) if a is not type(None)}
+        return kinds.pop() if len(kinds) == 1 else None
+    if annotation is bool:
+        return "bool"
+    if annotation in (int, float):
+        return "number"
+    return None
+
+
 class Params(BaseModel):
     """Base of every plugin's params model: unknown keys are rejected, values validated.
 
     Give every field a default and a one-line ``description`` (shown by ``vggtface plugins``).
+    Float fields refuse inf and NaN (a field that means "no limit" by ``inf`` says so with
+    ``Field(allow_inf_nan=True)``); a bool field takes only true/false (not 1, not "yes") and
+    an int or float field never takes true/false, whether the value comes from TOML or ``--set``.
     """
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_bools_and_numbers(cls, values: Any) -> Any:
+        if not isinstance(values, Mapping):
+            return values
+        for name, value in values.items():
+            spec = cls.model_fields.get(name)
+            if spec is None or value is None:
+                continue
+            kind = _scalar_kind(spec.annotation)
+            if kind == "bool" and not isinstance(value, (bool, np.bool_)):
+                raise PydanticCustomError("vggtface_bool", "give true or false", {"field": name, "value": value})
+            if kind == "number" and isinstance(value, (bool, np.bool_)):
+                raise PydanticCustomError("vggtface_number", "give a number, not true or false",
+                                          {"field": name, "value": value})
+        return values
 
 
 @runtime_checkable

@@ -29,11 +29,65 @@ _SCANNED = None  # every installed entry point, read once (importlib.metadata.En
 
 def _entry_points(stage: str) -> dict[str, EntryPoint]:
     """The installed entry points of ``stage``: the distributions are scanned once per process
-    (about 10 ms a scan, and a run resolves each stage several times); :func:`rescan` forgets it."""
+    (about 10 ms a scan, and a run resolves each stage several times); :func:`rescan` forgets it.
+    A name that two packages provide maps to the first; :func:`_rivals` lists all of them."""
     global _SCANNED
     if _SCANNED is None:
         _SCANNED = entry_points()
-    return {ep.name: ep for ep in _SCANNED.select(group=GROUP_PREFIX + stage)}
+    out: dict[str, EntryPoint] = {}
+    for ep in _SCANNED.select(group=GROUP_PREFIX + stage):
+        out.setdefault(ep.name, ep)
+    return out
+
+
+def _package(ep: EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    return getattr(dist, "name", None) or "an unknown package"
+
+
+def _rivals(stage: str, name: str) -> list[EntryPoint]:
+    """Every installed entry point named ``name`` in the stage's group, one per target; more
+    than one means two packages claim the name."""
+    _entry_points(stage)
+    found: dict[str, EntryPoint] = {}
+    for ep in _SCANNED.select(group=GROUP_PREFIX + stage, name=name):
+        found.setdefault(ep.value, ep)
+    return list(found.values())
+
+
+def _clash(stage: str, name: str) -> str | None:
+    """Why the plugin name ``name`` is ambiguous (two packages provide it), or None. A package
+    cannot replace another's plugin under the same name: the fingerprint holds the name, not the
+    code, so the other's cached stores would be reused for it."""
+    rivals = _rivals(stage, name)
+    if len(rivals) < 2:
+        return None
+    listed = "; ".join(f"{_package(ep)}: {ep.value}" for ep in rivals)
+    builtin = next((ep for ep in rivals if _package(ep) == "vggtface"), None)
+    others = ", ".join(sorted({_package(ep) for ep in rivals if ep is not builtin}))
+    if builtin is not None:
+        return (f"The {stage} plugin name '{name}' is the built-in's and also taken by the package {others} ({listed}); "
+                f"a plugin cannot replace a built-in: give its entry point another name, or uninstall {others}.")
+    return (f"The {stage} plugin name '{name}' is taken by two packages ({listed}); "
+            f"give one entry point another name, or uninstall one of {others}.")
+
+
+def _lacks(stage: str, name: str, ep: EntryPoint, cls: Any) -> str | None:
+    """What an entry point's class lacks to be a plugin, as a sentence, or None."""
+    where = f"The {stage} plugin '{name}' ({ep.value}, from {_package(ep)})"
+    if not isinstance(cls, type):
+        return f"{where} is not a class; point the entry point at a subclass of vggtface.plugin.Plugin."
+    missing = [a for a in ("summary", "version", "Params", "run") if not hasattr(cls, a)]
+    if missing:
+        return (f"{where} lacks {', '.join(missing)}; make it a subclass of vggtface.plugin.Plugin "
+                f"with a summary, a version and a Params model.")
+    if not (isinstance(cls.Params, type) and issubclass(cls.Params, Params)):
+        return f"{where} has a Params that is not a subclass of vggtface.plugin.Params; derive its params model from it."
+    declared = getattr(cls, "name", "")
+    if declared != name:
+        return (f"{where} declares the name '{declared}' but is installed as '{name}' (the name enters the "
+                f"fingerprint); set its name = \"{name}\" or rename the entry point.")
+    return None
 
 
 def rescan() -> None:
@@ -67,11 +121,17 @@ def describe(stage: str) -> list[PluginInfo]:
             out.append(PluginInfo(stage, name, f"{cls.__module__}:{cls.__qualname__}", cls, None))
             continue
         ep = eps[name]
+        clash = _clash(stage, name)
+        if clash:
+            out.append(PluginInfo(stage, name, ep.value, None, clash))
+            continue
         try:
             cls = ep.load()
-            out.append(PluginInfo(stage, name, ep.value, cls, None))
         except Exception as exc:  # a broken third-party plugin must not break the listing
             out.append(PluginInfo(stage, name, ep.value, None, f"{type(exc).__name__}: {exc}"))
+            continue
+        why = _lacks(stage, name, ep, cls)
+        out.append(PluginInfo(stage, name, ep.value, None if why else cls, why))
     return out
 
 
@@ -83,16 +143,39 @@ def load(stage: str, name: str) -> Plugin:
     if name not in eps:
         choices = ", ".join(names(stage)) or "none installed"
         raise UserError(f"Unknown {stage} plugin '{name}'; installed {stage} plugins: {choices}.")
+    clash = _clash(stage, name)
+    if clash:
+        raise UserError(clash)
     try:
         cls = eps[name].load()
     except Exception as exc:
         raise UserError(
             f"The {stage} plugin '{name}' ({eps[name].value}) could not be imported ({type(exc).__name__}: {exc}); reinstall the package that provides it."
         ) from None
+    why = _lacks(stage, name, eps[name], cls)
+    if why:
+        raise UserError(why)
     return cls()
 
 
-def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> str:
+def _shown(value: Any) -> str:
+    """A parameter value as the user wrote it in TOML or ``--set`` (``true``, not ``True``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+class ParamsError(UserError):
+    """Invalid params of one stage; ``param`` names the parameter at fault (``solve.lam``), or
+    is None for a rule over several parameters."""
+
+    def __init__(self, message: str, param: str | None = None):
+        super().__init__(message)
+        self.param = param
+
+
+def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> tuple[str, str | None]:
+    """(one sentence, the parameter ``stage.name`` it is about or None)."""
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first.get("loc", ())) or "?"
     fields = sorted(plugin.Params.model_fields)
@@ -100,17 +183,21 @@ def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> str:
         return (
             f"Unknown parameter {stage}.{loc} for the {stage} plugin '{plugin.name}'; "
             f"its parameters are: {', '.join(fields) or 'none'}."
-        )
+        ), f"{stage}.{loc}"
     msg = str(first.get("msg", "invalid"))
+    ctx = first.get("ctx") or {}
+    if first.get("type") in ("vggtface_bool", "vggtface_number") and "field" in ctx:
+        name = f"{stage}.{ctx['field']}"
+        return f"Invalid value {_shown(ctx.get('value'))} for {name} (plugin '{plugin.name}'): {msg}.", name
     if not first.get("loc"):  # a rule over several parameters: its message names them
-        return f"Invalid parameters for the {stage} plugin '{plugin.name}': {msg.removeprefix('Value error, ')}."
+        return f"Invalid parameters for the {stage} plugin '{plugin.name}': {msg.removeprefix('Value error, ')}.", None
     given = first.get("input")
-    return f"Invalid value {given!r} for {stage}.{loc} (plugin '{plugin.name}'): {msg}."
+    return f"Invalid value {_shown(given)} for {stage}.{loc} (plugin '{plugin.name}'): {msg}.", f"{stage}.{first['loc'][0]}"
 
 
 def make_params(stage: str, plugin: Plugin, values: Mapping[str, Any]) -> Params:
-    """Validate ``values`` into the plugin's params model; errors name the parameter."""
+    """Validate ``values`` into the plugin's params model; errors (:class:`ParamsError`) name the parameter."""
     try:
         return plugin.Params(**dict(values))
     except ValidationError as err:
-        raise UserError(_format_validation(stage, plugin, err)) from None
+        raise ParamsError(*_format_validation(stage, plugin, err)) from None
