@@ -637,8 +637,12 @@ class Workspace:
                 except FileExistsError:
                     pass
                 else:
-                    with os.fdopen(fd, "wb") as fh:
-                        fh.write(body)
+                    try:
+                        with os.fdopen(fd, "wb") as fh:
+                            fh.write(body)
+                    except BaseException:  # a full disk: never leave an empty lock behind
+                        os.remove(path)
+                        raise
                     return
             elif not self.fs.exists(path):
                 self.fs.pipe_file(path, body)

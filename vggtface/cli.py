@@ -443,14 +443,20 @@ def main(argv: list[str] | None = None) -> int:
                          f"see `{ctx.command_path} --help`.")
         if kind in ("usage", "click"):
             return _fail(_usage_sentence(exc, argv))
-        fault = environment_fault(exc, _PROGRESS.get("workspace"))
+        ws, running = _PROGRESS.get("workspace"), _PROGRESS.get("running")
+        fault = environment_fault(exc, f"the {running} store in {ws}" if ws and running else ws)
         if fault is not None:
             return _fail(fault)
         import traceback
 
         traceback.print_exception(exc)
-        typer.echo(f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
-                   f"with the command you ran and the traceback above.", err=True)
+        owner = registry.third_party_owner(exc.__traceback__)
+        if owner is not None:
+            typer.echo(f"This is a bug in the plugin package {owner}, not something you did; please report it to its "
+                       f"authors with the command you ran and the traceback above.", err=True)
+        else:
+            typer.echo(f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
+                       f"with the command you ran and the traceback above.", err=True)
         return 1
     finally:
         signals.restore(previous)

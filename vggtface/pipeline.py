@@ -102,6 +102,25 @@ def relocate(art: Artifact, resolved: ResolvedStage) -> None:
 EventHook = Callable[[str, StageOutcome | None, str], None]
 
 
+def resolve_stage(config: Mapping[str, Mapping[str, Any]], stage: str) -> ResolvedStage:
+    """``stage``'s plugin loaded and its params validated from ``config`` (stage -> {"plugin":
+    name, **params}); a :class:`UserError` names the plugin or parameter at fault."""
+    entry = dict(config.get(stage, {}))
+    name = entry.pop("plugin")
+    plugin = load(stage, name)
+    if plugin.stage and plugin.stage != stage:
+        raise UserError(f"The plugin '{name}' is a {plugin.stage} plugin, not a {stage} plugin.")
+    return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
+
+
+def validate_config(config: Mapping[str, Mapping[str, Any]]) -> dict[str, ResolvedStage]:
+    """Every stage of ``config`` over the defaults, resolved and validated as a run does before
+    its first stage (whatever ``--until``): for callers that plan several runs (a batch
+    manifest's rows) and want every bad value refused before anything is computed."""
+    merged = merge(defaults(), config)
+    return {stage: resolve_stage(merged, stage) for stage in ORDER}
+
+
 class Pipeline:
     """Runs stages of one workspace with one configuration.
 
@@ -164,12 +183,7 @@ class Pipeline:
 
     # resolution ----------------------------------------------------------------------------
     def resolve(self, stage: str) -> ResolvedStage:
-        entry = dict(self.config.get(stage, {}))
-        name = entry.pop("plugin")
-        plugin = load(stage, name)
-        if plugin.stage and plugin.stage != stage:
-            raise UserError(f"The plugin '{name}' is a {plugin.stage} plugin, not a {stage} plugin.")
-        return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
+        return resolve_stage(self.config, stage)
 
     # running -------------------------------------------------------------------------------
     def run(self, stages: list[str] | None = None, force: set[str] | frozenset[str] = frozenset()) -> list[StageOutcome]:
@@ -301,15 +315,17 @@ class Pipeline:
                 f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w {self.workspace.url}` first."
             )
 
+        present = {name: self.workspace.current(name) for name in [*chain, stage]}
+        deleted = self._missing_to_rebuild(stage, chain, present)
         for name in STAGES[stage].inputs:
-            if self.workspace.current(name) is None:
+            if present[name] is None and name not in deleted:
                 raise missing(name)
         with self.workspace.lock():
             self.workspace.clean_temporaries()
             for _ in range(len(chain) + 2):
                 try:
                     upstream: dict[str, StageOutcome] = {}
-                    current = {name: self.workspace.current(name) for name in chain}
+                    current = {name: self.workspace.current(name) for name in [*chain, stage]}
                     rebuild = self._missing_to_rebuild(stage, chain, current)
                     for name in chain:
                         art = current[name]
@@ -349,15 +365,20 @@ class Pipeline:
     @staticmethod
     def _missing_to_rebuild(stage: str, chain: list[str], current: Mapping[str, Artifact | None]) -> set[str]:
         """The upstream stages of ``stage run STAGE`` that have no current store but must be
-        rebuilt: a current stage below records it as its input (its store was deleted, so
-        ``stage list`` calls the stages below stale), or another stage to rebuild needs it."""
+        rebuilt: a current stage at or below it in the chain (STAGE's own current store too)
+        records it as an input, i.e. its store was deleted (``stage list`` then calls the
+        stages below stale), or another stage to rebuild needs it. ``current``: stage -> its
+        current artifact (None when it has none), for the chain and STAGE."""
         rebuild: set[str] = set()
         for name in reversed(chain):
-            below = [s for s in [*chain, stage] if name in STAGES[s].inputs and s != stage]
-            for s in below:
+            if current.get(name) is not None:
+                continue
+            for s in [*chain, stage]:
+                if name not in STAGES[s].inputs:
+                    continue
                 art = current.get(s)
                 recorded = art.attrs.get("inputs") if art is not None else None
-                if current.get(name) is None and (s in rebuild or (isinstance(recorded, dict) and name in recorded)):
+                if s in rebuild or (isinstance(recorded, dict) and name in recorded):
                     rebuild.add(name)
         return rebuild
 

@@ -79,7 +79,8 @@ def _lacks(stage: str, name: str, ep: EntryPoint, cls: Any) -> str | None:
         return f"{where} is not a class; point the entry point at a subclass of vggtface.plugin.Plugin."
     missing = [a for a in ("summary", "version", "Params", "run") if not hasattr(cls, a)]
     if missing:
-        return (f"{where} lacks {', '.join(missing)}; make it a subclass of vggtface.plugin.Plugin "
+        listed = ", ".join(missing[:-1]) + " and " + missing[-1] if len(missing) > 1 else missing[0]
+        return (f"{where} lacks {listed}; make it a subclass of vggtface.plugin.Plugin "
                 f"with a summary, a version and a Params model.")
     if not (isinstance(cls.Params, type) and issubclass(cls.Params, Params)):
         return f"{where} has a Params that is not a subclass of vggtface.plugin.Params; derive its params model from it."
@@ -88,6 +89,25 @@ def _lacks(stage: str, name: str, ep: EntryPoint, cls: Any) -> str | None:
         return (f"{where} declares the name '{declared}' but is installed as '{name}' (the name enters the "
                 f"fingerprint); set its name = \"{name}\" or rename the entry point.")
     return None
+
+
+def third_party_owner(tb) -> str | None:
+    """The package (not vggtface) whose plugin module raised in traceback ``tb``, or None: the
+    deepest frame in a module that an installed ``vggtface.*`` entry point of another
+    distribution points into."""
+    global _SCANNED
+    if _SCANNED is None:
+        _SCANNED = entry_points()
+    owners = {ep.module.split(".")[0]: _package(ep)
+              for group in _SCANNED.groups if group.startswith(GROUP_PREFIX)
+              for ep in _SCANNED.select(group=group) if _package(ep) != "vggtface"}
+    found = None
+    while tb is not None:
+        top = str(tb.tb_frame.f_globals.get("__name__", "")).split(".")[0]
+        if top in owners:
+            found = owners[top]
+        tb = tb.tb_next
+    return found
 
 
 def rescan() -> None:

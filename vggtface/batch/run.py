@@ -28,6 +28,7 @@ from vggtface.batch.plan import CPU_POOL, Phase, phases, pools
 from vggtface.batch.ray_executor import RayBackend
 from vggtface.batch.summary import BatchSummary, write_csv
 from vggtface.config import load_toml, merge, parse_overrides
+from vggtface.pipeline import validate_config
 from vggtface.errors import UserError
 from vggtface.stages import ORDER
 
@@ -146,7 +147,7 @@ def run_batch(
     plan: list[Phase] = phases(until)
     for cap in caps:  # a broken per-capture --set is a user error of the manifest: say so up front
         try:
-            parse_overrides(cap.sets)
+            validate_config(merge(base, parse_overrides(cap.sets)))
         except UserError as exc:
             raise UserError(f"Capture {cap.name}: {exc}") from None
     root = str(root)
