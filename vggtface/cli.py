@@ -14,7 +14,7 @@ from typing import List, Optional
 
 import typer
 
-from vggtface import api, registry
+from vggtface import api, registry, signals
 from vggtface.artifacts import Workspace
 from vggtface.config import to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
@@ -403,8 +403,6 @@ def main(argv: list[str] | None = None) -> int:
     system, a name too long, out of memory), told in one sentence on stderr. 130 / 143: Ctrl-C /
     SIGTERM, one line. 1: a bug of vggtface: its traceback and a line asking to report it.
     """
-    from vggtface import signals
-
     previous = signals.install()
     try:
         code = app(args=argv, prog_name="vggtface", standalone_mode=False)
