@@ -3,8 +3,8 @@ error and fault of the environment ends in one sentence on stderr with exit stat
 143, one line), never a traceback, and nothing completed is lost; a bug still shows its
 traceback and a line asking to report it.
 
-One 8-view synthetic capture and one completed workspace are built per test session (shared
-by xdist workers through a file lock); each case runs on a hard-linked copy of the workspace
+One 8-view synthetic capture and one completed workspace are built per test session (the xdist
+workers of a session share them through a file lock); each case runs on a hard-linked copy of the workspace
 (the runner never rewrites a file in place: stores are new files, JSON files are replaced).
 """
 
@@ -69,7 +69,8 @@ def _exclusive(path: Path):
 @pytest.fixture(scope="session")
 def built(tmp_path_factory):
     """(capture folder, completed workspace): ``vggtface synth --views 8`` and a full oracle run."""
-    root = tmp_path_factory.getbasetemp().parent / "cli-faults"  # shared by the xdist workers
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "cli-faults"  # one per session
     root.mkdir(exist_ok=True)
     cap, ws = root / "cap", root / "ws"
     with _exclusive(root / ".lock"):
