@@ -344,7 +344,7 @@ def test_read_only_workspace_is_one_sentence(built, tmp_path):
             ws.chmod(0o755)
 
 
-def test_sigterm_mid_stage_is_one_line_exit_143_lock_released_partial_store_removed(built, tmp_path):
+def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store_removed(built, tmp_path):
     cap, done = built
     ws = copy_ws(done, tmp_path / "ws")
     before = stores(ws)
@@ -353,10 +353,9 @@ def test_sigterm_mid_stage_is_one_line_exit_143_lock_released_partial_store_remo
     proc = subprocess.Popen([str(_entry_point()), "run", str(cap), "-w", str(ws), "--force", "solve"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.time() + 60
-    while time.time() < deadline and not any(ws.glob("solve/.tmp-*")) and proc.poll() is None:
-        time.sleep(0.02)
-    time.sleep(0.5)  # well inside the solve: pyceres (and glog's crash handler) imported
-    proc.send_signal(signal.SIGTERM)
+    while time.time() < deadline and not any(ws.glob("mesh/.tmp-*")) and proc.poll() is None:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)  # in the mesh stage: the solve has imported pyceres and pycolmap (glog)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     lines = err.strip().splitlines()

@@ -8,7 +8,7 @@ typer would swallow into a silent exit.
 
 pyceres and pycolmap install glog's crash handler when imported, and it takes SIGTERM too (a
 C stack dump, then death with nothing cleaned up): :class:`_KeepHandlers` puts the Python
-handler back right after either module is imported.
+handler back right after either extension module has initialised.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ import sys
 import threading
 from typing import Any
 
-GLOG_MODULES = ("pyceres", "pycolmap")
-"""Modules whose import replaces the process's SIGTERM handler (glog's failure handler)."""
+GLOG_MODULES = ("pyceres", "pycolmap._core")
+"""Extension modules whose initialisation replaces the process's SIGTERM handler (glog's
+failure handler): pyceres is one extension module, pycolmap's is ``pycolmap._core``."""
 
 
 class Interrupted(BaseException):
@@ -47,9 +48,11 @@ def _on_signal(signum: int, frame: Any) -> None:
 
 
 class _KeepHandlers(importlib.abc.MetaPathFinder):
-    """An import hook: after one of :data:`GLOG_MODULES` has run its module code, the Python
-    handlers of SIGINT and SIGTERM are installed again (from the main thread; an import in
-    another thread leaves glog's until the next import in the main thread)."""
+    """An import hook around the initialisation of :data:`GLOG_MODULES`: SIGTERM is blocked in
+    the importing thread while the module initialises (a SIGTERM then waits instead of meeting
+    glog's handler), the Python handlers are installed again right after, then SIGTERM is
+    unblocked, so a waiting one reaches the Python handler. (A SIGTERM that the kernel hands to
+    another thread during those milliseconds can still meet glog's handler.)"""
 
     def __init__(self) -> None:
         self._busy: set[str] = set()
@@ -68,10 +71,16 @@ class _KeepHandlers(importlib.abc.MetaPathFinder):
         run_module = loader.exec_module
 
         def exec_module(module: Any) -> None:
+            main = threading.current_thread() is threading.main_thread()
+            blocked = main and hasattr(signal, "pthread_sigmask")
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
             try:
                 run_module(module)
             finally:
                 reinstall()
+                if blocked:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
 
         loader.exec_module = exec_module
         return spec
