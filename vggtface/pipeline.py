@@ -185,6 +185,19 @@ class Pipeline:
     def resolve(self, stage: str) -> ResolvedStage:
         return resolve_stage(self.config, stage)
 
+    def _others(self, resolved: Mapping[str, ResolvedStage]) -> dict[str, tuple[Plugin, Any]]:
+        """stage -> (plugin, params) of every stage of this configuration, for ``resources_in``
+        (the same whichever stages a command runs): ``resolved``, and the others resolved here
+        (a stage whose plugin does not load is left out)."""
+        out = {}
+        for stage in ORDER:
+            try:
+                rs = resolved[stage] if stage in resolved else self.resolve(stage)
+            except UserError:
+                continue
+            out[stage] = (rs.plugin, rs.params)
+        return out
+
     # running -------------------------------------------------------------------------------
     def run(self, stages: list[str] | None = None, force: set[str] | frozenset[str] = frozenset()) -> list[StageOutcome]:
         """Run ``stages`` (default: all, in order) and whatever they need that is not current.
@@ -238,7 +251,8 @@ class Pipeline:
             stored = False
             if stage not in force and all(i in fps for i in STAGES[stage].inputs):
                 try:
-                    fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+                    resources = dict(rs.plugin.resources_in(rs.params, others))
+                    fp = fingerprint(stage, rs, {i: fps[i] for i in STAGES[stage].inputs}, resources)
                 except UserError as exc:  # e.g. a weights file that does not exist
                     problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {exc}")
                     continue
@@ -263,9 +277,11 @@ class Pipeline:
         ws = self.workspace
         fps: dict[str, str] = {}
         out = []
+        others = self._others(resolved)
         for stage in needed:
             rs = resolved[stage]
-            fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, dict(rs.plugin.resources(rs.params)))
+            resources = dict(rs.plugin.resources_in(rs.params, others))
+            fp = fingerprint(stage, rs, {n: fps[n] for n in STAGES[stage].inputs}, resources)
             fps[stage] = fp
             try:
                 rec = ws.current_record(stage)
@@ -387,7 +403,7 @@ class Pipeline:
         contract = STAGES[stage]
         inputs = {name: upstream[name].artifact for name in contract.inputs}
         input_fps = {name: art.fingerprint for name, art in inputs.items()}
-        resources = dict(rs.plugin.resources(rs.params))
+        resources = dict(rs.plugin.resources_in(rs.params, self._others({stage: rs})))
         fp = fingerprint(stage, rs, input_fps, resources)
         ws = self.workspace
         if not force and ws.is_complete(stage, fp):
