@@ -43,7 +43,8 @@ def cli(args: list[str], env: dict | None = None, timeout: float = 120) -> subpr
     e = dict(os.environ, VGGTFACE_QUIET="1")
     e.pop("PYTHONPATH", None)
     e.update(env or {})
-    return subprocess.run([str(_entry_point()), *map(str, args)], capture_output=True, text=True, env=e, timeout=timeout)
+    return subprocess.run([str(_entry_point()), *map(str, args)], capture_output=True, text=True, env=e,
+                          timeout=timeout)
 
 
 def one_sentence(proc: subprocess.CompletedProcess, match: str | tuple[str, ...], code: int = 2) -> str:
@@ -217,25 +218,37 @@ def test_refused_before_any_stage_runs_and_nothing_lost(built, tmp_path):
         (ws / ".vggtface.lock").write_text('{"pid": "abc", "host": null}')
 
     long_name = tmp_path / ("a" * 300)
-    cases = {  # name -> (args, match, env, prepare the workspace copy)
+    plugins_env, clash_env = {"PYTHONPATH": str(plugins_site)}, {"PYTHONPATH": str(clash_site)}
+    batch_root = tmp_path / "batch-root"
+    cases = {  # name -> (args, what stderr names, env, prepare the workspace copy)
         "1e309": (["run", cap, "-w", "WS", "--set", "solve.lam=1e309"], ("solve.lam", "finite"), None, None),
         "toml inf": (["run", cap, "-w", "WS", "-c", tmp_path / "inf.toml"], ("solve.lam", "finite"), None, None),
-        "toml guard = 1": (["run", cap, "-w", "WS", "-c", tmp_path / "guard.toml"], ("solve.guard", "true or false"), None, None),
-        "toml rounds = true": (["run", cap, "-w", "WS", "-c", tmp_path / "rounds.toml"], ("solve.rounds", "not true or false"), None, None),
-        "bad value past --until": (["run", cap, "-w", "WS", "--set", "solve.lam=-1", "--until", "fusion"], "solve.lam", None, None),
-        "bad value in config.json": (["run", cap, "-w", "WS"], ("config.json", "--set solve.lam=VALUE", "--fresh"), None, prepare_saved_bad_value),
-        "force after until": (["run", cap, "-w", "WS", "--until", "tracks", "--force", "solve"], "after --until tracks", None, None),
-        "stage run, other stage's set": (["stage", "run", "tracks", "-w", "WS", "--set", "solve.lam=3"], "runs only the tracks stage", None, None),
+        "toml guard = 1": (["run", cap, "-w", "WS", "-c", tmp_path / "guard.toml"],
+                           ("solve.guard", "true or false"), None, None),
+        "toml rounds = true": (["run", cap, "-w", "WS", "-c", tmp_path / "rounds.toml"],
+                               ("solve.rounds", "not true or false"), None, None),
+        "bad value past --until": (["run", cap, "-w", "WS", "--set", "solve.lam=-1", "--until", "fusion"],
+                                   "solve.lam", None, None),
+        "bad value in config.json": (["run", cap, "-w", "WS"], ("config.json", "--set solve.lam=VALUE", "--fresh"),
+                                     None, prepare_saved_bad_value),
+        "force after until": (["run", cap, "-w", "WS", "--until", "tracks", "--force", "solve"],
+                              "after --until tracks", None, None),
+        "stage run, other stage's set": (["stage", "run", "tracks", "-w", "WS", "--set", "solve.lam=3"],
+                                         "runs only the tracks stage", None, None),
         "config is a directory": (["run", cap, "-w", "WS", "-c", tmp_path / "dir.toml"], "is a directory", None, None),
         "set without a parameter": (["run", cap, "-w", "WS", "--set", "solve.=1"], "names no parameter", None, None),
-        "malformed lock": (["run", cap, "-w", "WS", "--force", "texture"], "not one vggtface wrote", None, prepare_malformed_lock),
+        "malformed lock": (["run", cap, "-w", "WS", "--force", "texture"], "not one vggtface wrote", None,
+                           prepare_malformed_lock),
         "current.json escapes": (["inspect", "WS"], ("current.json", "damaged"), None, prepare_escaping_current),
         "template files changed": (["run", tampered, "-w", "WS"], ("other contents", "0123456789abcdef"), None, None),
-        "plugin lacks summary and Params": (["run", cap, "-w", "WS", "--set", "tracks=bare"], ("faultplugins:Bare", "lacks summary and Params"), {"PYTHONPATH": str(plugins_site)}, None),
-        "plugin takes a built-in's name": (["run", cap, "-w", "WS"], ("'knn-uv'", "cannot replace a built-in", "faultplugins"), {"PYTHONPATH": str(clash_site)}, None),
+        "plugin lacks summary and Params": (["run", cap, "-w", "WS", "--set", "tracks=bare"],
+                                            ("faultplugins:Bare", "lacks summary and Params"), plugins_env, None),
+        "plugin takes a built-in's name": (["run", cap, "-w", "WS"],
+                                           ("'knn-uv'", "cannot replace a built-in", "faultplugins"), clash_env, None),
         "workspace under /proc": (["run", cap, "-w", "/proc/vggtface-x", *ORACLES], "/proc/vggtface-x", None, None),
         "workspace name of 300 characters": (["run", cap, "-w", long_name, *ORACLES], "shorter", None, None),
-        "batch row with a bad value": (["batch", cap, "-w", tmp_path / "batch-root", "--set", "solve.lam=-1", "--until", "fusion", *ORACLES], "solve.lam", None, None),
+        "batch row with a bad value": (["batch", cap, "-w", batch_root, "--set", "solve.lam=-1", "--until", "fusion",
+                                        *ORACLES], "solve.lam", None, None),
     }
 
     def run_case(name: str):
@@ -261,7 +274,7 @@ def test_refused_before_any_stage_runs_and_nothing_lost(built, tmp_path):
         except AssertionError as exc:
             failures.append(f"{name}: {exc}")
     assert not failures, "\n".join(failures)
-    assert not (tmp_path / "batch-root" / "cap").exists()  # refused before any capture was computed
+    assert not (batch_root / "cap").exists()  # refused before any capture was computed
     assert "BROKEN" in cli(["plugins", "tracks"], env={"PYTHONPATH": str(plugins_site)}).stdout
 
 
@@ -360,7 +373,7 @@ def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store
     assert proc.returncode == 143, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Interrupted by SIGTERM") and "re-run to resume" in lines[0], err
-    nothing_lost(before, ws, replaced=("solve", "mesh", "texture"))  # forced: replaced only on commit; no lock, no .tmp-
+    nothing_lost(before, ws, replaced=("solve", "mesh", "texture"))  # forced: replaced on commit; no lock, no .tmp-
 
 
 def test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it(built, tmp_path):

@@ -455,10 +455,12 @@ def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_pat
     assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
     before = Workspace(ws).current("geometry").fingerprint
     # a --set for another stage is refused by `stage run` (it would be ignored) ...
-    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face"], "runs only the geometry stage")
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face"],
+          "runs only the geometry stage")
     # ... so the template changes through its own stage, and the oracle stages then refuse it
     assert main(["stage", "run", "template", "-w", str(ws), "--set", "template=flame-face"]) == 0
-    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "level=low"], "made with the template 'procedural'")
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "level=low"],
+          "made with the template 'procedural'")
     clean(capsys, ["stage", "run", "tracks", "-w", str(ws)], "this run uses the template 'flame-face'")
     assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None
 

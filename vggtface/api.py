@@ -90,8 +90,9 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
     late = [f for f in force if f not in stages]
     if late:
         raise UserError(
-            f"--force {', '.join(late)}: {'that stage comes' if len(late) == 1 else 'those stages come'} after --until {until}, "
-            f"so this run would not run {'it' if len(late) == 1 else 'them'}; drop the --force or give a later --until."
+            f"--force {', '.join(late)}: {'that stage comes' if len(late) == 1 else 'those stages come'} after "
+            f"--until {until}, so this run would not run {'it' if len(late) == 1 else 'them'}; drop the --force or "
+            f"give a later --until."
         )
     cfg = merge(_layers(config, sets), {"frames": {"input": input_path(input)}})
     ws = _workspace(workspace)

@@ -424,7 +424,8 @@ class Workspace:
 
     def store_path(self, stage: str, fingerprint: str) -> str:
         if not is_fingerprint(fingerprint):
-            raise UserError(f"'{fingerprint}' is not a fingerprint of a {stage} store (letters and digits, as `vggtface stage list` shows).")
+            raise UserError(f"'{fingerprint}' is not a fingerprint of a {stage} store "
+                            f"(letters and digits, as `vggtface stage list` shows).")
         return f"{self.stage_dir(stage)}/{fingerprint}.zarr"
 
     def exists(self) -> bool:
@@ -611,13 +612,13 @@ class Workspace:
         except OSError as exc:
             if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
                 raise UserError(
-                    f"The workspace {self.display(self.root)} is not writable ({exc.strerror}); make it writable or give "
-                    f"another -w (a fully cached run only reads)."
+                    f"The workspace {self.display(self.root)} is not writable ({exc.strerror}); make it writable "
+                    f"or give another -w (a fully cached run only reads)."
                 ) from None
             if exc.errno in (errno.ENOENT, errno.ENOTDIR, errno.EINVAL, errno.EEXIST):  # /proc/x, /sys/x ...
                 raise UserError(
-                    f"The workspace {self.display(self.root)} cannot be created ({exc.strerror}); give -w a folder on a "
-                    f"disk (not under /proc, /sys or /dev)."
+                    f"The workspace {self.display(self.root)} cannot be created ({exc.strerror}); give -w a "
+                    f"folder on a disk (not under /proc, /sys or /dev)."
                 ) from None
             raise
         try:
@@ -657,8 +658,9 @@ class Workspace:
                 )
             if holder is None:
                 raise UserError(
-                    f"The lock file {self.display(path)} of workspace {self.display(self.root)} is not one vggtface wrote "
-                    f"(no process id and host in it); delete it if no vggtface process is using the workspace."
+                    f"The lock file {self.display(path)} of workspace {self.display(self.root)} is not one "
+                    f"vggtface wrote (no process id and host in it); delete it if no vggtface process is using "
+                    f"the workspace."
                 )
             if self._is_stale(holder):
                 self.fs.rm(path)

@@ -194,7 +194,8 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
             f"{' '.join('--force ' + s for s in dict.fromkeys(unmarked))}."
         )
     if damaged:
-        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, and the next run that uses them recomputes them.")
+        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, "
+                        f"and the next run that uses them recomputes them.")
     _echo(f"{checked} stores ok")
 
 
@@ -220,7 +221,8 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
         _echo(f"[{name}]")
         for info in registry.describe(name):
             if info.cls is None:
-                why = info.error if info.error.endswith(".") else f"{info.error} ({info.target}); reinstall the package that provides it"
+                why = info.error if info.error.endswith(".") else (
+                    f"{info.error} ({info.target}); reinstall the package that provides it")
                 _echo(f"  {info.name:<18} BROKEN  {why}")
                 continue
             cls = info.cls

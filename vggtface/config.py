@@ -93,11 +93,13 @@ def parse_overrides(items: Iterable[str]) -> Config:
             raise UserError(f"--set '{item}': unknown stage '{stage}'; stages are: {', '.join(stages)}.")
         param = param.strip()
         if dot and not param:
-            raise UserError(f"--set '{item}' names no parameter after '{stage}.'; write {stage}=PLUGIN or {stage}.PARAM=VALUE.")
+            raise UserError(f"--set '{item}' names no parameter after '{stage}.'; "
+                            f"write {stage}=PLUGIN or {stage}.PARAM=VALUE.")
         entry = out.setdefault(stage, {})
         if not param or param == "plugin":
             if not value.strip():
-                raise UserError(f"--set '{item}' names no plugin; write {stage}=PLUGIN (`vggtface plugins {stage}` lists them).")
+                raise UserError(f"--set '{item}' names no plugin; "
+                                f"write {stage}=PLUGIN (`vggtface plugins {stage}` lists them).")
             if entry.get("plugin") not in (None, value):
                 entry.clear()
             entry["plugin"] = value.strip()

@@ -48,7 +48,8 @@ def environment_fault(exc: BaseException, where: str | None = None) -> str | Non
     error does not carry a file name (a write of a data chunk)."""
     for cur in _os_errors(exc):
         if isinstance(cur, MemoryError):
-            return "Out of memory; close other programs, or run with fewer or smaller views, then re-run (completed stages are kept)."
+            return ("Out of memory; close other programs, or run with fewer or smaller views, then re-run "
+                    "(completed stages are kept).")
         if isinstance(cur, OSError) and cur.errno in ENVIRONMENT_ERRNOS:
             return os_error_sentence(cur, where)
     return None
@@ -65,7 +66,8 @@ def os_error_sentence(exc: OSError, where: str | None = None) -> str:
     if code == errno.EROFS:
         return f"Cannot write{name}: it is on a read-only file system; give -w a folder on a writable disk."
     if code in (errno.EACCES, errno.EPERM):
-        return f"Permission denied for{name or ' a file'}; make it readable and writable for this user, or give another path."
+        return (f"Permission denied for{name or ' a file'}; make it readable and writable for this user, "
+                f"or give another path.")
     if code == errno.ENAMETOOLONG:
         return (f"The path{name} is too long for its file system (a name holds at most 255 bytes); "
                 f"give a shorter path.")

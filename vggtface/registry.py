@@ -66,8 +66,9 @@ def _clash(stage: str, name: str) -> str | None:
     builtin = next((ep for ep in rivals if _package(ep) == "vggtface"), None)
     others = ", ".join(sorted({_package(ep) for ep in rivals if ep is not builtin}))
     if builtin is not None:
-        return (f"The {stage} plugin name '{name}' is the built-in's and also taken by the package {others} ({listed}); "
-                f"a plugin cannot replace a built-in: give its entry point another name, or uninstall {others}.")
+        return (f"The {stage} plugin name '{name}' is the built-in's and also taken by the package {others} "
+                f"({listed}); a plugin cannot replace a built-in: give its entry point another name, "
+                f"or uninstall {others}.")
     return (f"The {stage} plugin name '{name}' is taken by two packages ({listed}); "
             f"give one entry point another name, or uninstall one of {others}.")
 
@@ -83,7 +84,8 @@ def _lacks(stage: str, name: str, ep: EntryPoint, cls: Any) -> str | None:
         return (f"{where} lacks {listed}; make it a subclass of vggtface.plugin.Plugin "
                 f"with a summary, a version and a Params model.")
     if not (isinstance(cls.Params, type) and issubclass(cls.Params, Params)):
-        return f"{where} has a Params that is not a subclass of vggtface.plugin.Params; derive its params model from it."
+        return (f"{where} has a Params that is not a subclass of vggtface.plugin.Params; "
+                f"derive its params model from it.")
     declared = getattr(cls, "name", "")
     if declared != name:
         return (f"{where} declares the name '{declared}' but is installed as '{name}' (the name enters the "
@@ -212,7 +214,8 @@ def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> tupl
     if not first.get("loc"):  # a rule over several parameters: its message names them
         return f"Invalid parameters for the {stage} plugin '{plugin.name}': {msg.removeprefix('Value error, ')}.", None
     given = first.get("input")
-    return f"Invalid value {_shown(given)} for {stage}.{loc} (plugin '{plugin.name}'): {msg}.", f"{stage}.{first['loc'][0]}"
+    message = f"Invalid value {_shown(given)} for {stage}.{loc} (plugin '{plugin.name}'): {msg}."
+    return message, f"{stage}.{first['loc'][0]}"
 
 
 def make_params(stage: str, plugin: Plugin, values: Mapping[str, Any]) -> Params:

@@ -153,8 +153,9 @@ class _Oracle(Plugin):
         used = {"plugin": plugin.name, **rs.params_json}
         if _describe(made) == _describe(used):  # the same plugin and params: the template's files differ
             return (f"The synthetic capture {folder} was made with the template {_describe(made)} as this run, but its "
-                    f"files had other contents or the plugin another version (its fingerprint was {record['fingerprint']}, "
-                    f"this run's is {current}), so the oracle's ground truth would not match it: make the capture again "
+                    f"files had other contents or the plugin another version (its fingerprint was "
+                    f"{record['fingerprint']}, this run's is {current}), so the oracle's ground truth would not "
+                    f"match it: make the capture again "
                     f"with `vggtface synth`, or use the template files it was made with.")
         setting = "".join(f" --set template.{k}={v}" for k, v in _changed(made).items())
         return (f"The synthetic capture {folder} was made with the template {_describe(made)} "
