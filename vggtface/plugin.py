@@ -15,6 +15,7 @@ against ``from vggtface.plugin import UserError``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
@@ -22,7 +23,7 @@ from pydantic import BaseModel, ConfigDict
 
 from vggtface.errors import UserError
 
-__all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError"]
+__all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError", "WeightFile"]
 
 
 class Params(BaseModel):
@@ -79,6 +80,59 @@ class Result:
     derived: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True)
+class WeightFile:
+    """A model file a plugin needs, where it comes from and where it lives (``vggtface models``).
+
+    Exactly one source: ``url`` (HTTP(S)), ``gdrive_id`` (a Google Drive file id, fetched with
+    gdown) or ``hub_repo`` + ``hub_revision`` + ``hub_filename`` (the Hugging Face hub, kept in
+    huggingface_hub's own cache, so ``path`` stays None). ``size`` is approximate, in bytes.
+    ``sha256``: a pinned checksum where one is known; otherwise the checksum is recorded at the
+    first complete download and checked against afterwards (trust on first use).
+    """
+
+    name: str
+    """Unique id, lower case with dashes (``pixel3dmm-uv``); ``VGGTFACE_MODELS_URL_<NAME>`` overrides its URL."""
+    group: str
+    """What ``vggtface models download GROUP`` calls it (``vggt``, ``pixel3dmm``, ``facer``)."""
+    purpose: str
+    """What it is for, a few words (``Pixel3DMM UV network``)."""
+    licence: str
+    path: Path | None = None
+    """Where the file lives (absolute); None for a hub file."""
+    url: str = ""
+    gdrive_id: str = ""
+    hub_repo: str = ""
+    hub_revision: str = ""
+    hub_filename: str = ""
+    size: int | None = None
+    sha256: str = ""
+    optional: bool = False
+    """The plugin still runs without it, with a warning (e.g. a mask made another way): offline,
+    a missing optional file is not an error."""
+    local_param: str = ""
+    """The parameter that names a local copy instead (``geometry.weights``), for the messages."""
+    unused: str = ""
+    """Why the plugin, as installed, would not read it (``pyfacer is not installed``): listed and
+    downloadable with ``vggtface models``, never fetched by a run."""
+
+    def __post_init__(self) -> None:
+        sources = [bool(self.url), bool(self.gdrive_id), bool(self.hub_repo and self.hub_filename)]
+        if sum(sources) != 1:
+            raise ValueError(f"weight file {self.name}: give exactly one of url, gdrive_id or hub_repo+hub_filename")
+        if self.path is None and not self.hub_repo:
+            raise ValueError(f"weight file {self.name}: a url or gdrive_id file needs its path")
+
+    @property
+    def source(self) -> str:
+        """``url``, ``gdrive`` or ``hub``."""
+        return "url" if self.url else "gdrive" if self.gdrive_id else "hub"
+
+    @property
+    def filename(self) -> str:
+        return self.hub_filename if self.hub_repo else Path(str(self.path)).name
+
+
 class Plugin:
     """Base class of all plugins. Subclasses set the class attributes and implement ``run``."""
 
@@ -111,6 +165,14 @@ class Plugin:
         (``others``: stage -> (plugin, params) of every stage the run needs), or ``None``.
         Checked before the first stage runs; must be cheap (read a small file at most)."""
         return None
+
+    def weights(self, params: Params) -> list[WeightFile]:
+        """The downloadable model files this plugin needs with ``params`` (none by default): the
+        runner fetches the missing ones before the first stage runs (unless offline) and
+        ``vggtface models`` lists them. A file the user named by a parameter is not declared.
+        Cheap, like :meth:`availability`; when a declared file is missing, :meth:`availability`
+        leaves it to the runner."""
+        return []
 
     def resources(self, params: Params) -> dict[str, str]:
         """Identities of external resources (weights, template files, input files) that enter

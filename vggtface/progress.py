@@ -4,7 +4,7 @@ Shown only on a terminal: quiet when stderr is not a TTY (a log file, a pipe, a 
 or when ``VGGTFACE_QUIET=1``. ``VGGTFACE_PROGRESS=1`` forces them on (on whatever stream
 :func:`progress` is given), for a log that should show them or a test. Where they are used:
 frames (per photo, per decoded video frame), VGGT (per chunk of views of the dense heads),
-Pixel3DMM (per image), the solve (per round).
+Pixel3DMM (per image), the solve (per round), model downloads (bytes).
 """
 
 from __future__ import annotations
@@ -64,3 +64,23 @@ def progress(items: Iterable[T], description: str, total: int | None = None,
             yield item
             bar.advance(task, weight(item) if weight is not None else 1)
             bar.refresh()
+
+
+def byte_progress(chunks: Iterable[bytes], description: str, total: int | None, done: int = 0,
+                  stream: IO[str] | None = None) -> Iterator[bytes]:
+    """Iterate byte ``chunks`` of a transfer showing size, speed and time left (``done`` bytes
+    were there before, a resumed download); like :func:`progress`, nothing is drawn unless
+    :func:`enabled`."""
+    if not enabled(stream):
+        yield from chunks
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
+
+    console = Console(file=stream if stream is not None else sys.stderr, force_terminal=True if forced() else None)
+    columns = (TextColumn("  {task.description}"), BarColumn(), DownloadColumn(), TransferSpeedColumn(), TimeRemainingColumn())
+    with Progress(*columns, transient=True, console=console) as bar:
+        task = bar.add_task(description, total=total, completed=done)
+        for chunk in chunks:
+            yield chunk
+            bar.advance(task, len(chunk))
