@@ -9,6 +9,11 @@ import pytest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
+# No test downloads model files from the internet: runs of the default plugins stop with the
+# offline sentence instead of fetching gigabytes (CI may have a network). Tests of the download
+# code unset it and serve the files from a local server.
+os.environ.setdefault("VGGTFACE_OFFLINE", "1")
+
 
 def shared_root() -> Path:
     return Path(os.environ.get("VGGTFACE_SHARED", PROJECT_ROOT.parent / "shared")).resolve()

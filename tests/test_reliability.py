@@ -305,7 +305,8 @@ def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, 
 
 def _cli(args, **env):
     full = dict(os.environ, VGGTFACE_QUIET="1", PYTHONPATH=str(PROJECT_ROOT), **env)
-    full.pop("HF_HUB_OFFLINE", None) if "HF_HUB_OFFLINE" not in env else None
+    for var in ("HF_HUB_OFFLINE", "VGGTFACE_OFFLINE"):  # these tests are about the network: only what they set
+        full.pop(var, None) if var not in env else None
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120)
     return proc, time.perf_counter() - t0
@@ -320,9 +321,11 @@ def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, of
     proc, seconds = _cli(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
-    assert "not in the Hugging Face cache" in lines[0] and ("HF_HUB_OFFLINE" in lines[0] or "cannot be reached" in lines[0])
-    assert lines[1].startswith("To fix: `huggingface-cli download facebook/VGGT-1B")
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, the command, the path
+    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    assert f"is not at {snap / 'model.safetensors'} and cannot be downloaded" in lines[0]
+    assert "(HF_HUB_OFFLINE is set)" in lines[0] or "(127.0.0.1 cannot be reached: no network?)" in lines[0]
+    assert "`huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in lines[0]
     assert seconds < 15, seconds  # the interpreter's start-up; huggingface_hub's retries took 28 s
     assert not (tmp_path / "ws" / "template").exists()
 
@@ -403,10 +406,11 @@ def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, captur
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
-    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
-                "needs the Pixel3DMM package")
+    (tmp_path / "uv.ckpt").write_bytes(b"a checkpoint stand-in")  # the weights are there; the packages are not
+    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
+                         "--set", f"uv.checkpoint={tmp_path / 'uv.ckpt'}"], "needs the Pixel3DMM package")
     first, fix = err.splitlines()
-    assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
+    assert "pyfacer" not in err and first.count(". ") == 0 and first.endswith(".")  # without pyfacer: the fallback mask
     assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
 
 

@@ -31,8 +31,24 @@ app = typer.Typer(
 )
 stage_app = typer.Typer(no_args_is_help=True, help="Run or list single stages of a workspace.")
 app.add_typer(stage_app, name="stage")
+models_app = typer.Typer(
+    no_args_is_help=False,
+    help="The model files the default plugins need (where cached, size, licence, state); `models download` fetches them.",
+)
+app.add_typer(models_app, name="models")
 
 SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
+OFFLINE_HELP = "Never download model files: a missing one stops the run with how to get it (also VGGTFACE_OFFLINE=1)."
+
+
+def _go_offline(offline: bool) -> None:
+    """--offline: no download in this process or the workers it starts (VGGTFACE_OFFLINE, and
+    HF_HUB_OFFLINE so that huggingface_hub does not ask the hub either)."""
+    if offline:
+        import os
+
+        os.environ["VGGTFACE_OFFLINE"] = "1"
+        os.environ["HF_HUB_OFFLINE"] = "1"
 
 
 def _echo(text: str = "") -> None:
@@ -49,6 +65,9 @@ def _printer(verbose: bool = True, workspace: str | None = None):
     def on_event(stage: str, outcome, message: str) -> None:
         if outcome is None and message.startswith("warning:"):
             typer.echo(f"Warning: {message[len('warning:'):].strip()}", err=True)
+            return
+        if outcome is None and message.startswith("info:"):  # e.g. what is downloaded before the first stage
+            typer.echo(message[len("info:"):].strip(), err=True)
             return
         if outcome is None:
             _PROGRESS["running"] = stage
@@ -96,11 +115,13 @@ def run(
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
     force: List[str] = typer.Option([], help="Re-run this stage and the stages after it, even if cached (repeatable)."),
     fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Run the whole pipeline on INPUT; cached stages are reused.
+    """Run the whole pipeline on INPUT; cached stages are reused; missing model files are downloaded first (unless --offline).
 
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
+    _go_offline(offline)
     _check_stages(force, "--force")
     if until is not None:
         _stage_index(until)
@@ -123,8 +144,10 @@ def stage_run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file."),
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Bare param=value applies to STAGE."),
     force: bool = typer.Option(False, "--force", help="Re-run even if cached."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Run one STAGE on the workspace's current upstream artifacts."""
+    _go_offline(offline)
     _stage_index(stage)
     ws = Workspace(workspace)
     if not ws.exists():
@@ -208,12 +231,13 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 continue
             cls = info.cls
             plugin = cls()
+            why, note = _weights_status(plugin, cls.Params())
             try:
-                why = plugin.availability(cls.Params())
+                why = why or plugin.availability(cls.Params())
             except Exception as exc:  # availability must never break the listing
                 why = f"{type(exc).__name__}: {exc}"
             try:
-                note = None if why else plugin.notice(cls.Params())
+                note = None if why else note or plugin.notice(cls.Params())
             except Exception:  # like availability: never break the listing
                 note = None
             status = note or "ok" if not why else "unavailable: " + why.replace("\n", "\n              ")
@@ -226,6 +250,153 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 default = spec.get_default(call_default_factory=True)
                 ann = _type_name(spec.annotation)
                 _echo(f"      {field} ({ann}) = {default!r}  {spec.description or ''}")
+
+
+def _weights_status(plugin, params) -> tuple[str | None, str | None]:
+    """(why it cannot run, what it will download) from the plugin's declared model files, as a
+    run would decide: a missing required file that cannot be downloaded now, or the download notice."""
+    from vggtface import downloads
+
+    try:
+        files = [wf for wf in plugin.weights(params) if not wf.unused]
+    except Exception:  # like availability: never break the listing
+        return None, None
+    missing = [wf for wf in files if not downloads.check(wf).usable]
+    reasons = {wf.name: downloads.blocked_reason(wf) for wf in missing}
+    for wf in missing:
+        if reasons[wf.name] and not wf.optional:
+            return downloads.refusal(wf, reasons[wf.name]), None
+    fetchable = [wf for wf in missing if not reasons[wf.name]]
+    return None, downloads.notice(fetchable) if fetchable else None
+
+
+MODEL_SETS_HELP = "Another plugin or its params, as for `run` (e.g. geometry.hub_repo=facebook/VGGT-1B-Commercial); repeatable."
+
+
+def _declared_weights(sets: List[str]):
+    """(stage, plugin name, WeightFile) for every file the default plugins (with ``sets``) declare."""
+    from vggtface.config import defaults, merge, parse_overrides
+
+    cfg = merge(defaults(), parse_overrides(list(sets)))
+    out = []
+    for name in ORDER:
+        entry = dict(cfg[name])
+        plugin = registry.load(name, entry.pop("plugin"))
+        entry.pop("input", None)  # frames: where the photos are does not change what it needs
+        params = registry.make_params(name, plugin, entry)
+        out += [(name, plugin.name, wf) for wf in plugin.weights(params)]
+    return out
+
+
+def _state_text(state) -> str:
+    from vggtface import downloads
+
+    wf, sha = state.file, (state.actual_sha256 or state.expected_sha256)[:16]
+    if state.status == "partial":
+        return f"partial ({downloads.about(state.size).removeprefix('about ')} so far; `vggtface models download {wf.group}` resumes it)"
+    if state.status == "recorded":
+        return f"present, sha256 {sha}... recorded at download (size and time unchanged; --verify hashes it)"
+    if state.status == "present":
+        return "present (sha256 not recorded yet: recorded at first use, or now with --verify)"
+    if state.status == "checksum ok":
+        return f"checksum ok (sha256 {sha}...)"
+    if state.status == "checksum mismatch":
+        return f"CHECKSUM MISMATCH (expected {state.expected_sha256[:16]}..., is {state.actual_sha256[:16]}...)"
+    if state.status == "too small":
+        return f"TOO SMALL ({state.size} bytes: truncated or another file)"
+    return state.status
+
+
+def _models_list(sets: List[str], verify: bool) -> None:
+    from vggtface import downloads
+    from vggtface.user_cache import user_cache_dir
+
+    rows = _declared_weights(sets)
+    offline = downloads.offline_reason(rows[0][2]) if rows else None
+    _echo(f"Model files of the default plugins (user cache {user_cache_dir()}{'; ' + offline if offline else ''}):")
+    missing = []
+    for stage, plugin, wf in rows:
+        state = downloads.check(wf, verify=verify)
+        _echo(f"[{wf.group}] {wf.purpose} ({stage}={plugin}{', optional' if wf.optional else ''})")
+        _echo(f"  file:    {wf.filename}, {downloads.about(wf.size)}")
+        _echo(f"  state:   {_state_text(state)}")
+        _echo(f"  path:    {state.path}")
+        _echo(f"  source:  {downloads.describe_source(wf)}")
+        _echo(f"  licence: {wf.licence}")
+        if wf.unused:
+            _echo(f"  note:    not used now: {wf.unused}")
+        if not state.usable and not wf.unused:
+            missing.append(wf)
+    if not rows:
+        _echo("  none: the chosen plugins need no model files")
+    elif missing:
+        groups = sorted({wf.group for wf in missing})
+        total = downloads.about(sum(wf.size or 0 for wf in missing))
+        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {' '.join(groups) if len(groups) == 1 else 'all'}`"
+              " (`vggtface run` also fetches them before its first stage, unless --offline).")
+    else:
+        _echo("Every file a run would read is present.")
+
+
+@models_app.callback(invoke_without_command=True)
+def models(
+    ctx: typer.Context,
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help="Hash every present file and compare it with its pinned, recorded or hub sha256."),
+) -> None:
+    """The model files each default plugin needs: where they are cached, size, licence and state (the same as `models list`)."""
+    if ctx.invoked_subcommand is None:
+        _models_list(set_, verify)
+
+
+@models_app.command("list")
+def models_list(
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help="Hash every present file and compare it with its pinned, recorded or hub sha256."),
+) -> None:
+    """The model files each default plugin needs: where they are cached, size, licence and state."""
+    _models_list(set_, verify)
+
+
+@models_app.command("download")
+def models_download(
+    names: List[str] = typer.Argument(None, help="vggt, pixel3dmm, facer or all (default: all)."),
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+) -> None:
+    """Fetch model files into their caches (progress bar on a terminal); a partial download is resumed,
+    a file failing its checksum is fetched again."""
+    from vggtface import downloads
+
+    rows = _declared_weights(set_)
+    groups = sorted({wf.group for _, _, wf in rows})
+    wanted = list(names or ["all"])
+    bad = [n for n in wanted if n != "all" and n not in groups]
+    if bad:
+        raise UserError(f"Unknown model group '{bad[0]}'; choose from {', '.join(groups + ['all'])}.")
+    chosen, skipped = [], []
+    for _, _, wf in rows:
+        if "all" not in wanted and wf.group not in wanted:
+            continue
+        if wf.unused and wf.group not in wanted:
+            skipped.append(wf)
+        elif wf.name not in {c.name for c in chosen}:
+            chosen.append(wf)
+    for wf in skipped:
+        _echo(f"skipped {wf.filename}: {wf.unused}; `vggtface models download {wf.group}` fetches it anyway")
+    failures = []
+    for wf in chosen:
+        try:
+            path = downloads.download(wf, echo=lambda line: typer.echo(line, err=True), replace=True)
+        except UserError as exc:
+            failures.append(str(exc))
+            continue
+        state = downloads.check(wf)
+        sha = (state.actual_sha256 or state.expected_sha256)[:16]
+        _echo(f"  {wf.filename}: {path}{f'  sha256 {sha}...' if sha else ''}")
+    if len(failures) == 1:
+        raise UserError(failures[0])
+    if failures:
+        raise UserError(f"{len(failures)} of {len(chosen)} downloads failed:\n" + "\n".join("  " + f for f in failures))
 
 
 @app.command()
@@ -364,8 +535,10 @@ def batch(
     retries: int = typer.Option(2, help="Times a capture whose worker died is run again."),
     strict: bool = typer.Option(False, "--strict", help="Exit 1 when any capture failed (default: report and exit 0)."),
     status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    _go_offline(offline)
     from vggtface.batch.command import batch_command
     code = batch_command(
         list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-from vggtface import __version__
+from vggtface import __version__, downloads
 from vggtface.artifacts import Artifact, ArtifactDamaged, Workspace, to_jsonable
 from vggtface.config import Config, defaults, merge
 from vggtface.errors import UserError
@@ -143,7 +143,8 @@ class Pipeline:
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
         resolved = {s: self.resolve(s) for s in needed}
-        self.preflight(needed, resolved, force)
+        fetch = self.preflight(needed, resolved, force)
+        self._download(fetch)
         cached = None if force else self._all_cached(needed, resolved)
         if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
             for outcome in cached:
@@ -166,15 +167,19 @@ class Pipeline:
             self.workspace.write_json(CONFIG_FILE, self.config)  # only once every stage succeeded
         return [outcomes[s] for s in needed]
 
-    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage], force: set[str] | frozenset[str] = frozenset()) -> None:
+    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage],
+                  force: set[str] | frozenset[str] = frozenset()) -> list[tuple[str, "downloads.WeightFile"]]:
         """Before the first stage runs: every needed stage that is not stored (or is forced) must
-        be able to run here (``availability``) and every plugin's choice must fit the others'
-        (``consistency``). All problems are reported at once, one sentence each (and at most one
-        line of what to do), in one :class:`UserError`."""
+        have its model files (``Plugin.weights``: present with a good checksum, or downloadable
+        now) and be able to run here (``availability``), and every plugin's choice must fit the
+        others' (``consistency``). All problems are reported at once, one sentence each (and at
+        most one line of what to do), in one :class:`UserError`. Returns the (stage, file) pairs
+        to download before the first stage."""
         ws = self.workspace
         others = {s: (rs.plugin, rs.params) for s, rs in resolved.items()}
         fps: dict[str, str] = {}
         problems: list[str] = []
+        fetch: list[tuple[str, downloads.WeightFile]] = []
         for stage in needed:
             rs = resolved[stage]
             why = rs.plugin.consistency(rs.params, others)
@@ -193,14 +198,42 @@ class Pipeline:
                 except UserError:
                     stored = False
             if not stored:
+                planned = downloads.plan(rs.plugin.weights(rs.params))  # availability() leaves these files to the runner
+                problems += [self._cannot(rs, sentence) for sentence in planned.problems]
+                fetch += [(stage, wf) for wf in planned.fetch]
                 reason = rs.plugin.availability(rs.params)
                 if reason:
-                    problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")
+                    problems.append(self._cannot(rs, reason))
         if len(problems) == 1:
             raise UserError(problems[0])
         if problems:
             raise UserError(f"{len(problems)} problems, found before any stage ran:\n" + "\n".join(
                 ("  " if i == 0 else "    ") + line for p in problems for i, line in enumerate(p.splitlines())))
+        return fetch
+
+    @staticmethod
+    def _cannot(rs: ResolvedStage, reason: str) -> str:
+        return f"Stage '{rs.stage}' cannot run with plugin '{rs.plugin.name}': {reason[:1].lower()}{reason[1:]}"
+
+    def _download(self, fetch: list[tuple[str, "downloads.WeightFile"]]) -> None:
+        """Download the files :meth:`preflight` found missing, saying first what and how big
+        (``info:`` events, which the CLI prints)."""
+        if not fetch:
+            return
+        stage = fetch[0][0]
+        downloads.fetch_all([wf for _, wf in fetch], echo=lambda line: self._emit(stage, None, f"info: {line}"))
+
+    def _weights_for(self, rs: ResolvedStage) -> bool:
+        """The model files of one stage about to run, downloaded when missing (a UserError when
+        they cannot be); whether anything was downloaded."""
+        planned = downloads.plan(rs.plugin.weights(rs.params))
+        if len(planned.problems) == 1:
+            raise UserError(self._cannot(rs, planned.problems[0]))
+        if planned.problems:
+            raise UserError(f"{len(planned.problems)} problems with the model files of stage '{rs.stage}':\n"
+                            + "\n".join("  " + self._cannot(rs, p) for p in planned.problems))
+        self._download([(rs.stage, wf) for wf in planned.fetch])
+        return bool(planned.fetch)
 
     def _all_cached(self, needed: list[str], resolved: Mapping[str, ResolvedStage]) -> list[StageOutcome] | None:
         """The outcomes when every needed stage is stored, current and intact and the saved
@@ -304,21 +337,24 @@ class Pipeline:
         contract = STAGES[stage]
         inputs = {name: upstream[name].artifact for name in contract.inputs}
         input_fps = {name: art.fingerprint for name, art in inputs.items()}
-        resources = dict(rs.plugin.resources(rs.params))
-        fp = fingerprint(stage, rs, input_fps, resources)
         ws = self.workspace
-        if not force and ws.is_complete(stage, fp):
-            art = ws.open(stage, fp)
-            damage = art.quick_check()
-            if damage is not None:
-                self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
-        if not force and ws.is_complete(stage, fp):
-            ws.set_current(stage, fp, rs.plugin.name)
-            relocate(art, rs)
-            outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
-            self._emit(stage, outcome, "cached")
-            self._emit_warnings(stage, art)
-            return outcome
+        for attempt in range(2):
+            resources = dict(rs.plugin.resources(rs.params))  # a downloaded weights file changes them
+            fp = fingerprint(stage, rs, input_fps, resources)
+            if not force and ws.is_complete(stage, fp):
+                art = ws.open(stage, fp)
+                damage = art.quick_check()
+                if damage is not None:
+                    self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
+            if not force and ws.is_complete(stage, fp):
+                ws.set_current(stage, fp, rs.plugin.name)
+                relocate(art, rs)
+                outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
+                self._emit(stage, outcome, "cached")
+                self._emit_warnings(stage, art)
+                return outcome
+            if attempt or not self._weights_for(rs):
+                break
         reason = rs.plugin.availability(rs.params)
         if reason:
             raise UserError(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")

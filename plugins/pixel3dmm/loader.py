@@ -1,7 +1,8 @@
 """Find and load the official Pixel3DMM UV network (package ``pixel3dmm`` and its ``uv.ckpt``).
 
 Checkpoint: the ``checkpoint`` parameter, else ``$PIXEL3DMM_UV_CKPT``, else
-``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it).
+``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it), else
+the user cache's ``models/pixel3dmm/uv.ckpt`` (downloaded on first use, :mod:`.weights`).
 
 The official package reads ``PIXEL3DMM_CODE_BASE`` (its repository, for the assets it loads when
 the network is built), ``PIXEL3DMM_PREPROCESSED_DATA`` and ``PIXEL3DMM_TRACKING_OUTPUT`` at import.
@@ -21,6 +22,8 @@ from typing import Any
 
 from vggtface.errors import UserError
 
+from .weights import default_checkpoint
+
 REPO = "https://github.com/SimonGiebenhain/pixel3dmm"
 INSTALL = (
     f"To fix: `pip install -e .` in a clone of {REPO}, run its install_preprocessing_pipeline.sh and set "
@@ -29,15 +32,15 @@ INSTALL = (
 """The one line of what to do that follows each availability sentence."""
 
 
-def checkpoint_path(param: str = "") -> Path | None:
-    """The uv.ckpt to use (it may not exist), or None when nothing names one."""
+def checkpoint_path(param: str = "") -> Path:
+    """The uv.ckpt to use (it may not exist); the user cache's (downloaded on first use) when nothing names one."""
     if param:
         return Path(param).expanduser()
     if os.environ.get("PIXEL3DMM_UV_CKPT"):
         return Path(os.environ["PIXEL3DMM_UV_CKPT"]).expanduser()
     if os.environ.get("PIXEL3DMM_CODE_BASE"):
         return Path(os.environ["PIXEL3DMM_CODE_BASE"]).expanduser() / "pretrained_weights" / "uv.ckpt"
-    return None
+    return default_checkpoint()
 
 
 def availability(param: str = "") -> str | None:
@@ -46,9 +49,7 @@ def availability(param: str = "") -> str | None:
     if importlib.util.find_spec("pixel3dmm") is None:
         return f"uv=pixel3dmm needs the Pixel3DMM package, which is not installed.\n{INSTALL}"
     ckpt = checkpoint_path(param)
-    if ckpt is None:
-        return f"uv=pixel3dmm needs Pixel3DMM's uv.ckpt and none is set.\n{INSTALL}"
-    if not ckpt.is_file():
+    if not ckpt.is_file() and ckpt != default_checkpoint():  # the default one is fetched by the runner
         return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None
 

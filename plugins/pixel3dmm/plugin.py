@@ -9,13 +9,14 @@ from pydantic import Field
 from vggtface.device import DeviceName, pick_device
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
-from vggtface.plugin import Inputs, Plugin, Result
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources
+from vggtface.plugin import Inputs, Plugin, Result, WeightFile
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, mask_weights
 from vggtface.plugins.masks.params import MaskParams
 
 from .ensemble import predict_uv
 from .loader import availability, checkpoint_path, load_network
 from .preprocess import INPUT_SIZE, network_input
+from .weights import default_checkpoint, weight_file
 
 LICENCE = (
     "Pixel3DMM code and uv.ckpt: CC BY-NC 4.0 (non-commercial; github.com/SimonGiebenhain/pixel3dmm); "
@@ -27,7 +28,8 @@ LICENCE = (
 class Pixel3DMMParams(MaskParams):
     checkpoint: str = Field(
         default="",
-        description="Pixel3DMM uv.ckpt; empty: $PIXEL3DMM_UV_CKPT, else $PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt",
+        description="Pixel3DMM uv.ckpt; empty: $PIXEL3DMM_UV_CKPT, else $PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt, "
+        "else the user cache's (downloaded on first use: `vggtface models download pixel3dmm`)",
     )
     device: DeviceName = Field(default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
     batch_size: int = Field(default=4, ge=1, description="views per network call (each call also runs their mirror images)")
@@ -59,10 +61,16 @@ class Pixel3DMMUV(Plugin):
                     "Pixel3DMM, then PIXEL3DMM_UV_CKPT; `pip install pyfacer`), or use uv=folder, or uv.mask=none.")
         return net or mask
 
+    def weights(self, params: Pixel3DMMParams) -> list[WeightFile]:
+        """uv.ckpt when it comes from the user cache (no parameter or variable names one), and the mask's files."""
+        own = [weight_file()] if checkpoint_path(params.checkpoint) == default_checkpoint() else []
+        return own + mask_weights(params)
+
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:
-        if availability(params.checkpoint):
-            return {"checkpoint": "missing"}  # availability() stops the run with the reason
-        return {"checkpoint": quick_identity(checkpoint_path(params.checkpoint)), **mask_resources(params)}
+        ckpt = checkpoint_path(params.checkpoint)
+        if availability(params.checkpoint) or not ckpt.is_file():
+            return {"checkpoint": "missing"}  # availability() or the runner's download stops the run with the reason
+        return {"checkpoint": quick_identity(ckpt), **mask_resources(params)}
 
     def run(self, inputs: Inputs, params: Pixel3DMMParams) -> Result:
         frames = inputs["frames"]

@@ -13,7 +13,6 @@ Importing this module is cheap: torch and the model code load inside ``run``.
 from __future__ import annotations
 
 import importlib.util
-import os
 from pathlib import Path
 from typing import ClassVar, Literal
 
@@ -24,7 +23,7 @@ from vggtface.device import DeviceName, pick_device
 from vggtface.errors import UserError
 from vggtface.geometry import unproject_depths
 from vggtface.identity import file_sha256
-from vggtface.plugin import Inputs, Params, Plugin, Result
+from vggtface.plugin import Inputs, Params, Plugin, Result, WeightFile
 
 from . import weights  # a module, not its names: tests patch weights.cached_hub_file / hub_reachable
 from .config import PRESETS, resolve_config
@@ -36,10 +35,6 @@ _LICENCE = (
     "facebook/VGGT-1B-Commercial (hub_repo=facebook/VGGT-1B-Commercial): VGGT License, commercial use "
     "allowed except military uses (gated on the hub)"
 )
-
-
-def _hub_offline() -> bool:
-    return os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
 
 
 class VGGTParams(Params):
@@ -104,36 +99,19 @@ class VGGTGeometry(Plugin):
             path = Path(p.weights).expanduser()
             return None if path.is_file() else f"weights file {path} not found: fix geometry.weights"
         try:
-            source = _source(p)
+            _source(p)
         except UserError as exc:
             return str(exc)
+        return None  # hub weights: the runner fetches them (or says why it cannot) through weights()
+
+    def weights(self, params: VGGTParams) -> list[WeightFile]:
+        """The hub checkpoint when ``weights='hub'`` (a local file is the user's, not declared)."""
+        if params.weights != "hub":
+            return []
         try:
-            if weights.cached_hub_file(source) is not None:
-                return None
-        except Exception:  # a broken cache must not break `vggtface plugins`
-            pass
-
-        fix = f"\nTo fix: `{source.download_hint()}` on a machine with internet (then copy the Hugging Face cache), or set geometry.weights=/path/to/model.safetensors."
-        if _hub_offline():
-            return f"weights {source.describe()} are not in the Hugging Face cache and HF_HUB_OFFLINE is set.{fix}"
-        if not weights.hub_reachable():
-            return f"weights {source.describe()} are not in the Hugging Face cache and the hub {weights.hub_endpoint()} cannot be reached (no network?).{fix}"
-        return None  # run() downloads them
-
-    def notice(self, params: VGGTParams) -> str | None:
-        """``weights not cached; will download about 5 GB from ...`` when the hub file is not in
-        the cache (and the plugin can run, i.e. the hub answers)."""
-        if params.weights != "hub" or self.availability(params):
-            return None
-
-        try:
-            source = _source(params)
-            if weights.cached_hub_file(source) is not None:
-                return None
-        except Exception:
-            return None
-        size = weights.DOWNLOAD_GB.get(params.filename)
-        return f"weights not cached; will download {f'about {size:g} GB' if size else source.filename} from {weights.hub_endpoint()}/{source.repo} on first use"
+            return [weights.weight_file(_source(params))]
+        except UserError:  # an unknown repository: availability() names it
+            return []
 
     def resources(self, params: VGGTParams) -> dict[str, str]:
         p = params

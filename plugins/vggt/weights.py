@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Iterable, Mapping
 
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
+from vggtface.plugin import WeightFile
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch
@@ -92,6 +93,22 @@ def hub_source(repo: str = DEFAULT_REPO, revision: str | None = None, filename: 
     if repo not in HUB_REPOS:
         raise UserError(f"Unknown VGGT hub repository '{repo}': use one of {', '.join(HUB_REPOS)}.")
     return WeightsSource(repo=repo, revision=revision or HUB_REPOS[repo]["revision"], filename=filename)
+
+
+def weight_file(source: WeightsSource) -> WeightFile:
+    """The hub file of ``source`` as the runner and ``vggtface models`` see it (kept in huggingface_hub's cache)."""
+    size = DOWNLOAD_GB.get(source.filename or "")
+    return WeightFile(
+        name="vggt-1b-commercial" if source.repo == COMMERCIAL_REPO else "vggt-1b",
+        group="vggt",
+        purpose="VGGT-1B network" + (" (commercial licence)" if source.repo == COMMERCIAL_REPO else ""),
+        licence=HUB_REPOS[source.repo or DEFAULT_REPO]["licence"],
+        hub_repo=source.repo or DEFAULT_REPO,
+        hub_revision=source.revision or "main",
+        hub_filename=source.filename or "model.safetensors",
+        size=int(size * 1e9) if size else None,
+        local_param="geometry.weights",
+    )
 
 
 def local_source(path: str | os.PathLike) -> WeightsSource:

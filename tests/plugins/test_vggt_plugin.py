@@ -72,23 +72,24 @@ def test_resources_hub_identity_and_preset():
     assert other["weights"] == "hf:facebook/VGGT-1B@abc/model.pt"
 
 
-def test_availability_reports_missing_weights_with_the_fix(tmp_path, monkeypatch):
-    from vggtface.plugins.vggt import weights as W
+def test_hub_weights_are_declared_for_the_runner_and_a_local_file_is_checked(tmp_path, monkeypatch):
+    from vggtface import downloads
 
-    monkeypatch.setattr(W, "cached_hub_file", lambda source, cache_dir=None: None)
-    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
-    monkeypatch.setattr(W, "hub_reachable", lambda timeout=1.0: True)
-    assert P.VGGTGeometry().availability(P.VGGTParams()) is None  # online: run() downloads them
-    monkeypatch.setattr(W, "hub_reachable", lambda timeout=1.0: False)
-    assert "cannot be reached" in P.VGGTGeometry().availability(P.VGGTParams())  # no network: stop at once
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    why = P.VGGTGeometry().availability(P.VGGTParams())
-    assert "not in the Hugging Face cache" in why
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    plugin = P.VGGTGeometry()
+    assert plugin.availability(P.VGGTParams()) is None  # missing hub weights: the runner fetches them or says why not
+    (wf,) = plugin.weights(P.VGGTParams())
+    assert (wf.hub_repo, wf.hub_revision, wf.hub_filename) == ("facebook/VGGT-1B", "860abec7937da0a4c03c41d3c269c366e82abdf9", "model.safetensors")
+    assert wf.group == "vggt" and wf.size == 5_000_000_000 and "CC BY-NC 4.0" in wf.licence and wf.local_param == "geometry.weights"
+    assert downloads.file_path(wf) == (tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots"
+                                       / "860abec7937da0a4c03c41d3c269c366e82abdf9" / "model.safetensors")
+    why = downloads.refusal(wf, "HF_HUB_OFFLINE is set")
     assert "huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in why
-    monkeypatch.setattr(W, "cached_hub_file", lambda source, cache_dir=None: tmp_path / "model.safetensors")
-    assert P.VGGTGeometry().availability(P.VGGTParams()) is None
+    (commercial,) = plugin.weights(P.VGGTParams(hub_repo="facebook/VGGT-1B-Commercial"))
+    assert commercial.name == "vggt-1b-commercial" and commercial.hub_revision == "main" and "VGGT License" in commercial.licence
     missing = tmp_path / "none.safetensors"
-    assert str(missing) in P.VGGTGeometry().availability(P.VGGTParams(weights=str(missing)))
+    assert plugin.weights(P.VGGTParams(weights=str(missing))) == []  # the user's file: not downloaded
+    assert str(missing) in plugin.availability(P.VGGTParams(weights=str(missing)))
 
 
 def test_target_size_long_side_518_multiple_of_14():
