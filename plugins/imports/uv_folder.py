@@ -17,8 +17,8 @@ from pydantic import Field
 
 from vggtface.errors import UserError
 from vggtface.identity import folder_identity
-from vggtface.plugin import Inputs, Plugin, Result
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, view_stems
+from vggtface.plugin import Inputs, Plugin, Result, WeightFile
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, mask_weights, view_stems
 from vggtface.plugins.masks.files import match_files, read_mask_folder
 from vggtface.plugins.masks.params import MaskParams
 
@@ -27,9 +27,10 @@ class FolderUVParams(MaskParams):
     path: str = Field(
         default="", description="the preprocessed folder (holding uv/ and mask/); empty: the frames' input folder"
     )
-    mask: Literal["facer", "none", "file"] = Field(
+    mask: Literal["facer", "ellipse", "none", "file"] = Field(
         default="file",
-        description="file: the layout's mask/ (or mask_path); facer: parse the frames again; none: all ones",
+        description="file: the layout's mask/ (or mask_path); facer: parse the frames again; ellipse: around the face "
+        "OpenCV's Haar cascades find; none: all ones",
     )
 
 
@@ -88,6 +89,9 @@ class FolderUV(Plugin):
             return mask_availability(params)
         return None
 
+    def weights(self, params: FolderUVParams) -> list[WeightFile]:
+        return mask_weights(params)  # mask=facer only
+
     def resources(self, params: FolderUVParams) -> dict[str, str]:
         out: dict[str, str] = {}
         if params.path and (Path(params.path).expanduser() / "uv").is_dir():
@@ -119,8 +123,8 @@ class FolderUV(Plugin):
             mask, used = read_mask_folder(folder / "mask", stems, size, normalise=True)
             attrs.update({"mask": "file", "mask_files": used})
         else:
-            if frames is None and params.mask == "facer":
-                raise UserError("uv=folder with uv.mask=facer needs the frames stage.")
+            if frames is None and params.mask in ("facer", "ellipse"):
+                raise UserError(f"uv=folder with uv.mask={params.mask} needs the frames stage.")
             images = frames["images"] if frames is not None else np.zeros((v, size, size, 3), np.uint8)
             mask, mask_attrs = make_masks(params, images, sources, size, "auto")
             attrs.update(mask_attrs)

@@ -1,4 +1,10 @@
-"""Make the uv stage's mask by the chosen method (``facer``, ``none`` or ``file``)."""
+"""Make the uv stage's mask by the chosen method (``facer``, ``ellipse``, ``none`` or ``file``).
+
+``mask=facer`` (the default) needs pyfacer and its two model files; where either is missing
+(pyfacer not installed, or its files not downloaded and the run offline) the mask is made by
+:data:`FALLBACK` instead, with a warning that says what is missing and what it costs
+(:data:`FALLBACK_COST`, measured on the benchmark families).
+"""
 
 from __future__ import annotations
 
@@ -13,9 +19,15 @@ from vggtface.identity import folder_identity, quick_identity
 from vggtface.imaging import resize_squares
 from vggtface.model_cache import cached_model
 
-from .facer_parser import FacerMasker, availability, weight_files
+from .ellipse import ellipse_masks
+from .facer_parser import FacerMasker, declared_files, named_files_missing, unusable, weight_files
 from .files import read_mask_folder
 from .params import MaskParams
+
+FALLBACK = "ellipse"
+"""The mask made instead of ``facer`` where facer cannot run."""
+FALLBACK_COST = "less precise than a face parser: per-vertex error up on the synthetic benchmark"
+"""What the fallback costs, for the warning (figures: the benchmark notes)."""
 
 
 def view_stems(sources: Sequence[Any], count: int) -> list[str]:
@@ -33,9 +45,28 @@ def view_stems(sources: Sequence[Any], count: int) -> list[str]:
     return stems
 
 
+def mask_weights(params: MaskParams) -> list:
+    """The model files the mask reads (``mask=facer``: pyfacer's two, optional), as ``Plugin.weights`` declares them."""
+    if params.mask != "facer":
+        return []
+    return declared_files(params.facer_detector_weights, params.facer_parser_weights)
+
+
+def fallback_warning(params: MaskParams) -> str | None:
+    """The warning when ``mask=facer`` falls back (what is missing, what it costs, the fix), or None."""
+    if params.mask != "facer":
+        return None
+    why = unusable(params.facer_detector_weights, params.facer_parser_weights)
+    if why is None:
+        return None
+    return (f"uv.mask=facer cannot run ({why}), so the face mask is the {FALLBACK} fallback ({FALLBACK_COST}); "
+            "`pip install 'vggtface[models]'` and `vggtface models download facer` bring the face parser back, "
+            f"or set uv.mask={FALLBACK} to choose the fallback without this warning.")
+
+
 def mask_availability(params: MaskParams) -> str | None:
-    if params.mask == "facer":
-        return availability(params.facer_detector_weights, params.facer_parser_weights)
+    if params.mask == "facer":  # pyfacer or its downloadable files missing: the fallback, not an error
+        return named_files_missing(params.facer_detector_weights, params.facer_parser_weights)
     if params.mask == "file" and not params.mask_path:
         return "uv.mask=file needs uv.mask_path, the folder of masks."
     if params.mask == "file" and not Path(params.mask_path).expanduser().is_dir():
@@ -46,6 +77,9 @@ def mask_availability(params: MaskParams) -> str | None:
 def mask_resources(params: MaskParams) -> dict[str, str]:
     """Identities of the files the mask reads (facer weights or the mask folder)."""
     if params.mask == "facer":
+        why = unusable(params.facer_detector_weights, params.facer_parser_weights)
+        if why is not None:
+            return {"mask_fallback": f"{FALLBACK} ({why})"}
         det, par = weight_files(params.facer_detector_weights, params.facer_parser_weights)
         return {"facer_detector": quick_identity(det), "facer_parser": quick_identity(par)}
     if params.mask == "file":
@@ -59,8 +93,15 @@ def make_masks(
 ) -> tuple[np.ndarray, dict]:
     """Masks [V,size,size] float32 in [0,1] for crops ``images`` u8 [V,S,S,3]; attrs describing them."""
     v = images.shape[0]
-    if params.mask == "none":
-        return np.ones((v, size, size), dtype=np.float32), {"mask": "none"}
+    warning = fallback_warning(params)
+    method = FALLBACK if warning else params.mask
+    extra = {"mask_requested": "facer", "warnings": [warning]} if warning else {}
+    if method == "none":
+        return np.ones((v, size, size), dtype=np.float32), {"mask": "none", **extra}
+    if method == "ellipse":
+        masks, found = ellipse_masks(np.asarray(images), size)
+        missing = [i for i, f in enumerate(found) if not f]
+        return masks, {"mask": "ellipse", "mask_no_face_views": missing, **extra}
     if params.mask == "file":
         if not params.mask_path:
             raise UserError("uv.mask=file needs uv.mask_path, the folder of masks.")

@@ -17,6 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.plugin import WeightFile
 
 from .labels import keep_indices
 
@@ -26,6 +27,11 @@ DETECTOR_FILE = "mobilenet0.25_Final.pth"
 PARSER_FILE = "face_parsing.farl.celebm.main_ema_181500_jit.pt"
 DETECTOR_URL = "https://github.com/elliottzheng/face-detection/releases/download/0.0.1/" + DETECTOR_FILE
 PARSER_URL = "https://github.com/FacePerceiver/facer/releases/download/models-v1/" + PARSER_FILE
+
+DETECTOR_BYTES = 1_700_000
+"""About 1.7 MB (RetinaFace mobilenet0.25; approximate, not verified here)."""
+PARSER_BYTES = 617_000_000
+"""About 617 MB (the FaRL celebm/448 TorchScript file, as a third party reports it; not verified here)."""
 
 LICENCE = (
     "pyfacer code MIT; RetinaFace mobilenet0.25 weights MIT (Pytorch_Retinaface); FaRL celebm/448 parser "
@@ -52,6 +58,45 @@ def weight_files(detector: str = "", parser: str = "") -> tuple[Path, Path]:
     hub = torch_hub_checkpoints()
     return (Path(detector).expanduser() if detector else hub / DETECTOR_FILE,
             Path(parser).expanduser() if parser else hub / PARSER_FILE)
+
+
+def declared_files(detector: str = "", parser: str = "") -> list[WeightFile]:
+    """The two model files where pyfacer looks for them (torch.hub's checkpoints folder), for those
+    of the two that no parameter names; optional: without them the uv plugins use the fallback mask."""
+    hub = torch_hub_checkpoints()
+    unused = "" if importlib.util.find_spec("facer") else "pyfacer is not installed (pip install 'vggtface[models]')"
+    files = []
+    if not detector:
+        files.append(WeightFile(
+            name="facer-detector", group="facer", purpose="RetinaFace face detector (pyfacer, uv.mask=facer)",
+            licence="MIT (Pytorch_Retinaface)", path=hub / DETECTOR_FILE, url=DETECTOR_URL, size=DETECTOR_BYTES,
+            optional=True, unused=unused, local_param="uv.facer_detector_weights"))
+    if not parser:
+        files.append(WeightFile(
+            name="facer-parser", group="facer", purpose="FaRL face parser (pyfacer, uv.mask=facer)",
+            licence="trained on CelebAMask-HQ: non-commercial research and education only", path=hub / PARSER_FILE,
+            url=PARSER_URL, size=PARSER_BYTES, optional=True, unused=unused, local_param="uv.facer_parser_weights"))
+    return files
+
+
+def unusable(detector: str = "", parser: str = "") -> str | None:
+    """Why mask=facer cannot run here and the uv plugins fall back (a clause: ``pyfacer is not
+    installed``, ``its model file X is not in DIR``), or None. Files named by a parameter are
+    not counted: their absence is an error (:func:`named_files_missing`)."""
+    if importlib.util.find_spec("facer") is None:
+        return "pyfacer is not installed"
+    missing = [p for p, named in zip(weight_files(detector, parser), (detector, parser)) if not named and not p.is_file()]
+    if missing:
+        return f"its model file(s) {' and '.join(p.name for p in missing)} are not in {missing[0].parent}"
+    return None
+
+
+def named_files_missing(detector: str = "", parser: str = "") -> str | None:
+    """One sentence when a weights file named by uv.facer_detector_weights / uv.facer_parser_weights does not exist."""
+    for path, name, param in zip(weight_files(detector, parser), (detector, parser), ("detector", "parser")):
+        if name and not path.is_file():
+            return f"the face {param} weights file {path} does not exist: fix uv.facer_{param}_weights or leave it empty."
+    return None
 
 
 def availability(detector: str = "", parser: str = "") -> str | None:

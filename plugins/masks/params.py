@@ -12,10 +12,11 @@ from vggtface.plugin import Params
 class MaskParams(Params):
     """How the soft face mask in [0, 1] beside the UV map is made (the tracks stage thresholds it)."""
 
-    mask: Literal["facer", "none", "file"] = Field(
+    mask: Literal["facer", "ellipse", "none", "file"] = Field(
         default="facer",
-        description="facer: pyfacer face parsing (RetinaFace + FaRL CelebAMask-HQ), skin/brows/nose/mouth/lips kept; "
-        "none: every pixel 1; file: read masks from mask_path",
+        description="facer: pyfacer face parsing (RetinaFace + FaRL CelebAMask-HQ), skin/brows/nose/mouth/lips kept "
+        "(without pyfacer or its files: the ellipse fallback, with a warning); ellipse: a soft ellipse around the face "
+        "OpenCV's Haar cascades find (all ones where none); none: every pixel 1; file: read masks from mask_path",
     )
     mask_path: str = Field(
         default="",

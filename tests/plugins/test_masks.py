@@ -74,19 +74,33 @@ def test_facer_adapter_against_double(facer_double):
     assert facer.ParserDouble.scales == [1.25]  # bbox_scale_factor passed where the parser takes it
 
 
-def test_facer_missing_messages(tmp_path, monkeypatch):
+def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tmp_path, monkeypatch):
     import importlib.util
 
+    from vggtface.plugins.masks.choose import FALLBACK, mask_availability, mask_resources
+
+    imgs = np.random.default_rng(0).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
+    fallback, _ = make_masks(MaskParams(mask=FALLBACK), imgs, [], 8, "cpu")
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "facer" else real(n, *a))
-    msg = availability()
-    assert msg.startswith("mask=facer needs the pyfacer package") and "pip install pyfacer" in msg and "uv.mask=none" in msg
-    with pytest.raises(UserError, match="pip install pyfacer"):
-        make_masks(MaskParams(mask="facer"), np.zeros((2, 8, 8, 3), np.uint8), [], 8, "cpu")
+    assert mask_availability(MaskParams()) is None  # the default run goes on
+    masks, attrs = make_masks(MaskParams(mask="facer"), imgs, [], 8, "cpu")
+    np.testing.assert_array_equal(masks, fallback)
+    assert attrs["mask"] == FALLBACK and attrs["mask_requested"] == "facer"
+    (warning,) = attrs["warnings"]
+    assert warning.startswith(f"uv.mask=facer cannot run (pyfacer is not installed), so the face mask is the {FALLBACK} fallback (")
+    assert "per-vertex error" in warning and "`vggtface models download facer`" in warning
+    assert mask_resources(MaskParams()) == {"mask_fallback": f"{FALLBACK} (pyfacer is not installed)"}
+    assert availability().startswith("mask=facer needs the pyfacer package")  # what loading the masker itself says
+
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: object() if n == "facer" else real(n, *a))
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "th"))
-    msg = availability()
-    assert "missing the model file(s)" in msg and str(tmp_path / "th" / "hub" / "checkpoints") in msg
+    hub = tmp_path / "th" / "hub" / "checkpoints"
+    _, attrs = make_masks(MaskParams(), imgs, [], 8, "cpu")
+    assert f"are not in {hub}" in attrs["warnings"][0] and attrs["mask"] == FALLBACK
+    named = MaskParams(facer_detector_weights=str(tmp_path / "det.pth"))
+    assert mask_availability(named) == (f"the face detector weights file {tmp_path / 'det.pth'} does not exist: "
+                                        "fix uv.facer_detector_weights or leave it empty.")
 
 
 def test_mask_none_and_files(tmp_path):

@@ -259,11 +259,13 @@ HELD_OUT = "drift"
 """The family kept out of the choice of the defaults (written last, to report them)."""
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
+def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection",
+                      tracks: dict | None = None, uv: dict | None = None):
     """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
-    outputs. Returns what :func:`build_case` returns."""
+    outputs; ``uv``: params of that uv=folder (the bench's ``--set uv.NAME=VALUE``, e.g. the mask
+    method instead of the layout's masks). Returns what :func:`build_case` returns."""
     level, views, shape = FAMILY_CASES[family][name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -279,7 +281,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
         "template": tpl_cfg,
         "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
         "geometry": {"plugin": "npz", "path": str(cap_dir / "vggt_pred.npz"), "pixel_centers": "half"},
-        "uv": {"plugin": "folder", "path": str(cap_dir)},
+        "uv": {"plugin": "folder", "path": str(cap_dir), **(uv or {})},
         "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
@@ -308,16 +310,22 @@ def quick_cases():
 
 
 # ------------------------------------------------------------------------------- running
-def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | None:
+def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tuple[str, ...] = ()) -> str | None:
     """Why ``--set`` overrides cannot apply to the solvers run (one sentence), or None: each key
-    names ``tracks`` or a solver plugin the run uses (directly or through a variant), and each
-    parameter one of its fields; a silently dropped override would bench the default as the change."""
+    names ``tracks``, ``uv`` (the layout families' uv=folder; not the classic family's oracle)
+    or a solver plugin the run uses (directly or through a variant), and each parameter one of
+    its fields; a silently dropped override would bench the default as the change."""
+    from vggtface.plugins.imports.uv_folder import FolderUVParams
     from vggtface.plugins.tracks.knn_uv import KnnUVParams
 
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
+        if solver == "uv" and "classic" in families:
+            return "--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; add --family bend, blobs or drift."
         if solver == "tracks":
             fields = KnnUVParams.model_fields
+        elif solver == "uv":
+            fields = FolderUVParams.model_fields
         elif solver in used:
             fields = _solver(solver)[1].model_fields
         else:
@@ -428,7 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
     ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv params (tracks.fit=affine)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv params (tracks.fit=affine); "
+                    "uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none instead of the layout's masks)")
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -447,11 +456,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
-    problem_with_sets = check_overrides(overrides, solvers)
+    families = list(args.families or FAMILIES)
+    problem_with_sets = check_overrides(overrides, solvers, tuple(families) if not args.quick else ())
     if problem_with_sets:
         print(problem_with_sets, file=sys.stderr)
         return 2
-    families = list(args.families or FAMILIES)
     reference_cases: dict[tuple[str, str], tuple] = {}
     if args.quick:
         solvers = list(args.solvers or ("none", "ceres-ba", "ceres-topba", "joint-lm"))
@@ -471,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
         for fam in families:
             names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
             build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
-                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr))
+                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr, overrides.get("uv")))
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
