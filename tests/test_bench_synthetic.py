@@ -132,3 +132,12 @@ def test_bench_refuses_a_set_that_no_solver_of_the_run_would_read(tmp_path, caps
     assert check_overrides({"ceres-topba": {"tolerance": 1e-3}, "tracks": {"fit": "idw"}}, ["ceres-topba"]) is None
     assert check_overrides({"topba-paper": {"lam": 0.2}}, ["topba-paper"]) is None
     assert "no parameter 'kk'" in check_overrides({"tracks": {"kk": 6}}, ["ceres-topba"])
+
+
+def test_bench_uv_overrides_reach_the_layout_families_only():
+    """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
+    assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
+    assert "the classic family's UV comes from the oracle" in check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))

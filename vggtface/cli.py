@@ -14,13 +14,14 @@ from typing import List, Optional
 
 import typer
 
-from vggtface import api, registry
+from vggtface import api, downloads, registry
 from vggtface.artifacts import Workspace
-from vggtface.config import to_toml
+from vggtface.config import defaults, merge, parse_overrides, to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
+from vggtface.user_cache import user_cache_dir
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 
 app = typer.Typer(
@@ -255,8 +256,6 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
 def _weights_status(plugin, params) -> tuple[str | None, str | None]:
     """(why it cannot run, what it will download) from the plugin's declared model files, as a
     run would decide: a missing required file that cannot be downloaded now, or the download notice."""
-    from vggtface import downloads
-
     try:
         files = [wf for wf in plugin.weights(params) if not wf.unused]
     except Exception:  # like availability: never break the listing
@@ -275,8 +274,6 @@ MODEL_SETS_HELP = "Another plugin or its params, as for `run` (e.g. geometry.hub
 
 def _declared_weights(sets: List[str]):
     """(stage, plugin name, WeightFile) for every file the default plugins (with ``sets``) declare."""
-    from vggtface.config import defaults, merge, parse_overrides
-
     cfg = merge(defaults(), parse_overrides(list(sets)))
     out = []
     for name in ORDER:
@@ -289,8 +286,6 @@ def _declared_weights(sets: List[str]):
 
 
 def _state_text(state) -> str:
-    from vggtface import downloads
-
     wf, sha = state.file, (state.actual_sha256 or state.expected_sha256)[:16]
     if state.status == "partial":
         return f"partial ({downloads.about(state.size).removeprefix('about ')} so far; `vggtface models download {wf.group}` resumes it)"
@@ -308,8 +303,6 @@ def _state_text(state) -> str:
 
 
 def _models_list(sets: List[str], verify: bool) -> None:
-    from vggtface import downloads
-    from vggtface.user_cache import user_cache_dir
 
     rows = _declared_weights(sets)
     offline = downloads.offline_reason(rows[0][2]) if rows else None
@@ -365,8 +358,6 @@ def models_download(
 ) -> None:
     """Fetch model files into their caches (progress bar on a terminal); a partial download is resumed,
     a file failing its checksum is fetched again."""
-    from vggtface import downloads
-
     rows = _declared_weights(set_)
     groups = sorted({wf.group for _, _, wf in rows})
     wanted = list(names or ["all"])

@@ -37,8 +37,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Sequence
 
+from vggtface import __version__
 from vggtface.errors import UserError
 from vggtface.plugin import WeightFile
+from vggtface.progress import byte_progress, enabled
 from vggtface.user_cache import user_cache_dir
 
 OFFLINE_VAR = "VGGTFACE_OFFLINE"
@@ -303,7 +305,7 @@ def refusal(wf: WeightFile, reason: str) -> str:
             f"{wf.group}`) and put it at {file_path(wf)}{local}.")
 
 
-def reachable(url: str, timeout: float = 2.0) -> bool:
+def reachable(url: str, timeout: float = 1.0) -> bool:
     """Whether a TCP connection to ``url``'s host opens within ``timeout`` seconds (a quick probe,
     so that a machine without network fails in seconds, not after a client's retries)."""
     import socket
@@ -401,8 +403,6 @@ def fetch_url(wf: WeightFile, url: str, dest: Path, timeout: float = 30.0, _agai
     import urllib.error
     import urllib.request
 
-    from vggtface import __version__
-    from vggtface.progress import byte_progress
 
     part = dest.with_name(dest.name + ".part")
     have = part.stat().st_size if part.is_file() else 0
@@ -470,8 +470,6 @@ def fetch_gdrive(wf: WeightFile, dest: Path) -> Path:
             f"Downloading {wf.filename} from Google Drive needs gdown: run `pip install gdown` (or `pip install "
             f"'vggtface[models]'`), or fetch it by hand from {source_url(wf)} and put it at {dest}."
         ) from None
-    from vggtface.progress import enabled
-
     part = dest.with_name(dest.name + ".part")
     url = source_url(wf)
     manual = f"open {url} in a browser, save the file and put it at {dest}"

@@ -24,10 +24,13 @@ from .facer_parser import FacerMasker, declared_files, named_files_missing, unus
 from .files import read_mask_folder
 from .params import MaskParams
 
-FALLBACK = "ellipse"
-"""The mask made instead of ``facer`` where facer cannot run."""
-FALLBACK_COST = "less precise than a face parser: per-vertex error up on the synthetic benchmark"
-"""What the fallback costs, for the warning (figures: the benchmark notes)."""
+FALLBACK = "none"
+"""The mask made instead of ``facer`` where facer cannot run: all ones."""
+FALLBACK_COST = (
+    "on the synthetic benchmark families that costs about 1-4 % per-vertex and 5-7 % chamfer error against "
+    "face-parser-like masks, more on photos where hair, hands or a busy background would have been masked out"
+)
+"""What the fallback costs, for the warning (figures and command: the benchmark notes)."""
 
 
 def view_stems(sources: Sequence[Any], count: int) -> list[str]:
@@ -59,9 +62,17 @@ def fallback_warning(params: MaskParams) -> str | None:
     why = unusable(params.facer_detector_weights, params.facer_parser_weights)
     if why is None:
         return None
-    return (f"uv.mask=facer cannot run ({why}), so the face mask is the {FALLBACK} fallback ({FALLBACK_COST}); "
+    return (f"uv.mask=facer cannot run ({why}), so every pixel counts as face (uv.mask={FALLBACK}): {FALLBACK_COST}; "
             "`pip install 'vggtface[models]'` and `vggtface models download facer` bring the face parser back, "
-            f"or set uv.mask={FALLBACK} to choose the fallback without this warning.")
+            f"or set uv.mask={FALLBACK} to choose this without the warning.")
+
+
+def mask_notice(params: MaskParams) -> str | None:
+    """What ``vggtface plugins`` says when ``mask=facer`` will fall back (None otherwise)."""
+    if params.mask != "facer":
+        return None
+    why = unusable(params.facer_detector_weights, params.facer_parser_weights)
+    return f"runs, but uv.mask=facer falls back to uv.mask={FALLBACK} ({why}): `vggtface models` says what to fetch" if why else None
 
 
 def mask_availability(params: MaskParams) -> str | None:

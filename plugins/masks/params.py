@@ -15,7 +15,7 @@ class MaskParams(Params):
     mask: Literal["facer", "ellipse", "none", "file"] = Field(
         default="facer",
         description="facer: pyfacer face parsing (RetinaFace + FaRL CelebAMask-HQ), skin/brows/nose/mouth/lips kept "
-        "(without pyfacer or its files: the ellipse fallback, with a warning); ellipse: a soft ellipse around the face "
+        "(without pyfacer or its files: all ones, with a warning); ellipse: a soft ellipse around the face "
         "OpenCV's Haar cascades find (all ones where none); none: every pixel 1; file: read masks from mask_path",
     )
     mask_path: str = Field(

@@ -10,7 +10,7 @@ from vggtface.device import DeviceName, pick_device
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
 from vggtface.plugin import Inputs, Plugin, Result, WeightFile
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, mask_weights
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_notice, mask_resources, mask_weights
 from vggtface.plugins.masks.params import MaskParams
 
 from .ensemble import predict_uv
@@ -60,6 +60,9 @@ class Pixel3DMMUV(Plugin):
                     "To fix: install both as the README's 'Models, weights' section says (`pip install -e .` in a clone of "
                     "Pixel3DMM, then PIXEL3DMM_UV_CKPT; `pip install pyfacer`), or use uv=folder, or uv.mask=none.")
         return net or mask
+
+    def notice(self, params: Pixel3DMMParams) -> str | None:
+        return mask_notice(params)
 
     def weights(self, params: Pixel3DMMParams) -> list[WeightFile]:
         """uv.ckpt when it comes from the user cache (no parameter or variable names one), and the mask's files."""

@@ -88,8 +88,8 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     np.testing.assert_array_equal(masks, fallback)
     assert attrs["mask"] == FALLBACK and attrs["mask_requested"] == "facer"
     (warning,) = attrs["warnings"]
-    assert warning.startswith(f"uv.mask=facer cannot run (pyfacer is not installed), so the face mask is the {FALLBACK} fallback (")
-    assert "per-vertex error" in warning and "`vggtface models download facer`" in warning
+    assert warning.startswith(f"uv.mask=facer cannot run (pyfacer is not installed), so every pixel counts as face (uv.mask={FALLBACK}): ")
+    assert "1-4 % per-vertex and 5-7 % chamfer error" in warning and "`vggtface models download facer`" in warning
     assert mask_resources(MaskParams()) == {"mask_fallback": f"{FALLBACK} (pyfacer is not installed)"}
     assert availability().startswith("mask=facer needs the pyfacer package")  # what loading the masker itself says
 
@@ -131,3 +131,33 @@ def test_mask_none_and_files(tmp_path):
 def test_view_stems():
     srcs = ["/p/img_01.jpg", {"video": "/v/clip.mp4", "time": 0.5, "index": 12}]
     assert view_stems(srcs, 3) == ["img_01", "clip_00012", "view_02"]
+
+
+def test_ellipse_mask_formula_and_views_without_a_face():
+    from vggtface.plugins.masks.ellipse import DROP, HALF_HEIGHT, HALF_WIDTH, ellipse_mask, ellipse_masks
+
+    m = ellipse_mask((20.5, 10.0, 40.0), 100, 100)  # box x=20.5, y=10, side 40: centre (40.5, 30 + DROP * 40)
+    row = int(30.0 + DROP * 40)
+    assert m.dtype == np.float32 and m.max() == pytest.approx(1.0) and m.min() >= 0.0
+    assert m[row, 40] > 0.99 and m[2, 2] < 1e-6
+    edge = 40.5 + HALF_WIDTH * 40  # a pixel centre (index + 0.5) on the ellipse: half way down the soft edge
+    assert float(edge - 0.5).is_integer() and m[row, int(edge - 0.5)] == pytest.approx(0.5, abs=0.02)
+    bottom = 30.0 + DROP * 40 + HALF_HEIGHT * 40
+    assert m[int(bottom) - 3, 40] > 0.9 and m[int(bottom) + 3, 40] < 0.1
+    masks, found = ellipse_masks(np.full((2, 64, 64, 3), 128, np.uint8), 32)  # nothing to find: all ones
+    assert found == [False, False] and masks.shape == (2, 32, 32) and np.all(masks == 1.0)
+
+
+def test_ellipse_finds_the_face_of_a_real_frontal_photo(shared):
+    from vggtface.plugins.masks.ellipse import ellipse_masks
+
+    photo = np.asarray(Image.open(shared("data", "nersemble_example1", "222200037.png")).convert("RGB"))
+    h, w = photo.shape[:2]
+    top = (h - w) // 2
+    crop = photo[top:top + w]  # the centre square, as frames.crop=center
+    masks, found = ellipse_masks(crop[None], 128)
+    assert found == [True]
+    inside = masks[0] > 0.5
+    assert 0.05 < inside.mean() < 0.6  # a face-sized ellipse, not the whole crop
+    ys, xs = np.nonzero(inside)
+    assert 30 < xs.mean() < 98 and 20 < ys.mean() < 108  # around the middle of the crop, where the face is

@@ -101,7 +101,10 @@ class RayBackend:
 
     def _cls(self):
         if self._actor_cls is None:
+            import os
+
             ray = self._ray
+            offline = {k: os.environ[k] for k in ("VGGTFACE_OFFLINE", "HF_HUB_OFFLINE") if k in os.environ}  # --offline, on every node
 
             @ray.remote(max_restarts=0, max_task_retries=0)
             class BatchWorker:
@@ -109,6 +112,7 @@ class RayBackend:
                     import os
 
                     os.environ.setdefault("VGGTFACE_QUIET", "1")
+                    os.environ.update(offline)
 
                 def pid(self) -> int:
                     import os

@@ -34,6 +34,7 @@ from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Params
 from vggtface.plugins.fusion.fusion import min_reprojection_fusion
+from vggtface.plugins.imports.uv_folder import FolderUVParams
 from vggtface.plugins.solve.alternating import AlternatingParams, alternating
 from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
@@ -315,7 +316,6 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     names ``tracks``, ``uv`` (the layout families' uv=folder; not the classic family's oracle)
     or a solver plugin the run uses (directly or through a variant), and each parameter one of
     its fields; a silently dropped override would bench the default as the change."""
-    from vggtface.plugins.imports.uv_folder import FolderUVParams
     from vggtface.plugins.tracks.knn_uv import KnnUVParams
 
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
