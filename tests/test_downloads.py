@@ -164,7 +164,7 @@ def test_a_url_override_replaces_the_source(tmp_path, server, monkeypatch):
 
 def test_google_drive_through_gdown_is_checked_and_resumed(tmp_path, server, monkeypatch):
     if importlib.util.find_spec("gdown") is None:
-        pytest.skip("gdown is not installed (pip install -e '.[test]' brings it)")
+        pytest.skip("gdown is not installed (the models extra: pip install -e '.[models]')")
     monkeypatch.setattr(D, "GDRIVE_URL", server.url("uc") + "?id={id}")
     wf = WeightFile(name="drive-model", group="test", purpose="drive network", licence="", path=tmp_path / "d" / "uv.ckpt",
                     gdrive_id="abc", size=len(PAYLOAD))

@@ -1,8 +1,8 @@
 """Find and load the official Pixel3DMM UV network (package ``pixel3dmm`` and its ``uv.ckpt``).
 
 Checkpoint: the ``checkpoint`` parameter, else ``$PIXEL3DMM_UV_CKPT``, else
-``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it), else
-the user cache's ``models/pixel3dmm/uv.ckpt`` (downloaded on first use, :mod:`.weights`).
+``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it),
+else the user cache's ``models/pixel3dmm/uv.ckpt`` (``vggtface models download pixel3dmm``).
 
 The official package reads ``PIXEL3DMM_CODE_BASE`` (its repository, for the assets it loads when
 the network is built), ``PIXEL3DMM_PREPROCESSED_DATA`` and ``PIXEL3DMM_TRACKING_OUTPUT`` at import.
@@ -21,8 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from vggtface.errors import UserError
-
-from .weights import default_checkpoint
+from vggtface.user_cache import user_cache_dir
 
 REPO = "https://github.com/SimonGiebenhain/pixel3dmm"
 INSTALL = (
@@ -32,15 +31,20 @@ INSTALL = (
 """The one line of what to do that follows each availability sentence."""
 
 
+def cache_checkpoint() -> Path:
+    """Where ``vggtface models download pixel3dmm`` keeps uv.ckpt: the user cache's models/pixel3dmm/."""
+    return user_cache_dir() / "models" / "pixel3dmm" / "uv.ckpt"
+
+
 def checkpoint_path(param: str = "") -> Path:
-    """The uv.ckpt to use (it may not exist); the user cache's (downloaded on first use) when nothing names one."""
+    """The checkpoint to use (it may not exist)."""
     if param:
         return Path(param).expanduser()
     if os.environ.get("PIXEL3DMM_UV_CKPT"):
         return Path(os.environ["PIXEL3DMM_UV_CKPT"]).expanduser()
     if os.environ.get("PIXEL3DMM_CODE_BASE"):
         return Path(os.environ["PIXEL3DMM_CODE_BASE"]).expanduser() / "pretrained_weights" / "uv.ckpt"
-    return default_checkpoint()
+    return cache_checkpoint()
 
 
 def availability(param: str = "") -> str | None:
@@ -49,7 +53,7 @@ def availability(param: str = "") -> str | None:
     if importlib.util.find_spec("pixel3dmm") is None:
         return f"uv=pixel3dmm needs the Pixel3DMM package, which is not installed.\n{INSTALL}"
     ckpt = checkpoint_path(param)
-    if not ckpt.is_file() and ckpt != default_checkpoint():  # the default one is fetched by the runner
+    if not ckpt.is_file() and ckpt != cache_checkpoint():  # the runner fetches that one (Plugin.weights)
         return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None
 

@@ -14,9 +14,9 @@ from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_no
 from vggtface.plugins.masks.params import MaskParams
 
 from .ensemble import predict_uv
-from .loader import availability, checkpoint_path, load_network
+from .loader import availability, cache_checkpoint, checkpoint_path, load_network
 from .preprocess import INPUT_SIZE, network_input
-from .weights import default_checkpoint, weight_file
+from .weights import weight_file
 
 LICENCE = (
     "Pixel3DMM code and uv.ckpt: CC BY-NC 4.0 (non-commercial; github.com/SimonGiebenhain/pixel3dmm); "
@@ -66,7 +66,7 @@ class Pixel3DMMUV(Plugin):
 
     def weights(self, params: Pixel3DMMParams) -> list[WeightFile]:
         """uv.ckpt when it comes from the user cache (no parameter or variable names one), and the mask's files."""
-        own = [weight_file()] if checkpoint_path(params.checkpoint) == default_checkpoint() else []
+        own = [weight_file()] if checkpoint_path(params.checkpoint) == cache_checkpoint() else []
         return own + mask_weights(params)
 
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:

@@ -9,10 +9,9 @@ afterwards (``vggtface.downloads``).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from vggtface.plugin import WeightFile
-from vggtface.user_cache import user_cache_dir
+
+from .loader import cache_checkpoint
 
 GDRIVE_ID = "1SDV_8_qWTe__rX_8e4Fi-BE3aES0YzJY"
 """The Google Drive file id of ``uv.ckpt`` in the official install script."""
@@ -21,18 +20,13 @@ APPROX_BYTES = 2_100_000_000
 LICENCE = "CC BY-NC 4.0, non-commercial (github.com/SimonGiebenhain/pixel3dmm)"
 
 
-def default_checkpoint() -> Path:
-    """``<user cache>/models/pixel3dmm/uv.ckpt``: where ``vggtface models download pixel3dmm`` puts it."""
-    return user_cache_dir() / "models" / "pixel3dmm" / "uv.ckpt"
-
-
 def weight_file() -> WeightFile:
     return WeightFile(
         name="pixel3dmm-uv",
         group="pixel3dmm",
         purpose="Pixel3DMM UV network",
         licence=LICENCE,
-        path=default_checkpoint(),
+        path=cache_checkpoint(),
         gdrive_id=GDRIVE_ID,
         size=APPROX_BYTES,
         local_param="uv.checkpoint",
