@@ -49,7 +49,7 @@ class ModelServer:
                 self.send_header("Content-Type", "application/octet-stream")
                 self.send_header("Accept-Ranges", "bytes")
                 self.end_headers()
-                chunk = body[start:] if server.cut_after is None else body[start:start + server.cut_after]
+                chunk = body[start:] if server.cut_after is None else body[start : start + server.cut_after]
                 self.wfile.write(chunk)
                 self.wfile.flush()
                 server.sent += len(chunk)

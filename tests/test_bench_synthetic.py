@@ -140,4 +140,5 @@ def test_bench_uv_overrides_reach_the_layout_families_only():
 
     assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
     assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
-    assert "the classic family's UV comes from the oracle" in check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    assert "the classic family's UV comes from the oracle" in why

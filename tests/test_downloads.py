@@ -37,14 +37,24 @@ def server():
 
 
 def _file(tmp_path: Path, url: str, **kw) -> WeightFile:
-    return WeightFile(name="test-model", group="test", purpose="test network", licence="none", path=tmp_path / "models" / "model.bin",
-                      url=url, size=len(PAYLOAD), **kw)
+    return WeightFile(
+        name="test-model",
+        group="test",
+        purpose="test network",
+        licence="none",
+        path=tmp_path / "models" / "model.bin",
+        url=url,
+        size=len(PAYLOAD),
+        **kw,
+    )
 
 
 def test_a_truncated_transfer_is_kept_as_part_and_never_passes_for_the_file(tmp_path, server):
     wf = _file(tmp_path, server.url())
     server.cut_after = 700_000
-    with pytest.raises(UserError, match=r"stopped after 700000 of 2097152 bytes; the partial file .*model\.bin\.part is kept"):
+    with pytest.raises(
+        UserError, match=r"stopped after 700000 of 2097152 bytes; the partial file .*model\.bin\.part is kept"
+    ):
         D.download(wf)
     assert not wf.path.exists()
     assert wf.path.with_name("model.bin.part").stat().st_size == 700_000
@@ -98,7 +108,9 @@ def test_the_recorded_checksum_catches_a_later_corruption(tmp_path, server):
     assert state.status == "checksum mismatch" and state.expected_sha256 == SHA
     planned = D.plan([wf])
     assert not planned.fetch and len(planned.problems) == 1
-    assert planned.problems[0].startswith(f"The test network file {wf.path} does not match the sha256 recorded at its first download")
+    assert planned.problems[0].startswith(
+        f"The test network file {wf.path} does not match the sha256 recorded at its first download"
+    )
     assert "delete it and run `vggtface models download test`" in planned.problems[0]
     with pytest.raises(UserError, match="does not match the sha256 recorded"):
         D.download(wf)  # a run never replaces it silently
@@ -118,7 +130,9 @@ def test_a_file_put_in_place_by_hand_is_recorded_at_first_use(tmp_path):
 def test_an_error_page_is_not_a_checkpoint(tmp_path):
     with ModelServer(b"<html>quota exceeded</html>") as srv:
         wf = _file(tmp_path, srv.url())  # declared about 2 MB
-        with pytest.raises(UserError, match=r"gave 27 bytes where about 2.1 MB were expected \(an error page\?\); nothing was kept"):
+        with pytest.raises(
+            UserError, match=r"gave 27 bytes where about 2.1 MB were expected \(an error page\?\); nothing was kept"
+        ):
             D.download(wf)
     assert not wf.path.exists() and not wf.path.with_name("model.bin.part").exists()
 
@@ -129,11 +143,27 @@ def test_offline_refuses_with_the_manual_command_and_the_path(tmp_path, server, 
     with pytest.raises(UserError) as err:
         D.download(wf)
     msg = str(err.value)
-    assert server.requests == [] and "\n" not in msg and msg.count(". ") == 0  # one sentence, nothing asked of the server
+    assert (
+        server.requests == [] and "\n" not in msg and msg.count(". ") == 0
+    )  # one sentence, nothing asked of the server
     assert f"is not at {wf.path} and cannot be downloaded (offline mode is on" in msg
-    assert f"`curl -L -o model.bin {server.url()}`" in msg and msg.endswith(f"put it at {wf.path}, or set geometry.weights=/path/to/model.bin.")
-    planned = D.plan([wf, WeightFile(name="opt", group="test", purpose="optional", licence="", path=tmp_path / "o.bin",
-                                     url=server.url(), optional=True)])
+    assert f"`curl -L -o model.bin {server.url()}`" in msg and msg.endswith(
+        f"put it at {wf.path}, or set geometry.weights=/path/to/model.bin."
+    )
+    planned = D.plan(
+        [
+            wf,
+            WeightFile(
+                name="opt",
+                group="test",
+                purpose="optional",
+                licence="",
+                path=tmp_path / "o.bin",
+                url=server.url(),
+                optional=True,
+            ),
+        ]
+    )
     assert planned.fetch == [] and len(planned.problems) == 1 and [w.name for w, _ in planned.skipped] == ["opt"]
 
 
@@ -153,11 +183,20 @@ def test_an_unreachable_host_fails_at_once(tmp_path):
 
 
 def test_a_url_override_replaces_the_source(tmp_path, server, monkeypatch):
-    wf = WeightFile(name="test-model", group="test", purpose="test network", licence="", path=tmp_path / "m" / "uv.ckpt",
-                    gdrive_id="no-such-id", size=10 * len(PAYLOAD))
+    wf = WeightFile(
+        name="test-model",
+        group="test",
+        purpose="test network",
+        licence="",
+        path=tmp_path / "m" / "uv.ckpt",
+        gdrive_id="no-such-id",
+        size=10 * len(PAYLOAD),
+    )
     assert D.url_variable(wf) == "VGGTFACE_MODELS_URL_TEST_MODEL"
     monkeypatch.setenv("VGGTFACE_MODELS_URL_TEST_MODEL", server.url("uv.ckpt"))
-    assert D.source_url(wf) == server.url("uv.ckpt") and D.manual_command(wf).startswith("curl -L -o uv.ckpt http://127.0.0.1:")
+    assert D.source_url(wf) == server.url("uv.ckpt") and D.manual_command(wf).startswith(
+        "curl -L -o uv.ckpt http://127.0.0.1:"
+    )
     D.download(wf)  # a mirror is held to its own Content-Length, not to the official file's declared size
     assert wf.path.read_bytes() == PAYLOAD and server.requests == [("/uv.ckpt", None)]
 
@@ -166,8 +205,15 @@ def test_google_drive_through_gdown_is_checked_and_resumed(tmp_path, server, mon
     if importlib.util.find_spec("gdown") is None:
         pytest.skip("gdown is not installed (the models extra: pip install -e '.[models]')")
     monkeypatch.setattr(D, "GDRIVE_URL", server.url("uc") + "?id={id}")
-    wf = WeightFile(name="drive-model", group="test", purpose="drive network", licence="", path=tmp_path / "d" / "uv.ckpt",
-                    gdrive_id="abc", size=len(PAYLOAD))
+    wf = WeightFile(
+        name="drive-model",
+        group="test",
+        purpose="drive network",
+        licence="",
+        path=tmp_path / "d" / "uv.ckpt",
+        gdrive_id="abc",
+        size=len(PAYLOAD),
+    )
     assert D.manual_command(wf) == "gdown abc -O uv.ckpt"
     server.cut_after = 1_600_000
     with pytest.raises(UserError, match="Could not download uv.ckpt from Google Drive .*partial data is kept"):
@@ -182,8 +228,16 @@ def test_google_drive_through_gdown_is_checked_and_resumed(tmp_path, server, mon
 
 
 def test_a_hub_file_lives_in_the_hub_cache_and_is_checked_against_its_blob_name(tmp_path, monkeypatch):
-    wf = WeightFile(name="hub-model", group="test", purpose="hub network", licence="", hub_repo="org/net",
-                    hub_revision="a" * 40, hub_filename="model.safetensors", size=5)
+    wf = WeightFile(
+        name="hub-model",
+        group="test",
+        purpose="hub network",
+        licence="",
+        hub_repo="org/net",
+        hub_revision="a" * 40,
+        hub_filename="model.safetensors",
+        size=5,
+    )
     snap = tmp_path / "hf" / "hub" / "models--org--net" / "snapshots" / ("a" * 40) / "model.safetensors"
     assert D.file_path(wf) == snap and D.check(wf).status == "missing"
     blobs = snap.parents[2] / "blobs"
@@ -199,4 +253,6 @@ def test_a_hub_file_lives_in_the_hub_cache_and_is_checked_against_its_blob_name(
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     snap.unlink()
     assert D.blocked_reason(wf) == "HF_HUB_OFFLINE is set"
-    assert "`huggingface-cli download org/net model.safetensors --revision aaaa" in D.refusal(wf, "HF_HUB_OFFLINE is set")
+    assert "`huggingface-cli download org/net model.safetensors --revision aaaa" in D.refusal(
+        wf, "HF_HUB_OFFLINE is set"
+    )

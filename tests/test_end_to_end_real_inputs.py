@@ -20,7 +20,8 @@ def test_default_pipeline_on_real_photos_keeps_frames_and_names_the_missing_weig
     proc = run_cli(["run", str(photos), "-w", str(ws), "--set", f"template.path={template}"], env={"HF_HUB_OFFLINE": "1"})
     assert proc.returncode == 2
     err = proc.stderr.strip().splitlines()
-    assert "Traceback" not in proc.stderr and err[0].startswith("Error: ") and err[0].endswith(" problems, found before any stage ran:")
+    assert "Traceback" not in proc.stderr
+    assert err[0].startswith("Error: ") and err[0].endswith(" problems, found before any stage ran:")
     assert "Stage 'geometry'" in err[1] and "huggingface-cli download facebook/VGGT-1B" in err[1]  # all missing pieces at once
     assert any("Stage 'uv'" in line for line in err[3:])
     assert Workspace(ws).current("frames") is None  # refused before the first stage, not after VGGT's minutes

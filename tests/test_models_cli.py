@@ -32,8 +32,13 @@ def env(tmp_path):
         "[vggtface.geometry]\ntoy-weights = tests.toy_weights:ToyWeightsGeometry\n"
     )
     out = {k: v for k, v in os.environ.items() if not k.startswith(("VGGTFACE_", "HF_", "TORCH_HOME"))}
-    out.update(PYTHONPATH=os.pathsep.join([str(site), str(PROJECT_ROOT)]), VGGTFACE_QUIET="1",
-               VGGTFACE_CACHE=str(tmp_path / "cache"), TORCH_HOME=str(tmp_path / "torch"), HF_HOME=str(tmp_path / "hf"))
+    out.update(
+        PYTHONPATH=os.pathsep.join([str(site), str(PROJECT_ROOT)]),
+        VGGTFACE_QUIET="1",
+        VGGTFACE_CACHE=str(tmp_path / "cache"),
+        TORCH_HOME=str(tmp_path / "torch"),
+        HF_HOME=str(tmp_path / "hf"),
+    )
     return out
 
 
@@ -43,8 +48,21 @@ def _run(args, env, **extra):
 
 
 def _toy_run(ws, *more):
-    return ["run", str(ws), "-w", str(ws), "--until", "geometry", "--set", "template=toy", "--set", "frames=toy",
-            "--set", "geometry=toy-weights", *more]
+    return [
+        "run",
+        str(ws),
+        "-w",
+        str(ws),
+        "--until",
+        "geometry",
+        "--set",
+        "template=toy",
+        "--set",
+        "frames=toy",
+        "--set",
+        "geometry=toy-weights",
+        *more,
+    ]
 
 
 def test_run_downloads_a_missing_model_first_and_offline_says_how_to_get_it(tmp_path, env):
@@ -58,7 +76,11 @@ def test_run_downloads_a_missing_model_first_and_offline_says_how_to_get_it(tmp_
         proc = _run(_toy_run(ws), env)
         assert proc.returncode == 0, proc.stderr
         first = proc.stderr.splitlines()[0]
-        assert first == f"Downloading the toy network file toy.bin (size unknown) from {srv.url('toy.bin')} (VGGTFACE_MODELS_URL_TOY_NET) to {target}"
+        assert (
+            first
+            == f"Downloading the toy network file toy.bin (size unknown) from {srv.url('toy.bin')} "
+            f"(VGGTFACE_MODELS_URL_TOY_NET) to {target}"
+        )
         assert target.read_bytes() == TOY
         assert float(Workspace(ws).current("geometry")["depth"][0, 0, 0]) == 42.0  # the plugin read the downloaded file
         again = _run(_toy_run(ws), env)
@@ -70,9 +92,13 @@ def test_run_downloads_a_missing_model_first_and_offline_says_how_to_get_it(tmp_
             assert proc.returncode == 2, proc.stderr
             lines = proc.stderr.strip().splitlines()
             assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-            assert lines[0].startswith("Error: Stage 'geometry' cannot run with plugin 'toy-weights': the toy network file toy.bin "
-                                       f"(size unknown) is not at {target} and cannot be downloaded (offline mode is on")
-            assert f"`curl -L -o toy.bin {srv.url('toy.bin')}`" in lines[0] and lines[0].endswith(f"and put it at {target}.")
+            assert lines[0].startswith(
+                "Error: Stage 'geometry' cannot run with plugin 'toy-weights': the toy network file toy.bin "
+                f"(size unknown) is not at {target} and cannot be downloaded (offline mode is on"
+            )
+            assert f"`curl -L -o toy.bin {srv.url('toy.bin')}`" in lines[0] and lines[0].endswith(
+                f"and put it at {target}."
+            )
         assert len(srv.requests) == 1 and not target.exists()
 
         proc = _run(["stage", "run", "geometry", "-w", str(ws)], env)  # `stage run` fetches it too
@@ -85,13 +111,21 @@ def test_models_lists_what_the_default_plugins_need_and_where(tmp_path, env):
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     assert out.startswith(f"Model files of the default plugins (user cache {tmp_path / 'cache'}):")
-    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / "860abec7937da0a4c03c41d3c269c366e82abdf9"
-    for text in ("[vggt] VGGT-1B network (geometry=vggt)", f"path:    {snap / 'model.safetensors'}", "about 5 GB",
-                 "licence: CC BY-NC 4.0 (non-commercial use only)",
-                 "[pixel3dmm] Pixel3DMM UV network (uv=pixel3dmm)", f"path:    {tmp_path / 'cache' / 'models' / 'pixel3dmm' / 'uv.ckpt'}",
-                 "source:  Google Drive file 1SDV_8_qWTe__rX_8e4Fi-BE3aES0YzJY", "about 2.1 GB",
-                 f"path:    {tmp_path / 'torch' / 'hub' / 'checkpoints' / 'mobilenet0.25_Final.pth'}",
-                 f"path:    {tmp_path / 'torch' / 'hub' / 'checkpoints' / 'face_parsing.farl.celebm.main_ema_181500_jit.pt'}"):
+    snap = (
+        tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    )
+    for text in (
+        "[vggt] VGGT-1B network (geometry=vggt)",
+        f"path:    {snap / 'model.safetensors'}",
+        "about 5 GB",
+        "licence: CC BY-NC 4.0 (non-commercial use only)",
+        "[pixel3dmm] Pixel3DMM UV network (uv=pixel3dmm)",
+        f"path:    {tmp_path / 'cache' / 'models' / 'pixel3dmm' / 'uv.ckpt'}",
+        "source:  Google Drive file 1SDV_8_qWTe__rX_8e4Fi-BE3aES0YzJY",
+        "about 2.1 GB",
+        f"path:    {tmp_path / 'torch' / 'hub' / 'checkpoints' / 'mobilenet0.25_Final.pth'}",
+        f"path:    {tmp_path / 'torch' / 'hub' / 'checkpoints' / 'face_parsing.farl.celebm.main_ema_181500_jit.pt'}",
+    ):
         assert text in out, text
     assert out.count("state:   missing") == 4
     assert _run(["models", "list"], env).stdout == out
@@ -103,8 +137,10 @@ def test_models_download_facer_puts_the_files_where_torch_hub_looks(tmp_path, en
     det, par = b"det" + os.urandom(3000), b"par" + os.urandom(7000)
     hub = tmp_path / "torch" / "hub" / "checkpoints"
     with ModelServer(det) as s1, ModelServer(par) as s2:
-        env.update(VGGTFACE_MODELS_URL_FACER_DETECTOR=s1.url("mobilenet0.25_Final.pth"),
-                   VGGTFACE_MODELS_URL_FACER_PARSER=s2.url("parser.pt"))
+        env.update(
+            VGGTFACE_MODELS_URL_FACER_DETECTOR=s1.url("mobilenet0.25_Final.pth"),
+            VGGTFACE_MODELS_URL_FACER_PARSER=s2.url("parser.pt"),
+        )
         proc = _run(["models", "download", "facer"], env)
         assert proc.returncode == 0, proc.stderr
     assert (hub / "mobilenet0.25_Final.pth").read_bytes() == det
@@ -121,17 +157,22 @@ def test_models_download_offline_and_unknown_names_are_one_sentence(tmp_path, en
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     target = tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
-    assert len(lines) == 1 and lines[0].startswith(f"Error: The Pixel3DMM UV network file uv.ckpt (about 2.1 GB) is not at {target}")
+    assert len(lines) == 1 and lines[0].startswith(
+        f"Error: The Pixel3DMM UV network file uv.ckpt (about 2.1 GB) is not at {target}"
+    )
     assert "`gdown 1SDV_8_qWTe__rX_8e4Fi-BE3aES0YzJY -O uv.ckpt`" in lines[0]
     assert lines[0].endswith(f"put it at {target}, or set uv.checkpoint=/path/to/uv.ckpt.")
     proc = _run(["models", "download", "vgg"], env)
-    assert proc.returncode == 2 and proc.stderr.strip() == "Error: Unknown model group 'vgg'; choose from facer, pixel3dmm, vggt, all."
+    assert (
+        proc.returncode == 2
+        and proc.stderr.strip() == "Error: Unknown model group 'vgg'; choose from facer, pixel3dmm, vggt, all."
+    )
 
 
 def test_plugins_agrees_with_the_run_about_offline_weights(tmp_path, env):
     proc = _run(["plugins", "uv"], env, VGGTFACE_OFFLINE="1")
     assert proc.returncode == 0, proc.stderr
-    block = proc.stdout[proc.stdout.index("  pixel3dmm (default)"):]
+    block = proc.stdout[proc.stdout.index("  pixel3dmm (default)") :]
     status = next(line for line in block.splitlines() if line.strip().startswith("status:"))
     assert "unavailable: the Pixel3DMM UV network file uv.ckpt (about 2.1 GB) is not at" in status
     assert "cannot be downloaded (offline mode is on" in status and "`vggtface models download pixel3dmm`" in status

@@ -321,8 +321,9 @@ def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, of
     proc, seconds = _cli(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, the command, the path
-    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, command, path
+    rev = "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / rev
     assert f"is not at {snap / 'model.safetensors'} and cannot be downloaded" in lines[0]
     assert "(HF_HUB_OFFLINE is set)" in lines[0] or "(127.0.0.1 cannot be reached: no network?)" in lines[0]
     assert "`huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in lines[0]

@@ -16,9 +16,15 @@ from vggtface.user_cache import user_cache_dir
 
 
 def toy_file() -> WeightFile:
-    return WeightFile(name="toy-net", group="toy", purpose="toy network", licence="test only",
-                      path=user_cache_dir() / "models" / "toy" / "toy.bin", url="https://models.invalid/toy.bin",
-                      size=None)
+    return WeightFile(
+        name="toy-net",
+        group="toy",
+        purpose="toy network",
+        licence="test only",
+        path=user_cache_dir() / "models" / "toy" / "toy.bin",
+        url="https://models.invalid/toy.bin",
+        size=None,
+    )
 
 
 class ToyWeightsGeometry(Plugin):
@@ -39,5 +45,12 @@ class ToyWeightsGeometry(Plugin):
         depth = np.full((v, 4, 4), first, np.float32)
         ext = np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1))
         k = np.tile(np.array([[4, 0, 2], [0, 4, 2], [0, 0, 1]], np.float32), (v, 1, 1))
-        return Result(arrays={"depth": depth, "depth_conf": np.ones_like(depth), "points": np.zeros((v, 4, 4, 3), np.float32),
-                              "extrinsic": ext, "intrinsic": k})
+        return Result(
+            arrays={
+                "depth": depth,
+                "depth_conf": np.ones_like(depth),
+                "points": np.zeros((v, 4, 4, 3), np.float32),
+                "extrinsic": ext,
+                "intrinsic": k,
+            }
+        )

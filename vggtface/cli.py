@@ -34,7 +34,7 @@ stage_app = typer.Typer(no_args_is_help=True, help="Run or list single stages of
 app.add_typer(stage_app, name="stage")
 models_app = typer.Typer(
     no_args_is_help=False,
-    help="The model files the default plugins need (where cached, size, licence, state); `models download` fetches them.",
+    help="The model files the default plugins need (where, size, licence, state); `models download` fetches them.",
 )
 app.add_typer(models_app, name="models")
 
@@ -118,7 +118,7 @@ def run(
     fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
     offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Run the whole pipeline on INPUT; cached stages are reused; missing model files are downloaded first (unless --offline).
+    """Run the whole pipeline on INPUT; cached stages are reused; missing model files are fetched first (not --offline).
 
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
@@ -269,7 +269,8 @@ def _weights_status(plugin, params) -> tuple[str | None, str | None]:
     return None, downloads.notice(fetchable) if fetchable else None
 
 
-MODEL_SETS_HELP = "Another plugin or its params, as for `run` (e.g. geometry.hub_repo=facebook/VGGT-1B-Commercial); repeatable."
+MODEL_SETS_HELP = "Another plugin or params, as for `run` (geometry.hub_repo=facebook/VGGT-1B-Commercial); repeatable."
+VERIFY_HELP = "Hash every present file and compare it with its pinned, recorded or hub sha256."
 
 
 def _declared_weights(sets: List[str]):
@@ -288,7 +289,8 @@ def _declared_weights(sets: List[str]):
 def _state_text(state) -> str:
     wf, sha = state.file, (state.actual_sha256 or state.expected_sha256)[:16]
     if state.status == "partial":
-        return f"partial ({downloads.about(state.size).removeprefix('about ')} so far; `vggtface models download {wf.group}` resumes it)"
+        done = downloads.about(state.size).removeprefix("about ")
+        return f"partial ({done} so far; `vggtface models download {wf.group}` resumes it)"
     if state.status == "recorded":
         return f"present, sha256 {sha}... recorded at download (size and time unchanged; --verify hashes it)"
     if state.status == "present":
@@ -325,8 +327,9 @@ def _models_list(sets: List[str], verify: bool) -> None:
     elif missing:
         groups = sorted({wf.group for wf in missing})
         total = downloads.about(sum(wf.size or 0 for wf in missing))
-        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {' '.join(groups) if len(groups) == 1 else 'all'}`"
-              " (`vggtface run` also fetches them before its first stage, unless --offline).")
+        which = groups[0] if len(groups) == 1 else "all"
+        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {which}` "
+              "(`vggtface run` also fetches them before its first stage, unless --offline).")
     else:
         _echo("Every file a run would read is present.")
 
@@ -335,9 +338,9 @@ def _models_list(sets: List[str], verify: bool) -> None:
 def models(
     ctx: typer.Context,
     set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
-    verify: bool = typer.Option(False, "--verify", help="Hash every present file and compare it with its pinned, recorded or hub sha256."),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
 ) -> None:
-    """The model files each default plugin needs: where they are cached, size, licence and state (the same as `models list`)."""
+    """The model files each default plugin needs: where they are kept, size, licence, state (as `models list`)."""
     if ctx.invoked_subcommand is None:
         _models_list(set_, verify)
 
@@ -345,7 +348,7 @@ def models(
 @models_app.command("list")
 def models_list(
     set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
-    verify: bool = typer.Option(False, "--verify", help="Hash every present file and compare it with its pinned, recorded or hub sha256."),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
 ) -> None:
     """The model files each default plugin needs: where they are cached, size, licence and state."""
     _models_list(set_, verify)

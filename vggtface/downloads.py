@@ -73,7 +73,7 @@ def url_variable(wf: WeightFile) -> str:
 
 
 def override_url(wf: WeightFile) -> str:
-    """The URL given by :func:`url_variable` for a URL or Google Drive file ('' when unset; the hub uses HF_ENDPOINT)."""
+    """The URL from :func:`url_variable` for a URL or Drive file ('' when unset; the hub's mirror is HF_ENDPOINT)."""
     return "" if wf.source == "hub" else os.environ.get(url_variable(wf), "").strip()
 
 
@@ -175,8 +175,14 @@ def read_record(path: Path) -> dict | None:
 def write_record(path: Path, sha256: str, source: str) -> None:
     """Record ``path``'s sha256 with its current size and modification time (atomic; best effort)."""
     st = path.stat()
-    rec = {"path": str(path.absolute()), "sha256": sha256, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
-           "source": source, "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    rec = {
+        "path": str(path.absolute()),
+        "sha256": sha256,
+        "size": st.st_size,
+        "mtime_ns": st.st_mtime_ns,
+        "source": source,
+        "recorded": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
     target = _record_path(path)
     tmp = target.with_name(f".{target.name}.{os.getpid()}")
     try:
@@ -278,11 +284,22 @@ def mismatch_sentence(state: FileState) -> str:
     """One sentence on a file that is there but wrong (``checksum mismatch`` or ``too small``)."""
     wf = state.file
     if state.status == "too small":
-        return (f"The {wf.purpose} file {state.path} has only {state.size} bytes where {about(wf.size)} were expected "
-                f"(truncated or another file): delete it and run `vggtface models download {wf.group}`.")
-    against = "its pinned sha256" if wf.sha256 else "the sha256 the hub gave it" if wf.source == "hub" else "the sha256 recorded at its first download"
-    return (f"The {wf.purpose} file {state.path} does not match {against} ({state.expected_sha256[:12]}..., now "
-            f"{state.actual_sha256[:12]}...): it is damaged or was replaced; delete it and run `vggtface models download {wf.group}`.")
+        return (
+            f"The {wf.purpose} file {state.path} has only {state.size} bytes where {about(wf.size)} were expected "
+            f"(truncated or another file): delete it and run `vggtface models download {wf.group}`."
+        )
+    against = (
+        "its pinned sha256"
+        if wf.sha256
+        else "the sha256 the hub gave it"
+        if wf.source == "hub"
+        else "the sha256 recorded at its first download"
+    )
+    return (
+        f"The {wf.purpose} file {state.path} does not match {against} ({state.expected_sha256[:12]}..., now "
+        f"{state.actual_sha256[:12]}...): it is damaged or was replaced; delete it and run "
+        f"`vggtface models download {wf.group}`."
+    )
 
 
 # --------------------------------------------------------------------------------- messages
@@ -300,9 +317,11 @@ def refusal(wf: WeightFile, reason: str) -> str:
     """One sentence: ``wf`` is missing and cannot be fetched (``reason``), the command that
     fetches it elsewhere and the path to put it at."""
     local = f", or set {wf.local_param}=/path/to/{wf.filename}" if wf.local_param else ""
-    return (f"the {wf.purpose} file {wf.filename} ({about(wf.size)}) is not at {file_path(wf)} and cannot be downloaded "
-            f"({reason}): fetch it where there is network with `{manual_command(wf)}` (or `vggtface models download "
-            f"{wf.group}`) and put it at {file_path(wf)}{local}.")
+    return (
+        f"the {wf.purpose} file {wf.filename} ({about(wf.size)}) is not at {file_path(wf)} and cannot be downloaded "
+        f"({reason}): fetch it where there is network with `{manual_command(wf)}` (or `vggtface models download "
+        f"{wf.group}`) and put it at {file_path(wf)}{local}."
+    )
 
 
 def reachable(url: str, timeout: float = 1.0) -> bool:
@@ -342,7 +361,8 @@ def notice(files: Sequence[WeightFile]) -> str | None:
     if not missing:
         return None
     if len(missing) == 1:
-        return f"weights not cached; will download {about(missing[0].size)} from {describe_source(missing[0])} on first use"
+        wf = missing[0]
+        return f"weights not cached; will download {about(wf.size)} from {describe_source(wf)} on first use"
     where = "; ".join(f"{wf.filename} from {describe_source(wf)}" for wf in missing)
     return f"weights not cached; will download {about(sum(wf.size or 0 for wf in missing))} ({where}) on first use"
 
@@ -403,7 +423,6 @@ def fetch_url(wf: WeightFile, url: str, dest: Path, timeout: float = 30.0, _agai
     import urllib.error
     import urllib.request
 
-
     part = dest.with_name(dest.name + ".part")
     have = part.stat().st_size if part.is_file() else 0
     headers = {"User-Agent": f"vggtface/{__version__}"}
@@ -421,8 +440,10 @@ def fetch_url(wf: WeightFile, url: str, dest: Path, timeout: float = 30.0, _agai
             part.unlink(missing_ok=True)
             if _again:
                 return fetch_url(wf, url, dest, timeout, _again=False)
-        raise UserError(f"Could not download {wf.filename} from {url} (HTTP {exc.code} {exc.reason}); fetch it by hand "
-                        f"with `{manual_command(wf)}` and put it at {dest}.") from None
+        raise UserError(
+            f"Could not download {wf.filename} from {url} (HTTP {exc.code} {exc.reason}); fetch it by hand "
+            f"with `{manual_command(wf)}` and put it at {dest}."
+        ) from None
     except (urllib.error.URLError, OSError, http.client.HTTPException, ValueError) as exc:
         reason = getattr(exc, "reason", exc)
         kept = f"; {keep}" if have else ""
@@ -436,7 +457,10 @@ def fetch_url(wf: WeightFile, url: str, dest: Path, timeout: float = 30.0, _agai
                 part.unlink(missing_ok=True)
                 if _again:
                     return fetch_url(wf, url, dest, timeout, _again=False)
-                raise UserError(f"The server of {url} answered a resumed download with the wrong bytes; delete {part} and try again.")
+                raise UserError(
+                    f"The server of {url} answered a resumed download with the wrong bytes; delete {part} and "
+                    "try again."
+                )
         else:  # 200: the whole file (a server that ignores Range sends it all again)
             have = 0
             total = int(length) if length and length.isdigit() else None
@@ -453,8 +477,10 @@ def fetch_url(wf: WeightFile, url: str, dest: Path, timeout: float = 30.0, _agai
                     h.update(chunk)
                     done += len(chunk)
             except (OSError, http.client.HTTPException) as exc:
-                raise UserError(f"The download of {wf.filename} from {url} stopped after {done} of "
-                                f"{total if total is not None else '?'} bytes ({type(exc).__name__}); {keep}.") from None
+                raise UserError(
+                    f"The download of {wf.filename} from {url} stopped after {done} of "
+                    f"{total if total is not None else '?'} bytes ({type(exc).__name__}); {keep}."
+                ) from None
     if total is not None and done != total:
         raise UserError(f"The download of {wf.filename} from {url} stopped after {done} of {total} bytes; {keep}.")
     _sized(wf, done, url, part)
@@ -477,11 +503,15 @@ def fetch_gdrive(wf: WeightFile, dest: Path) -> Path:
         out = gdown.download(url=url, output=str(part), quiet=not enabled(), resume=True)
     except Exception as exc:  # gdown's FileURLRetrievalError (quota, permissions), requests' network errors
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise UserError(f"Could not download {wf.filename} from Google Drive ({first[:200]}); partial data is kept "
-                        f"for a retry, or {manual}.") from None
+        raise UserError(
+            f"Could not download {wf.filename} from Google Drive ({first[:200]}); partial data is kept "
+            f"for a retry, or {manual}."
+        ) from None
     if not out or not part.is_file():
-        raise UserError(f"gdown did not finish {wf.filename} (several partial files beside {part}?); delete them and "
-                        f"try again, or {manual}.")
+        raise UserError(
+            f"gdown did not finish {wf.filename} (several partial files beside {part}?); delete them and "
+            f"try again, or {manual}."
+        )
     _sized(wf, part.stat().st_size, url, part)
     return _finish(wf, part, dest, sha256_of(part), url)
 
@@ -496,13 +526,17 @@ def fetch_hub(wf: WeightFile) -> Path:
         got = Path(hf_hub_download(wf.hub_repo, wf.hub_filename, revision=wf.hub_revision or None))
     except Exception as exc:  # gated repositories, network and HTTP errors of any kind
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise UserError(f"Could not download {wf.hub_filename} from {describe_source(wf)} ({type(exc).__name__}: "
-                        f"{first[:200]}); fetch it with `{manual_command(wf)}` (`huggingface-cli login` first for a "
-                        f"gated repository){', or set ' + wf.local_param + '=/path/to/' + wf.filename if wf.local_param else ''}.") from None
+        raise UserError(
+            f"Could not download {wf.hub_filename} from {describe_source(wf)} ({type(exc).__name__}: "
+            f"{first[:200]}); fetch it with `{manual_command(wf)}` (`huggingface-cli login` first for a "
+            f"gated repository){', or set ' + wf.local_param + '=/path/to/' + wf.filename if wf.local_param else ''}."
+        ) from None
     expected = _hub_blob_sha(got)
     if expected and sha256_of(got) != expected:
-        raise UserError(f"The hub file {got} does not match its sha256 {expected[:12]}...: delete {got.resolve()} and "
-                        f"run `vggtface models download {wf.group}` again.")
+        raise UserError(
+            f"The hub file {got} does not match its sha256 {expected[:12]}...: delete {got.resolve()} and "
+            f"run `vggtface models download {wf.group}` again."
+        )
     return got
 
 
@@ -525,7 +559,10 @@ def download(wf: WeightFile, echo: Echo | None = None, replace: bool = False) ->
                 raise UserError(mismatch_sentence(state))
             state.path.unlink()
         if echo is not None:
-            echo(f"Downloading the {wf.purpose} file {wf.filename} ({about(wf.size)}) from {describe_source(wf)} to {dest}")
+            echo(
+                f"Downloading the {wf.purpose} file {wf.filename} ({about(wf.size)}) from {describe_source(wf)} "
+                f"to {dest}"
+            )
         if wf.source == "hub":
             return fetch_hub(wf)
         if override_url(wf) or wf.source == "url":

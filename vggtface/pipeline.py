@@ -198,7 +198,7 @@ class Pipeline:
                 except UserError:
                     stored = False
             if not stored:
-                planned = downloads.plan(rs.plugin.weights(rs.params))  # availability() leaves these files to the runner
+                planned = downloads.plan(rs.plugin.weights(rs.params))  # availability() leaves these to the runner
                 problems += [self._cannot(rs, sentence) for sentence in planned.problems]
                 fetch += [(stage, wf) for wf in planned.fetch]
                 reason = rs.plugin.availability(rs.params)

@@ -78,7 +78,8 @@ def byte_progress(chunks: Iterable[bytes], description: str, total: int | None, 
     from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn, TransferSpeedColumn
 
     console = Console(file=stream if stream is not None else sys.stderr, force_terminal=True if forced() else None)
-    columns = (TextColumn("  {task.description}"), BarColumn(), DownloadColumn(), TransferSpeedColumn(), TimeRemainingColumn())
+    columns = (TextColumn("  {task.description}"), BarColumn(), DownloadColumn(), TransferSpeedColumn(),
+               TimeRemainingColumn())
     with Progress(*columns, transient=True, console=console) as bar:
         task = bar.add_task(description, total=total, completed=done)
         for chunk in chunks:

@@ -72,7 +72,9 @@ def mask_notice(params: MaskParams) -> str | None:
     if params.mask != "facer":
         return None
     why = unusable(params.facer_detector_weights, params.facer_parser_weights)
-    return f"runs, but uv.mask=facer falls back to uv.mask={FALLBACK} ({why}): `vggtface models` says what to fetch" if why else None
+    if why is None:
+        return None
+    return f"runs, but uv.mask=facer falls back to uv.mask={FALLBACK} ({why}): `vggtface models` says what to fetch"
 
 
 def mask_availability(params: MaskParams) -> str | None:

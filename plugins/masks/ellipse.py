@@ -70,7 +70,7 @@ def ellipse_mask(box: tuple[float, float, float], height: int, width: int) -> np
 
 
 def ellipse_masks(images: np.ndarray, size: int) -> tuple[np.ndarray, list[bool]]:
-    """Masks [V,size,size] float32 in [0,1] for square crops ``images`` u8 [V,S,S,3], and whether a face was found per view."""
+    """Masks [V,size,size] float32 in [0,1] for square crops ``images`` u8 [V,S,S,3]; whether each view had a face."""
     out = np.ones((len(images), size, size), np.float32)
     found = []
     for i, image in enumerate(images):

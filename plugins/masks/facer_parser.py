@@ -85,7 +85,8 @@ def unusable(detector: str = "", parser: str = "") -> str | None:
     not counted: their absence is an error (:func:`named_files_missing`)."""
     if importlib.util.find_spec("facer") is None:
         return "pyfacer is not installed"
-    missing = [p for p, named in zip(weight_files(detector, parser), (detector, parser)) if not named and not p.is_file()]
+    paths = zip(weight_files(detector, parser), (detector, parser))
+    missing = [p for p, named in paths if not named and not p.is_file()]
     if missing:
         return f"its model file(s) {' and '.join(p.name for p in missing)} are not in {missing[0].parent}"
     return None
@@ -95,7 +96,8 @@ def named_files_missing(detector: str = "", parser: str = "") -> str | None:
     """One sentence when a weights file named by uv.facer_detector_weights / uv.facer_parser_weights does not exist."""
     for path, name, param in zip(weight_files(detector, parser), (detector, parser), ("detector", "parser")):
         if name and not path.is_file():
-            return f"the face {param} weights file {path} does not exist: fix uv.facer_{param}_weights or leave it empty."
+            return (f"the face {param} weights file {path} does not exist: fix uv.facer_{param}_weights "
+                    "or leave it empty.")
     return None
 
 

@@ -28,8 +28,8 @@ LICENCE = (
 class Pixel3DMMParams(MaskParams):
     checkpoint: str = Field(
         default="",
-        description="Pixel3DMM uv.ckpt; empty: $PIXEL3DMM_UV_CKPT, else $PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt, "
-        "else the user cache's (downloaded on first use: `vggtface models download pixel3dmm`)",
+        description="Pixel3DMM uv.ckpt; empty: $PIXEL3DMM_UV_CKPT, else "
+        "$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt, else the user cache's (downloaded on first use)",
     )
     device: DeviceName = Field(default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
     batch_size: int = Field(default=4, ge=1, description="views per network call (each call also runs their mirror images)")

@@ -88,7 +88,8 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     np.testing.assert_array_equal(masks, fallback)
     assert attrs["mask"] == FALLBACK and attrs["mask_requested"] == "facer"
     (warning,) = attrs["warnings"]
-    assert warning.startswith(f"uv.mask=facer cannot run (pyfacer is not installed), so every pixel counts as face (uv.mask={FALLBACK}): ")
+    assert warning.startswith("uv.mask=facer cannot run (pyfacer is not installed), so every pixel counts as face "
+                              f"(uv.mask={FALLBACK}): ")
     assert "1-4 % per-vertex and 5-7 % chamfer error" in warning and "`vggtface models download facer`" in warning
     assert mask_resources(MaskParams()) == {"mask_fallback": f"{FALLBACK} (pyfacer is not installed)"}
     assert availability().startswith("mask=facer needs the pyfacer package")  # what loading the masker itself says

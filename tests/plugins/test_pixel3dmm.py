@@ -157,7 +157,8 @@ def test_missing_package_and_checkpoint_messages(tmp_path, monkeypatch):
     with pytest.raises(UserError, match="needs the Pixel3DMM package"):
         Pixel3DMMUV().run({"frames": _Frames(np.zeros((2, 8, 8, 3), np.uint8), [])}, Pixel3DMMUV.Params(mask="none"))
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: object() if n == "pixel3dmm" else real(n, *a))
-    assert loader.checkpoint_path("") == loader.cache_checkpoint() and loader.availability("") is None  # the runner fetches it
+    assert loader.checkpoint_path("") == loader.cache_checkpoint()
+    assert loader.availability("") is None  # the runner fetches it (or says why not)
     assert f"checkpoint {tmp_path / 'x.ckpt'} does not exist" in loader.availability(str(tmp_path / "x.ckpt"))
     monkeypatch.setenv("PIXEL3DMM_CODE_BASE", str(tmp_path))
     assert loader.checkpoint_path("") == tmp_path / "pretrained_weights" / "uv.ckpt"

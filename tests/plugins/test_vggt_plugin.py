@@ -79,14 +79,17 @@ def test_hub_weights_are_declared_for_the_runner_and_a_local_file_is_checked(tmp
     plugin = P.VGGTGeometry()
     assert plugin.availability(P.VGGTParams()) is None  # missing hub weights: the runner fetches them or says why not
     (wf,) = plugin.weights(P.VGGTParams())
-    assert (wf.hub_repo, wf.hub_revision, wf.hub_filename) == ("facebook/VGGT-1B", "860abec7937da0a4c03c41d3c269c366e82abdf9", "model.safetensors")
-    assert wf.group == "vggt" and wf.size == 5_000_000_000 and "CC BY-NC 4.0" in wf.licence and wf.local_param == "geometry.weights"
+    rev = "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    assert (wf.hub_repo, wf.hub_revision, wf.hub_filename) == ("facebook/VGGT-1B", rev, "model.safetensors")
+    assert wf.group == "vggt" and wf.size == 5_000_000_000 and "CC BY-NC 4.0" in wf.licence
+    assert wf.local_param == "geometry.weights"
     assert downloads.file_path(wf) == (tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots"
                                        / "860abec7937da0a4c03c41d3c269c366e82abdf9" / "model.safetensors")
     why = downloads.refusal(wf, "HF_HUB_OFFLINE is set")
     assert "huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in why
     (commercial,) = plugin.weights(P.VGGTParams(hub_repo="facebook/VGGT-1B-Commercial"))
-    assert commercial.name == "vggt-1b-commercial" and commercial.hub_revision == "main" and "VGGT License" in commercial.licence
+    assert commercial.name == "vggt-1b-commercial" and commercial.hub_revision == "main"
+    assert "VGGT License" in commercial.licence
     missing = tmp_path / "none.safetensors"
     assert plugin.weights(P.VGGTParams(weights=str(missing))) == []  # the user's file: not downloaded
     assert str(missing) in plugin.availability(P.VGGTParams(weights=str(missing)))

@@ -104,7 +104,8 @@ class RayBackend:
             import os
 
             ray = self._ray
-            offline = {k: os.environ[k] for k in ("VGGTFACE_OFFLINE", "HF_HUB_OFFLINE") if k in os.environ}  # --offline, on every node
+            # --offline (and HF_HUB_OFFLINE) on every node, not only where the driver runs
+            offline = {k: os.environ[k] for k in ("VGGTFACE_OFFLINE", "HF_HUB_OFFLINE") if k in os.environ}
 
             @ray.remote(max_restarts=0, max_task_retries=0)
             class BatchWorker:

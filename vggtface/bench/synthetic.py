@@ -260,8 +260,8 @@ HELD_OUT = "drift"
 """The family kept out of the choice of the defaults (written last, to report them)."""
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection",
-                      tracks: dict | None = None, uv: dict | None = None):
+def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0,
+                      fusion: str = "min-reprojection", tracks: dict | None = None, uv: dict | None = None):
     """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
@@ -321,7 +321,8 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
         if solver == "uv" and "classic" in families:
-            return "--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; add --family bend, blobs or drift."
+            return ("--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
+                    "add --family bend, blobs or drift.")
         if solver == "tracks":
             fields = KnnUVParams.model_fields
         elif solver == "uv":
@@ -436,8 +437,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
     ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv params (tracks.fit=affine); "
-                    "uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none instead of the layout's masks)")
+    ap.add_argument("--set", dest="sets", action="append", default=[],
+                    help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
+                    "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
+                    "instead of the layout's masks)")
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -480,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
         for fam in families:
             names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
             build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
-                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr, overrides.get("uv")))
+                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr,
+                                                         overrides.get("uv")))
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
