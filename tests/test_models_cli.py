@@ -176,3 +176,14 @@ def test_plugins_agrees_with_the_run_about_offline_weights(tmp_path, env):
     status = next(line for line in block.splitlines() if line.strip().startswith("status:"))
     assert "unavailable: the Pixel3DMM UV network file uv.ckpt (about 2.1 GB) is not at" in status
     assert "cannot be downloaded (offline mode is on" in status and "`vggtface models download pixel3dmm`" in status
+
+
+def test_batch_offline_reaches_its_workers(tmp_path, env):
+    (tmp_path / "cap1").mkdir()
+    args = ["batch", str(tmp_path / "cap1"), "-w", str(tmp_path / "root"), "--until", "geometry", "--set", "template=toy",
+            "--set", "frames=toy", "--set", "geometry=toy-weights", "--offline"]
+    proc = _run(args, env)
+    assert proc.returncode == 0, proc.stderr  # a failed capture is reported, not fatal (no --strict)
+    summary = (tmp_path / "root" / "batch.csv").read_text()
+    assert "cap1,failed" in summary and "cannot be downloaded (offline mode is on, by --offline" in summary
+    assert not (tmp_path / "cache" / "models" / "toy" / "toy.bin").exists()
