@@ -21,8 +21,8 @@ from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
-from vggtface.user_cache import user_cache_dir
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
+from vggtface.user_cache import user_cache_dir
 
 app = typer.Typer(
     add_completion=False,
@@ -293,6 +293,8 @@ def _state_text(state) -> str:
         return f"partial ({done} so far; `vggtface models download {wf.group}` resumes it)"
     if state.status == "recorded":
         return f"present, sha256 {sha}... recorded at download (size and time unchanged; --verify hashes it)"
+    if state.status == "present" and wf.source == "hub":
+        return f"present (the hub's sha256 {sha or '?'}...; --verify compares the file with it)"
     if state.status == "present":
         return "present (sha256 not recorded yet: recorded at first use, or now with --verify)"
     if state.status == "checksum ok":
