@@ -42,13 +42,12 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParam
 from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.none import no_solve
-from vggtface.plugins.solve.problem import from_inputs, reject_tracks
+from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-
-from .families import write_layout
-from .family_drift import write_drift_layout
-from .problems import make_case
+from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.families import write_layout
+from vggtface.synth.problems import make_case
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -263,7 +262,7 @@ HELD_OUT = "drift"
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0,
                       fusion: str = "min-reprojection", tracks: dict | None = None, uv: dict | None = None):
-    """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
+    """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs; ``uv``: params of that uv=folder (the bench's ``--set uv.NAME=VALUE``, e.g. the mask
@@ -306,8 +305,9 @@ def quick_cases():
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
-        keep = np.ones(case.problem.num_points, bool)
-        out[name] = (case.problem, case.true_points, case.problem.faces, keep, {})
+        problem = SolveProblem(**case.arrays)
+        keep = np.ones(problem.num_points, bool)
+        out[name] = (problem, case.true_points, problem.faces, keep, {})
     return out
 
 
