@@ -81,9 +81,9 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 
     from vggtface.bench.synthetic import sparse_groups
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.bench.problems import make_case
+    from tests.helpers import solve_case
 
-    problem = make_case(views=8, rows=14, cols=12, seed=2).problem
+    problem = solve_case(views=8, rows=14, cols=12, seed=2).problem
     visible = problem.visible.copy()
     visible[1:, 40] = False  # vertex 40: one view left
     visible[:, 41] = False  # vertex 41: none
@@ -164,3 +164,13 @@ def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, m
     assert err.startswith("--set ceres-topba.lam=-1: Input should be greater than or equal to 0")
     assert "preparing" not in err
     assert not made.exists()  # refused before the temporary folder was made
+
+
+def test_bench_uv_overrides_reach_the_layout_families_only():
+    """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
+    assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
+    why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    assert "the classic family's UV comes from the oracle" in why

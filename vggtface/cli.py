@@ -14,14 +14,15 @@ from typing import List, Optional
 
 import typer
 
-from vggtface import api, registry, signals
+from vggtface import api, downloads, registry, signals
 from vggtface.artifacts import Workspace
-from vggtface.config import to_toml
+from vggtface.config import defaults, merge, parse_overrides, to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
 from vggtface.errors import UserError, environment_fault
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
+from vggtface.user_cache import user_cache_dir
 
 app = typer.Typer(
     add_completion=False,
@@ -31,6 +32,11 @@ app = typer.Typer(
 )
 stage_app = typer.Typer(invoke_without_command=True, help="Run or list single stages of a workspace.")
 app.add_typer(stage_app, name="stage")
+models_app = typer.Typer(
+    no_args_is_help=False,
+    help="The model files the default plugins need (where, size, licence, state); `models download` fetches them.",
+)
+app.add_typer(models_app, name="models")
 
 
 @stage_app.callback()
@@ -38,7 +44,19 @@ def _stage_needs_a_command(ctx: typer.Context) -> None:
     if ctx.invoked_subcommand is None:  # (no_args_is_help would print the whole help, then fail)
         raise UserError("`vggtface stage` needs a command, run or list; see `vggtface stage --help`.")
 
+
 SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
+OFFLINE_HELP = "Never download model files: a missing one stops the run with how to get it (also VGGTFACE_OFFLINE=1)."
+
+
+def _go_offline(offline: bool) -> None:
+    """--offline: no download in this process or the workers it starts (VGGTFACE_OFFLINE, and
+    HF_HUB_OFFLINE so that huggingface_hub does not ask the hub either)."""
+    if offline:
+        import os
+
+        os.environ["VGGTFACE_OFFLINE"] = "1"
+        os.environ["HF_HUB_OFFLINE"] = "1"
 
 
 def _echo(text: str = "") -> None:
@@ -55,6 +73,9 @@ def _printer(verbose: bool = True, workspace: str | None = None):
     def on_event(stage: str, outcome, message: str) -> None:
         if outcome is None and message.startswith("warning:"):
             typer.echo(f"Warning: {message[len('warning:'):].strip()}", err=True)
+            return
+        if outcome is None and message.startswith("info:"):  # e.g. what is downloaded before the first stage
+            typer.echo(message[len("info:"):].strip(), err=True)
             return
         if outcome is None:
             _PROGRESS["running"] = stage
@@ -102,11 +123,13 @@ def run(
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
     force: List[str] = typer.Option([], help="Re-run this stage and the stages after it, even if cached (repeatable)."),
     fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Run the whole pipeline on INPUT; cached stages are reused.
+    """Run the whole pipeline on INPUT; cached stages are reused; missing model files are fetched first (not --offline).
 
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
+    _go_offline(offline)
     _check_stages(force, "--force")
     if until is not None:
         _stage_index(until)
@@ -129,8 +152,10 @@ def stage_run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file."),
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Bare param=value applies to STAGE."),
     force: bool = typer.Option(False, "--force", help="Re-run even if cached."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Run one STAGE on the workspace's current upstream artifacts."""
+    _go_offline(offline)
     _stage_index(stage)
     ws = Workspace(workspace)
     if not ws.exists():
@@ -227,12 +252,13 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 continue
             cls = info.cls
             plugin = cls()
+            why, note = _weights_status(plugin, cls.Params())
             try:
-                why = plugin.availability(cls.Params())
+                why = why or plugin.availability(cls.Params())
             except Exception as exc:  # availability must never break the listing
                 why = f"{type(exc).__name__}: {exc}"
             try:
-                note = None if why else plugin.notice(cls.Params())
+                note = None if why else note or plugin.notice(cls.Params())
             except Exception:  # like availability: never break the listing
                 note = None
             status = note or "ok" if not why else "unavailable: " + why.replace("\n", "\n              ")
@@ -245,6 +271,148 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 default = spec.get_default(call_default_factory=True)
                 ann = _type_name(spec.annotation)
                 _echo(f"      {field} ({ann}) = {default!r}  {spec.description or ''}")
+
+
+def _weights_status(plugin, params) -> tuple[str | None, str | None]:
+    """(why it cannot run, what it will download) from the plugin's declared model files, as a
+    run would decide: a missing required file that cannot be downloaded now, or the download notice."""
+    try:
+        files = [wf for wf in plugin.weights(params) if not wf.unused]
+    except Exception:  # like availability: never break the listing
+        return None, None
+    missing = [wf for wf in files if not downloads.check(wf).usable]
+    reasons = {wf.name: downloads.blocked_reason(wf) for wf in missing}
+    for wf in missing:
+        if reasons[wf.name] and not wf.optional:
+            return downloads.refusal(wf, reasons[wf.name]), None
+    fetchable = [wf for wf in missing if not reasons[wf.name]]
+    return None, downloads.notice(fetchable) if fetchable else None
+
+
+MODEL_SETS_HELP = "Another plugin or params, as for `run` (geometry.hub_repo=facebook/VGGT-1B-Commercial); repeatable."
+VERIFY_HELP = "Hash every present file and compare it with its pinned, recorded or hub sha256."
+
+
+def _declared_weights(sets: List[str]):
+    """(stage, plugin name, WeightFile) for every file the default plugins (with ``sets``) declare."""
+    cfg = merge(defaults(), parse_overrides(list(sets)))
+    out = []
+    for name in ORDER:
+        entry = dict(cfg[name])
+        plugin = registry.load(name, entry.pop("plugin"))
+        entry.pop("input", None)  # frames: where the photos are does not change what it needs
+        params = registry.make_params(name, plugin, entry)
+        out += [(name, plugin.name, wf) for wf in plugin.weights(params)]
+    return out
+
+
+def _state_text(state) -> str:
+    wf, sha = state.file, (state.actual_sha256 or state.expected_sha256)[:16]
+    if state.status == "partial":
+        done = downloads.about(state.size).removeprefix("about ")
+        return f"partial ({done} so far; `vggtface models download {wf.group}` resumes it)"
+    if state.status == "recorded":
+        return f"present, sha256 {sha}... recorded at download (size and time unchanged; --verify hashes it)"
+    if state.status == "present" and wf.source == "hub":
+        return f"present (the hub's sha256 {sha or '?'}...; --verify compares the file with it)"
+    if state.status == "present":
+        return "present (sha256 not recorded yet: recorded at first use, or now with --verify)"
+    if state.status == "checksum ok":
+        return f"checksum ok (sha256 {sha}...)"
+    if state.status == "checksum mismatch":
+        return f"CHECKSUM MISMATCH (expected {state.expected_sha256[:16]}..., is {state.actual_sha256[:16]}...)"
+    if state.status == "too small":
+        return f"TOO SMALL ({state.size} bytes: truncated or another file)"
+    return state.status
+
+
+def _models_list(sets: List[str], verify: bool) -> None:
+
+    rows = _declared_weights(sets)
+    offline = downloads.offline_reason(rows[0][2]) if rows else None
+    _echo(f"Model files of the default plugins (user cache {user_cache_dir()}{'; ' + offline if offline else ''}):")
+    missing = []
+    for stage, plugin, wf in rows:
+        state = downloads.check(wf, verify=verify)
+        _echo(f"[{wf.group}] {wf.purpose} ({stage}={plugin}{', optional' if wf.optional else ''})")
+        _echo(f"  file:    {wf.filename}, {downloads.about(wf.size)}")
+        _echo(f"  state:   {_state_text(state)}")
+        _echo(f"  path:    {state.path}")
+        _echo(f"  source:  {downloads.describe_source(wf)}")
+        _echo(f"  licence: {wf.licence}")
+        if wf.unused:
+            _echo(f"  note:    not used now: {wf.unused}")
+        if not state.usable and not wf.unused:
+            missing.append(wf)
+    if not rows:
+        _echo("  none: the chosen plugins need no model files")
+    elif missing:
+        groups = sorted({wf.group for wf in missing})
+        total = downloads.about(sum(wf.size or 0 for wf in missing))
+        which = groups[0] if len(groups) == 1 else "all"
+        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {which}` "
+              "(`vggtface run` also fetches them before its first stage, unless --offline).")
+    else:
+        _echo("Every file a run would read is present.")
+
+
+@models_app.callback(invoke_without_command=True)
+def models(
+    ctx: typer.Context,
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
+) -> None:
+    """The model files each default plugin needs: where they are kept, size, licence, state (as `models list`)."""
+    if ctx.invoked_subcommand is None:
+        _models_list(set_, verify)
+
+
+@models_app.command("list")
+def models_list(
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
+) -> None:
+    """The model files each default plugin needs: where they are cached, size, licence and state."""
+    _models_list(set_, verify)
+
+
+@models_app.command("download")
+def models_download(
+    names: List[str] = typer.Argument(None, help="vggt, pixel3dmm, facer or all (default: all)."),
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+) -> None:
+    """Fetch model files into their caches (progress bar on a terminal); a partial download is resumed,
+    a file failing its checksum is fetched again."""
+    rows = _declared_weights(set_)
+    groups = sorted({wf.group for _, _, wf in rows})
+    wanted = list(names or ["all"])
+    bad = [n for n in wanted if n != "all" and n not in groups]
+    if bad:
+        raise UserError(f"Unknown model group '{bad[0]}'; choose from {', '.join(groups + ['all'])}.")
+    chosen, skipped = [], []
+    for _, _, wf in rows:
+        if "all" not in wanted and wf.group not in wanted:
+            continue
+        if wf.unused and wf.group not in wanted:
+            skipped.append(wf)
+        elif wf.name not in {c.name for c in chosen}:
+            chosen.append(wf)
+    for wf in skipped:
+        _echo(f"skipped {wf.filename}: {wf.unused}; `vggtface models download {wf.group}` fetches it anyway")
+    failures = []
+    for wf in chosen:
+        try:
+            path = downloads.download(wf, echo=lambda line: typer.echo(line, err=True), replace=True)
+        except UserError as exc:
+            failures.append(str(exc))
+            continue
+        state = downloads.check(wf)
+        sha = (state.actual_sha256 or state.expected_sha256)[:16]
+        _echo(f"  {wf.filename}: {path}{f'  sha256 {sha}...' if sha else ''}")
+    if len(failures) == 1:
+        raise UserError(failures[0])
+    if failures:
+        raise UserError(f"{len(failures)} of {len(chosen)} downloads failed:\n" + "\n".join("  " + f for f in failures))
 
 
 @app.command()
@@ -358,9 +526,16 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+def _bench_summary(ep) -> str:
+    """The first line of a benchmark module's docstring, without its ```vggtface bench NAME``:` prefix."""
+    main = ep.load()
+    line = ((sys.modules[main.__module__].__doc__ or "").strip().splitlines() or [ep.name])[0]
+    return line.split(": ", 1)[1] if line.startswith("`") and ": " in line else line
+
+
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
-def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: synthetic or vggt.")) -> None:
-    """Benchmark tables (solvers on synthetic captures; VGGT speed and memory). Extra args go to it."""
+def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `vggtface bench help` lists them.")) -> None:
+    """Benchmark tables (solvers on synthetic captures, VGGT, the pipeline, batch, ...). Extra args go to it."""
     from importlib.metadata import entry_points
 
     eps = {ep.name: ep for ep in entry_points(group="vggtface.bench")}
@@ -368,7 +543,7 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
         _echo("Usage: vggtface bench NAME [ARGS]...\n")
         _echo("Benchmark tables; `vggtface bench NAME --help` lists the arguments of one.\n")
         for ep_name in sorted(eps):
-            _echo(f"  {ep_name:<12} {ep_name == 'synthetic' and 'solvers on synthetic captures (mm, px, s)' or ep_name == 'vggt' and 'VGGT speed and memory' or ep_name}")
+            _echo(f"  {ep_name:<15} {_bench_summary(eps[ep_name])}")
         return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")
@@ -390,8 +565,10 @@ def batch(
     retries: int = typer.Option(2, help="Times a capture whose worker died is run again."),
     strict: bool = typer.Option(False, "--strict", help="Exit 1 when any capture failed (default: report and exit 0)."),
     status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    _go_offline(offline)
     from vggtface.batch.command import batch_command
     code = batch_command(
         list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),
@@ -517,16 +694,22 @@ def _command_path(args: list[str]) -> str:
     """``vggtface`` and the (sub)command named at the start of ``args`` (an error raised before
     click made a context for it)."""
     words = ["vggtface"]
-    if args and args[0] in _commands():
+    commands = _commands(app)
+    if args and args[0] in commands:
         words.append(args[0])
-        if args[0] == "stage" and len(args) > 1 and args[1] in ("run", "list"):
+        group = commands[args[0]]
+        if group is not None and len(args) > 1 and args[1] in _commands(group):
             words.append(args[1])
     return " ".join(words)
 
 
-def _commands() -> set[str]:
-    names = {c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands}
-    return names | {g.name for g in app.registered_groups if g.name}
+def _commands(typer_app: typer.Typer) -> dict[str, typer.Typer | None]:
+    """Command name -> its sub-app (a group such as ``stage``) or None."""
+    out: dict[str, typer.Typer | None] = {
+        c.name or c.callback.__name__.replace("_", "-"): None for c in typer_app.registered_commands
+    }
+    out.update({g.name: g.typer_instance for g in typer_app.registered_groups if g.name})
+    return out
 
 
 def _issues_url() -> str:

@@ -52,6 +52,19 @@ def project_views(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.nda
     return px, z
 
 
+def squared_reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+    """||pi_i(p_j) - q_ij||^2 [V,N] (px^2) of points [N,3] projected into every view against tracks
+    [V,N,2] (px); +inf where a point is behind the camera."""
+    px, z = project_views(points, intrinsics, extrinsics)
+    s = np.sum((px - tracks) ** 2, axis=-1)
+    return np.where(z > 0, s, np.inf)
+
+
+def reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+    """||pi_i(p_j) - q_ij|| [V,N] (px): the square root of :func:`squared_reprojection_errors`."""
+    return np.sqrt(squared_reprojection_errors(points, intrinsics, extrinsics, tracks))
+
+
 def unproject_pixels(pixels: np.ndarray, depth: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
     """World points [...,3] of pixel positions [...,2] (+0.5 centres) at camera depth z [...]."""
     k = np.asarray(intrinsic, dtype=np.float64)
@@ -137,6 +150,18 @@ def camera_centers(extrinsics: np.ndarray) -> np.ndarray:
     """World positions [V,3] of the camera centres (-R^T t)."""
     e = np.asarray(extrinsics, dtype=np.float64)
     return -np.einsum("vji,vj->vi", e[:, :, :3], e[:, :, 3])
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals [N,3] (float64) of a triangle mesh, oriented by the
+    faces' winding (counter-clockwise seen from the side the normal points to)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], cr)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
 def umeyama(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
