@@ -64,11 +64,13 @@ def closed_port() -> int:
 
 
 def cli_process(args: list[str], **env: str) -> tuple[subprocess.CompletedProcess, float]:
-    """``python -m vggtface ARGS`` in a subprocess (quiet; ``env`` added; HF_HUB_OFFLINE only if
-    given there): the finished process and its wall seconds."""
+    """``python -m vggtface ARGS`` in a subprocess (quiet; ``env`` added; HF_HUB_OFFLINE and
+    VGGTFACE_OFFLINE only if given there: the tests that use it are about the network): the
+    finished process and its wall seconds."""
     full = dict(os.environ, VGGTFACE_QUIET="1", PYTHONPATH=str(PROJECT_ROOT), **env)
-    if "HF_HUB_OFFLINE" not in env:
-        full.pop("HF_HUB_OFFLINE", None)
+    for var in ("HF_HUB_OFFLINE", "VGGTFACE_OFFLINE"):
+        if var not in env:
+            full.pop(var, None)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120)
     return proc, time.perf_counter() - t0

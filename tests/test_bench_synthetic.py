@@ -191,3 +191,13 @@ def test_the_bench_finds_solvers_through_the_registry(monkeypatch):
         run_solver("run-only", problem, truth, faces, keep, 2000, {})
     with pytest.raises(SystemExit, match="unknown solver 'nope'; choose from .*ceres-topba"):
         run_solver("nope", problem, truth, faces, keep, 2000, {})
+
+
+def test_bench_uv_overrides_reach_the_layout_families_only():
+    """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
+    assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
+    why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    assert "the classic family's UV comes from the oracle" in why

@@ -31,7 +31,6 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("vggtface/cli.py", "vggtface.report"): "start-up: vggtface report",
     ("vggtface/demo.py", "vggtface.synth"): "start-up: the demo's renderer (cli imports demo)",
     ("vggtface/demo.py", "vggtface.evaluation"): "start-up: the demo's errors (cli imports demo)",
-    ("vggtface/bench/synthetic.py", "vggtface.plugins.tracks.knn_uv"): "start-up: --set tracks.* only",
 }
 
 

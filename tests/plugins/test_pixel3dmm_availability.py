@@ -17,8 +17,9 @@ def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, captur
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
-    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
-                "needs the Pixel3DMM package")
+    (tmp_path / "uv.ckpt").write_bytes(b"a checkpoint stand-in")  # the weights are there; the packages are not
+    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
+                         "--set", f"uv.checkpoint={tmp_path / 'uv.ckpt'}"], "needs the Pixel3DMM package")
     first, fix = err.splitlines()
-    assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
+    assert "pyfacer" not in err and first.count(". ") == 0 and first.endswith(".")  # without pyfacer: the fallback mask
     assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters

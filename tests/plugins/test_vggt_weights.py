@@ -209,8 +209,11 @@ def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, of
     proc, seconds = cli_process(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
-    assert "not in the Hugging Face cache" in lines[0] and ("HF_HUB_OFFLINE" in lines[0] or "cannot be reached" in lines[0])
-    assert lines[1].startswith("To fix: `huggingface-cli download facebook/VGGT-1B")
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, command, path
+    rev = "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / rev
+    assert f"is not at {snap / 'model.safetensors'} and cannot be downloaded" in lines[0]
+    assert "(HF_HUB_OFFLINE is set)" in lines[0] or "(127.0.0.1 cannot be reached: no network?)" in lines[0]
+    assert "`huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in lines[0]
     assert seconds < 15, seconds  # the interpreter's start-up; huggingface_hub's retries took 28 s
     assert not (tmp_path / "ws" / "template").exists()
