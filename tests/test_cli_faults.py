@@ -203,7 +203,7 @@ def test_refused_before_any_stage_runs_and_nothing_lost(built, tmp_path):
     tampered = tmp_path / "cap-tampered"
     shutil.copytree(cap, tampered, copy_function=os.link)
     record = json.loads((tampered / "capture.json").read_text())
-    record["template"]["fingerprint"] = "0123456789abcdef"
+    record["template"]["identity"]["resources"] = {"files": "sha256:0123456789abcdef"}  # made from other files
     replace_text(tampered / "capture.json", json.dumps(record))
 
     def prepare_saved_bad_value(ws: Path) -> None:
