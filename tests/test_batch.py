@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.pixel3dmm_support import write_tiny_checkpoint
 from tests.batch_support import BROKEN_SENTENCE, NAMES, SETS, UNTIL, captures, mesh_arrays, reference, set_args, stage_fingerprints
 from vggtface.artifacts import LOCK_NAME, Workspace
 from vggtface.batch import Capture, captures_from_inputs, read_manifest, read_status, run_batch
@@ -22,7 +23,6 @@ from vggtface.cli import main
 from vggtface.errors import UserError
 from vggtface.stages import ORDER
 
-DOUBLES = Path(__file__).resolve().parent / "doubles"
 
 
 def _stores(root: Path) -> list[str]:
@@ -109,8 +109,8 @@ def test_cli_user_errors_exit_2(tmp_path, capsys):
 
 
 @pytest.fixture
-def model_doubles(tmp_path, monkeypatch):
-    """A tiny random VGGT checkpoint and the Pixel3DMM package double (for the worker processes too)."""
+def tiny_models(tmp_path):
+    """Tiny random VGGT and Pixel3DMM checkpoints (the real networks, small sizes)."""
     import torch
     from safetensors.torch import save_file
 
@@ -122,18 +122,15 @@ def model_doubles(tmp_path, monkeypatch):
         model.camera_head.pose_branch.fc2.bias[7:] = 1.2
     vggt = tmp_path / "tiny.safetensors"
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(vggt))
-    ckpt = tmp_path / "uv.ckpt"
-    torch.save({"hyper_parameters": {"cfg": {"size": 1}}, "state_dict": {"net.gain": torch.tensor([2.0]), "net.offset": torch.tensor([-0.1])}}, ckpt)
-    double = str(DOUBLES / "pixel3dmm_package_double")
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([double, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=1)  # a small random Pixel3DMM UV network
     return [f"geometry.weights={vggt}", "geometry.preset=tiny", "geometry.image_size=56", "geometry.device=cpu",
             "uv=pixel3dmm", f"uv.checkpoint={ckpt}", "uv.mask=none", "uv.device=cpu", "uv.mirror_ensemble=false"]
 
 
-def test_model_workers_load_their_weights_once(tmp_path_factory, tmp_path, model_doubles):
+def test_model_workers_load_their_weights_once(tmp_path_factory, tmp_path, tiny_models):
     caps = captures(tmp_path_factory.getbasetemp())
     names = NAMES[:2]
-    summary = run_batch([Capture(str(caps[n])) for n in names], tmp_path / "root", sets=["template=procedural", *model_doubles],
+    summary = run_batch([Capture(str(caps[n])) for n in names], tmp_path / "root", sets=["template=procedural", *tiny_models],
                         until="uv", workers={"geometry": 1, "uv": 1, "cpu": 1})
     assert [r["status"] for r in summary.rows] == ["done"] * 2, [r["error"] for r in summary.rows]
     workers = {w["id"]: w for w in summary.workers}

@@ -298,7 +298,7 @@ def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, 
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.startswith("Error: 2 problems, found before any stage ran:")
     assert f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not exist" in err
-    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `pip install -e .`" in err
+    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `vggtface models download pixel3dmm`" in err
     assert len(err.strip().splitlines()) == 4  # the header, the geometry sentence, the uv sentence and its one line of what to do
     assert not ws.exists() or not (ws / "template").exists()  # nothing ran first
 
@@ -390,7 +390,7 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     monkeypatch.delenv("VGGTFACE_QUIET")
 
     capsys.readouterr()
-    uv = predict_uv(lambda batch: {"uv_map": torch.zeros(batch["tar_rgb"].shape[0], 1, 2, 8, 8)}, np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
+    uv = predict_uv(lambda x: torch.zeros(x.shape[0], 1, 2, 8, 8), np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
     err = capsys.readouterr().err
     assert uv.shape == (5, 8, 8, 2) and "uv: Pixel3DMM (images)" in err and "4/5" in err and "5/5" in err
     assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0
@@ -401,13 +401,16 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
 def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tmp_path, monkeypatch):
     import importlib.util
 
+    monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))  # no downloaded uv.ckpt
+    monkeypatch.delenv("PIXEL3DMM_UV_CKPT", raising=False)
+    monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "facer" else real(n, *a))
     err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
-                "needs the Pixel3DMM package")
+                "The Pixel3DMM checkpoint")
     first, fix = err.splitlines()
     assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
-    assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
+    assert fix.startswith("To fix: ") and "vggtface models download" in fix and len(err) < 450, len(err)
 
 
 # the Python API --------------------------------------------------------------------------------

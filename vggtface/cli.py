@@ -31,6 +31,8 @@ app = typer.Typer(
 )
 stage_app = typer.Typer(no_args_is_help=True, help="Run or list single stages of a workspace.")
 app.add_typer(stage_app, name="stage")
+models_app = typer.Typer(no_args_is_help=True, help="Model weights the default plugins need.")
+app.add_typer(models_app, name="models")
 
 SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
 
@@ -332,8 +334,30 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+@models_app.command("convert")
+def models_convert(
+    src: Path = typer.Argument(..., help="Pixel3DMM Lightning checkpoint (uv.ckpt)."),
+    out: Path = typer.Argument(..., help="safetensors file to write (weights + config as JSON metadata)."),
+    plugin: str = typer.Option("pixel3dmm", "--plugin", "-p", help="uv plugin whose checkpoint format SRC is in."),
+    trust_checkpoint: bool = typer.Option(
+        False, "--trust-checkpoint", help="Read SRC with full unpickling (may run code from the file); default: an allow-list."
+    ),
+) -> None:
+    """Convert a UV network checkpoint to safetensors, so that only a file that cannot run code is kept."""
+    uv = registry.load("uv", plugin)
+    convert = getattr(type(uv), "convert_checkpoint", None)
+    if convert is None:
+        raise UserError(f"The uv plugin '{plugin}' has no checkpoint conversion: use --plugin pixel3dmm.")
+    summary = convert(str(src), str(out), trust=trust_checkpoint)
+    _echo(f"wrote {out}: {summary['tensors']} tensors, {summary['values']:,} values, {summary['bytes'] / 2**20:.1f} MB")
+    if "backbone" in summary:
+        _echo(f"checked: it loads as uv={plugin} (backbone {summary['backbone']}; "
+              f"{len(summary['skipped'])} tensor(s) not on the UV path kept but unused)")
+    _echo(f"use it with --set uv.checkpoint={out}")
+
+
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
-def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: synthetic or vggt.")) -> None:
+def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: synthetic, vggt or models.")) -> None:
     """Benchmark tables (solvers on synthetic captures; VGGT speed and memory). Extra args go to it."""
     from importlib.metadata import entry_points
 
@@ -341,8 +365,10 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
     if name in ("--help", "-h", "help"):
         _echo("Usage: vggtface bench NAME [ARGS]...\n")
         _echo("Benchmark tables; `vggtface bench NAME --help` lists the arguments of one.\n")
+        about = {"synthetic": "solvers on synthetic captures (mm, px, s)", "vggt": "VGGT speed and memory",
+                 "models": "both networks at released size, every stage to the mesh (s, MB)"}
         for ep_name in sorted(eps):
-            _echo(f"  {ep_name:<12} {ep_name == 'synthetic' and 'solvers on synthetic captures (mm, px, s)' or ep_name == 'vggt' and 'VGGT speed and memory' or ep_name}")
+            _echo(f"  {ep_name:<12} {about.get(ep_name, ep_name)}")
         return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")

@@ -1,139 +1,131 @@
-"""Find and load the official Pixel3DMM UV network (package ``pixel3dmm`` and its ``uv.ckpt``).
+"""Find Pixel3DMM's UV weights and build our network from them.
 
 Checkpoint: the ``checkpoint`` parameter, else ``$PIXEL3DMM_UV_CKPT``, else
-``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it).
+``$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt`` (where the official installer puts it),
+else the user cache's ``models/pixel3dmm/uv.ckpt`` (``vggtface models download pixel3dmm``).
+Either the official Lightning ``uv.ckpt`` or a ``.safetensors`` file from ``vggtface models convert``.
 
-The official package reads ``PIXEL3DMM_CODE_BASE`` (its repository, for the assets it loads when
-the network is built), ``PIXEL3DMM_PREPROCESSED_DATA`` and ``PIXEL3DMM_TRACKING_OUTPUT`` at import.
-When they are unset, the code base is taken as the folder above ``pretrained_weights/`` of the
-checkpoint and the two output folders default to a temporary folder (this adapter writes nothing
-there).
+Loading (:func:`build_network`): the network is built from the stored config, sized from the
+weights (:mod:`.spec`), on the meta device, then the checkpoint's tensors are assigned to it.
+Every tensor of the network must be in the file with its shape, and every tensor of the file
+must be the network's or one of the names the UV path never reads (:data:`.spec.NOT_ON_UV_PATH`,
+listed in :attr:`LoadedNetwork.skipped`); anything else is a :class:`UserError` naming it.
 """
 
 from __future__ import annotations
 
-import importlib
 import importlib.util
 import os
-import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from vggtface.errors import UserError
+from vggtface.user_cache import user_cache_dir
 
-REPO = "https://github.com/SimonGiebenhain/pixel3dmm"
+from .checkpoint import read_weights
+from .spec import NOT_NETWORK, NOT_ON_UV_PATH, PREFIX, UVNetSpec, spec_from_weights
+
 INSTALL = (
-    f"To fix: `pip install -e .` in a clone of {REPO}, run its install_preprocessing_pipeline.sh and set "
-    "PIXEL3DMM_UV_CKPT=/path/to/uv.ckpt (or uv.checkpoint=...), or use uv=folder with the official scripts' UV maps."
+    "To fix: `vggtface models download pixel3dmm` (or set uv.checkpoint=/path/to/uv.ckpt or a converted "
+    ".safetensors), or use uv=folder with UV maps made elsewhere."
 )
 """The one line of what to do that follows each availability sentence."""
+TIMM_INSTALL = "To fix: `pip install 'vggtface[models]'` (or `pip install timm`), or use uv=folder."
 
 
-def checkpoint_path(param: str = "") -> Path | None:
-    """The uv.ckpt to use (it may not exist), or None when nothing names one."""
+def cache_checkpoint() -> Path:
+    """Where ``vggtface models download pixel3dmm`` keeps uv.ckpt: the user cache's models/pixel3dmm/."""
+    return user_cache_dir() / "models" / "pixel3dmm" / "uv.ckpt"
+
+
+def checkpoint_path(param: str = "") -> Path:
+    """The checkpoint to use (it may not exist)."""
     if param:
         return Path(param).expanduser()
     if os.environ.get("PIXEL3DMM_UV_CKPT"):
         return Path(os.environ["PIXEL3DMM_UV_CKPT"]).expanduser()
     if os.environ.get("PIXEL3DMM_CODE_BASE"):
         return Path(os.environ["PIXEL3DMM_CODE_BASE"]).expanduser() / "pretrained_weights" / "uv.ckpt"
-    return None
+    return cache_checkpoint()
 
 
 def availability(param: str = "") -> str | None:
-    """Why the Pixel3DMM network cannot be loaded here, or None: one sentence, then one line
-    (``INSTALL``) of what to do."""
-    if importlib.util.find_spec("pixel3dmm") is None:
-        return f"uv=pixel3dmm needs the Pixel3DMM package, which is not installed.\n{INSTALL}"
+    """Why the network cannot be loaded here, or None: one sentence, then one line of what to do."""
+    if importlib.util.find_spec("timm") is None:
+        return f"uv=pixel3dmm needs the timm package (its DINO backbone), which is not installed.\n{TIMM_INSTALL}"
     ckpt = checkpoint_path(param)
-    if ckpt is None:
-        return f"uv=pixel3dmm needs Pixel3DMM's uv.ckpt and none is set.\n{INSTALL}"
     if not ckpt.is_file():
         return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None
 
 
-def _prepare_environment(ckpt: Path) -> None:
-    base = ckpt.resolve().parent.parent
-    if not os.environ.get("PIXEL3DMM_CODE_BASE") and (base / "assets").is_dir():
-        os.environ["PIXEL3DMM_CODE_BASE"] = str(base)
-    scratch = None
-    for key in ("PIXEL3DMM_PREPROCESSED_DATA", "PIXEL3DMM_TRACKING_OUTPUT"):
-        if not os.environ.get(key):
-            scratch = scratch or tempfile.mkdtemp(prefix="vggtface-pixel3dmm-")
-            os.environ[key] = scratch
+def is_skipped(name: str) -> bool:
+    """Whether a checkpoint name is one the UV path never reads."""
+    return name in NOT_NETWORK or (name.startswith(PREFIX) and name[len(PREFIX):].startswith(NOT_ON_UV_PATH))
 
 
-def _safe_globals() -> list:
-    """Classes a Lightning checkpoint's hyper-parameters (an OmegaConf config) pickle, for weights_only loading."""
-    out: list = []
-    try:
-        import typing
-
-        from omegaconf import DictConfig, ListConfig
-        from omegaconf.base import ContainerMetadata, Metadata
-        from omegaconf.nodes import AnyNode, BooleanNode, FloatNode, IntegerNode, StringNode
-
-        out += [DictConfig, ListConfig, ContainerMetadata, Metadata, AnyNode, BooleanNode, FloatNode, IntegerNode,
-                StringNode, typing.Any]
-    except Exception:
-        pass
-    import collections
-
-    out += [dict, list, collections.defaultdict, collections.OrderedDict]
-    return out
-
-
-def read_checkpoint(ckpt: Path, trust: bool) -> dict:
-    """The checkpoint dict, read with ``torch.load(weights_only=True)`` unless ``trust``."""
+def build_empty(spec: UVNetSpec):
+    """The network for ``spec`` on the meta device (no memory; for names and shapes, or to assign weights)."""
     import torch
 
-    if trust:
-        return torch.load(str(ckpt), map_location="cpu", weights_only=False)
-    try:
-        with torch.serialization.safe_globals(_safe_globals()):
-            return torch.load(str(ckpt), map_location="cpu", weights_only=True)
-    except Exception as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise UserError(
-            f"The Pixel3DMM checkpoint {ckpt} cannot be read as plain weights ({first}); if it is the official uv.ckpt, "
-            "allow full unpickling with --set uv.trust_checkpoint=true."
-        ) from None
+    from .network import Pixel3DMMUVNet
+
+    with torch.device("meta"):
+        return Pixel3DMMUVNet(spec)
 
 
-def load_network(ckpt: Path, device: str, trust: bool = False) -> Any:
-    """The official ``system.net`` (eval mode, on ``device``) with the checkpoint's weights."""
+@dataclass
+class LoadedNetwork:
+    """A built network and what its loading read and skipped."""
+
+    net: Any
+    spec: UVNetSpec
+    config: dict
+    skipped: list[str] = field(default_factory=list)
+
+
+def _listing(names: list[str], limit: int = 4) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def build_network(cfg: Mapping, weights: Mapping[str, Any], source: str = "the checkpoint") -> LoadedNetwork:
+    """Our network with the checkpoint's tensors (``net.``-prefixed names), float32, eval mode, CPU."""
+    import torch
+
+    spec = spec_from_weights(cfg, {k: tuple(v.shape) for k, v in weights.items()})
+    net = build_empty(spec)
+    wanted = {PREFIX + k: tuple(v.shape) for k, v in net.state_dict().items()}
+    missing = [k for k in wanted if k not in weights]
+    if missing:
+        raise UserError(f"{source} lacks the tensor(s) {_listing(missing)} that the Pixel3DMM UV network needs.")
+    unexpected = sorted(k for k in weights if k not in wanted and not is_skipped(k))
+    if unexpected:
+        raise UserError(f"{source} has tensor(s) {_listing(unexpected)} that the Pixel3DMM UV path does not know; "
+                        "is it the UV checkpoint (uv.ckpt)?")
+    for key, shape in wanted.items():
+        if tuple(weights[key].shape) != shape:
+            raise UserError(f"{source} has {key} of shape {list(weights[key].shape)}, expected {list(shape)}.")
+    state = {k[len(PREFIX):]: weights[k].to(torch.float32) for k in wanted}
+    net.load_state_dict(state, strict=True, assign=True)
+    skipped = sorted(k for k in weights if k not in wanted)
+    return LoadedNetwork(net=net.eval().requires_grad_(False), spec=spec, config=dict(cfg), skipped=skipped)
+
+
+def load_network(ckpt: str | os.PathLike, device: str = "cpu", trust: bool = False, config: Mapping | None = None):
+    """Read ``ckpt`` safely (:func:`.checkpoint.read_weights`) and build the network on ``device``."""
     why = availability(str(ckpt))
     if why:
         raise UserError(why)
-    _prepare_environment(ckpt)
-    try:
-        module = importlib.import_module("pixel3dmm.lightning.p3dmm_system")
-    except ModuleNotFoundError as exc:
-        raise UserError(
-            f"Pixel3DMM is installed but its dependency '{exc.name}' is missing: install its requirements "
-            f"(`pip install -r requirements.txt` in the pixel3dmm repository, see {REPO})."
-        ) from None
-    except Exception as exc:
-        raise UserError(
-            f"Importing Pixel3DMM failed ({type(exc).__name__}: {exc}); check its install and the PIXEL3DMM_CODE_BASE "
-            f"environment variable (its README, 'Environment Paths')."
-        ) from None
-    state = read_checkpoint(ckpt, trust)
-    try:
-        cfg = state["hyper_parameters"]["cfg"]
-        weights = state["state_dict"]
-    except (KeyError, TypeError):
-        raise UserError(f"The file {ckpt} is not a Pixel3DMM Lightning checkpoint (no hyper_parameters.cfg / state_dict).") from None
-    try:
-        system = module.system(cfg)
-        result = system.load_state_dict(weights, strict=False)
-    except Exception as exc:
-        raise UserError(
-            f"Building Pixel3DMM's network from {ckpt} failed ({type(exc).__name__}: {exc}); its DINO backbone comes "
-            "from timm, which must be installed and, the first time, online (or have the weights in its cache)."
-        ) from None
-    total = len(system.state_dict())
-    if total and len(result.missing_keys) >= total:
-        raise UserError(f"None of the weights in {ckpt} match Pixel3DMM's network: give the official uv.ckpt.")
-    return system.net.to(device).eval()
+    cfg, weights = read_weights(ckpt, trust=trust, config=config)
+    loaded = build_network(cfg, weights, source=f"The Pixel3DMM checkpoint {ckpt}")
+    if loaded.skipped:
+        import logging
+
+        logging.getLogger("vggtface.uv").info("Pixel3DMM: %d tensor(s) not on the UV path skipped: %s",
+                                              len(loaded.skipped), _listing(loaded.skipped, 20))
+    loaded.net = loaded.net.to(device)
+    return loaded
+
+

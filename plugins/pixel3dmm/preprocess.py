@@ -12,7 +12,7 @@ import numpy as np
 
 from vggtface.imaging import resize_squares
 
-INPUT_SIZE = 512
+from .spec import INPUT_SIZE
 
 
 def network_input(images: np.ndarray, size: int = INPUT_SIZE) -> np.ndarray:

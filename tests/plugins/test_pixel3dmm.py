@@ -1,9 +1,11 @@
-"""uv=pixel3dmm adapter, run against a TEST DOUBLE of the pixel3dmm package (tests/doubles)."""
+"""uv=pixel3dmm: our UV network's loading (strict keys, refusals, safe unpickling, safetensors),
+the mirror ensemble and batching, precision, and the plugin end to end on a small random checkpoint
+(tests/pixel3dmm_support.py). Parity with the official network: test_pixel3dmm_parity.py."""
 
 from __future__ import annotations
 
+import pickle
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,71 +16,57 @@ from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
 from vggtface.plugins.pixel3dmm.preprocess import network_input
 from vggtface.stages.uv import CONTRACT
 
-DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
+from tests.helpers import run_cli
+from tests.pixel3dmm_support import tiny_cfg, tiny_state, write_tiny_checkpoint
+
+pytest.importorskip("timm")  # the models extra; CI fails on this skip (.ci/check_skips.py)
 
 
-def _purge(prefix: str) -> None:
-    for name in [m for m in sys.modules if m == prefix or m.startswith(prefix + ".")]:
-        del sys.modules[name]
+def _analytic(x):
+    """A known per-image function of tar_rgb [B,1,H,W,3] -> [B,1,2,H,W] (u: column ramp + red, v: blue)."""
+    import torch
+
+    w = x.shape[3]
+    ramp = (torch.arange(w, dtype=x.dtype) + 0.5) / w * 2 - 1
+    u = 0.3 * ramp.view(1, 1, 1, w).expand(x.shape[0], 1, x.shape[2], w) + 0.2 * x[..., 0]
+    v = 3.0 * (x[..., 2] - 0.5)
+    return torch.stack([u, v], dim=2)
 
 
-@pytest.fixture
-def p3dmm_double(monkeypatch):
-    """The pixel3dmm package double on sys.path; yields its p3dmm_system module."""
-    import importlib
+def _reference_ensemble(x: np.ndarray) -> np.ndarray:
+    """The official mirror ensemble written out in numpy for :func:`_analytic`."""
+    import torch
 
-    monkeypatch.syspath_prepend(str(DOUBLES / "pixel3dmm_package_double"))
-    _purge("pixel3dmm")
-    mod = importlib.import_module("pixel3dmm.lightning.p3dmm_system")
-    mod.AnalyticUVNetworkDouble.calls.clear()
-    yield mod
-    _purge("pixel3dmm")
+    def f(im):
+        return _analytic(torch.from_numpy(np.ascontiguousarray(im))[:, None])[:, 0].permute(0, 2, 3, 1).numpy()
 
-
-def _reference_ensemble(f, x: np.ndarray) -> np.ndarray:
-    """The official mirror ensemble written out in numpy for a per-image function f([V,H,W,3]) -> [V,H,W,2]."""
-    direct = f(x)
-    back = f(x[:, :, ::-1])[:, :, ::-1].copy()
-    back[..., 0] = -back[..., 0] + 2 * 0.0075
+    direct, back = f(x), f(x[:, :, ::-1])[:, :, ::-1].copy()
+    back[..., 0] = MIRROR_U_OFFSET - back[..., 0]
     return np.clip(((direct + back) / 2 + 1) / 2, 0, 1)
 
 
-def _images(v: int = 3, s: int = 16, seed: int = 0) -> np.ndarray:
-    return np.random.default_rng(seed).random((v, s, s, 3)).astype(np.float32)
+def test_mirror_ensemble_and_batches_on_the_batch_axis():
+    calls = []
 
+    def net(x):
+        calls.append(tuple(x.shape))
+        return _analytic(x)
 
-def test_mirror_ensemble_exact(p3dmm_double):
-    import torch
-
-    net = p3dmm_double.system({}).net
-    with torch.no_grad():
-        net.gain.fill_(1.7)
-        net.offset.fill_(0.05)
-    x = _images()
+    x = np.random.default_rng(0).random((3, 16, 16, 3)).astype(np.float32)
     got = predict_uv(net, x, batch_size=2)
-    f = lambda im: p3dmm_double.analytic_uv(im, 1.7, 0.05)  # noqa: E731
-    np.testing.assert_allclose(got, _reference_ensemble(f, x), atol=1e-6)
-    # closed form for this double: the colour terms cancel in u, the column term doubles
-    c = (np.arange(16) + 0.5) / 16
-    u = (0.3 * (2 * c - 1) + MIRROR_U_OFFSET) / 2
-    np.testing.assert_allclose(got[..., 0], np.broadcast_to((u + 1) / 2, (3, 16, 16)), atol=1e-6)
-    np.testing.assert_allclose(got[..., 1], np.clip((x[..., 2] - 0.25 + 0.05 + 1) / 2, 0, 1), atol=1e-6)
+    np.testing.assert_allclose(got, _reference_ensemble(x), atol=1e-6)
+    c = (np.arange(16) + 0.5) / 16 * 2 - 1  # closed form: red cancels in u, the ramp and half the offset stay
+    np.testing.assert_allclose(got[..., 0], np.broadcast_to((0.3 * c + MIRROR_U_OFFSET / 2 + 1) / 2, (3, 16, 16)), atol=1e-6)
     assert got.shape == (3, 16, 16, 2) and got.dtype == np.float32
-    # batching: views along the batch axis, one view per sample, direct + mirrored in one call
-    assert p3dmm_double.AnalyticUVNetworkDouble.calls == [(4, 1, 16, 16, 3), (2, 1, 16, 16, 3)]
+    assert calls == [(4, 1, 16, 16, 3), (2, 1, 16, 16, 3)]  # views on B (one per sample), direct + mirrored together
 
 
-def test_without_ensemble_and_clamp(p3dmm_double):
-    import torch
-
-    net = p3dmm_double.system({}).net
-    with torch.no_grad():
-        net.offset.fill_(0.9)  # v beyond 1 -> clamped
-    x = _images(2, 8, 1)
-    got = predict_uv(net, x, mirror=False)
-    want = np.clip((p3dmm_double.analytic_uv(x, 1.0, 0.9) + 1) / 2, 0, 1)
-    np.testing.assert_allclose(got, want, atol=1e-6)
-    assert got.max() == 1.0 and (got[..., 1] == 1.0).any()
+def test_without_ensemble_values_are_clamped():
+    x = np.random.default_rng(1).random((2, 8, 8, 3)).astype(np.float32)
+    got = predict_uv(_analytic, x, mirror=False)
+    raw = _analytic(__import__("torch").from_numpy(x)[:, None])[:, 0].permute(0, 2, 3, 1).numpy()
+    np.testing.assert_allclose(got, np.clip((raw + 1) / 2, 0, 1), atol=1e-6)
+    assert got.max() == 1.0 and got.min() == 0.0  # v reaches beyond [-1, 1] at both ends
 
 
 def test_network_input_float_then_bilinear():
@@ -94,6 +82,172 @@ def test_network_input_float_then_bilinear():
         network_input(imgs[:, :, :10], 32)
 
 
+# the configuration ------------------------------------------------------------------------------
+@pytest.mark.parametrize("flag, value", [
+    ("use_uv_enc", True), ("use_plucker", True), ("prior_input", True), ("n_facial_components", 6),
+    ("conv_dec", False), ("feature_map_type", "FaRL"), ("prediction_type", ["normals"]),
+    ("prediction_type", ["pos_map", "uv_map"]),
+])
+def test_configs_off_the_uv_path_are_refused_naming_the_flag(flag, value):
+    from vggtface.plugins.pixel3dmm.spec import refusal, spec_from_config
+
+    cfg = tiny_cfg(**{flag: value})
+    why = refusal(cfg)
+    assert why and f"model.{flag} = {value!r}" in why and why.count(". ") == 0 and why.endswith(".")
+    with pytest.raises(UserError, match=f"model.{flag}"):
+        spec_from_config(cfg)
+    assert refusal(tiny_cfg()) is None
+    assert refusal(tiny_cfg(prediction_type="uv_map,normals")) is None  # later types leave uv at channels 0..1
+
+
+def test_backbone_head_rule():
+    from vggtface.plugins.pixel3dmm.spec import backbone_heads
+
+    small = "vit_small_patch16_224.dino"
+    assert backbone_heads(small, 384) == 6  # the named model's own
+    assert backbone_heads("vit_base_patch16_224.dino", 768) == 12
+    assert backbone_heads(small, 768) == 12 and backbone_heads(small, 1024) == 16  # 64-wide heads
+    assert backbone_heads(small, 48) == 3  # the recorded tiny configuration: 16-wide heads
+    with pytest.raises(UserError, match="not a multiple of 16"):
+        backbone_heads(small, 40)
+
+
+def test_sizes_follow_the_weights_and_overrides_reach_timm():
+    from vggtface.plugins.pixel3dmm.loader import build_network
+
+    cfg = tiny_cfg(embedding_dim=999, num_layers=7)  # the weights' widths and depths win over the config's
+    loaded = build_network(cfg, tiny_state(tiny_cfg(), seed=1))
+    s = loaded.spec
+    assert (s.backbone_dim, s.backbone_depth, s.backbone_heads) == (48, 1, 3)
+    assert (s.embed_dim, s.num_layers, s.num_heads, s.n_views, s.view_dim, s.prediction_dim) == (16, 1, 2, 2, 4, 2)
+    assert s.backbone_overrides() == {"embed_dim": 48, "depth": 1, "num_heads": 3}
+    vit = loaded.net.img_encoder.model
+    assert vit.blocks[0].attn.num_heads == 3 and vit.norm.eps == 1e-6 and loaded.net.vol_decoder.layers[0].norm1.eps == 1e-5
+    assert loaded.skipped == ["net.vol_decoder.norm.bias", "net.vol_decoder.norm.weight", "vertex_weight_mask"]
+    assert not loaded.net.training and not any(p.requires_grad for p in loaded.net.parameters())
+
+
+def test_keys_on_the_path_load_strictly():
+    import torch
+
+    from vggtface.plugins.pixel3dmm.loader import build_network
+
+    cfg, state = tiny_cfg(), tiny_state(tiny_cfg())
+    for key in ("net.vol_decoder.layers.0.self_attn2.in_proj_weight", "net.view_embed", "net.t_conv2.bias"):
+        with pytest.raises(UserError, match=f"lacks the tensor\\(s\\) {key}"):
+            build_network(cfg, {k: v for k, v in state.items() if k != key})
+    with pytest.raises(UserError, match="net.vol_decoder.layers.0.self_attn.in_proj_bias"):
+        build_network(cfg, {**state, "net.vol_decoder.layers.0.self_attn.in_proj_bias": torch.zeros(48)})
+    with pytest.raises(UserError, match=r"net.t_conv1.bias of shape \[15\], expected \[16\]"):
+        build_network(cfg, {**state, "net.t_conv1.bias": torch.zeros(15)})
+    extra = {"net.dir_norm.norm.weight": torch.ones(48), "net.uv_enc_mlp.1.weight": torch.ones(48, 24)}
+    assert set(extra) <= set(build_network(cfg, {**state, **extra}).skipped)
+    with pytest.raises(UserError, match="net.view_embed"):  # n_views 1 has no view slots
+        build_network({**cfg, "n_views": 1}, state)
+
+
+def test_loaded_weights_are_the_files():
+    import torch
+
+    from vggtface.plugins.pixel3dmm.loader import build_network
+
+    state = tiny_state(tiny_cfg(), seed=3)
+    net = build_network(tiny_cfg(), state).net
+    ours = net.state_dict()
+    assert all(torch.equal(ours[k[4:]], v) for k, v in state.items() if k.startswith("net.") and k[4:] in ours)
+    x = torch.rand(2, 1, 512, 512, 3)
+    with torch.no_grad():
+        both = net(x)
+        one = net(x[1:])
+    assert both.shape == (2, 1, 2, 512, 512) and torch.isfinite(both).all()
+    torch.testing.assert_close(both[1:], one, atol=1e-5, rtol=0)  # images on B are independent
+    with pytest.raises(ValueError, match="512,512,3"):
+        net(torch.rand(1, 1, 256, 256, 3))
+
+
+# safe reading ------------------------------------------------------------------------------------
+class _WritesAFile:
+    """A pickle payload: unpickling it calls open(path, 'w'), creating the file."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_pickle_that_would_run_code_is_refused_without_running_it(tmp_path):
+    import torch
+
+    from vggtface.plugins.pixel3dmm.checkpoint import read_weights
+
+    marker = tmp_path / "pwned.txt"
+    ckpt = tmp_path / "uv.ckpt"
+    torch.save({"hyper_parameters": {"cfg": tiny_cfg()}, "state_dict": {}, "callbacks": _WritesAFile(marker)}, ckpt)
+    raw2, raw4 = tmp_path / "raw2.ckpt", tmp_path / "raw4.ckpt"  # plain pickles, protocols 2 and 4
+    raw2.write_bytes(pickle.dumps(_WritesAFile(marker), protocol=2))
+    raw4.write_bytes(pickle.dumps(_WritesAFile(marker), protocol=4))
+    for path in (ckpt, raw2, raw4):
+        with pytest.raises(UserError) as err:
+            read_weights(path)
+        assert str(path) in str(err.value) and "uv.trust_checkpoint=true" in str(err.value)
+        assert not marker.exists()
+        assert path == raw4 or "pickles 'io.open'" in str(err.value) or "pickles 'builtins.open'" in str(err.value)
+    proc = run_cli(["models", "convert", str(ckpt), str(tmp_path / "out.safetensors")])
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and str(ckpt) in proc.stderr, proc.stderr
+    assert not marker.exists() and not (tmp_path / "out.safetensors").exists()
+    torch.load(str(ckpt), weights_only=False)  # the payload is live: a full unpickle does run it
+    assert marker.exists()
+
+
+def test_omegaconf_config_is_read_without_omegaconf_as_plain_values():
+    from vggtface.plugins.pixel3dmm.checkpoint import _StoredDict, _StoredList, _StoredValue, plain_config, resolve_interpolations
+
+    def value(v):
+        node = _StoredValue()
+        node.__setstate__({"_metadata": None, "_parent": None, "_val": v})
+        return node
+
+    lst, cfg = _StoredList(), _StoredDict()
+    lst.__setstate__({"_content": [value("uv_map")]})
+    cfg.__setstate__({"_content": {"n_views": value(2), "model": {"prediction_type": lst}, "dir": value("logs/${n_views}")}})
+    assert resolve_interpolations(plain_config(cfg)) == {"n_views": 2, "model": {"prediction_type": ["uv_map"]}, "dir": "logs/2"}
+    assert resolve_interpolations({"a": {"b": 3, "c": "${.b}"}, "d": "${a.b}", "e": "${oc.env:X}"}) == \
+        {"a": {"b": 3, "c": 3}, "d": 3, "e": "${oc.env:X}"}
+
+
+def test_convert_to_safetensors_and_load_it(tmp_path):
+    import torch
+    from safetensors import safe_open
+
+    from vggtface.plugins.pixel3dmm.checkpoint import read_weights
+    from vggtface.plugins.pixel3dmm.loader import load_network
+
+    ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=4)
+    out = tmp_path / "conv" / "uv.safetensors"
+    proc = run_cli(["models", "convert", str(ckpt), str(out)])
+    assert proc.returncode == 0, proc.stderr
+    assert f"wrote {out}" in proc.stdout and "checked: it loads as uv=pixel3dmm" in proc.stdout
+    with safe_open(str(out), framework="pt") as fh:
+        assert fh.metadata()["format"] == "vggtface-pixel3dmm-uv"
+    cfg, weights = read_weights(out)
+    assert cfg == tiny_cfg() and len(weights) == len(torch.load(str(ckpt))["state_dict"])
+    x = torch.rand(1, 1, 512, 512, 3)
+    with torch.no_grad():
+        a, b = load_network(ckpt).net(x), load_network(out).net(x)
+    assert torch.equal(a, b)
+    with pytest.raises(UserError, match="must end in .safetensors"):
+        Pixel3DMMUV.convert_checkpoint(str(ckpt), str(tmp_path / "x.bin"))
+    bare = tmp_path / "bare.safetensors"
+    from safetensors.torch import save_file
+
+    save_file({k: v.contiguous() for k, v in weights.items()}, str(bare))
+    with pytest.raises(UserError, match="stores no Pixel3DMM config"):
+        load_network(bare)
+    assert load_network(bare, config=cfg).spec == load_network(out).spec
+
+
+# the plugin --------------------------------------------------------------------------------------
 class _Frames:
     def __init__(self, images, sources):
         self._images = images
@@ -106,87 +260,88 @@ class _Frames:
         return self._images.shape
 
 
-def test_plugin_run_loads_checkpoint(p3dmm_double, tmp_path, monkeypatch):
+def test_plugin_runs_the_checkpoint_once_per_process(tmp_path, monkeypatch):
     import torch
 
-    ckpt = tmp_path / "pretrained_weights" / "uv.ckpt"
-    ckpt.parent.mkdir()
-    torch.save({"hyper_parameters": {"cfg": {"model": "double"}},
-                "state_dict": {"net.gain": torch.tensor([2.0]), "net.offset": torch.tensor([-0.1])}}, ckpt)
-    monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(ckpt))
-    imgs = np.random.default_rng(3).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)
-    plugin = Pixel3DMMUV()
-    params = plugin.Params(mask="none", device="cpu", mirror_ensemble=False)
-    assert plugin.availability(params) is None
-    assert plugin.resources(params)["checkpoint"].startswith("size:")
-    frames = _Frames(imgs, ["a.png", "b.png"])
-    res = plugin.run({"frames": frames}, params)
-    CONTRACT.validate(res, {"frames": frames}, "pixel3dmm")
-    x = network_input(imgs, 512)
-    np.testing.assert_allclose(res.arrays["uv"], np.clip((p3dmm_double.analytic_uv(x, 2.0, -0.1) + 1) / 2, 0, 1), atol=1e-6)
-    assert res.arrays["uv"].shape == (2, 512, 512, 2)
-    np.testing.assert_array_equal(res.arrays["mask"], np.ones((2, 512, 512), np.float32))
-    assert res.attrs["checkpoint"] == str(ckpt) and res.attrs["mask"] == "none"
-
-
-def test_checkpoint_that_needs_pickle_is_refused(p3dmm_double, tmp_path):
-    import torch
-
-    from fractions import Fraction  # not an allowed global for weights_only loading
-
-    ckpt = tmp_path / "uv.ckpt"
-    torch.save({"hyper_parameters": {"cfg": Fraction(1, 3)}, "state_dict": {}}, ckpt)
+    from vggtface import model_cache
     from vggtface.plugins.pixel3dmm.loader import load_network
 
-    with pytest.raises(UserError, match="uv.trust_checkpoint=true"):
-        load_network(ckpt, "cpu", trust=False)
+    ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=5)
+    monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(ckpt))
+    model_cache.clear()
+    before = model_cache.load_counts().get("pixel3dmm", 0)
+    imgs = np.random.default_rng(3).integers(0, 256, (3, 40, 40, 3), dtype=np.uint8)
+    plugin = Pixel3DMMUV()
+    params = plugin.Params(mask="none", device="cpu", batch_size=2)
+    assert plugin.availability(params) is None and plugin.resources(params)["checkpoint"].startswith("size:")
+    frames = _Frames(imgs, ["a.png", "b.png", "c.png"])
+    res = plugin.run({"frames": frames}, params)
+    CONTRACT.validate(res, {"frames": frames}, "pixel3dmm")
+    net = load_network(ckpt).net
+    x = torch.from_numpy(network_input(imgs, 512))[:, None]
+    with torch.no_grad():
+        from vggtface.plugins.pixel3dmm.ensemble import ensemble_uv
+
+        want = ensemble_uv(net(x), net(torch.flip(x, dims=[3]))).numpy()
+    np.testing.assert_allclose(res.arrays["uv"], want, atol=1e-5)
+    assert res.arrays["uv"].shape == (3, 512, 512, 2) and res.attrs["precision"] == "float32"
+    np.testing.assert_array_equal(res.arrays["mask"], np.ones((3, 512, 512), np.float32))
+    plugin.run({"frames": frames}, params)
+    assert model_cache.load_counts()["pixel3dmm"] == before + 1  # the second run reused the loaded network
+    with pytest.raises(UserError, match="uv.precision=float16 needs a CUDA"):
+        plugin.run({"frames": frames}, plugin.Params(mask="none", device="cpu", precision="float16"))
 
 
-def test_missing_package_and_checkpoint_messages(tmp_path, monkeypatch):
+def test_bfloat16_autocast_on_cpu_stays_close_to_float32(tmp_path):
+    from vggtface.plugins.pixel3dmm.loader import load_network
+
+    net = load_network(write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=6)).net
+    x = network_input(np.random.default_rng(4).integers(0, 256, (1, 512, 512, 3), dtype=np.uint8))
+    f32 = predict_uv(net, x, precision="float32")
+    bf16 = predict_uv(net, x, precision="bfloat16")
+    diff = float(np.abs(bf16 - f32).max())
+    assert bf16.dtype == np.float32 and 0 < diff < 0.05, diff  # autocast really ran, and stayed near float32
+
+
+def test_missing_checkpoint_and_timm_messages(tmp_path, monkeypatch):
     import importlib.util
 
     from vggtface.plugins.pixel3dmm import loader
 
     monkeypatch.delenv("PIXEL3DMM_UV_CKPT", raising=False)
     monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
-    real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "pixel3dmm" else real(n, *a))
+    monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))
+    assert loader.checkpoint_path("") == tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
     msg = loader.availability("")
-    assert msg.startswith("uv=pixel3dmm needs the Pixel3DMM package") and "pip install -e ." in msg
-    assert "PIXEL3DMM_UV_CKPT" in msg and msg.count(". ") == 0 and msg.endswith(".")
-    with pytest.raises(UserError, match="needs the Pixel3DMM package"):
+    first, fix = msg.split("\n")
+    assert first == f"The Pixel3DMM checkpoint {tmp_path / 'cache' / 'models' / 'pixel3dmm' / 'uv.ckpt'} does not exist."
+    assert fix.startswith("To fix: `vggtface models download pixel3dmm`")
+    with pytest.raises(UserError, match="does not exist"):
         Pixel3DMMUV().run({"frames": _Frames(np.zeros((2, 8, 8, 3), np.uint8), [])}, Pixel3DMMUV.Params(mask="none"))
-    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: object() if n == "pixel3dmm" else real(n, *a))
-    assert "none is set" in loader.availability("")
-    assert f"checkpoint {tmp_path / 'x.ckpt'} does not exist" in loader.availability(str(tmp_path / "x.ckpt"))
     monkeypatch.setenv("PIXEL3DMM_CODE_BASE", str(tmp_path))
     assert loader.checkpoint_path("") == tmp_path / "pretrained_weights" / "uv.ckpt"
     monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(tmp_path / "env.ckpt"))
     assert loader.checkpoint_path("") == tmp_path / "env.ckpt"
     assert loader.checkpoint_path(str(tmp_path / "p.ckpt")) == tmp_path / "p.ckpt"
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "timm" else real(n, *a))
+    assert loader.availability("").startswith("uv=pixel3dmm needs the timm package")
+
+
+def test_the_official_package_is_imported_nowhere():
+    from tests.helpers import PROJECT_ROOT
+
+    pkg = "pixel" + "3dmm"  # not spelled out, so that this file does not match itself
+    hits = [str(p) for d in ("vggtface", "plugins", "stages", "tests") for p in (PROJECT_ROOT / d).rglob("*.py")
+            if f"import {pkg}" in p.read_text() or f"from {pkg}" in p.read_text()]
+    assert hits == [] and "pixel3dmm" not in sys.modules
 
 
 def test_licence_strings():
+    from vggtface.plugins.frames.auto import AutoFrames
     from vggtface.plugins.imports.npz_geometry import NpzGeometry
     from vggtface.plugins.imports.uv_folder import FolderUV
 
     assert "CC BY-NC 4.0" in Pixel3DMMUV.licence and "CelebAMask-HQ" in Pixel3DMMUV.licence
     assert NpzGeometry.licence is None and "CC BY-NC 4.0" in FolderUV.licence
-    from vggtface.plugins.frames.auto import AutoFrames
-
     assert "Intel License" in AutoFrames.licence
-
-
-def test_trusted_checkpoint_without_matching_weights_is_refused(p3dmm_double, tmp_path):
-    import torch
-    from fractions import Fraction
-
-    from vggtface.plugins.pixel3dmm.loader import load_network
-
-    ckpt = tmp_path / "uv.ckpt"
-    torch.save({"hyper_parameters": {"cfg": Fraction(1, 3)}, "state_dict": {"other.weight": torch.ones(1)}}, ckpt)
-    with pytest.raises(UserError, match="None of the weights"):
-        load_network(ckpt, "cpu", trust=True)
-    torch.save({"hyper_parameters": {"cfg": Fraction(1, 3)}, "state_dict": {"net.gain": torch.tensor([3.0])}}, ckpt)
-    net = load_network(ckpt, "cpu", trust=True)
-    assert float(net.gain.detach()) == 3.0 and not net.training

@@ -1,6 +1,6 @@
 """uv=pixel3dmm as it runs by default (mirror ensemble on, facer mask), and the facer adapter on a
-parser without ``bbox_scale_factor``; both against TEST DOUBLES of pixel3dmm and pyfacer
-(tests/doubles)."""
+parser without ``bbox_scale_factor``: the UV network from a small random checkpoint
+(tests/pixel3dmm_support.py), pyfacer as a TEST DOUBLE (tests/doubles)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
 from vggtface.plugins.pixel3dmm.preprocess import network_input
 from vggtface.stages.uv import CONTRACT
 
+from tests.pixel3dmm_support import write_tiny_checkpoint
+
 DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
 KEPT = [2, 6, 7, 10, 11, 12, 13]  # face, brows, nose, mouth, lips in CelebAMask-HQ order
 
@@ -26,19 +28,15 @@ def _purge(prefix: str) -> None:
 
 @pytest.fixture
 def doubles(monkeypatch, tmp_path):
-    """Both package doubles importable; facer weight stand-ins; returns (p3dmm module, facer module, det, par)."""
-    monkeypatch.syspath_prepend(str(DOUBLES / "pixel3dmm_package_double"))
+    """The facer double importable (before a real pyfacer); weight stand-ins; returns (facer module, det, par)."""
     monkeypatch.syspath_prepend(str(DOUBLES / "facer_package_double"))
-    _purge("pixel3dmm")
     _purge("facer")
-    p3dmm = importlib.import_module("pixel3dmm.lightning.p3dmm_system")
     facer = importlib.import_module("facer")
     facer.ParserDouble.scales.clear()
     det, par = tmp_path / "det.pth", tmp_path / "par.pt"
     det.write_bytes(b"detector weights stand-in")
     par.write_bytes(b"parser weights stand-in")
-    yield p3dmm, facer, str(det), str(par)
-    _purge("pixel3dmm")
+    yield facer, str(det), str(par)
     _purge("facer")
 
 
@@ -65,27 +63,27 @@ class _Frames:
 def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp_path, monkeypatch):
     import torch
 
-    p3dmm, facer, det, par = doubles
-    ckpt = tmp_path / "uv.ckpt"
-    torch.save({"hyper_parameters": {"cfg": {"model": "double"}}, "state_dict": {"net.gain": torch.tensor([2.0]), "net.offset": torch.tensor([-0.1])}}, ckpt)
+    from vggtface.plugins.pixel3dmm.ensemble import ensemble_uv, to_unit_range
+    from vggtface.plugins.pixel3dmm.loader import load_network
+
+    facer, det, par = doubles
+    ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=2)
     monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(ckpt))
     imgs = np.random.default_rng(5).integers(60, 256, (3, 40, 40, 3), dtype=np.uint8)
     imgs[2] = 0  # no face in view 2
     plugin = Pixel3DMMUV()
     params = plugin.Params(device="cpu", facer_detector_weights=det, facer_parser_weights=par)  # defaults otherwise
-    assert params.mirror_ensemble and params.mask == "facer"
+    assert params.mirror_ensemble and params.mask == "facer" and params.precision == "float32"
     frames = _Frames(imgs, ["a.png", "b.png", "c.png"])
     res = plugin.run({"frames": frames}, params)
     CONTRACT.validate(res, {"frames": frames}, "pixel3dmm")
 
-    x = network_input(imgs, 512)
-    direct = p3dmm.analytic_uv(x, 2.0, -0.1)
-    back = p3dmm.analytic_uv(x[:, :, ::-1], 2.0, -0.1)[:, :, ::-1].copy()  # the official mirror ensemble
-    back[..., 0] = -back[..., 0] + 2 * 0.0075
-    want = np.clip(((direct + back) / 2 + 1) / 2, 0, 1)
-    np.testing.assert_allclose(res.arrays["uv"], want, atol=1e-6)
-    plain = np.clip((direct + 1) / 2, 0, 1)
-    assert np.abs(res.arrays["uv"] - plain).max() > 0.01  # the ensemble changes the answer
+    net = load_network(ckpt).net
+    x = torch.from_numpy(network_input(imgs, 512))[:, None]
+    with torch.no_grad():
+        direct, mirrored = net(x), net(torch.flip(x, dims=[3]))
+    np.testing.assert_allclose(res.arrays["uv"], ensemble_uv(direct, mirrored).numpy(), atol=1e-5)
+    assert np.abs(res.arrays["uv"] - to_unit_range(direct).numpy()).max() > 1e-3  # the ensemble changes the answer
 
     mask = _facer_mask(facer, 512)
     np.testing.assert_allclose(res.arrays["mask"][0], mask, atol=1e-5)
@@ -100,7 +98,7 @@ def test_parser_without_bbox_scale_factor_is_called_without_it(doubles, monkeypa
     from vggtface.plugins.masks.choose import make_masks
     from vggtface.plugins.masks.params import MaskParams
 
-    _, facer, det, par = doubles
+    facer, det, par = doubles
     original = facer.ParserDouble.forward
 
     def forward(self, images, data):  # no bbox_scale_factor
