@@ -2,9 +2,10 @@
 
 Usage: check_skips.py JUNIT_XML SHARED_DIR. A skip whose reason is a failed import (pytest's
 ``could not import``) always fails: every dependency the tests import is a required one. When
-SHARED_DIR exists, a skip in the VGGT parity tests or in a solver test (tests/plugins/test_solve_*)
-fails too: those skip only without the development data. A skip of the report's browser test
-(tests/test_report.py, Chromium missing) always fails: CI installs Chromium.
+SHARED_DIR exists, a skip in the VGGT parity tests, the Pixel3DMM tests (tests/plugins/test_pixel3dmm*)
+or a solver test (tests/plugins/test_solve_*) fails too: those skip only without the development
+data. A skip of the report's browser test (tests/test_report.py, Chromium missing) always fails:
+CI installs Chromium.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-MUST_RUN = ("tests.plugins.test_vggt_parity", "tests.plugins.test_solve_", "tests.test_solve_")
+MUST_RUN = ("tests.plugins.test_vggt_parity", "tests.plugins.test_pixel3dmm", "tests.plugins.test_solve_",
+            "tests.test_solve_")
 ALWAYS_RUN = ("tests.test_report",)
 
 

@@ -13,7 +13,7 @@ CHECK = PROJECT_ROOT / ".ci" / "check_skips.py"
 
 
 def _suite(root):
-    """A throw-away suite laid out like ours: a parity skip, a solver skip on an import, an ordinary skip."""
+    """A throw-away suite laid out like ours: two parity skips, a solver skip on an import, an ordinary skip."""
     (root / "tests" / "plugins").mkdir(parents=True)
     (root / "pytest.ini").write_text("[pytest]\n")
     for pkg in ("tests", "tests/plugins"):
@@ -28,12 +28,15 @@ def _suite(root):
             """
         )
     )
+    (root / "tests" / "plugins" / "test_pixel3dmm_parity.py").write_text(
+        "import pytest\n\ndef test_tensors():\n    pytest.skip('shared development data not found: /x')\n"
+    )
     (root / "tests" / "test_solve_x.py").write_text("import pytest\n\ndef test_solver():\n    pytest.importorskip('no_such_module_vggtface')\n")
     (root / "tests" / "test_other.py").write_text("import pytest\n\ndef test_fine():\n    pytest.skip('needs a CUDA GPU')\n\ndef test_runs():\n    pass\n")
     report = root / "junit.xml"
     env = {k: v for k, v in os.environ.items() if k != "PYTEST_ADDOPTS"}  # CI's own report options stay out
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={report}"], cwd=root, capture_output=True, text=True, env=env)
-    assert run.returncode == 0 and "1 passed, 3 skipped" in run.stdout, run.stdout + run.stderr
+    assert run.returncode == 0 and "1 passed, 4 skipped" in run.stdout, run.stdout + run.stderr
     return report
 
 
@@ -48,14 +51,15 @@ def test_skips_that_must_not_happen_fail_ci(tmp_path):
     present = _check(report, shared)
     assert present.returncode == 1
     lines = [line for line in present.stderr.splitlines() if line.startswith("CI: skipped, must run:")]
-    assert len(lines) == 2
+    assert len(lines) == 3
     assert any("tests.plugins.test_vggt_parity::test_parity" in line for line in lines)
+    assert any("tests.plugins.test_pixel3dmm_parity::test_tensors" in line for line in lines)
     assert any("tests.test_solve_x::test_solver" in line and "could not import" in line for line in lines)
     assert "test_fine" not in present.stderr  # an ordinary skip is no CI failure
 
     absent = _check(report, tmp_path / "no-shared")
     assert absent.returncode == 1  # a missing import fails even without the data
-    assert "test_solver" in absent.stderr and "test_parity" not in absent.stderr
+    assert "test_solver" in absent.stderr and "test_parity" not in absent.stderr and "test_tensors" not in absent.stderr
 
 
 def test_a_clean_report_passes(tmp_path):

@@ -38,18 +38,23 @@ class Pixel3DMMParams(MaskParams):
         description="uv.ckpt or a converted .safetensors; empty: $PIXEL3DMM_UV_CKPT, else "
         "$PIXEL3DMM_CODE_BASE/pretrained_weights/uv.ckpt, else the user cache (vggtface models download)",
     )
-    device: DeviceName = Field(default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
+    device: DeviceName = Field(
+        default="auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps"
+    )
     precision: Literal["float32", "bfloat16", "float16"] = Field(
         default="float32",
         description="network arithmetic: float32, or bfloat16/float16 autocast (CUDA; bfloat16 also on CPU)",
     )
-    batch_size: int = Field(default=4, ge=1, description="views per network call (each call also runs their mirror images)")
+    batch_size: int = Field(
+        default=4, ge=1, description="views per network call (each call also runs their mirror images)"
+    )
     mirror_ensemble: bool = Field(
         default=True, description="average with the prediction on the mirrored image (the official inference)"
     )
     trust_checkpoint: bool = Field(
         default=False,
-        description="read a .ckpt with full unpickling (may run code from the file); default: an allow-list of plain types",
+        description="read a .ckpt with full unpickling (may run code from the file); default: an allow-list "
+        "of plain types",
     )
 
 

@@ -229,7 +229,9 @@ def spec_from_weights(cfg: Mapping, shapes: Mapping[str, tuple[int, ...]]) -> UV
     if "backbone_dim" in sizes:
         spec = replace(spec, backbone_heads=backbone_heads(spec.backbone, spec.backbone_dim))
     if spec.embed_dim % spec.num_heads:
-        raise UserError(f"The checkpoint's model.num_heads {spec.num_heads} does not divide its head width {spec.embed_dim}.")
+        raise UserError(
+            f"The checkpoint's model.num_heads {spec.num_heads} does not divide its head width {spec.embed_dim}."
+        )
     if spec.prediction_dim < 2:
         raise UserError(f"The checkpoint predicts {spec.prediction_dim} channel(s) per pixel; a UV map needs 2.")
     return spec

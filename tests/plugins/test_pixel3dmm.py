@@ -56,7 +56,8 @@ def test_mirror_ensemble_and_batches_on_the_batch_axis():
     got = predict_uv(net, x, batch_size=2)
     np.testing.assert_allclose(got, _reference_ensemble(x), atol=1e-6)
     c = (np.arange(16) + 0.5) / 16 * 2 - 1  # closed form: red cancels in u, the ramp and half the offset stay
-    np.testing.assert_allclose(got[..., 0], np.broadcast_to((0.3 * c + MIRROR_U_OFFSET / 2 + 1) / 2, (3, 16, 16)), atol=1e-6)
+    u = np.broadcast_to((0.3 * c + MIRROR_U_OFFSET / 2 + 1) / 2, (3, 16, 16))
+    np.testing.assert_allclose(got[..., 0], u, atol=1e-6)
     assert got.shape == (3, 16, 16, 2) and got.dtype == np.float32
     assert calls == [(4, 1, 16, 16, 3), (2, 1, 16, 16, 3)]  # views on B (one per sample), direct + mirrored together
 
@@ -122,7 +123,8 @@ def test_sizes_follow_the_weights_and_overrides_reach_timm():
     assert (s.embed_dim, s.num_layers, s.num_heads, s.n_views, s.view_dim, s.prediction_dim) == (16, 1, 2, 2, 4, 2)
     assert s.backbone_overrides() == {"embed_dim": 48, "depth": 1, "num_heads": 3}
     vit = loaded.net.img_encoder.model
-    assert vit.blocks[0].attn.num_heads == 3 and vit.norm.eps == 1e-6 and loaded.net.vol_decoder.layers[0].norm1.eps == 1e-5
+    assert vit.blocks[0].attn.num_heads == 3 and vit.norm.eps == 1e-6
+    assert loaded.net.vol_decoder.layers[0].norm1.eps == 1e-5
     assert loaded.skipped == ["net.vol_decoder.norm.bias", "net.vol_decoder.norm.weight", "vertex_weight_mask"]
     assert not loaded.net.training and not any(p.requires_grad for p in loaded.net.parameters())
 
@@ -201,7 +203,8 @@ def test_a_pickle_that_would_run_code_is_refused_without_running_it(tmp_path):
 
 
 def test_omegaconf_config_is_read_without_omegaconf_as_plain_values():
-    from vggtface.plugins.pixel3dmm.checkpoint import _StoredDict, _StoredList, _StoredValue, plain_config, resolve_interpolations
+    from vggtface.plugins.pixel3dmm.checkpoint import (_StoredDict, _StoredList, _StoredValue, plain_config,
+                                                       resolve_interpolations)
 
     def value(v):
         node = _StoredValue()
@@ -210,8 +213,10 @@ def test_omegaconf_config_is_read_without_omegaconf_as_plain_values():
 
     lst, cfg = _StoredList(), _StoredDict()
     lst.__setstate__({"_content": [value("uv_map")]})
-    cfg.__setstate__({"_content": {"n_views": value(2), "model": {"prediction_type": lst}, "dir": value("logs/${n_views}")}})
-    assert resolve_interpolations(plain_config(cfg)) == {"n_views": 2, "model": {"prediction_type": ["uv_map"]}, "dir": "logs/2"}
+    cfg.__setstate__({"_content": {"n_views": value(2), "model": {"prediction_type": lst},
+                                   "dir": value("logs/${n_views}")}})
+    want = {"n_views": 2, "model": {"prediction_type": ["uv_map"]}, "dir": "logs/2"}
+    assert resolve_interpolations(plain_config(cfg)) == want
     assert resolve_interpolations({"a": {"b": 3, "c": "${.b}"}, "d": "${a.b}", "e": "${oc.env:X}"}) == \
         {"a": {"b": 3, "c": 3}, "d": 3, "e": "${oc.env:X}"}
 
@@ -314,7 +319,7 @@ def test_missing_checkpoint_and_timm_messages(tmp_path, monkeypatch):
     assert loader.checkpoint_path("") == tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
     msg = loader.availability("")
     first, fix = msg.split("\n")
-    assert first == f"The Pixel3DMM checkpoint {tmp_path / 'cache' / 'models' / 'pixel3dmm' / 'uv.ckpt'} does not exist."
+    assert first == f"The Pixel3DMM checkpoint {loader.checkpoint_path('')} does not exist."
     assert fix.startswith("To fix: `vggtface models download pixel3dmm`")
     with pytest.raises(UserError, match="does not exist"):
         Pixel3DMMUV().run({"frames": _Frames(np.zeros((2, 8, 8, 3), np.uint8), [])}, Pixel3DMMUV.Params(mask="none"))

@@ -22,7 +22,8 @@ def reference(request):
     root = shared_path("reference", "pixel3dmm")
     from safetensors.torch import load_file
 
-    return root, load_file(str(root / "pixel3dmm_tiny_io.safetensors")), json.loads((root / "pixel3dmm_tiny_config.json").read_text())
+    config = json.loads((root / "pixel3dmm_tiny_config.json").read_text())
+    return root, load_file(str(root / "pixel3dmm_tiny_io.safetensors")), config
 
 
 def _trace(net, tar_rgb):
