@@ -24,6 +24,8 @@ ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("plugins/pixel3dmm/loader.py", "vggtface.plugins.pixel3dmm.network"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("vggtface/bench/models.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("vggtface/bench/models.py", "vggtface.plugins.pixel3dmm.network"): "pulls torch",
     ("plugins/solve/problem.py", "vggtface.plugins.solve.confidence"): "cycle: confidence imports problem",
     ("vggtface/cli.py", "vggtface.batch.command"): "start-up: vggtface batch",
     ("vggtface/cli.py", "vggtface.evaluation"): "start-up: vggtface eval, --gt",
