@@ -24,7 +24,7 @@ import pickle
 import re
 import zipfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from vggtface.errors import UserError
 
@@ -257,11 +257,15 @@ def read_weights(path: str | os.PathLike, trust: bool = False, config: Mapping |
     return (dict(config) if config is not None else cfg), weights
 
 
-def convert_to_safetensors(src: str | os.PathLike, out: str | os.PathLike, trust: bool = False) -> dict:
+def convert_to_safetensors(
+    src: str | os.PathLike, out: str | os.PathLike, trust: bool = False, check: Callable[[dict, dict], Any] | None = None
+) -> dict:
     """Write the weights of checkpoint ``src`` and its config (JSON metadata) to ``out``.
 
-    Returns a summary: tensors, values, bytes written. The file is written beside ``out`` and
-    renamed into place, so an interrupted conversion leaves no partial ``out``.
+    ``check(cfg, weights)``, when given, runs before anything is written (it raises to refuse).
+    Returns a summary: tensors, values, bytes written, and what ``check`` returned. The file is
+    written beside ``out`` and renamed into place, so an interrupted conversion leaves no partial
+    ``out``.
     """
     from safetensors.torch import save_file
 
@@ -269,6 +273,7 @@ def convert_to_safetensors(src: str | os.PathLike, out: str | os.PathLike, trust
     if not is_safetensors(out):
         raise UserError(f"The output {out} must end in .safetensors.")
     cfg, weights = read_weights(src, trust)
+    checked = check(cfg, weights) if check is not None else None
     seen: set[int] = set()
     tensors = {}
     for key, value in weights.items():
@@ -282,4 +287,5 @@ def convert_to_safetensors(src: str | os.PathLike, out: str | os.PathLike, trust
     partial = out.with_name(out.name + ".partial")
     save_file(tensors, str(partial), metadata={FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)})
     os.replace(partial, out)
-    return {"tensors": len(tensors), "values": sum(t.numel() for t in tensors.values()), "bytes": out.stat().st_size}
+    return {"tensors": len(tensors), "values": sum(t.numel() for t in tensors.values()), "bytes": out.stat().st_size,
+            "checked": checked}

@@ -20,7 +20,7 @@ from vggtface.plugin import Inputs, Plugin, Result
 from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources
 from vggtface.plugins.masks.params import MaskParams
 
-from .checkpoint import convert_to_safetensors, read_weights
+from .checkpoint import convert_to_safetensors
 from .ensemble import predict_uv
 from .loader import availability, build_network, checkpoint_path, load_network
 from .preprocess import INPUT_SIZE, network_input
@@ -71,10 +71,14 @@ class Pixel3DMMUV(Plugin):
     @classmethod
     def convert_checkpoint(cls, src: str, out: str, trust: bool = False) -> dict:
         """Write ``src``'s weights and config to the safetensors file ``out`` (see :mod:`.checkpoint`),
-        then, when timm is installed, build the network from ``out`` as a run would."""
-        summary = convert_to_safetensors(src, out, trust=trust)
-        if importlib.util.find_spec("timm") is not None:
-            loaded = build_network(*read_weights(out), source=f"The converted file {out}")
+        after building the network from them as a run would (when timm is installed)."""
+        def check(cfg: dict, weights: dict):
+            return build_network(cfg, weights, source=f"The checkpoint {src}")
+
+        usable = importlib.util.find_spec("timm") is not None
+        summary = convert_to_safetensors(src, out, trust=trust, check=check if usable else None)
+        loaded = summary.pop("checked")
+        if loaded is not None:
             summary.update(backbone=loaded.spec.backbone, skipped=loaded.skipped)
         return summary
 

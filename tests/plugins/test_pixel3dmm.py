@@ -241,6 +241,11 @@ def test_convert_to_safetensors_and_load_it(tmp_path):
     with torch.no_grad():
         a, b = load_network(ckpt).net(x), load_network(out).net(x)
     assert torch.equal(a, b)
+    refused = tmp_path / "uv_enc.ckpt"  # the right tensors, a config off the RGB-to-UV path
+    torch.save({"hyper_parameters": {"cfg": tiny_cfg(use_uv_enc=True)}, "state_dict": tiny_state(tiny_cfg())}, refused)
+    with pytest.raises(UserError, match="model.use_uv_enc = True"):
+        Pixel3DMMUV.convert_checkpoint(str(refused), str(tmp_path / "refused.safetensors"))
+    assert not (tmp_path / "refused.safetensors").exists()  # checked before anything is written
     with pytest.raises(UserError, match="must end in .safetensors"):
         Pixel3DMMUV.convert_checkpoint(str(ckpt), str(tmp_path / "x.bin"))
     bare = tmp_path / "bare.safetensors"
