@@ -2,7 +2,9 @@
 photos through every stage to the mesh; seconds and peak memory per stage.
 
 Weights (``--sizes real``, the default): VGGT in the released 1B layout (our network at the
-``vggt-1b`` preset, its names and shapes checked against ``vggt_1b_state_dict_shapes.json``)
+``vggt-1b`` preset, its names and shapes checked against ``vggt_1b_state_dict_shapes.json``;
+random, except that the camera head's rotation and fields of view come from its last bias alone:
+the identity and 1.2 rad, since a random field of view at or below zero is an infinite focal length)
 written to a safetensors file for ``geometry.weights=``; Pixel3DMM in the base configuration
 (``pixel3dmm_base_config.json``, names and shapes checked against its shapes file) written as a
 Lightning-layout checkpoint for ``uv.checkpoint=``, read through the plugin's safe loader.
@@ -89,6 +91,7 @@ def shared_dir() -> Path:
 # weights --------------------------------------------------------------------------------------
 def write_vggt_1b(shapes_file: Path, out: Path, seed: int = 0) -> dict[str, Any]:
     """Random VGGT weights in the released layout (depth branch: aggregator, camera and depth heads)."""
+    import torch
     from safetensors.torch import save_file
 
     from vggtface.plugins.vggt.model import build_model, init_random_
@@ -101,6 +104,10 @@ def write_vggt_1b(shapes_file: Path, out: Path, seed: int = 0) -> dict[str, Any]
     if wrong:
         raise RuntimeError(f"our VGGT-1B differs from {shapes_file.name} at {wrong[:3]}")
     model = init_random_(model, seed=seed)
+    with torch.no_grad():  # a camera the later stages can use: a zero field of view is an infinite focal length
+        fc2 = model.camera_head.pose_branch.fc2
+        fc2.weight[3:] = 0  # rotation and fields of view from the bias alone; translations stay random
+        fc2.bias[3:] = torch.tensor([0.0, 0.0, 0.0, 0.25, 0.3, 0.3])  # x 4 steps: identity, fields of view 1.2 rad
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(out))
     return {"tensors": len(ours), "values": sum(v.numel() for v in model.state_dict().values()),
             "file_mb": round(out.stat().st_size / 2**20, 1), "official_modules_not_built": others}
