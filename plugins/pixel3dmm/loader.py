@@ -55,7 +55,7 @@ def availability(param: str = "") -> str | None:
     if importlib.util.find_spec("timm") is None:
         return f"uv=pixel3dmm needs the timm package (its DINO backbone), which is not installed.\n{TIMM_INSTALL}"
     ckpt = checkpoint_path(param)
-    if not ckpt.is_file():
+    if not ckpt.is_file() and ckpt != cache_checkpoint():  # the runner fetches that one (Plugin.weights)
         return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None
 

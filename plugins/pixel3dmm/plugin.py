@@ -16,14 +16,15 @@ from vggtface.device import DeviceName, pick_device
 from vggtface.errors import UserError
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
-from vggtface.plugin import Inputs, Plugin, Result
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources
+from vggtface.plugin import Inputs, Plugin, Result, WeightFile
+from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_notice, mask_resources, mask_weights
 from vggtface.plugins.masks.params import MaskParams
 
 from .checkpoint import convert_to_safetensors
 from .ensemble import predict_uv
-from .loader import availability, build_network, checkpoint_path, load_network
+from .loader import availability, build_network, cache_checkpoint, checkpoint_path, load_network
 from .preprocess import INPUT_SIZE, network_input
+from .weights import weight_file
 
 LICENCE = (
     "Pixel3DMM uv.ckpt: CC BY-NC 4.0 (non-commercial; github.com/SimonGiebenhain/pixel3dmm); "
@@ -91,10 +92,19 @@ class Pixel3DMMUV(Plugin):
                     "or uv.mask=none.")
         return net or mask
 
+    def notice(self, params: Pixel3DMMParams) -> str | None:
+        return mask_notice(params)
+
+    def weights(self, params: Pixel3DMMParams) -> list[WeightFile]:
+        """uv.ckpt when it comes from the user cache (no parameter or variable names one), and the mask's files."""
+        own = [weight_file()] if checkpoint_path(params.checkpoint) == cache_checkpoint() else []
+        return own + mask_weights(params)
+
     def resources(self, params: Pixel3DMMParams) -> dict[str, str]:
-        if availability(params.checkpoint):
-            return {"checkpoint": "missing"}  # availability() stops the run with the reason
-        return {"checkpoint": quick_identity(checkpoint_path(params.checkpoint)), **mask_resources(params)}
+        ckpt = checkpoint_path(params.checkpoint)
+        if availability(params.checkpoint) or not ckpt.is_file():
+            return {"checkpoint": "missing"}  # availability() or the runner's download stops the run with the reason
+        return {"checkpoint": quick_identity(ckpt), **mask_resources(params)}
 
     def run(self, inputs: Inputs, params: Pixel3DMMParams) -> Result:
         frames = inputs["frames"]

@@ -321,12 +321,13 @@ def test_missing_checkpoint_and_timm_messages(tmp_path, monkeypatch):
     monkeypatch.delenv("PIXEL3DMM_UV_CKPT", raising=False)
     monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
     monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))
-    assert loader.checkpoint_path("") == tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
-    msg = loader.availability("")
-    first, fix = msg.split("\n")
-    assert first == f"The Pixel3DMM checkpoint {loader.checkpoint_path('')} does not exist."
+    assert loader.checkpoint_path("") == loader.cache_checkpoint() == tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
+    assert loader.availability("") is None  # the runner fetches the user cache's file (or says why not)
+    missing = tmp_path / "x.ckpt"
+    first, fix = loader.availability(str(missing)).split("\n")
+    assert first == f"The Pixel3DMM checkpoint {missing} does not exist."
     assert fix.startswith("To fix: `vggtface models download pixel3dmm`")
-    with pytest.raises(UserError, match="does not exist"):
+    with pytest.raises(UserError, match="does not exist"):  # a run that reaches the network without the file
         Pixel3DMMUV().run({"frames": _Frames(np.zeros((2, 8, 8, 3), np.uint8), [])}, Pixel3DMMUV.Params(mask="none"))
     monkeypatch.setenv("PIXEL3DMM_CODE_BASE", str(tmp_path))
     assert loader.checkpoint_path("") == tmp_path / "pretrained_weights" / "uv.ckpt"

@@ -1,6 +1,6 @@
-"""Pixel3DMM UV maps under autocast against float32 (uv.precision), on real photos.
+"""`vggtface bench uv-precision`: Pixel3DMM UV maps under autocast against float32, on real photos.
 
-    python benchmarks/bench_pixel3dmm_precision.py [--views 4] [--device cpu] [--config base|tiny]
+    vggtface bench uv-precision [--views 4] [--device cpu] [--config tiny|base]
 
 Networks: the tiny network recorded from the official code (its checkpoint in the reference
 folder), or the base configuration with seeded random weights (``--config base``). Inputs: the
@@ -21,9 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
+from vggtface.plugins.pixel3dmm.ensemble import predict_uv
+from vggtface.plugins.pixel3dmm.loader import build_network, load_network
+from vggtface.plugins.pixel3dmm.preprocess import network_input
+from vggtface.plugins.pixel3dmm.spec import spec_from_config
+
 
 def shared_root() -> Path:
-    return Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[1].parent / "shared")).resolve()
+    return Path(os.environ.get("VGGTFACE_SHARED", Path(__file__).resolve().parents[2].parent / "shared")).resolve()
 
 
 def centre_squares(folder: Path, count: int) -> np.ndarray:
@@ -42,9 +47,7 @@ def centre_squares(folder: Path, count: int) -> np.ndarray:
 def network(kind: str, shared: Path):
     import torch
 
-    from vggtface.plugins.pixel3dmm.loader import build_network, load_network
     from vggtface.plugins.pixel3dmm.network import Pixel3DMMUVNet
-    from vggtface.plugins.pixel3dmm.spec import spec_from_config
 
     ref = shared / "reference" / "pixel3dmm"
     if kind == "tiny":
@@ -55,15 +58,12 @@ def network(kind: str, shared: Path):
     return build_network(cfg, state).net
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="vggtface bench uv-precision", description=__doc__.split("\n")[0])
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--config", default="tiny", choices=["tiny", "base"])
-    args = ap.parse_args()
-    from vggtface.plugins.pixel3dmm.ensemble import predict_uv
-    from vggtface.plugins.pixel3dmm.preprocess import network_input
-
+    args = ap.parse_args(argv)
     shared = shared_root()
     x = network_input(centre_squares(shared / "data" / "nersemble_example1", args.views))
     net = network(args.config, shared).to(args.device)
@@ -76,7 +76,8 @@ def main() -> None:
         d = np.abs(results[precision] - results["float32"])
         print(f"{args.config} {args.device} {args.views} views {precision:<8} {seconds:7.1f} s  |duv| max {d.max():.2e}"
               f"  p99 {np.percentile(d, 99):.2e}  mean {d.mean():.2e}", flush=True)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
