@@ -23,7 +23,7 @@ def test_default_pipeline_on_real_photos_keeps_frames_and_names_the_missing_weig
     assert "Traceback" not in proc.stderr
     assert err[0].startswith("Error: ") and err[0].endswith(" problems, found before any stage ran:")
     assert "Stage 'geometry'" in err[1] and "huggingface-cli download facebook/VGGT-1B" in err[1]  # all missing pieces at once
-    assert any("Stage 'uv'" in line for line in err[3:])
+    assert any("Stage 'uv'" in line and "vggtface models download pixel3dmm" in line for line in err[2:])
     assert Workspace(ws).current("frames") is None  # refused before the first stage, not after VGGT's minutes
     proc = run_cli(["run", str(photos), "-w", str(ws), "--set", f"template.path={template}", "--until", "frames"], env={"HF_HUB_OFFLINE": "1"})
     assert proc.returncode == 0, proc.stderr
