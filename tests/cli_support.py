@@ -72,5 +72,7 @@ def cli_process(args: list[str], **env: str) -> tuple[subprocess.CompletedProces
         if var not in env:
             full.pop(var, None)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120
+    )
     return proc, time.perf_counter() - t0

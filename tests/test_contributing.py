@@ -40,5 +40,7 @@ def test_the_names_it_puts_in_test_files_are_there():
 
 def test_the_groups_it_names_are_the_projects():
     groups = set(tomllib.loads((PROJECT_ROOT / "pyproject.toml").read_text())["project"]["entry-points"])
-    named = set(re.findall(r"(vggtface\.(?:bench|template|frames|geometry|uv|tracks|fusion|solve|mesh|texture))\b", GUIDE))
+    named = set(
+        re.findall(r"(vggtface\.(?:bench|template|frames|geometry|uv|tracks|fusion|solve|mesh|texture))\b", GUIDE)
+    )
     assert named and named <= groups

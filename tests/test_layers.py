@@ -30,27 +30,87 @@ TREES = {
 """Source folder -> the installed package it becomes."""
 
 SHARED: dict[str, tuple[tuple[str, ...], str]] = {
-    "masks": (("pixel3dmm", "imports"), "the face masks both uv plugins (pixel3dmm, the uv folder import) compute the same way"),
+    "masks": (
+        ("pixel3dmm", "imports"),
+        "the face masks both uv plugins (pixel3dmm, the uv folder import) compute the same way",
+    ),
 }
 """A plugin family other families may import: family -> (the importing families, the reason)."""
 
 RUNNER = (
-    "vggtface.pipeline", "vggtface.registry", "vggtface.suggestions", "vggtface.config", "vggtface.artifacts",
-    "vggtface.api", "vggtface.cli", "vggtface.__main__", "vggtface.demo", "vggtface.batch", "vggtface.bench",
-    "vggtface.report", "vggtface.inspection", "vggtface.export",
+    "vggtface.pipeline",
+    "vggtface.registry",
+    "vggtface.suggestions",
+    "vggtface.config",
+    "vggtface.artifacts",
+    "vggtface.api",
+    "vggtface.cli",
+    "vggtface.__main__",
+    "vggtface.demo",
+    "vggtface.batch",
+    "vggtface.bench",
+    "vggtface.report",
+    "vggtface.inspection",
+    "vggtface.export",
 )
 """The runner, the store and the commands' front ends: no plugin imports them (or a module below them)."""
 
 BENCH_INTERNALS: dict[tuple[str, str], str] = {
-    ("vggtface/bench/synthetic.py", "vggtface.plugins.solve.problem"):
-        "the SolveProblem every solver is benched on (read from the stores, then changed per case) and the reference's gate",
-    ("vggtface/bench/synthetic.py", "vggtface.plugins.solve.laplacian"): "the template's vertex adjacency, for the 1-ring groups",
+    (
+        "vggtface/bench/synthetic.py",
+        "vggtface.plugins.solve.problem",
+    ): "the SolveProblem every solver is benched on (read from the stores, changed per case) and the reference's gate",
+    (
+        "vggtface/bench/synthetic.py",
+        "vggtface.plugins.solve.laplacian",
+    ): "the template's vertex adjacency, for the 1-ring groups",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.config"): "the network's presets, measured one by one",
-    ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "the network built with random weights (no checkpoint), timed",
+    (
+        "vggtface/bench/vggt.py",
+        "vggtface.plugins.vggt.model",
+    ): "the network built with random weights (no checkpoint), timed",
     ("vggtface/bench/batch.py", "vggtface.plugins.vggt.config"): "the tiny preset of the stand-in checkpoint",
-    ("vggtface/bench/batch.py", "vggtface.plugins.vggt.model"): "a tiny random-weight VGGT checkpoint standing in for the GPU stage",
-    ("vggtface/bench/texture_report.py", "vggtface.plugins.texture.bake"):
-        "the baker on the true cameras and a known texture (its PSNR), which the texture stage's run does not take",
+    (
+        "vggtface/bench/batch.py",
+        "vggtface.plugins.vggt.model",
+    ): "a tiny random-weight VGGT checkpoint standing in for the GPU stage",
+    (
+        "vggtface/bench/models.py",
+        "vggtface.plugins.vggt.config",
+    ): "the released 1B layout's preset, built with random weights",
+    (
+        "vggtface/bench/models.py",
+        "vggtface.plugins.vggt.model",
+    ): "the VGGT network at released size with random weights, written as a checkpoint",
+    (
+        "vggtface/bench/models.py",
+        "vggtface.plugins.pixel3dmm.spec",
+    ): "the Pixel3DMM base configuration's network layout",
+    (
+        "vggtface/bench/models.py",
+        "vggtface.plugins.pixel3dmm.network",
+    ): "the Pixel3DMM network at released size with random weights, written as a checkpoint",
+    (
+        "vggtface/bench/uv_precision.py",
+        "vggtface.plugins.pixel3dmm.ensemble",
+    ): "predict_uv under each autocast precision against float32",
+    (
+        "vggtface/bench/uv_precision.py",
+        "vggtface.plugins.pixel3dmm.loader",
+    ): "the recorded tiny network, or the base one built from its config",
+    (
+        "vggtface/bench/uv_precision.py",
+        "vggtface.plugins.pixel3dmm.preprocess",
+    ): "the network input exactly as the uv stage makes it",
+    ("vggtface/bench/uv_precision.py", "vggtface.plugins.pixel3dmm.spec"): "the base configuration's network layout",
+    (
+        "vggtface/bench/uv_precision.py",
+        "vggtface.plugins.pixel3dmm.network",
+    ): "the base network with seeded random weights",
+    (
+        "vggtface/bench/texture_report.py",
+        "vggtface.plugins.texture.bake",
+    ): "the baker on the true cameras and a known texture (its PSNR), which the texture stage's run does not take",
 }
 """(bench file, plugin module) -> why the bench reaches inside the plugin."""
 
@@ -132,11 +192,20 @@ def wrong_way(edges: list[Edge]) -> list[str]:
         elif src.startswith("plugin:"):
             family, other = src.split(":")[1], dst.split(":")[1] if dst.startswith("plugin:") else None
             if other and other != family and family not in SHARED.get(other, ((), ""))[0]:
-                bad.append(f"{where}: the {family} plugins never import another family ({other}); move what both need into core")
+                bad.append(
+                    f"{where}: the {family} plugins never import another family ({other}); "
+                    "move what both need into core"
+                )
             elif _within(e.target, RUNNER):
-                bad.append(f"{where}: a plugin never imports the runner or its front ends; what other stages chose comes as `others`")
+                bad.append(
+                    f"{where}: a plugin never imports the runner or its front ends; "
+                    "what other stages chose comes as `others`"
+                )
         elif src == "bench" and dst.startswith("plugin:") and (e.file, e.target) not in BENCH_INTERNALS:
-            bad.append(f"{where}: a bench takes plugins from the registry (or lists this import in BENCH_INTERNALS with the reason)")
+            bad.append(
+                f"{where}: a bench takes plugins from the registry "
+                "(or lists this import in BENCH_INTERNALS with the reason)"
+            )
     return bad
 
 
@@ -200,9 +269,9 @@ def test_every_listed_exception_is_still_needed():
     assert not sorted(set(BENCH_INTERNALS) - used), "BENCH_INTERNALS lists imports no bench makes any more: remove them"
     for family, (importers, _) in SHARED.items():
         for importer in importers:
-            assert any(layer(e.source) == f"plugin:{importer}" and layer(e.target) == f"plugin:{family}" for e in edges), (
-                f"the {importer} plugins no longer import {family}: remove them from SHARED"
-            )
+            assert any(
+                layer(e.source) == f"plugin:{importer}" and layer(e.target) == f"plugin:{family}" for e in edges
+            ), f"the {importer} plugins no longer import {family}: remove them from SHARED"
     assert all(why for why in BENCH_INTERNALS.values()) and all(why for _, why in SHARED.values())
 
 
@@ -215,33 +284,50 @@ def _tree(root: Path, files: dict[str, str]) -> None:
 
 def test_the_check_finds_each_kind_of_wrong_import_and_a_cycle(tmp_path):
     """The checker on a tree made for it: one import of each forbidden kind, each reported once."""
-    _tree(tmp_path, {
-        "vggtface/__init__.py": "",
-        "vggtface/contracts.py": "",
-        "vggtface/pipeline.py": "from vggtface.plugins.fusion import mean\n",  # core -> plugin
-        "vggtface/geometry.py": "def f():\n    from vggtface import helpers\n",  # geometry <-> helpers: a cycle
-        "vggtface/helpers.py": "import vggtface.geometry\n",
-        "vggtface/bench/__init__.py": "",
-        "vggtface/bench/solvers.py": "from vggtface.plugins.solve.problem import SolveProblem\nfrom vggtface.registry import load\n",
-        "vggtface/registry.py": "",
-        "stages/__init__.py": "from vggtface.contracts import X\nfrom . import solve\n",
-        "stages/solve.py": "from vggtface.geometry import f\n",  # a contract importing more than contracts
-        "plugins/__init__.py": "",
-        "plugins/fusion/__init__.py": "",
-        "plugins/fusion/mean.py": "from vggtface.geometry import f\nfrom vggtface.stages import solve\n",  # allowed
-        "plugins/solve/__init__.py": "",
-        "plugins/solve/problem.py": "from ..fusion.mean import x\n",  # another family (relative)
-        "plugins/solve/start.py": "def g():\n    from vggtface.pipeline import fingerprint\n",  # the runner
-        "plugins/masks/__init__.py": "",
-        "plugins/pixel3dmm/__init__.py": "from vggtface.plugins.masks import choose\n",  # shared: allowed
-        "plugins/masks/choose.py": "",
-        "examples/median-fusion-plugin/vggtface_median_fusion/__init__.py": "from vggtface.plugins.fusion.mean import y\n",
-    })
+    _tree(
+        tmp_path,
+        {
+            "vggtface/__init__.py": "",
+            "vggtface/contracts.py": "",
+            "vggtface/pipeline.py": "from vggtface.plugins.fusion import mean\n",  # core -> plugin
+            "vggtface/geometry.py": "def f():\n    from vggtface import helpers\n",  # geometry <-> helpers: a cycle
+            "vggtface/helpers.py": "import vggtface.geometry\n",
+            "vggtface/bench/__init__.py": "",
+            "vggtface/bench/solvers.py": (
+                "from vggtface.plugins.solve.problem import SolveProblem\nfrom vggtface.registry import load\n"
+            ),
+            "vggtface/registry.py": "",
+            "stages/__init__.py": "from vggtface.contracts import X\nfrom . import solve\n",
+            "stages/solve.py": "from vggtface.geometry import f\n",  # a contract importing more than contracts
+            "plugins/__init__.py": "",
+            "plugins/fusion/__init__.py": "",
+            "plugins/fusion/mean.py": "from vggtface.geometry import f\nfrom vggtface.stages import solve\n",  # allowed
+            "plugins/solve/__init__.py": "",
+            "plugins/solve/problem.py": "from ..fusion.mean import x\n",  # another family (relative)
+            "plugins/solve/start.py": "def g():\n    from vggtface.pipeline import fingerprint\n",  # the runner
+            "plugins/masks/__init__.py": "",
+            "plugins/pixel3dmm/__init__.py": "from vggtface.plugins.masks import choose\n",  # shared: allowed
+            "plugins/masks/choose.py": "",
+            "examples/median-fusion-plugin/vggtface_median_fusion/__init__.py": (
+                "from vggtface.plugins.fusion.mean import y\n"
+            ),
+        },
+    )
     edges = imports(tmp_path)
     bad = wrong_way(edges)
-    assert sorted(line.split(":")[0] for line in bad) == sorted([
-        "vggtface/pipeline.py", "vggtface/bench/solvers.py", "stages/solve.py", "plugins/solve/problem.py",
-        "plugins/solve/start.py", "examples/median-fusion-plugin/vggtface_median_fusion/__init__.py",
-    ]), bad
-    assert any("plugins/solve/problem.py:1 imports vggtface.plugins.fusion.mean: the solve plugins never import another family" in b for b in bad)
+    assert sorted(line.split(":")[0] for line in bad) == sorted(
+        [
+            "vggtface/pipeline.py",
+            "vggtface/bench/solvers.py",
+            "stages/solve.py",
+            "plugins/solve/problem.py",
+            "plugins/solve/start.py",
+            "examples/median-fusion-plugin/vggtface_median_fusion/__init__.py",
+        ]
+    ), bad
+    assert any(
+        "plugins/solve/problem.py:1 imports vggtface.plugins.fusion.mean: the solve plugins never import another family"
+        in b
+        for b in bad
+    )
     assert cycles(edges) == [["vggtface.geometry", "vggtface.helpers"]]

@@ -29,7 +29,9 @@ def _package_folders() -> set[str]:
 def test_every_package_folder_is_listed_in_pyproject():
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
     missing, stale = sorted(_package_folders() - listed), sorted(listed - _package_folders())
-    assert not missing, f"add these to [tool.setuptools] packages in pyproject.toml (a wheel leaves them out otherwise): {missing}"
+    assert not missing, (
+        f"add these to [tool.setuptools] packages in pyproject.toml (a wheel leaves them out otherwise): {missing}"
+    )
     assert not stale, f"pyproject.toml lists packages that have no folder: {stale}"
 
 
@@ -41,11 +43,17 @@ def test_every_plugin_entry_point_names_a_class_of_its_stage_and_name():
         for name, target in eps.items():
             module, _, attr = target.partition(":")
             cls = getattr(import_module(module), attr)
-            assert (cls.stage, cls.name) == (stage, name), f"{group} {name} = {target}: the class says {cls.stage} {cls.name}"
+            assert (cls.stage, cls.name) == (stage, name), (
+                f"{group} {name} = {target}: the class says {cls.stage} {cls.name}"
+            )
 
 
 def test_the_installed_entry_points_are_pyprojects():
-    installed = {(ep.group, ep.name, ep.value) for ep in distribution("vggtface").entry_points if ep.group.startswith("vggtface.")}
+    installed = {
+        (ep.group, ep.name, ep.value)
+        for ep in distribution("vggtface").entry_points
+        if ep.group.startswith("vggtface.")
+    }
     declared = {(g, n, v) for g, eps in PYPROJECT["project"]["entry-points"].items() for n, v in eps.items()}
     assert installed == declared, (
         "the installed entry points differ from pyproject.toml's: run `pip install -e .` again "

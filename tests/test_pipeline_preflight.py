@@ -24,6 +24,6 @@ def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, 
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.startswith("Error: 2 problems, found before any stage ran:")
     assert f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not exist" in err
-    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `pip install -e .`" in err
+    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `vggtface models download pixel3dmm`" in err
     assert len(err.strip().splitlines()) == 4  # the header, the geometry sentence, the uv sentence and its one line of what to do
     assert not ws.exists() or not (ws / "template").exists()  # nothing ran first

@@ -42,7 +42,7 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     monkeypatch.delenv("VGGTFACE_QUIET")
 
     capsys.readouterr()
-    uv = predict_uv(lambda batch: {"uv_map": torch.zeros(batch["tar_rgb"].shape[0], 1, 2, 8, 8)}, np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
+    uv = predict_uv(lambda x: torch.zeros(x.shape[0], 1, 2, 8, 8), np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
     err = capsys.readouterr().err
     assert uv.shape == (5, 8, 8, 2) and "uv: Pixel3DMM (images)" in err and "4/5" in err and "5/5" in err
     assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0

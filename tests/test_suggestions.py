@@ -55,8 +55,11 @@ def test_the_earliest_suggesting_stage_wins_and_the_saved_plugins_suggest_too(su
 
 
 def test_a_stage_that_does_not_resolve_is_left_to_the_run(suggesters):
-    cfg = {"geometry": {"plugin": "suggester", "n": 5}, "tracks": {"plugin": "knn-uv", "no_such_param": 1},
-           "solve": {"plugin": "no-such-solver"}}
+    cfg = {
+        "geometry": {"plugin": "suggester", "n": 5},
+        "tracks": {"plugin": "knn-uv", "no_such_param": 1},
+        "solve": {"plugin": "no-such-solver"},
+    }
     assert with_suggestions(cfg)["template"] == {"plugin": "toy", "n": 5}
     planned = planned_choices(cfg)
     assert "tracks" not in planned and "solve" not in planned and planned["geometry"][1].n == 5

@@ -31,7 +31,9 @@ def _prefixes(stem: str) -> list[str]:
 def misplaced(root: Path = PROJECT_ROOT) -> list[str]:
     """Test files whose name mirrors no plugin folder, core module or listed topic."""
     plugins = {p.name for p in (root / "plugins").iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
-    core = {p.stem for p in (root / "vggtface").glob("*.py")} | {p.name for p in (root / "vggtface").iterdir() if p.is_dir()}
+    core = {p.stem for p in (root / "vggtface").glob("*.py")} | {
+        p.name for p in (root / "vggtface").iterdir() if p.is_dir()
+    }
     core |= {"stages"}
     bad = []
     for path in sorted((root / "tests" / "plugins").glob("test_*.py")):
@@ -40,7 +42,9 @@ def misplaced(root: Path = PROJECT_ROOT) -> list[str]:
     for path in sorted((root / "tests").glob("test_*.py")):
         stem = path.stem.removeprefix("test_")
         if not set(_prefixes(stem)) & (core | set(TOPICS)):
-            bad.append(f"{path.relative_to(root)}: no vggtface/<module> of that name (a plugin's tests go in tests/plugins/)")
+            bad.append(
+                f"{path.relative_to(root)}: no vggtface/<module> of that name (a plugin's tests go in tests/plugins/)"
+            )
     return bad
 
 
@@ -53,8 +57,14 @@ def test_the_check_names_a_misplaced_file(tmp_path):
         (tmp_path / folder).mkdir(parents=True)
     (tmp_path / "plugins" / "solve" / "__init__.py").write_text("")
     (tmp_path / "vggtface" / "geometry.py").write_text("")
-    for name in ("tests/plugins/test_solve_confidence.py", "tests/plugins/test_confidence.py", "tests/test_geometry.py",
-                 "tests/test_batch_ray.py", "tests/test_reliability.py", "tests/test_layers.py"):
+    for name in (
+        "tests/plugins/test_solve_confidence.py",
+        "tests/plugins/test_confidence.py",
+        "tests/test_geometry.py",
+        "tests/test_batch_ray.py",
+        "tests/test_reliability.py",
+        "tests/test_layers.py",
+    ):
         (tmp_path / name).write_text("")
     assert misplaced(tmp_path) == [
         "tests/plugins/test_confidence.py: no plugins/<dir> of that name",

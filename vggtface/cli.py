@@ -526,6 +526,28 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+@models_app.command("convert")
+def models_convert(
+    src: Path = typer.Argument(..., help="Pixel3DMM Lightning checkpoint (uv.ckpt)."),
+    out: Path = typer.Argument(..., help="safetensors file to write (weights + config as JSON metadata)."),
+    plugin: str = typer.Option("pixel3dmm", "--plugin", "-p", help="uv plugin whose checkpoint format SRC is in."),
+    trust_checkpoint: bool = typer.Option(
+        False, "--trust-checkpoint", help="Read SRC with full unpickling (may run code from the file); default: an allow-list."
+    ),
+) -> None:
+    """Convert a UV network checkpoint to safetensors, so that only a file that cannot run code is kept."""
+    uv = registry.load("uv", plugin)
+    convert = getattr(type(uv), "convert_checkpoint", None)
+    if convert is None:
+        raise UserError(f"The uv plugin '{plugin}' has no checkpoint conversion: use --plugin pixel3dmm.")
+    summary = convert(str(src), str(out), trust=trust_checkpoint)
+    _echo(f"wrote {out}: {summary['tensors']} tensors, {summary['values']:,} values, {summary['bytes'] / 2**20:.1f} MB")
+    if "backbone" in summary:
+        _echo(f"checked: it loads as uv={plugin} (backbone {summary['backbone']}; "
+              f"{len(summary['skipped'])} tensor(s) not on the UV path kept but unused)")
+    _echo(f"use it with --set uv.checkpoint={out}")
+
+
 def _bench_summary(ep) -> str:
     """The first line of a benchmark module's docstring, without its ```vggtface bench NAME``:` prefix."""
     main = ep.load()
