@@ -3,9 +3,12 @@ error and fault of the environment ends in one sentence on stderr with exit stat
 143, one line), never a traceback, and nothing completed is lost; a bug still shows its
 traceback and a line asking to report it.
 
-One 8-view synthetic capture and one completed workspace are built per test session (the xdist
-workers of a session share them through a file lock); each case runs on a hard-linked copy of the workspace
-(the runner never rewrites a file in place: stores are new files, JSON files are replaced).
+Every case is one subprocess of the entry point, and the cases run at once: the module fixture
+``started`` submits the cases of the selected tests to a pool of four threads, those that need no
+workspace first, while one thread builds the 8-view synthetic capture and its completed oracle
+workspace (one per test session; xdist workers share it through a file lock). Each case that needs
+the workspace works on a hard-linked copy of it (the runner never rewrites a file in place: stores
+are new files, JSON files are replaced). A test waits for its own cases and asserts on them.
 """
 
 from __future__ import annotations
@@ -18,9 +21,10 @@ import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -38,12 +42,16 @@ def _entry_point() -> Path:
     return exe
 
 
-def cli(args: list[str], env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
-    """Run the installed ``vggtface`` with ``args``; the completed process (text)."""
+def _env(extra: dict | None) -> dict:
     e = dict(os.environ, VGGTFACE_QUIET="1")
     e.pop("PYTHONPATH", None)
-    e.update(env or {})
-    return subprocess.run([str(_entry_point()), *map(str, args)], capture_output=True, text=True, env=e,
+    e.update(extra or {})
+    return e
+
+
+def cli(args: list, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Run the installed ``vggtface`` with ``args``; the completed process (text)."""
+    return subprocess.run([str(_entry_point()), *map(str, args)], capture_output=True, text=True, env=_env(env),
                           timeout=timeout)
 
 
@@ -67,11 +75,10 @@ def _exclusive(path: Path):
         yield
 
 
-@pytest.fixture(scope="session")
-def built(tmp_path_factory):
-    """(capture folder, completed workspace): ``vggtface synth --views 8`` and a full oracle run."""
-    base = tmp_path_factory.getbasetemp()
-    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "cli-faults"  # one per session
+def build(base: Path) -> tuple[Path, Path]:
+    """(capture folder, completed workspace): ``vggtface synth --views 8`` and a full oracle run,
+    made once under ``base``'s parent when xdist runs this (one per session)."""
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "cli-faults"
     root.mkdir(exist_ok=True)
     cap, ws = root / "cap", root / "ws"
     with _exclusive(root / ".lock"):
@@ -83,6 +90,50 @@ def built(tmp_path_factory):
             done = cli(["run", cap, "-w", ws, *ORACLES, *FAST])
             assert done.returncode == 0, done.stderr
     return cap, ws
+
+
+Built = tuple[Path, Path]
+CASES: dict[str, tuple[str, int, Callable]] = {}
+"""case key -> (the test that asserts on it, when it starts, the case: ``f(case_dir)`` or
+``f(built, case_dir)``). Start 0: needs no workspace; 1: runs stages (started first of those
+that need the workspace, so that no long case starts last); 2: refused before any stage."""
+
+
+def case(test: str, key: str | None = None, start: int = 1):
+    def register(fn: Callable) -> Callable:
+        CASES[key or fn.__name__] = (test, start, fn)
+        return fn
+
+    return register
+
+
+@pytest.fixture(scope="module")
+def started(request, tmp_path_factory):
+    """Case key -> Future of its result, for every case of the tests selected in this module."""
+    here = sys.modules[__name__]
+    selected = {item.originalname for item in request.session.items if getattr(item, "module", None) is here}
+    chosen = {k: v for k, v in CASES.items() if v[0] in selected}
+    pool = ThreadPoolExecutor(4)
+    built: Future | None = None
+    if any(start > 0 for _, start, _ in chosen.values()):
+        built = pool.submit(build, tmp_path_factory.getbasetemp())
+
+    def after_build(fn: Callable, case_dir: Path):
+        return fn(built.result(), case_dir)
+
+    futures = {}
+    for start in (0, 1, 2):  # the cases without a workspace run while it is built
+        for n, (key, (_, case_start, fn)) in enumerate(chosen.items()):
+            if case_start == start:
+                case_dir = tmp_path_factory.mktemp(f"case{n}-")
+                futures[key] = pool.submit(after_build, fn, case_dir) if start else pool.submit(fn, case_dir)
+    yield futures
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def results(started: dict, test: str) -> dict:
+    """Case key -> result of every case of ``test`` (the first case that raised raises here)."""
+    return {key: started[key].result() for key, (owner, _, _) in CASES.items() if owner == test}
 
 
 def copy_ws(src: Path, dst: Path) -> Path:
@@ -176,106 +227,154 @@ USAGE = [
     (["run", "x", "-w", "ws", "--fresh=1"], "does not take a value"),
 ]
 
-
-def test_usage_errors_are_one_sentence_with_exit_2(tmp_path):
-    with ThreadPoolExecutor(4) as pool:
-        procs = list(pool.map(lambda case: cli(case[0]), USAGE))
-    for (args, match), proc in zip(USAGE, procs):
-        err = one_sentence(proc, match)
-        assert "--help`" in err, (args, err)
+for _n, (_args, _match) in enumerate(USAGE):
+    case("test_usage_errors_are_one_sentence_with_exit_2", f"usage {_n}", start=0)(
+        lambda case_dir, args=_args: cli(args))
 
 
-def test_no_arguments_and_help_print_the_help_with_exit_0():
-    for args in ([], ["--help"]):
-        proc = cli(args)
+def test_usage_errors_are_one_sentence_with_exit_2(started):
+    got = results(started, "test_usage_errors_are_one_sentence_with_exit_2")
+    failures = []
+    for n, (args, match) in enumerate(USAGE):
+        try:
+            err = one_sentence(got[f"usage {n}"], match)
+            assert "--help`" in err, err
+        except AssertionError as exc:
+            failures.append(f"{args}: {exc}")
+    assert not failures, "\n".join(failures)
+
+
+for _args in ([], ["--help"]):
+    case("test_no_arguments_and_help_print_the_help_with_exit_0", f"help {_args}", start=0)(
+        lambda case_dir, args=_args: cli(args))
+
+
+def test_no_arguments_and_help_print_the_help_with_exit_0(started):
+    for proc in results(started, "test_no_arguments_and_help_print_the_help_with_exit_0").values():
         assert proc.returncode == 0 and "Usage: vggtface" in proc.stdout and not proc.stderr.strip(), proc
 
 
 # faults refused before any stage runs --------------------------------------------------------
-def test_refused_before_any_stage_runs_and_nothing_lost(built, tmp_path):
-    cap, done = built
-    plugins_site = write_site(tmp_path / "site", "[vggtface.tracks]\nbare = faultplugins:Bare\n", PLUGINS)
-    clash_site = write_site(tmp_path / "clash", "[vggtface.tracks]\nknn-uv = faultplugins:Impostor\n", PLUGINS)
-    (tmp_path / "inf.toml").write_text("[solve]\nlam = inf\n")
-    (tmp_path / "guard.toml").write_text("[solve]\nguard = 1\n")
-    (tmp_path / "rounds.toml").write_text("[solve]\nrounds = true\n")
-    (tmp_path / "dir.toml").mkdir()
-    tampered = tmp_path / "cap-tampered"
-    shutil.copytree(cap, tampered, copy_function=os.link)
+def _saved_bad_value(ws: Path, cap: Path, case_dir: Path) -> None:
+    cfg = json.loads((ws / "config.json").read_text())
+    cfg["solve"]["lam"] = -1
+    replace_text(ws / "config.json", json.dumps(cfg))
+
+
+def _escaping_current(ws: Path, cap: Path, case_dir: Path) -> None:
+    replace_text(ws / "solve" / "current.json", json.dumps({"fingerprint": "../../../x"}))
+
+
+def _malformed_lock(ws: Path, cap: Path, case_dir: Path) -> None:
+    (ws / ".vggtface.lock").write_text('{"pid": "abc", "host": null}')
+
+
+def _tampered_capture(ws: Path, cap: Path, case_dir: Path) -> None:
+    """CAP2: the capture, its template identity recorded as made from other files."""
+    tampered = shutil.copytree(cap, case_dir / "cap-tampered", copy_function=os.link)
     record = json.loads((tampered / "capture.json").read_text())
-    record["template"]["identity"]["resources"] = {"files": "sha256:0123456789abcdef"}  # made from other files
+    record["template"]["identity"]["resources"] = {"files": "sha256:0123456789abcdef"}
     replace_text(tampered / "capture.json", json.dumps(record))
 
-    def prepare_saved_bad_value(ws: Path) -> None:
-        cfg = json.loads((ws / "config.json").read_text())
-        cfg["solve"]["lam"] = -1
-        replace_text(ws / "config.json", json.dumps(cfg))
 
-    def prepare_escaping_current(ws: Path) -> None:
-        replace_text(ws / "solve" / "current.json", json.dumps({"fingerprint": "../../../x"}))
+def _toml(text: str):
+    def prepare(ws: Path, cap: Path, case_dir: Path) -> None:
+        (case_dir / "c.toml").write_text(text)
 
-    def prepare_malformed_lock(ws: Path) -> None:
-        (ws / ".vggtface.lock").write_text('{"pid": "abc", "host": null}')
+    return prepare
 
-    long_name = tmp_path / ("a" * 300)
-    plugins_env, clash_env = {"PYTHONPATH": str(plugins_site)}, {"PYTHONPATH": str(clash_site)}
-    batch_root = tmp_path / "batch-root"
-    cases = {  # name -> (args, what stderr names, env, prepare the workspace copy)
-        "1e309": (["run", cap, "-w", "WS", "--set", "solve.lam=1e309"], ("solve.lam", "finite"), None, None),
-        "toml inf": (["run", cap, "-w", "WS", "-c", tmp_path / "inf.toml"], ("solve.lam", "finite"), None, None),
-        "toml guard = 1": (["run", cap, "-w", "WS", "-c", tmp_path / "guard.toml"],
-                           ("solve.guard", "true or false"), None, None),
-        "toml rounds = true": (["run", cap, "-w", "WS", "-c", tmp_path / "rounds.toml"],
-                               ("solve.rounds", "not true or false"), None, None),
-        "bad value past --until": (["run", cap, "-w", "WS", "--set", "solve.lam=-1", "--until", "fusion"],
-                                   "solve.lam", None, None),
-        "bad value in config.json": (["run", cap, "-w", "WS"], ("config.json", "--set solve.lam=VALUE", "--fresh"),
-                                     None, prepare_saved_bad_value),
-        "force after until": (["run", cap, "-w", "WS", "--until", "tracks", "--force", "solve"],
-                              "after --until tracks", None, None),
-        "stage run, other stage's set": (["stage", "run", "tracks", "-w", "WS", "--set", "solve.lam=3"],
-                                         "runs only the tracks stage", None, None),
-        "config is a directory": (["run", cap, "-w", "WS", "-c", tmp_path / "dir.toml"], "is a directory", None, None),
-        "set without a parameter": (["run", cap, "-w", "WS", "--set", "solve.=1"], "names no parameter", None, None),
-        "malformed lock": (["run", cap, "-w", "WS", "--force", "texture"], "not one vggtface wrote", None,
-                           prepare_malformed_lock),
-        "current.json escapes": (["inspect", "WS"], ("current.json", "damaged"), None, prepare_escaping_current),
-        "template files changed": (["run", tampered, "-w", "WS"], ("other contents", "0123456789abcdef"), None, None),
-        "plugin lacks summary and Params": (["run", cap, "-w", "WS", "--set", "tracks=bare"],
-                                            ("faultplugins:Bare", "lacks summary and Params"), plugins_env, None),
-        "plugin takes a built-in's name": (["run", cap, "-w", "WS"],
-                                           ("'knn-uv'", "cannot replace a built-in", "faultplugins"), clash_env, None),
-        "workspace under /proc": (["run", cap, "-w", "/proc/vggtface-x", *ORACLES], "/proc/vggtface-x", None, None),
-        "workspace name of 300 characters": (["run", cap, "-w", long_name, *ORACLES], "shorter", None, None),
-        "batch row with a bad value": (["batch", cap, "-w", batch_root, "--set", "solve.lam=-1", "--until", "fusion",
-                                        *ORACLES], "solve.lam", None, None),
-    }
 
-    def run_case(name: str):
-        args, match, env, prepare = cases[name]
-        ws = copy_ws(done, tmp_path / f"ws-{len(name)}-{abs(hash(name)) % 10**8}")
+def _config_dir(ws: Path, cap: Path, case_dir: Path) -> None:
+    (case_dir / "dir.toml").mkdir()
+
+
+def _site(entry_points: str):
+    def prepare(ws: Path, cap: Path, case_dir: Path) -> None:
+        write_site(case_dir / "site", entry_points, PLUGINS)
+
+    return prepare
+
+
+BARE = "[vggtface.tracks]\nbare = faultplugins:Bare\n"
+CLASH = "[vggtface.tracks]\nknn-uv = faultplugins:Impostor\n"
+SITE_ENV = {"PYTHONPATH": "DIR/site"}
+REFUSED = {  # name -> (args, what stderr names, env, prepare(ws, cap, case_dir)); WS, CAP, DIR are replaced
+    "1e309": (["run", "CAP", "-w", "WS", "--set", "solve.lam=1e309"], ("solve.lam", "finite"), None, None),
+    "toml inf": (["run", "CAP", "-w", "WS", "-c", "DIR/c.toml"], ("solve.lam", "finite"), None,
+                 _toml("[solve]\nlam = inf\n")),
+    "toml guard = 1": (["run", "CAP", "-w", "WS", "-c", "DIR/c.toml"], ("solve.guard", "true or false"), None,
+                       _toml("[solve]\nguard = 1\n")),
+    "toml rounds = true": (["run", "CAP", "-w", "WS", "-c", "DIR/c.toml"], ("solve.rounds", "not true or false"),
+                           None, _toml("[solve]\nrounds = true\n")),
+    "bad value past --until": (["run", "CAP", "-w", "WS", "--set", "solve.lam=-1", "--until", "fusion"],
+                               "solve.lam", None, None),
+    "bad value in config.json": (["run", "CAP", "-w", "WS"], ("config.json", "--set solve.lam=VALUE", "--fresh"),
+                                 None, _saved_bad_value),
+    "force after until": (["run", "CAP", "-w", "WS", "--until", "tracks", "--force", "solve"],
+                          "after --until tracks", None, None),
+    "stage run, other stage's set": (["stage", "run", "tracks", "-w", "WS", "--set", "solve.lam=3"],
+                                     "runs only the tracks stage", None, None),
+    "config is a directory": (["run", "CAP", "-w", "WS", "-c", "DIR/dir.toml"], "is a directory", None, _config_dir),
+    "set without a parameter": (["run", "CAP", "-w", "WS", "--set", "solve.=1"], "names no parameter", None, None),
+    "malformed lock": (["run", "CAP", "-w", "WS", "--force", "texture"], "not one vggtface wrote", None,
+                       _malformed_lock),
+    "current.json escapes": (["inspect", "WS"], ("current.json", "damaged"), None, _escaping_current),
+    "template files changed": (["run", "DIR/cap-tampered", "-w", "WS"], ("other contents", "0123456789abcdef"), None,
+                               _tampered_capture),
+    "plugin lacks summary and Params": (["run", "CAP", "-w", "WS", "--set", "tracks=bare"],
+                                        ("faultplugins:Bare", "lacks summary and Params"), SITE_ENV, _site(BARE)),
+    "plugin takes a built-in's name": (["run", "CAP", "-w", "WS"],
+                                       ("'knn-uv'", "cannot replace a built-in", "faultplugins"), SITE_ENV,
+                                       _site(CLASH)),
+    "workspace under /proc": (["run", "CAP", "-w", "/proc/vggtface-x", *ORACLES], "/proc/vggtface-x", None, None),
+    "workspace name of 300 characters": (["run", "CAP", "-w", "DIR/" + "a" * 300, *ORACLES], "shorter", None, None),
+    "batch row with a bad value": (["batch", "CAP", "-w", "DIR/batch-root", "--set", "solve.lam=-1", "--until",
+                                    "fusion", *ORACLES], "solve.lam", None, None),
+}
+
+
+def _refused_case(name: str):
+    args, _, env, prepare = REFUSED[name]
+
+    def run(built: Built, case_dir: Path):
+        cap, done = built
+        ws = copy_ws(done, case_dir / "ws")
         if prepare is not None:
-            prepare(ws)
+            prepare(ws, cap, case_dir)
         before = stores(ws)
         config_before = (ws / "config.json").read_bytes()
-        proc = cli([ws if a == "WS" else a for a in args], env=env)
-        return name, proc, ws, before, config_before
+        subst = {"WS": str(ws), "CAP": str(cap)}
+        argv = [subst.get(a, a.replace("DIR/", f"{case_dir}/")) for a in args]
+        env_now = {k: v.replace("DIR/", f"{case_dir}/") for k, v in (env or {}).items()}
+        proc = cli(argv, env=env_now)
+        listing = cli(["plugins", "tracks"], env=env_now).stdout if name == "plugin lacks summary and Params" else ""
+        return proc, ws, before, config_before, listing
 
-    with ThreadPoolExecutor(4) as pool:
-        results = list(pool.map(run_case, cases))
+    return run
+
+
+for _name in REFUSED:
+    case("test_refused_before_any_stage_runs_and_nothing_lost", f"refused {_name}", start=2)(_refused_case(_name))
+
+
+def test_refused_before_any_stage_runs_and_nothing_lost(started):
+    got = results(started, "test_refused_before_any_stage_runs_and_nothing_lost")
     failures = []
-    for name, proc, ws, before, config_before in results:
+    for name, (_, match, _, _) in REFUSED.items():
+        proc, ws, before, config_before, listing = got[f"refused {name}"]
         try:
-            one_sentence(proc, cases[name][1])
+            one_sentence(proc, match)
             if (ws / ".vggtface.lock").exists() and name == "malformed lock":
                 (ws / ".vggtface.lock").unlink()  # the user's file: left alone, as the sentence says
             nothing_lost(before, ws)
             assert (ws / "config.json").read_bytes() == config_before, "config.json changed"
+            if name == "batch row with a bad value":
+                assert not (ws.parent / "batch-root" / "cap").exists()  # refused before any capture was computed
+            if name == "plugin lacks summary and Params":
+                assert "BROKEN" in listing, listing
         except AssertionError as exc:
             failures.append(f"{name}: {exc}")
     assert not failures, "\n".join(failures)
-    assert not (batch_root / "cap").exists()  # refused before any capture was computed
-    assert "BROKEN" in cli(["plugins", "tracks"], env={"PYTHONPATH": str(plugins_site)}).stdout
 
 
 # faults while stages run --------------------------------------------------------------------
@@ -305,25 +404,25 @@ if marker:
 '''
 
 
-def test_disk_full_mid_stage_keeps_the_completed_stores(built, tmp_path):
+@case("test_disk_full_mid_stage_keeps_the_completed_stores")
+def disk_full(built: Built, case_dir: Path) -> None:
     """A real tmpfs with 1 MB free when this runs as root (the mesh store needs more), else a
     store write that fails with ENOSPC."""
     cap, done = built
-    disk = tmp_path / "disk"
+    disk = case_dir / "disk"
     used = sum(-(-f.stat().st_size // 4096) * 4096 for f in done.rglob("*") if f.is_file())
-    env = None
     if _mount_tmpfs(disk, used + (1 << 20)):
         try:
             shutil.copytree(done, disk / "ws")
-            run_disk_full(cap, disk / "ws", env)
+            run_disk_full(cap, disk / "ws", None)
         finally:
             _umount(disk)
     else:
-        site = tmp_path / "enospc-site"
+        site = case_dir / "enospc-site"
         site.mkdir()
         (site / "sitecustomize.py").write_text(ENOSPC_SITE)
         env = {"PYTHONPATH": str(site), "VGGTFACE_TEST_ENOSPC": "/mesh/.tmp-"}
-        run_disk_full(cap, copy_ws(done, tmp_path / "ws"), env)
+        run_disk_full(cap, copy_ws(done, case_dir / "ws"), env)
 
 
 def run_disk_full(cap: Path, ws: Path, env: dict | None) -> None:
@@ -333,9 +432,14 @@ def run_disk_full(cap: Path, ws: Path, env: dict | None) -> None:
     nothing_lost(before, ws)
 
 
-def test_read_only_workspace_is_one_sentence(built, tmp_path):
+def test_disk_full_mid_stage_keeps_the_completed_stores(started):
+    results(started, "test_disk_full_mid_stage_keeps_the_completed_stores")  # the case asserts
+
+
+@case("test_read_only_workspace_is_one_sentence")
+def read_only(built: Built, case_dir: Path) -> str:
     cap, done = built
-    disk = tmp_path / "ro"
+    disk = case_dir / "ro"
     if _mount_tmpfs(disk, 64 << 20):
         try:
             shutil.copytree(done, disk / "ws")
@@ -346,25 +450,30 @@ def test_read_only_workspace_is_one_sentence(built, tmp_path):
             assert cached.returncode == 0 and cached.stdout.count("cached") == 9, cached.stderr
         finally:
             _umount(disk)
-    else:  # not root: a folder without write permission
-        if os.geteuid() == 0:
-            pytest.skip("root without mount(8): neither a read-only file system nor a permission can be set up")
-        ws = shutil.copytree(done, tmp_path / "ws")
-        ws.chmod(0o555)
-        try:
-            one_sentence(cli(["run", cap, "-w", ws, "--force", "texture"]), "not writable")
-        finally:
-            ws.chmod(0o755)
+        return "read-only file system"
+    if os.geteuid() == 0:
+        return "skip"
+    ws = shutil.copytree(done, case_dir / "ws")  # not root: a folder without write permission
+    ws.chmod(0o555)
+    try:
+        one_sentence(cli(["run", cap, "-w", ws, "--force", "texture"]), "not writable")
+    finally:
+        ws.chmod(0o755)
+    return "no write permission"
 
 
-def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store_removed(built, tmp_path):
+def test_read_only_workspace_is_one_sentence(started):
+    if results(started, "test_read_only_workspace_is_one_sentence")["read_only"] == "skip":
+        pytest.skip("root without mount(8): neither a read-only file system nor a permission can be set up")
+
+
+@case("test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store_removed")
+def sigterm(built: Built, case_dir: Path) -> None:
     cap, done = built
-    ws = copy_ws(done, tmp_path / "ws")
+    ws = copy_ws(done, case_dir / "ws")
     before = stores(ws)
-    env = dict(os.environ, VGGTFACE_QUIET="1")
-    env.pop("PYTHONPATH", None)
     proc = subprocess.Popen([str(_entry_point()), "run", str(cap), "-w", str(ws), "--force", "solve"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(None))
     deadline = time.time() + 60
     while time.time() < deadline and not any(ws.glob("mesh/.tmp-*")) and proc.poll() is None:
         time.sleep(0.01)
@@ -376,9 +485,14 @@ def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store
     nothing_lost(before, ws, replaced=("solve", "mesh", "texture"))  # forced: replaced on commit; no lock, no .tmp-
 
 
-def test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it(built, tmp_path):
+def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store_removed(started):
+    results(started, "test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store_removed")
+
+
+@case("test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it")
+def verify_then_run(built: Built, case_dir: Path) -> None:
     cap, done = built
-    ws = copy_ws(done, tmp_path / "ws")
+    ws = copy_ws(done, case_dir / "ws")
     fp = json.loads((ws / "fusion" / "current.json").read_text())["fingerprint"]
     chunk = next(p for p in sorted((ws / "fusion" / f"{fp}.zarr").rglob("c/*")) if p.is_file())
     data = bytearray(chunk.read_bytes())
@@ -393,9 +507,14 @@ def test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it(built, tmp_
     assert not (ws / "fusion" / f"{fp}.zarr" / "damaged.json").exists()  # a new store took its place
 
 
-def test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says(built, tmp_path):
+def test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it(started):
+    results(started, "test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it")
+
+
+@case("test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says")
+def stage_run_rebuilds(built: Built, case_dir: Path) -> None:
     cap, done = built
-    ws = copy_ws(done, tmp_path / "ws")
+    ws = copy_ws(done, case_dir / "ws")
     for store in (ws / "fusion").glob("*.zarr"):
         shutil.rmtree(store)
     listing = cli(["stage", "list", "-w", ws])
@@ -407,12 +526,21 @@ def test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says(built, t
     assert "stale" not in after and "not run" not in after, after
 
 
-def test_a_bug_shows_its_traceback_and_asks_for_a_report(built, tmp_path):
+def test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says(started):
+    results(started, "test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says")
+
+
+@case("test_a_bug_shows_its_traceback_and_asks_for_a_report")
+def bug(built: Built, case_dir: Path) -> None:
     cap, done = built
-    ws = copy_ws(done, tmp_path / "ws")
-    site = write_site(tmp_path / "site", "[vggtface.tracks]\nbuggy = faultplugins:Buggy\n", PLUGINS)
+    ws = copy_ws(done, case_dir / "ws")
+    site = write_site(case_dir / "site", "[vggtface.tracks]\nbuggy = faultplugins:Buggy\n", PLUGINS)
     proc = cli(["run", cap, "-w", ws, "--set", "tracks=buggy"], env={"PYTHONPATH": str(site)})
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" in proc.stderr and "KeyError" in proc.stderr
     assert proc.stderr.strip().splitlines()[-1].startswith("This is a bug in the plugin package faultplugins")
     assert not list(ws.rglob(".tmp-*")) and not (ws / ".vggtface.lock").exists()
+
+
+def test_a_bug_shows_its_traceback_and_asks_for_a_report(started):
+    results(started, "test_a_bug_shows_its_traceback_and_asks_for_a_report")
