@@ -1,5 +1,7 @@
 """What the CLI fault tests share: the toy pipeline's settings, the clean-error check, a finished
-toy workspace, a small synthetic capture, a port nothing listens on, the CLI in a subprocess."""
+toy workspace, a small synthetic capture, a port nothing listens on, the CLI in a subprocess
+(``python -m vggtface``, and the installed ``vggtface`` entry point as a user runs it, several
+commands at once)."""
 
 from __future__ import annotations
 
@@ -7,7 +9,9 @@ import os
 import socket
 import subprocess
 import sys
+import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from tests import toy_plugins as toy
@@ -76,3 +80,41 @@ def cli_process(args: list[str], **env: str) -> tuple[subprocess.CompletedProces
         [sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120
     )
     return proc, time.perf_counter() - t0
+
+
+def entry_point() -> Path:
+    """The installed ``vggtface`` console script of this interpreter's environment."""
+    exe = Path(sys.executable).with_name("vggtface")
+    if exe.exists():
+        return exe
+    found = shutil.which("vggtface")
+    assert found is not None, "the vggtface entry point is not installed (pip install -e .)"
+    return Path(found)
+
+
+def installed(args: list, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    """The installed ``vggtface ARGS`` in a subprocess, as a user runs it (quiet, no PYTHONPATH; ``env`` added)."""
+    full = dict(os.environ, VGGTFACE_QUIET="1")
+    full.pop("PYTHONPATH", None)
+    full.update(env or {})
+    return subprocess.run([str(entry_point()), *map(str, args)], capture_output=True, text=True, env=full,
+                          timeout=timeout)
+
+
+def installed_all(commands: list[list], env: dict | None = None) -> list[subprocess.CompletedProcess]:
+    """:func:`installed` for every command of ``commands``, four at a time; in their order."""
+    with ThreadPoolExecutor(4) as pool:
+        return list(pool.map(lambda args: installed(args, env), commands))
+
+
+def one_sentence(proc: subprocess.CompletedProcess, *words: str, code: int = 2) -> str:
+    """Assert exit ``code`` and a stderr of one line, ``Error: ...`` ending with a full stop,
+    without a traceback, containing every one of ``words``; return it."""
+    err = proc.stderr.strip()
+    assert proc.returncode == code, (proc.returncode, err[-3000:])
+    assert "Traceback" not in err, err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("Error: ") and err.endswith("."), err
+    for w in words:
+        assert w in err, (w, err)
+    return err

@@ -17,7 +17,7 @@ import typer
 from vggtface import api, downloads, registry, signals
 from vggtface.artifacts import Workspace
 from vggtface.config import defaults, merge, parse_overrides, to_toml
-from vggtface.demo import make_synthetic_capture, run_demo
+from vggtface.demo import check_request, make_synthetic_capture, run_demo
 from vggtface.errors import UserError, environment_fault
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
@@ -478,10 +478,7 @@ def synth(
 ) -> None:
     """Write a synthetic capture (views + ground truth); run it with --set geometry=oracle --set uv=oracle
     (their `level` param chooses the noise: none, low, typical, hard, stress)."""
-    if views < 2:
-        raise UserError(f"--views {views}: a capture needs at least 2 views.")
-    if size < 32:
-        raise UserError(f"--size {size}: images need at least 32 pixels a side.")
+    check_request(out, views, size)
     make_synthetic_capture(out, template=template, template_sets=set_, views=views, seed=seed, size=size)
     _echo(f"wrote synthetic capture to {out}")
 

@@ -21,6 +21,9 @@ from vggtface.pipeline import Pipeline
 from vggtface.registry import load, make_params
 
 
+DEMO_SIZE = 518
+"""Image size of the demo's capture in pixels."""
+
 DEMO_TEXTURE_SIZE = 1024
 """Texture size of the demo configuration (``--set texture.size=...`` overrides it)."""
 
@@ -81,6 +84,41 @@ def check_seed(seed: int) -> None:
         raise UserError(f"--seed {seed}: give a seed of 0 or more.")
 
 
+def check_request(out: str | Path, views: int, size: int) -> None:
+    """What ``synth`` and ``demo`` refuse before rendering: fewer than 2 views, images under
+    32 px, and an output path that is a file (or lies under one)."""
+    if views < 2:
+        raise UserError(f"--views {views}: a capture needs at least 2 views.")
+    if size < 32:
+        raise UserError(f"--size {size}: images need at least 32 pixels a side.")
+    path = Path(out).expanduser()
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                where = "is a file" if p == path else f"lies under the file {p}"
+                raise UserError(f"The output {out} {where}; give a folder path (new or existing).")
+            break
+
+
+def check_existing_capture(capture_dir: Path, views: int, seed: int, template: str) -> None:
+    """A capture the demo finds in ``capture_dir`` must be the one asked for (``--views``,
+    ``--seed``, ``--template``): it is reused, never silently taken for another."""
+    import json
+
+    try:
+        info = json.loads((capture_dir / "capture.json").read_text(encoding="utf-8"))
+        have = (int(info["views"]), int(info["seed"]), str(info["template"]["config"]["plugin"]))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{capture_dir} holds a capture whose capture.json cannot be read ({exc.__class__.__name__}); "
+                        f"delete {capture_dir} to synthesise it again, or give another output folder.") from None
+    want = (int(views), int(seed), template)
+    if have != want:
+        diff = ", ".join(f"{name} {h} (asked: {w})" for name, h, w in zip(("--views", "--seed", "--template"), have, want)
+                         if h != w)
+        raise UserError(f"{capture_dir} holds a capture made with {diff}; delete {capture_dir} to synthesise the one "
+                        f"asked for, or give another output folder.")
+
+
 def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]) -> dict[str, Any]:
     base = {
         "template": template_cfg,
@@ -123,18 +161,24 @@ def run_demo(
     echo: Callable[[str], None] = print,
     on_event=None,
 ) -> dict[str, Any]:
-    """Synthesise a capture in ``out/capture`` and run the pipeline in ``out/workspace``."""
+    """Synthesise a capture in ``out/capture`` (or reuse the one there, made with the same
+    ``views``, ``seed`` and ``template``) and run the pipeline in ``out/workspace``."""
     check_seed(seed)
+    check_request(out, views, DEMO_SIZE)
     out = Path(out)
     sets = list(sets)
     template_cfg = _template_config(template, [s for s in sets if s.startswith("template")])
     capture_dir = out / "capture"
     t0 = time.perf_counter()
-    if not (capture_dir / "synthetic.npz").exists():
-        echo(f"synthesising a {views}-view capture ({template} template) in {capture_dir} ...")
-        make_synthetic_capture(capture_dir, template=template, template_sets=[s for s in sets if s.startswith("template")], views=views, seed=seed)
-    echo(f"running the pipeline (oracle backbone and UV at noise level '{level}') in {out / 'workspace'}:")
     pipe = Pipeline(out / "workspace", demo_config(capture_dir, template_cfg, level, seed, sets), on_event=on_event)
+    pipe.validate()  # a bad --level or --set is refused before anything is rendered
+    if (capture_dir / "synthetic.npz").exists():
+        check_existing_capture(capture_dir, views, seed, template_cfg["plugin"])
+    else:
+        echo(f"synthesising a {views}-view capture ({template} template) in {capture_dir} ...")
+        make_synthetic_capture(capture_dir, template=template, template_sets=[s for s in sets if s.startswith("template")],
+                               views=views, seed=seed, size=DEMO_SIZE)
+    echo(f"running the pipeline (oracle backbone and UV at noise level '{level}') in {out / 'workspace'}:")
     outcomes = pipe.run()
     total = time.perf_counter() - t0
     errs = errors_mm(pipe.workspace, capture_dir)

@@ -162,12 +162,16 @@ _ARRAYS = ("vertices_gt", "template_vertices", "faces", "uvs", "extrinsic", "int
 
 def write_capture(capture: SyntheticCapture, out_dir: str | Path) -> Path:
     """Write the capture to ``out_dir`` (created): PNG views, synthetic.npz, capture.json and
-    ground_truth.ply. Returns the folder."""
+    ground_truth.ply (the views of an earlier capture there beyond this one's count are
+    removed, so the folder holds one capture). Returns the folder."""
     import trimesh
     from PIL import Image
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("view_[0-9][0-9].png"):  # an earlier capture's views beyond this one's count
+        if int(old.stem[5:]) >= capture.views:
+            old.unlink()
     for i, img in enumerate(capture.images):
         Image.fromarray(img).save(out / f"view_{i:02d}.png", compress_level=1)
     arrays = {name: getattr(capture, name) for name in _ARRAYS}
