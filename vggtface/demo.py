@@ -113,8 +113,8 @@ def check_existing_capture(capture_dir: Path, views: int, seed: int, template: s
                         f"delete {capture_dir} to synthesise it again, or give another output folder.") from None
     want = (int(views), int(seed), template)
     if have != want:
-        diff = ", ".join(f"{name} {h} (asked: {w})" for name, h, w in zip(("--views", "--seed", "--template"), have, want)
-                         if h != w)
+        names = ("--views", "--seed", "--template")
+        diff = ", ".join(f"{name} {h} (asked: {w})" for name, h, w in zip(names, have, want) if h != w)
         raise UserError(f"{capture_dir} holds a capture made with {diff}; delete {capture_dir} to synthesise the one "
                         f"asked for, or give another output folder.")
 
@@ -176,8 +176,9 @@ def run_demo(
         check_existing_capture(capture_dir, views, seed, template_cfg["plugin"])
     else:
         echo(f"synthesising a {views}-view capture ({template} template) in {capture_dir} ...")
-        make_synthetic_capture(capture_dir, template=template, template_sets=[s for s in sets if s.startswith("template")],
-                               views=views, seed=seed, size=DEMO_SIZE)
+        template_sets = [s for s in sets if s.startswith("template")]
+        make_synthetic_capture(capture_dir, template=template, template_sets=template_sets, views=views, seed=seed,
+                               size=DEMO_SIZE)
     echo(f"running the pipeline (oracle backbone and UV at noise level '{level}') in {out / 'workspace'}:")
     outcomes = pipe.run()
     total = time.perf_counter() - t0
