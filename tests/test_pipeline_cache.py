@@ -10,6 +10,7 @@ import pytest
 
 from vggtface.artifacts import Workspace
 from vggtface.config import merge
+from vggtface.cli import main
 from vggtface.pipeline import Pipeline
 from vggtface.errors import UserError
 
@@ -193,3 +194,38 @@ def test_config_json_survives_a_failed_run(capsys, tmp_path):
     before = json.loads((done / "config.json").read_text())
     clean(capsys, ["run", str(done.parent), "-w", str(done), *TOYS, "--set", "geometry.bad_views=true"], "geometry")
     assert json.loads((done / "config.json").read_text()) == before and kept(done)
+
+
+def test_a_damaged_config_json_is_refused_and_fresh_rewrites_it(capsys, tmp_path):
+    """config.json cut short, edited into another shape, naming an unknown stage or parameter:
+    one sentence naming the file and the way out (never a traceback, never the defaults in its
+    place); `--fresh` starts from the defaults and rewrites it."""
+    import shutil
+
+    from tests.cli_support import installed, installed_all, one_sentence, synth_capture
+
+    cap = synth_capture(tmp_path / "cap")
+    frames_only = ["--set", "template=procedural", "--until", "frames"]
+    done = tmp_path / "ws"
+    assert main(["run", str(cap), "-w", str(done), *frames_only]) == 0
+    saved = json.loads((done / "config.json").read_text())
+    variants = {
+        '{"solve": ': ("not valid JSON",),
+        "[1, 2]": ("not a JSON object of stage settings",),
+        json.dumps({**saved, "solve": "ceres-ba"}): ("its entry for solve is not an object",),
+        json.dumps({**saved, "frobstage": {"plugin": "x"}}): ("unknown stage(s) frobstage",),
+        json.dumps({**saved, "frames": {**saved["frames"], "bogus": 1}}): ("frames.bogus is saved in",
+                                                                           "remove it from that file by hand"),
+    }
+    copies = []
+    for n, text in enumerate(variants):
+        ws = shutil.copytree(done, tmp_path / f"ws{n}")
+        (ws / "config.json").write_text(text)
+        copies.append(ws)
+    procs = installed_all([["run", cap, "-w", ws, "--until", "frames"] for ws in copies])
+    for ws, (text, words), proc in zip(copies, variants.items(), procs):
+        one_sentence(proc, str(ws / "config.json"), *words, "--fresh`")
+        assert (ws / "config.json").read_text() == text
+    fresh = installed(["run", cap, "-w", copies[0], "--fresh", *frames_only])
+    assert fresh.returncode == 0 and "cached" in fresh.stdout, fresh.stderr
+    assert json.loads((copies[0] / "config.json").read_text())["template"]["plugin"] == "procedural"

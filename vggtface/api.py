@@ -29,7 +29,7 @@ from typing import Any, Iterable, Mapping
 from vggtface.artifacts import Artifact, Workspace
 from vggtface.config import Config, load_toml, merge, parse_overrides
 from vggtface.errors import UserError
-from vggtface.pipeline import CONFIG_FILE, EventHook, Pipeline, StageOutcome
+from vggtface.pipeline import EventHook, Pipeline, StageOutcome, saved_config
 from vggtface.stages import ORDER
 from vggtface.suggestions import with_suggestions
 
@@ -97,7 +97,7 @@ def run(input: str | Path, workspace: str | Path | Workspace, *, config: str | P
         )
     cfg = merge(_layers(config, sets), {"frames": {"input": input_path(input)}})
     ws = _workspace(workspace)
-    cfg = with_suggestions(cfg, None if fresh else (ws.read_json(CONFIG_FILE) if ws.exists() else None))
+    cfg = with_suggestions(cfg, None if fresh else (saved_config(ws, str(input)) if ws.exists() else None))
     pipe = Pipeline(ws, cfg, on_event=on_event) if fresh else Pipeline.from_workspace(ws, cfg, on_event=on_event)
     return pipe.run(list(stages), force=set(force))
 
@@ -134,8 +134,7 @@ def _refuse_other_stages(stage: str, ws: Workspace, config: Any, items: list[str
     """``stage run STAGE`` runs STAGE only: a --set or --config value that would change another
     stage's plugin or params is refused rather than ignored (it would only take effect if that
     stage happened to be rebuilt as stale). Values equal to the workspace's pass."""
-    saved = ws.read_json(CONFIG_FILE)
-    saved = saved if isinstance(saved, dict) else {}
+    saved = saved_config(ws)
     before, after = Pipeline(ws, saved), Pipeline(ws, merge(saved, layers))
     for other in layers:
         if other == stage:

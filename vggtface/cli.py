@@ -19,7 +19,7 @@ from vggtface.artifacts import Workspace
 from vggtface.config import defaults, merge, parse_overrides, to_toml
 from vggtface.demo import check_request, make_synthetic_capture, run_demo
 from vggtface.errors import UserError, environment_fault
-from vggtface.pipeline import CONFIG_FILE, stage_table
+from vggtface.pipeline import saved_config, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 from vggtface.user_cache import user_cache_dir
@@ -187,7 +187,7 @@ def config_(workspace: str = typer.Argument(..., help="Workspace directory or fs
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
     effective = api.config(ws)
-    source = "its config.json" if ws.read_json(CONFIG_FILE) else "the defaults (no config.json yet)"
+    source = "its config.json" if saved_config(ws) else "the defaults (no config.json yet)"
     _echo(f"# effective configuration of {workspace}, from {source}")
     _echo(to_toml(effective))
 

@@ -26,6 +26,41 @@ from vggtface.stages import ORDER, STAGES, downstream_of, upstream_closure
 CONFIG_FILE = "config.json"
 
 
+def saved_config(ws: Workspace, input_hint: str | None = None) -> Config:
+    """The configuration a workspace's ``config.json`` holds (``{}`` when it has none): a JSON
+    object of stage -> {"plugin": ..., params}. A file that is not that (cut short, edited by
+    hand into another shape, a stage this version does not know) is refused with one sentence
+    naming it and the ``--fresh`` run that starts from the defaults and rewrites it; it is
+    never silently replaced by the defaults."""
+    path = f"{ws.root}/{CONFIG_FILE}"
+    try:
+        raw = ws.fs.cat_file(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return {}
+    except IsADirectoryError:
+        raw = None
+    problem = None
+    try:
+        doc = json.loads(raw) if raw is not None else None
+    except (ValueError, UnicodeDecodeError) as exc:
+        doc, problem = None, f"it is not valid JSON: {exc}"
+    if problem is None:
+        if not isinstance(doc, dict):
+            problem = "it is not a JSON object of stage settings"
+        else:
+            unknown = [str(k) for k in doc if k not in STAGES]
+            bad = [str(k) for k, v in doc.items() if k in STAGES and not isinstance(v, dict)]
+            if unknown:
+                problem = f"it names the unknown stage(s) {', '.join(unknown)}"
+            elif bad:
+                problem = f"its entry for {', '.join(bad)} is not an object of plugin and params"
+    if problem is None:
+        return doc
+    run = f"vggtface run {input_hint or 'INPUT'} -w {ws.url} --fresh"
+    raise UserError(f"The workspace's configuration {ws.display(path)} is damaged ({problem}); fix it by hand, or start "
+                    f"from the defaults with `{run}` (it rewrites the file; the stores it can reuse are kept).")
+
+
 @dataclass
 class StageOutcome:
     stage: str
@@ -140,8 +175,7 @@ class Pipeline:
     def from_workspace(cls, workspace: str | Workspace, overrides: Mapping[str, Mapping[str, Any]] | None = None, on_event: EventHook | None = None) -> "Pipeline":
         """A pipeline with the configuration last used in ``workspace`` plus ``overrides``."""
         ws = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
-        saved = ws.read_json(CONFIG_FILE)
-        saved = saved if isinstance(saved, dict) else {}
+        saved = saved_config(ws, (overrides or {}).get("frames", {}).get("input"))
         pipe = cls(ws, merge(saved, overrides or {}), on_event)
         pipe._saved, pipe._overrides = saved, dict(overrides or {})
         return pipe
@@ -174,11 +208,14 @@ class Pipeline:
         given = self.config.get("frames", {}).get("input")
         source = given if isinstance(given, str) and given else "INPUT"
         param = getattr(exc, "param", None) if isinstance(exc, ParamsError) else None
+        fresh = f"start from the defaults with `vggtface run {source} -w {ws.url} --fresh`"
+        if param and getattr(exc, "unknown", False):  # no value can reset it: it has to go
+            return UserError(f"{str(exc).rstrip('.')}; {param} is saved in {where} (the configuration the next run "
+                             f"starts from): remove it from that file by hand, or {fresh}.")
         fix = f"--set {param}=VALUE" if param else f"--set {stage}=PLUGIN"
         return UserError(
             f"{str(exc).rstrip('.')}; that value is saved in {where} (the configuration the next run starts from): "
-            f"reset it with `vggtface run {source} -w {ws.url} {fix}`, or start from the defaults with "
-            f"`vggtface run {source} -w {ws.url} --fresh`."
+            f"reset it with `vggtface run {source} -w {ws.url} {fix}`, or {fresh}."
         )
 
     # resolution ----------------------------------------------------------------------------
@@ -404,7 +441,7 @@ class Pipeline:
                     self._discard(exc)
             else:  # pragma: no cover - a store damaged again at every attempt
                 raise UserError(f"The stores of workspace {self.workspace.url} keep failing their checksums; check the disk.")
-            saved = self.workspace.read_json(CONFIG_FILE) or {}
+            saved = saved_config(self.workspace)
             for name in [*chain, stage]:
                 if upstream.get(name) is None or upstream[name].status != "current":
                     saved[name] = self.config[name]

@@ -189,11 +189,12 @@ def _shown(value: Any) -> str:
 
 class ParamsError(UserError):
     """Invalid params of one stage; ``param`` names the parameter at fault (``solve.lam``), or
-    is None for a rule over several parameters."""
+    is None for a rule over several parameters; ``unknown``: the plugin has no such parameter."""
 
-    def __init__(self, message: str, param: str | None = None):
+    def __init__(self, message: str, param: str | None = None, unknown: bool = False):
         super().__init__(message)
         self.param = param
+        self.unknown = unknown
 
 
 def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> tuple[str, str | None]:
@@ -223,4 +224,5 @@ def make_params(stage: str, plugin: Plugin, values: Mapping[str, Any]) -> Params
     try:
         return plugin.Params(**dict(values))
     except ValidationError as err:
-        raise ParamsError(*_format_validation(stage, plugin, err)) from None
+        message, param = _format_validation(stage, plugin, err)
+        raise ParamsError(message, param, unknown=err.errors()[0].get("type") == "extra_forbidden") from None
