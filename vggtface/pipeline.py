@@ -57,8 +57,8 @@ def saved_config(ws: Workspace, input_hint: str | None = None) -> Config:
     if problem is None:
         return doc
     run = f"vggtface run {input_hint or 'INPUT'} -w {ws.url} --fresh"
-    raise UserError(f"The workspace's configuration {ws.display(path)} is damaged ({problem}); fix it by hand, or start "
-                    f"from the defaults with `{run}` (it rewrites the file; the stores it can reuse are kept).")
+    raise UserError(f"The workspace's configuration {ws.display(path)} is damaged ({problem}); fix it by hand, "
+                    f"or start from the defaults with `{run}` (it rewrites the file; the stores it can reuse are kept).")
 
 
 @dataclass
