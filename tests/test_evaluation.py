@@ -262,3 +262,41 @@ def test_eval_refuses_non_finite_vertices_a_folder_and_bad_faces(face, tmp_path)
     np.savez(tmp_path / "faces.npz", vertices=v, faces=f + len(v))
     with pytest.raises(UserError, match="damaged"):
         evaluate(tmp_path / "faces.npz", tmp_path / "gt.ply")
+
+
+def test_eval_cli_units_degenerate_meshes_and_json_paths(face, tmp_path):
+    """Through the installed CLI: a ground truth in millimetres is warned about as metres and
+    measured like the metres one with --gt-unit mm; a surface of zero area and --json paths
+    that cannot be written are one sentence each (never a traceback)."""
+    from tests.cli_support import installed_all, one_sentence
+
+    v, f = face["vertices"].astype(np.float64), face["faces"]
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f))
+    (tmp_path / "gt_mm.ply").write_bytes(ply_bytes(v * 1000.0, f))
+    (tmp_path / "flat.ply").write_bytes(ply_bytes(v * 0.0, f))
+    (tmp_path / "pred.ply").write_bytes(ply_bytes(_similar(v + np.random.default_rng(1).normal(0, 5e-4, v.shape)), f))
+    (tmp_path / "afile").write_text("x")
+    pred = tmp_path / "pred.ply"
+    common = ["eval", pred, "--samples", "2000"]
+    metres, as_metres, in_mm, flat, under_file, folder, unit = installed_all([
+        [*common, "--gt", tmp_path / "gt.ply"],
+        [*common, "--gt", tmp_path / "gt_mm.ply"],
+        [*common, "--gt", tmp_path / "gt_mm.ply", "--gt-unit", "mm"],
+        [*common, "--gt", tmp_path / "flat.ply"],
+        [*common, "--gt", tmp_path / "gt.ply", "--json", tmp_path / "afile" / "m.json"],
+        [*common, "--gt", tmp_path / "gt.ply", "--json", tmp_path],
+        [*common, "--gt", tmp_path / "gt.ply", "--gt-unit", "ft"],
+    ])
+
+    def figure(proc, key):
+        assert proc.returncode == 0, proc.stderr
+        return float(next(line.split()[1] for line in proc.stdout.splitlines() if line.split()[0] == key))
+
+    assert metres.stderr == "" and in_mm.stderr == ""
+    assert "give --gt-unit mm" in as_metres.stderr and as_metres.stderr.startswith("Warning: ")
+    assert figure(as_metres, "per_vertex_mean_mm") > 100 * figure(metres, "per_vertex_mean_mm")
+    np.testing.assert_allclose(figure(in_mm, "per_vertex_mean_mm"), figure(metres, "per_vertex_mean_mm"), rtol=1e-3)
+    one_sentence(flat, "flat.ply has no surface")
+    one_sentence(under_file, "--json", "is no existing folder")
+    one_sentence(folder, "--json", "that is a folder")
+    one_sentence(unit, "--gt-unit ft")

@@ -505,18 +505,28 @@ def eval_(
     gt: Path = typer.Option(..., "--gt", help="Ground-truth mesh (PLY/OBJ), metres."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the metrics as JSON."),
     samples: int = typer.Option(20000, "--samples", min=100, help="Area-uniform chamfer samples per surface."),
+    gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
 ) -> None:
     """Similarity-align MESH to GT; per-vertex error and chamfer in mm (per-vertex pairs only when
     both share the template; otherwise ICP)."""
     import json
 
+    from vggtface.evaluation import GT_UNITS, evaluate, load_mesh, unit_warning
+
+    if gt_unit not in GT_UNITS:
+        raise UserError(f"--gt-unit {gt_unit}: give one of {', '.join(GT_UNITS)}.")
     for p, what in ((mesh, "MESH"), (gt, "--gt")):
         if p.is_dir():
             raise UserError(f"{what} {p} is a folder; give a mesh file (.ply, .obj, .glb or .npz), e.g. {MESH_FILE}.")
         if not p.is_file():
             raise UserError(f"{what} file {p} does not exist.")
-    from vggtface.evaluation import evaluate
-    metrics = evaluate(mesh, gt, samples=samples)
+    if json_out is not None and (json_out.is_dir() or not json_out.parent.is_dir()):
+        why = "that is a folder" if json_out.is_dir() else f"{json_out.parent} is no existing folder"
+        raise UserError(f"--json {json_out}: {why}; give a file path in an existing folder.")
+    warning = unit_warning(load_mesh(gt)["vertices"], GT_UNITS[gt_unit])
+    if warning:
+        typer.echo(f"Warning: {warning}.", err=True)
+    metrics = evaluate(mesh, gt, samples=samples, gt_unit_m=GT_UNITS[gt_unit])
     for key, value in metrics.items():
         _echo(f"{key:<28} {value:.4f}" if isinstance(value, float) else f"{key:<28} {value}")
     if json_out is not None:
@@ -647,7 +657,9 @@ def main(argv: list[str] | None = None) -> int:
         if kind in ("usage", "click"):
             return _fail(_usage_sentence(exc, argv))
         ws, running = _PROGRESS.get("workspace"), _PROGRESS.get("running")
-        fault = environment_fault(exc, f"the {running} store in {ws}" if ws and running else ws)
+        given = argv if argv is not None else sys.argv[1:]
+        option = next((a for a in given if a in ("-w", "--workspace")), None)  # where the command writes, if given
+        fault = environment_fault(exc, f"the {running} store in {ws}" if ws and running else ws, option)
         if fault is not None:
             return _fail(fault)
         import traceback

@@ -40,31 +40,37 @@ def _os_errors(exc: BaseException):
         todo += [cur.__cause__, cur.__context__, *getattr(cur, "exceptions", ())]
 
 
-def environment_fault(exc: BaseException, where: str | None = None) -> str | None:
+def environment_fault(exc: BaseException, where: str | None = None, option: str | None = "-w") -> str | None:
     """One sentence for an exception the environment caused, or None.
 
     ``exc`` (or one it was raised from) is an ``OSError`` whose errno is in
     :data:`ENVIRONMENT_ERRNOS`, or a ``MemoryError``; ``where`` names the workspace when the
-    error does not carry a file name (a write of a data chunk)."""
+    error does not carry a file name (a write of a data chunk); ``option`` is the command's
+    option for where it writes (``-w``), None for a command without one."""
     for cur in _os_errors(exc):
         if isinstance(cur, MemoryError):
             return ("Out of memory; close other programs, or run with fewer or smaller views, then re-run "
                     "(completed stages are kept).")
         if isinstance(cur, OSError) and cur.errno in ENVIRONMENT_ERRNOS:
-            return os_error_sentence(cur, where)
+            return os_error_sentence(cur, where, option)
     return None
 
 
-def os_error_sentence(exc: OSError, where: str | None = None) -> str:
-    """One sentence for an ``OSError`` of the environment: what happened to which file, and what to do."""
+def os_error_sentence(exc: OSError, where: str | None = None, option: str | None = "-w") -> str:
+    """One sentence for an ``OSError`` of the environment: what happened to which file, and what
+    to do (with ``option``, the command's option that chooses where it writes, when it has one)."""
     path = exc.filename if exc.filename is not None else where
     name = f" {path}" if path else ""
     code = exc.errno
     if code in (errno.ENOSPC, getattr(errno, "EDQUOT", -1), getattr(errno, "EFBIG", -1)):
-        return (f"No space left to write{name} ({exc.strerror}); free some space or give -w a folder on another disk, "
-                f"then re-run: the completed stages are kept.")
+        if option is None:
+            return (f"No space left to write{name} ({exc.strerror}); free some space or write to another disk, "
+                    f"then re-run.")
+        return (f"No space left to write{name} ({exc.strerror}); free some space or give {option} a folder on another "
+                f"disk, then re-run: the completed stages are kept.")
     if code == errno.EROFS:
-        return f"Cannot write{name}: it is on a read-only file system; give -w a folder on a writable disk."
+        elsewhere = f"give {option} a folder on a writable disk" if option else "write to a writable disk instead"
+        return f"Cannot write{name}: it is on a read-only file system; {elsewhere}."
     if code in (errno.EACCES, errno.EPERM):
         return (f"Permission denied for{name or ' a file'}; make it readable and writable for this user, "
                 f"or give another path.")

@@ -362,9 +362,36 @@ def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
     if f.min() < 0 or f.max() >= len(v):
         wrong = int(f.max() if f.max() >= len(v) else f.min())
         raise UserError(f"The mesh file {p} has faces that name vertex {wrong} of {len(v)}; the file is damaged.")
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    if not area > 0:
+        raise UserError(f"The mesh file {p} has no surface: its {len(f)} faces have zero area (its vertices lie on "
+                        f"one point or one line); fix or re-export the mesh.")
     if uv is not None and (uv.shape != (len(v), 2) or not np.isfinite(uv).all()):
         uv = None  # unusable UVs only rule out the uv correspondence
     return {"vertices": v, "faces": f, "uvs": uv}
+
+
+GT_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+"""Units a ground-truth mesh may be given in (``vggtface eval --gt-unit``): metres per unit."""
+
+FACE_EXTENT_M = (0.02, 3.0)
+"""Bounding-box diagonals (metres) a face, head or body scan can have; outside: a wrong unit."""
+
+
+def unit_warning(gt_vertices: np.ndarray, gt_unit_m: float = 1.0) -> str | None:
+    """A warning when the ground truth's bounding-box diagonal, read in ``gt_unit_m`` metres per
+    unit, is no size a face can have (a scan in millimetres read as metres), else None."""
+    v = np.asarray(gt_vertices, dtype=np.float64)
+    extent = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) * gt_unit_m
+    low, high = FACE_EXTENT_M
+    if low <= extent <= high:
+        return None
+    read = next((name for name, m in GT_UNITS.items() if m == gt_unit_m), f"{gt_unit_m} m")
+    likely = min(GT_UNITS, key=lambda name: abs(np.log(extent / gt_unit_m * GT_UNITS[name] / 0.25)))
+    return (f"the ground truth, its coordinates read in {read} (--gt-unit), spans {extent:.3g} m across, which is no "
+            f"face's size (about 0.25 m): if they are in {likely}, give --gt-unit {likely}, else every error in mm "
+            f"is off by the ratio of the two units")
 
 
 def match_by_uv(pred_uvs: np.ndarray, gt_uvs: np.ndarray, tol: float = 1e-5) -> np.ndarray | None:

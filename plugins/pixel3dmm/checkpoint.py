@@ -173,6 +173,12 @@ def _refused_global(exc: BaseException) -> str | None:
 
 
 def _torch_load(path: Path, trust: bool) -> Any:
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if not zipfile.is_zipfile(path) and not head.startswith(b"\x80"):  # torch.save: a zip, or a pickle (legacy)
+        what = "is empty" if not head else "is neither a zip archive nor a pickle (a text or HTML file?)"
+        raise UserError(f"The Pixel3DMM checkpoint {path} {what}, so it is no PyTorch checkpoint: download it again "
+                        f"with `vggtface models download pixel3dmm`, or set uv.checkpoint to the right file.")
     import torch
 
     if trust:
@@ -249,6 +255,8 @@ def is_safetensors(path: Path) -> bool:
 def read_weights(path: str | os.PathLike, trust: bool = False, config: Mapping | None = None) -> tuple[dict, dict]:
     """(config, state dict) from a ``.safetensors`` file or a Lightning checkpoint (any other name)."""
     path = Path(path).expanduser()
+    if path.is_dir():
+        raise UserError(f"The Pixel3DMM checkpoint {path} is a folder; give the checkpoint file in it (uv.ckpt).")
     if not path.is_file():
         raise UserError(f"The Pixel3DMM checkpoint {path} does not exist.")
     if is_safetensors(path):
@@ -267,25 +275,41 @@ def convert_to_safetensors(
     written beside ``out`` and renamed into place, so an interrupted conversion leaves no partial
     ``out``.
     """
-    from safetensors.torch import save_file
-
     out = Path(out).expanduser()
     if not is_safetensors(out):
         raise UserError(f"The output {out} must end in .safetensors.")
-    cfg, weights = read_weights(src, trust)
-    checked = check(cfg, weights) if check is not None else None
-    seen: set[int] = set()
-    tensors = {}
-    for key, value in weights.items():
-        t = value.detach().contiguous()
-        ptr = t.untyped_storage().data_ptr() if t.numel() else 0
-        if ptr and ptr in seen:  # safetensors refuses tensors that share memory
-            t = t.clone()
-        seen.add(ptr)
-        tensors[key] = t
-    out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
-    save_file(tensors, str(partial), metadata={FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)})
-    os.replace(partial, out)
+    try:  # checked before a checkpoint of gigabytes is read
+        out.parent.mkdir(parents=True, exist_ok=True)
+        partial.open("wb").close()
+    except OSError as exc:
+        raise UserError(
+            f"Cannot write the output {out} ({exc.strerror or exc}); give a path in a writable folder."
+        ) from None
+    try:
+        cfg, weights = read_weights(src, trust)
+        checked = check(cfg, weights) if check is not None else None
+        seen: set[int] = set()
+        tensors = {}
+        for key, value in weights.items():
+            t = value.detach().contiguous()
+            ptr = t.untyped_storage().data_ptr() if t.numel() else 0
+            if ptr and ptr in seen:  # safetensors refuses tensors that share memory
+                t = t.clone()
+            seen.add(ptr)
+            tensors[key] = t
+        from safetensors.torch import save_file
+
+        try:
+            save_file(tensors, str(partial), metadata={FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)})
+        except Exception as exc:  # safetensors' own error type wraps the OSError (disk full, ...)
+            if type(exc).__name__ != "SafetensorError":
+                raise
+            raise UserError(
+                f"Writing {out} failed ({_first_line(exc)}); free space on its disk or give another path."
+            ) from None
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
     return {"tensors": len(tensors), "values": sum(t.numel() for t in tensors.values()), "bytes": out.stat().st_size,
             "checked": checked}

@@ -55,6 +55,9 @@ def availability(param: str = "") -> str | None:
     if importlib.util.find_spec("timm") is None:
         return f"uv=pixel3dmm needs the timm package (its DINO backbone), which is not installed.\n{TIMM_INSTALL}"
     ckpt = checkpoint_path(param)
+    if ckpt.is_dir():
+        return (f"The Pixel3DMM checkpoint {ckpt} is a folder; give the checkpoint file in it "
+                f"(uv.ckpt or a .safetensors).")
     if not ckpt.is_file() and ckpt != cache_checkpoint():  # the runner fetches that one (Plugin.weights)
         return f"The Pixel3DMM checkpoint {ckpt} does not exist.\n{INSTALL}"
     return None

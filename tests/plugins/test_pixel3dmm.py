@@ -257,6 +257,30 @@ def test_convert_to_safetensors_and_load_it(tmp_path):
     assert load_network(bare, config=cfg).spec == load_network(out).spec
 
 
+
+def test_convert_refuses_files_that_are_no_checkpoint_and_outputs_it_cannot_write(tmp_path):
+    """Through the installed CLI: a text file, an empty file and a folder as the checkpoint, and
+    an output under a file or on a read-only path, each one sentence (never a traceback), with
+    nothing left at the output."""
+    from tests.cli_support import installed_all, one_sentence
+
+    ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=4)
+    (tmp_path / "page.ckpt").write_text("<html>not found</html>")
+    (tmp_path / "empty.ckpt").write_bytes(b"")
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "out.safetensors"
+    cases = [
+        ([tmp_path / "page.ckpt", out], ("page.ckpt", "neither a zip archive nor a pickle")),
+        ([tmp_path / "empty.ckpt", out], ("empty.ckpt", "is empty")),
+        ([tmp_path, out], ("is a folder",)),
+        ([ckpt, tmp_path / "afile" / "out.safetensors"], ("Cannot write the output", "afile")),
+        ([ckpt, "/proc/vggtface-x/out.safetensors"], ("Cannot write the output", "/proc/vggtface-x")),
+    ]
+    for (args, words), proc in zip(cases, installed_all([["models", "convert", *a] for a, _ in cases])):
+        one_sentence(proc, *words)
+    assert not list(tmp_path.glob("out.safetensors*"))
+
+
 # the plugin --------------------------------------------------------------------------------------
 class _Frames:
     def __init__(self, images, sources):
