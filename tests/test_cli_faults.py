@@ -491,20 +491,29 @@ def test_sigterm_after_pycolmap_is_one_line_exit_143_lock_released_partial_store
 
 @case("test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it")
 def verify_then_run(built: Built, case_dir: Path) -> None:
+    """A fusion chunk flipped (same size), the mesh store's zarr.json cut short, the texture store
+    deleted while current.json names it: verify names all three, the next run recomputes them,
+    warning about each, and keeps the rest."""
     cap, done = built
     ws = copy_ws(done, case_dir / "ws")
-    fp = json.loads((ws / "fusion" / "current.json").read_text())["fingerprint"]
-    chunk = next(p for p in sorted((ws / "fusion" / f"{fp}.zarr").rglob("c/*")) if p.is_file())
+    fp = {s: json.loads((ws / s / "current.json").read_text())["fingerprint"] for s in ("fusion", "mesh", "texture")}
+    chunk = next(p for p in sorted((ws / "fusion" / f"{fp['fusion']}.zarr").rglob("c/*")) if p.is_file())
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 0xFF  # the same size: only a full read finds it
     chunk.unlink()
     chunk.write_bytes(bytes(data))
-    one_sentence(cli(["verify", ws]), ("fusion/" + fp, "next run that uses them recomputes them"))
+    meta = ws / "mesh" / f"{fp['mesh']}.zarr" / "zarr.json"
+    replace_text(meta, meta.read_text()[:100])
+    shutil.rmtree(ws / "texture" / f"{fp['texture']}.zarr")
+    one_sentence(cli(["verify", ws]), (*(f"{s}/{fp[s]}" for s in fp), "next run that uses them recomputes them"))
     again = cli(["run", cap, "-w", ws])
     assert again.returncode == 0, again.stderr
-    ran = [line.split()[0] for line in again.stdout.splitlines() if line.strip().endswith(fp) and " s " in line]
-    assert ran == ["fusion"], again.stdout
-    assert not (ws / "fusion" / f"{fp}.zarr" / "damaged.json").exists()  # a new store took its place
+    ran = [line.split()[0] for line in again.stdout.splitlines() if " s " in line]
+    assert ran == ["fusion", "mesh", "texture"], again.stdout
+    assert all(line.split()[-1] == fp[line.split()[0]] for line in again.stdout.splitlines() if " s " in line)
+    warned = again.stderr.strip().splitlines()
+    assert [w.split()[1] for w in warned] == ["fusion", "mesh", "texture"], again.stderr
+    assert not (ws / "fusion" / f"{fp['fusion']}.zarr" / "damaged.json").exists()  # a new store took its place
 
 
 def test_verify_marks_a_damaged_store_and_the_next_run_recomputes_it(started):

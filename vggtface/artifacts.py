@@ -490,6 +490,19 @@ class Workspace:
                     out.append(fp)
         return sorted(out)
 
+    def incomplete(self, stage: str) -> list[str]:
+        """Fingerprints of the committed stores of ``stage`` (not ``.tmp-``) whose metadata is
+        missing, unreadable or not marked complete: damaged, as a commit never leaves one."""
+        base = self.stage_dir(stage)
+        if not self.fs.exists(base):
+            return []
+        out = []
+        for entry in self.fs.ls(base, detail=False):
+            name = entry.rstrip("/").rsplit("/", 1)[-1]
+            if name.endswith(".zarr") and not name.startswith(".tmp-") and not self.is_complete(stage, name[:-5]):
+                out.append(name[: -len(".zarr")])
+        return sorted(out)
+
     # writing -------------------------------------------------------------------------------
     def _write_text_atomic(self, path: str, text: str) -> None:
         if self.is_local:

@@ -212,6 +212,17 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
                     art.mark_damaged(problems)
                 except OSError:
                     unmarked.append(stage)
+    for stage in ORDER:  # stores without their metadata (zarr.json lost or cut short) and current.json naming none
+        broken = ws.incomplete(stage)
+        rec = ws.current_record(stage)
+        named = rec.get("fingerprint") if rec else None
+        if named and named not in broken and not ws.is_complete(stage, named):
+            _echo(f"  {stage:<9} {named}  damaged: current.json names it, but the store is missing")
+            damaged.append(f"{stage}/{named}")
+        for fp in broken:
+            checked += 1
+            _echo(f"  {stage:<9} {fp}  damaged: its zarr.json is missing, unreadable or not marked complete")
+            damaged.append(f"{stage}/{fp}")
     if unmarked:
         raise UserError(
             f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}) and the workspace is not writable, "

@@ -376,6 +376,22 @@ class Pipeline:
         if ws.fs.exists(path):
             ws.fs.rm(path, recursive=True)
 
+    def _warn_lost(self, stage: str, fp: str) -> None:
+        """Warn when the store a stage is about to compute was there and is lost: its metadata
+        missing or cut short, or deleted while ``current.json`` still names it."""
+        ws = self.workspace
+        if fp in ws.incomplete(stage):
+            self._emit(stage, None, f"warning: {stage} store {fp} is damaged (its zarr.json is missing, cut short or "
+                                    f"not marked complete); recomputing it")
+            return
+        try:
+            rec = ws.current_record(stage)
+        except UserError:
+            return
+        if rec and rec.get("fingerprint") == fp:
+            self._emit(stage, None, f"warning: {stage} store {fp}, which {stage}/current.json names, is missing; "
+                                    f"recomputing it")
+
     def run_stage(self, stage: str, force: bool = False) -> StageOutcome:
         """Run one stage on the workspace's current upstream artifacts (``stage run``).
 
@@ -474,6 +490,7 @@ class Pipeline:
         inputs = {name: upstream[name].artifact for name in contract.inputs}
         input_fps = {name: art.fingerprint for name, art in inputs.items()}
         ws = self.workspace
+        discarded = False
         for attempt in range(2):
             resources = dict(rs.plugin.resources_in(rs.params, self._others({stage: rs})))  # a download changes them
             fp = fingerprint(stage, rs, input_fps, resources)
@@ -482,6 +499,7 @@ class Pipeline:
                 damage = art.quick_check()
                 if damage is not None:
                     self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
+                    discarded = True
             if not force and ws.is_complete(stage, fp):
                 ws.set_current(stage, fp, rs.plugin.name)
                 relocate(art, rs)
@@ -491,6 +509,8 @@ class Pipeline:
                 return outcome
             if attempt or not self._weights_for(rs):
                 break
+        if not force and not discarded:
+            self._warn_lost(stage, fp)
         reason = rs.plugin.availability(rs.params)
         if reason:
             raise UserError(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")
