@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
+from vggtface.downloads import OFFLINE_VAR
 from vggtface.identity import file_sha256
 from vggtface.errors import UserError
 from vggtface.plugin import Inputs, Params, Plugin, Result
@@ -134,6 +135,9 @@ def resolve_files(params: FlameFaceParams, *, fetch: bool) -> _Files:
             f"No FLAME face template given: set template.path or ${ENV_VAR} to flame_template.ply (with flame_template_uvs.npy beside it), or allow template.download."
         )
     root = Path(params.cache_dir) if params.cache_dir else _dl.default_cache_dir()
+    if fetch and _offline(params.base_url) and not all((root / name).is_file() for name in _dl.ASSETS):
+        raise UserError(f"The template files are not cached in {root} and offline mode is on (--offline or "
+                        f"{OFFLINE_VAR}=1): run once without it, or set template.path or ${ENV_VAR}.")
     if fetch:
         paths = _dl.fetch_assets(root, params.base_url)  # UserError naming the URL and $VGGTFACE_TEMPLATE
     else:
@@ -175,6 +179,12 @@ def _missing_download(files: _Files) -> list[str]:
     return [Path(p).name for p in (files.ply, files.uvs) if p is not None and not Path(p).is_file()]
 
 
+def _offline(url: str) -> bool:
+    """Whether offline mode forbids fetching from ``url`` (a ``file://`` copy is no download)."""
+    offline = os.environ.get(OFFLINE_VAR, "").strip().lower() in ("1", "true", "yes", "on")
+    return offline and not url.startswith("file://")
+
+
 def _reachable(url: str, timeout: float = 1.0) -> bool:
     """A quick TCP probe of ``url``'s host (``file://`` URLs: the folder exists)."""
     import socket
@@ -207,6 +217,11 @@ class FlameFaceTemplate(Plugin):
         except UserError as exc:
             return str(exc)
         missing = _missing_download(files)
+        if missing and _offline(params.base_url):
+            return (f"the template files {', '.join(missing)} are not cached and offline mode is on (--offline or "
+                    f"{OFFLINE_VAR}=1), so they are not downloaded.\nTo fix: run once without --offline, or set "
+                    f"template.path or ${ENV_VAR} to flame_template.ply (flame_template_uvs.npy beside it), or put "
+                    f"both files from {params.base_url} into {Path(files.ply).parent}.")
         if missing and not _reachable(params.base_url):
             return (f"the template files {', '.join(missing)} are not cached and {params.base_url.split('/')[2] if '://' in params.base_url else params.base_url} "
                     f"cannot be reached (no network?).\nTo fix: set template.path or ${ENV_VAR} to flame_template.ply "

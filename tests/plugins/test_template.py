@@ -50,6 +50,7 @@ def official_dir(shared, tmp_path) -> Path:
 @pytest.fixture
 def no_env(monkeypatch, tmp_path):
     monkeypatch.delenv("VGGTFACE_TEMPLATE", raising=False)
+    monkeypatch.delenv("VGGTFACE_OFFLINE", raising=False)  # these tests are about the download
     monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "default-cache"))
 
 
@@ -183,6 +184,22 @@ def test_flame_face_download_verified_and_cached(official_dir, no_env, serve, tm
     np.testing.assert_array_equal(res2.arrays["vertices"], res.arrays["vertices"])
 
 
+def test_offline_mode_downloads_no_template_file(no_env, serve, tmp_path, monkeypatch):
+    """--offline (VGGTFACE_OFFLINE=1) holds for the template too: with the files' server up, an
+    uncached template is refused with what to do, and nothing is fetched."""
+    (tmp_path / "src").mkdir()
+    server = serve(tmp_path / "src")  # answers 404: a fetch would be a UserError of another kind
+    cache = tmp_path / "cache"
+    p = FlameFaceParams(cache_dir=str(cache), base_url=server.url)
+    assert FlameFaceTemplate().availability(p) is None  # online: the run would fetch them
+    monkeypatch.setenv("VGGTFACE_OFFLINE", "1")
+    why = FlameFaceTemplate().availability(p)
+    assert "not cached and offline mode is on" in why and str(cache) in why, why
+    with pytest.raises(UserError, match="offline mode is on"):
+        FlameFaceTemplate().run({}, p)
+    assert not cache.exists() or list(cache.rglob("*.*")) == []
+
+
 def test_flame_face_download_wrong_checksum_rejected(no_env, serve, tmp_path):
     src = tmp_path / "bad"
     src.mkdir()
@@ -300,7 +317,8 @@ def test_flame_face_loads_any_ply_with_uvs_and_derives_regions(no_env, tmp_path)
     assert digest["ply"] == "sha256:" + hashlib.sha256((tmp_path / "my_face.ply").read_bytes()).hexdigest()
 
 
-def test_template_download_is_announced_and_fails_at_once_without_network(tmp_path):
+def test_template_download_is_announced_and_fails_at_once_without_network(tmp_path, monkeypatch):
+    monkeypatch.delenv("VGGTFACE_OFFLINE", raising=False)
     plugin = FlameFaceTemplate()
     down = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{closed_port()}/assets")
     t0 = time.perf_counter()
