@@ -225,6 +225,9 @@ USAGE = [
     (["run", "x", "-w", "ws", "--until"], "Option '--until' requires an argument"),
     (["plugins", "tracks", "extra"], "unexpected extra argument"),
     (["run", "x", "-w", "ws", "--fresh=1"], "does not take a value"),
+    (["export"], "No such command 'export' (did you mean 'report'?)"),
+    (["bench", "synthetic", "--frob"], "Unrecognized arguments: --frob; see `vggtface bench synthetic --help`"),
+    (["bench", "vggt", "--views", "abc"], "Argument --views: invalid int value"),
 ]
 
 for _n, (_args, _match) in enumerate(USAGE):

@@ -8,6 +8,7 @@ Heavy modules (torch, pycolmap, model code, zarr) and the modules of one command
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -587,7 +588,17 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `
         return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")
-    code = eps[name].load()(list(ctx.args))
+    import argparse
+
+    def refuse(parser: argparse.ArgumentParser, message: str):  # argparse's usage error, as the CLI's sentence
+        raise UserError(f"{message[:1].upper()}{message[1:]}; see `{parser.prog} --help`.")
+
+    error = argparse.ArgumentParser.error
+    argparse.ArgumentParser.error = refuse
+    try:
+        code = eps[name].load()(list(ctx.args))
+    finally:
+        argparse.ArgumentParser.error = error
     raise typer.Exit(int(code or 0))
 
 
@@ -720,6 +731,7 @@ def _usage_sentence(exc: BaseException, argv: list[str] | None) -> str:
     """One sentence for a usage error: click's message, a hint, and the --help to read."""
     message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
     message = " ".join(str(message).split()).rstrip(".")
+    message = re.sub(r"\. Did you mean (.+?)\?$", r" (did you mean \1?)", message)  # click's suggestion, in the sentence
     ctx = getattr(exc, "ctx", None)
     args = list(sys.argv[1:] if argv is None else argv)
     path = getattr(ctx, "command_path", None) or _command_path(args)
