@@ -731,7 +731,7 @@ def _usage_sentence(exc: BaseException, argv: list[str] | None) -> str:
     """One sentence for a usage error: click's message, a hint, and the --help to read."""
     message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
     message = " ".join(str(message).split()).rstrip(".")
-XX
+    message = re.sub(r"\. Did you mean (.+?)\?$", r" (did you mean \1?)", message)  # click's hint, in the sentence
     ctx = getattr(exc, "ctx", None)
     args = list(sys.argv[1:] if argv is None else argv)
     path = getattr(ctx, "command_path", None) or _command_path(args)
