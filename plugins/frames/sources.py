@@ -11,6 +11,7 @@ enter it; the frame-selection parameters enter the fingerprint as params.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 from pathlib import Path
 from typing import Sequence, Union
@@ -42,8 +43,15 @@ def is_video(path: Path) -> bool:
 
 
 def folder_photos(folder: Path) -> list[Path]:
-    """The photos directly in ``folder`` (user files with a photo extension), naturally sorted."""
-    return sorted((p for p in folder.iterdir() if is_image(p) and is_user_file(p)), key=lambda p: natural_key(p.name))
+    """The photos directly in ``folder`` (user files with a photo extension), naturally sorted; a
+    photo that is a link to nothing is a UserError (it is no OS file to leave out)."""
+    entries = list(folder.iterdir())
+    dangling = [p for p in entries if is_image(p) and not p.name.startswith(".") and p.is_symlink() and not p.exists()]
+    if dangling:
+        shown = ", ".join(f"{p.name} -> {os.readlink(p)}" for p in dangling[:3])
+        raise UserError(f"{len(dangling)} photo(s) in {folder} link to files that do not exist ({shown}); "
+                        f"fix or remove the links.")
+    return sorted((p for p in entries if is_image(p) and is_user_file(p)), key=lambda p: natural_key(p.name))
 
 
 def folder_videos(folder: Path) -> list[Path]:

@@ -304,3 +304,15 @@ def test_heic_photos_are_read(tmp_path):
     images = Workspace(ws).current("frames")["images"]
     assert images.shape[0] == 3
     np.testing.assert_allclose(images.reshape(3, -1).mean(1), [0, 10, 20], atol=2)
+
+
+def test_a_photo_linking_to_nothing_is_named_not_left_out(tmp_path):
+    from vggtface.plugins.frames.sources import folder_photos
+
+    for i in range(2):
+        Image.new("RGB", (8, 8)).save(tmp_path / f"p{i}.png")
+    (tmp_path / "p2.png").symlink_to(tmp_path / "gone.png")
+    with pytest.raises(UserError, match=r"1 photo\(s\) in .* link to files that do not exist \(p2.png -> .*gone.png\)"):
+        folder_photos(tmp_path)
+    (tmp_path / "p2.png").unlink()
+    assert [p.name for p in folder_photos(tmp_path)] == ["p0.png", "p1.png"]
