@@ -333,6 +333,17 @@ REFUSED = {  # name -> (args, what stderr names, env, prepare(ws, cap, case_dir)
     "workspace name of 300 characters": (["run", "CAP", "-w", "DIR/" + "a" * 300, *ORACLES], "shorter", None, None),
     "batch row with a bad value": (["batch", "CAP", "-w", "DIR/batch-root", "--set", "solve.lam=-1", "--until",
                                     "fusion", *ORACLES], "solve.lam", None, None),
+    "empty workspace path": (["run", "CAP", "-w", ""], "The workspace path is empty", None, None),
+    "empty input": (["run", "", "-w", "WS"], "The input is empty", None, None),
+    "workspace of an unknown protocol": (["run", "CAP", "-w", "frob://x/ws"], ("frob://x/ws", "Protocol not known"),
+                                         None, None),
+    "batch root of an unknown protocol": (["batch", "CAP", "-w", "frob://x", *ORACLES],
+                                          ("batch root frob://x", "Protocol not known"), None, None),
+    "empty batch root": (["batch", "CAP", "-w", "", *ORACLES], "Give the batch root with -w ROOT", None, None),
+    "s3 without credentials": (["run", "CAP", "-w", "s3://vggtface-no-such-bucket/ws", "--until", "frames"],
+                               ("s3://vggtface-no-such-bucket/ws", "NoCredentialsError", "AWS_ACCESS_KEY_ID"),
+                               {"AWS_EC2_METADATA_DISABLED": "true", "AWS_SHARED_CREDENTIALS_FILE": "DIR/none",
+                                "AWS_CONFIG_FILE": "DIR/none"}, None),
 }
 
 

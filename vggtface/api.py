@@ -57,6 +57,8 @@ def input_path(input: str | Path) -> str:
     """The frames stage's ``input``: an fsspec URL as given, a local path made absolute; a
     missing path is a :class:`UserError`."""
     text = str(input)
+    if not text.strip():
+        raise UserError("The input is empty; give a folder of photos, a list of photos or a video file.")
     if "://" in text:
         return text
     path = Path(text)

@@ -370,8 +370,14 @@ class Workspace:
         import fsspec
 
         url = os.fspath(url)
+        if not url.strip():
+            raise UserError("The workspace path is empty; give -w a folder (created if new) or an fsspec URL.")
         self.url = url
-        self.fs, root = fsspec.core.url_to_fs(url)
+        try:
+            self.fs, root = fsspec.core.url_to_fs(url)
+        except (ValueError, ImportError) as exc:  # an unknown protocol, or one whose package is not installed
+            raise UserError(f"The workspace {url} cannot be opened ({exc}); give -w a folder or an fsspec URL "
+                            f"(s3://, gs://, memory://, ...) whose package is installed.") from None
         self.root = root.rstrip("/") or "/"
         self.is_local = "file" in (self.fs.protocol if isinstance(self.fs.protocol, tuple) else (self.fs.protocol,))
         if self.is_local:

@@ -26,6 +26,9 @@ ENVIRONMENT_ERRNOS = frozenset(
 )
 """The errno values that mean the machine, not vggtface, is at fault."""
 
+STORAGE_MODULES = ("botocore", "aiobotocore", "google.auth", "google.api_core", "gcsfs", "azure.core", "adlfs")
+"""Packages whose exceptions mean remote storage refused a workspace (credentials, endpoint, access)."""
+
 
 def _os_errors(exc: BaseException):
     """``exc`` and the exceptions it was raised from or during, outermost first."""
@@ -48,6 +51,12 @@ def environment_fault(exc: BaseException, where: str | None = None, option: str 
     error does not carry a file name (a write of a data chunk); ``option`` is the command's
     option for where it writes (``-w``), None for a command without one."""
     for cur in _os_errors(exc):
+        if (type(cur).__module__ or "").startswith(STORAGE_MODULES):
+            first = (str(cur).strip().splitlines() or [""])[0]
+            place = f" {where}" if where else ""
+            return (f"The storage{place} could not be used ({type(cur).__name__}: {first.rstrip('.')}); check its URL, "
+                    f"the credentials (for s3://: AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, or ~/.aws/credentials) "
+                    f"and the network, then re-run.")
         if isinstance(cur, MemoryError):
             return ("Out of memory; close other programs, or run with fewer or smaller views, then re-run "
                     "(completed stages are kept).")

@@ -93,7 +93,7 @@ def batch_command(
             raise UserError("--status ROOT reads a finished batch: give no INPUTS with it.")
         print_status(status, echo)
         return 0
-    if root is None:
+    if root is None or not str(root).strip():
         raise UserError("Give the batch root with -w ROOT (a folder or fsspec URL; each capture goes to ROOT/NAME).")
     captures = captures_from_inputs(inputs or [])
     progress = _Progress(echo, err)

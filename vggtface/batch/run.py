@@ -157,7 +157,11 @@ def run_batch(
     root_url = root if "://" in root else str(Path(root).expanduser().resolve())
     import fsspec
 
-    fs, rpath = fsspec.core.url_to_fs(root_url)
+    try:
+        fs, rpath = fsspec.core.url_to_fs(root_url)
+    except (ValueError, ImportError) as exc:  # an unknown protocol, or one whose package is not installed
+        raise UserError(f"The batch root {root} cannot be opened ({exc}); give -w a folder or an fsspec URL "
+                        f"(s3://, gs://, memory://, ...) whose package is installed.") from None
     if fs.exists(rpath) and not fs.isdir(rpath):
         raise UserError(f"The batch root {root} is a file; give a folder or URL to -w.")
     fs.makedirs(rpath, exist_ok=True)
