@@ -111,7 +111,10 @@ def test_chunks_of_about_a_mebibyte_and_blosc_for_floats(tmp_path):
     _, art = _store(tmp_path, "uv", arrays)
     assert len(_chunk_files(art, "texture")) == 13  # 170 rows a chunk, not 2048 chunk files
     assert len(_chunk_files(art, "uv")) == 4 and len(_chunk_files(art, "small")) == 1
-    codecs = lambda name: [c["name"] for c in json.loads((tmp_path / "ws/uv/f0.zarr" / name / "zarr.json").read_text())["codecs"]]
+    def codecs(name):
+        meta = json.loads((tmp_path / "ws/uv/f0.zarr" / name / "zarr.json").read_text())
+        return [c["name"] for c in meta["codecs"]]
+
     assert codecs("uv") == ["bytes", "blosc"] and codecs("texture") == ["bytes", "zstd"]
     for name, value in arrays.items():
         np.testing.assert_array_equal(art[name], value)

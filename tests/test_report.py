@@ -54,7 +54,8 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     assert 0.5 < tex.attrs["seen_share"] <= 1.0 and tex.attrs["seen_share"] + tex.attrs["filled_share"] == pytest.approx(1.0)
     assert "map_Kd texture.png" in tex.read_file("mesh.mtl").decode()
     # OBJ: vt = (u, 1 - v) of the mesh's UVs (OBJ's v grows upwards, the texture's rows downwards)
-    vt = np.array([list(map(float, l.split()[1:])) for l in tex.read_file("mesh.obj").decode().splitlines() if l.startswith("vt ")])
+    obj_lines = tex.read_file("mesh.obj").decode().splitlines()
+    vt = np.array([list(map(float, ln.split()[1:])) for ln in obj_lines if ln.startswith("vt ")])
     uvs = mesh["uvs"]
     np.testing.assert_allclose(vt, np.stack([uvs[:, 0], 1 - uvs[:, 1]], 1), atol=1e-6)
     # GLB: header, JSON chunk, BIN chunk, the PNG embedded byte for byte

@@ -130,7 +130,6 @@ def solve_overlay(frame: np.ndarray, points: np.ndarray, faces: np.ndarray, extr
     px, z = project_views(points, intrinsic[None], extrinsic[None])
     px, z = px[0], z[0]
     shift = 4
-    scale = float(up << shift)
 
     def fixed(xy: np.ndarray) -> np.ndarray:  # pixel coords (+0.5 centres) at the backbone size -> cv2 fixed point
         return np.round((xy * up - 0.5) * (1 << shift)).astype(np.int32)

@@ -118,7 +118,7 @@ def convergence_svg(report: dict[str, Any], width: int = 560, height: int = 260)
     pts = [(x, y) for _, xs, ys in series for x, y in zip(xs, ys) if y > 0]
     if not pts:
         return "<p>No cost was recorded.</p>"
-    l, r_, t, b = 70, 20, 20, 40
+    lft, r_, t, b = 70, 20, 20, 40
     x_max = max(max(x for x, _ in pts), 1)
     ly = np.log10([y for _, y in pts])
     y_lo, y_hi = float(np.floor(ly.min())), float(np.ceil(ly.max()))
@@ -126,21 +126,21 @@ def convergence_svg(report: dict[str, Any], width: int = 560, height: int = 260)
         y_hi = y_lo + 1
 
     def sx(x: float) -> float:
-        return l + (width - l - r_) * x / x_max
+        return lft + (width - lft - r_) * x / x_max
 
     def sy(y: float) -> float:
         return t + (height - t - b) * (y_hi - np.log10(max(y, 1e-300))) / (y_hi - y_lo)
 
     colours = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e")
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" aria-label="solve cost per iteration">',
-           f'<rect x="{l}" y="{t}" width="{width - l - r_}" height="{height - t - b}" fill="#fafafa" stroke="#999"/>']
+           f'<rect x="{lft}" y="{t}" width="{width - lft - r_}" height="{height - t - b}" fill="#fafafa" stroke="#999"/>']
     for e in range(int(y_lo), int(y_hi) + 1):
         y = sy(10.0**e)
-        out.append(f'<line x1="{l}" x2="{width - r_}" y1="{y:.1f}" y2="{y:.1f}" stroke="#ddd"/>'
-                   f'<text x="{l - 6}" y="{y + 4:.1f}" font-size="11" text-anchor="end">1e{e}</text>')
+        out.append(f'<line x1="{lft}" x2="{width - r_}" y1="{y:.1f}" y2="{y:.1f}" stroke="#ddd"/>'
+                   f'<text x="{lft - 6}" y="{y + 4:.1f}" font-size="11" text-anchor="end">1e{e}</text>')
     for k in range(0, int(x_max) + 1, max(1, int(np.ceil(x_max / 10)))):
         out.append(f'<text x="{sx(k):.1f}" y="{height - b + 16}" font-size="11" text-anchor="middle">{k}</text>')
-    out.append(f'<text x="{(l + width - r_) / 2}" y="{height - 6}" font-size="12" text-anchor="middle">iteration</text>')
+    out.append(f'<text x="{(lft + width - r_) / 2}" y="{height - 6}" font-size="12" text-anchor="middle">iteration</text>')
     out.append(f'<text x="14" y="{(t + height - b) / 2}" font-size="12" text-anchor="middle" transform="rotate(-90 14 {(t + height - b) / 2})">cost (1/2 sum rho, px^2)</text>')
     for k, (name, xs, ys) in enumerate(series):
         c = colours[k % len(colours)]

@@ -220,7 +220,6 @@ def bake_texture(
     k_views = int(min(max_views, nv))
     fw = wv[:, f].mean(-1) * front  # [V,F]
     cand = np.argsort(-fw, axis=0)[:k_views].T  # [F,K]
-    views_texel = cand[tri]  # [M,K]
     wts = np.zeros((m, k_views), dtype=np.float32)
     per_view: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # texels, flat slots, x, y
     zh, zw = zb.shape[1:]

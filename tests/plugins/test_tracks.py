@@ -171,7 +171,9 @@ def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
     position to a few thousandths of a pixel; the blend is off by a tenth."""
     h, w = 40, 50
     ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
-    warp = lambda x, y: np.stack([x / w + 0.05 * np.sin(y / h * 3), y / h + 0.03 * (x / w) ** 2], -1)
+    def warp(x, y):
+        return np.stack([x / w + 0.05 * np.sin(y / h * 3), y / h + 0.03 * (x / w) ** 2], -1)
+
     uv = warp(xs, ys).astype(np.float32)[None]
     pts = np.stack([xs * 0.01, ys * 0.01, np.full_like(xs, 2.0)], -1).astype(np.float32)[None]  # a plane, 1 cm per pixel
     rng = np.random.default_rng(0)
