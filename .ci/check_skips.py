@@ -44,7 +44,11 @@ def main(argv: list[str]) -> int:
     for line in bad:
         print(f"CI: skipped, must run: {line}", file=sys.stderr)
     if bad:
-        print(f"CI: {len(bad)} test(s) skipped that must run (shared data at {shared}: {'present' if shared.is_dir() else 'absent'}).", file=sys.stderr)
+        print(
+            f"CI: {len(bad)} test(s) skipped that must run (shared data at {shared}: "
+            f"{'present' if shared.is_dir() else 'absent'}).",
+            file=sys.stderr,
+        )
         return 1
     print(f"CI: skip check passed (shared data {'present' if shared.is_dir() else 'absent'}).")
     return 0

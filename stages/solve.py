@@ -36,8 +36,12 @@ CONTRACT = StageContract(
         "inliers": ArraySpec("bool", "V,N"),
         "tracks_used": ArraySpec("int32", "N", optional=True, help="tracks the solve used per vertex"),
         "views_seen": ArraySpec("int32", "N", optional=True, help="views whose tracks call the vertex visible"),
-        "residual_px": ArraySpec("float32", "N", optional=True, help="RMS final reprojection error of the used tracks (px)"),
-        "laplacian_share": ArraySpec("float32", "N", optional=True, help="the Laplacian's share of the vertex's cost, in [0,1]"),
+        "residual_px": ArraySpec(
+            "float32", "N", optional=True, help="RMS final reprojection error of the used tracks (px)"
+        ),
+        "laplacian_share": ArraySpec(
+            "float32", "N", optional=True, help="the Laplacian's share of the vertex's cost, in [0,1]"
+        ),
         "confidence": ArraySpec("float32", "N", optional=True, help="combined confidence in [0,1]"),
     },
     extra_checks=(_has_report,),

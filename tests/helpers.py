@@ -21,7 +21,9 @@ PROJECT_ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_PLUGIN = PROJECT_ROOT / "examples" / "median-fusion-plugin"
 
 
-def write_artifact(ws: Workspace, stage: str, fingerprint: str, arrays: dict, attrs: dict | None = None, plugin: str = "handmade") -> None:
+def write_artifact(
+    ws: Workspace, stage: str, fingerprint: str, arrays: dict, attrs: dict | None = None, plugin: str = "handmade"
+) -> None:
     """Store arrays as a complete, current artifact of ``stage`` (bypassing any plugin)."""
     with ws.lock():
         with ws.begin(stage, fingerprint, {"stage": stage, "plugin": plugin, "fingerprint": fingerprint}) as pending:
@@ -47,14 +49,20 @@ def install_as_distribution(project: Path, site: Path) -> None:
     (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
 
 
-def run_cli(args: list[str], *, extra_path: list[Path] = (), env: dict | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+def run_cli(
+    args: list[str], *, extra_path: list[Path] = (), env: dict | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
     """Run ``python -m vggtface ...`` in a subprocess; returns the completed process (text)."""
     e = dict(os.environ)
     e["VGGTFACE_QUIET"] = "1"
     if extra_path:
-        e["PYTHONPATH"] = os.pathsep.join([str(p) for p in extra_path] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else []))
+        e["PYTHONPATH"] = os.pathsep.join(
+            [str(p) for p in extra_path] + ([e["PYTHONPATH"]] if e.get("PYTHONPATH") else [])
+        )
     e.update(env or {})
-    return subprocess.run([sys.executable, "-m", "vggtface", *args], capture_output=True, text=True, env=e, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "vggtface", *args], capture_output=True, text=True, env=e, timeout=timeout
+    )
 
 
 @dataclass
@@ -71,4 +79,6 @@ class SolveCase:
 def solve_case(**kw) -> SolveCase:
     """``vggtface.synth.problems.make_case(**kw)`` with its arrays as the solve plugins' SolveProblem."""
     case = make_case(**kw)
-    return SolveCase(SolveProblem(**case.arrays), case.true_points, case.true_extrinsic, case.true_intrinsic, case.outliers)
+    return SolveCase(
+        SolveProblem(**case.arrays), case.true_points, case.true_extrinsic, case.true_intrinsic, case.outliers
+    )

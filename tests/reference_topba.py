@@ -64,7 +64,9 @@ def similarity_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return lambda x: scale * (x - ms) @ rot.T + md
 
 
-def project(points: np.ndarray, rot: np.ndarray, t: np.ndarray, f: float, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project(
+    points: np.ndarray, rot: np.ndarray, t: np.ndarray, f: float, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     cam = points @ rot.T + t
     return f * cam[:, :2] / cam[:, 2:3] + c, cam[:, 2]
 
@@ -182,7 +184,16 @@ def solve_reference(
             jac[:m, k] = (residuals_of(*unpack(xp))[:m] - residuals_of(*unpack(xm))[:m]) / (2 * h)
         return jac
 
-    sol = least_squares(lambda x: residuals_of(*unpack(x)), x0, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
+    sol = least_squares(
+        lambda x: residuals_of(*unpack(x)),
+        x0,
+        jac=jacobian,
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=2000,
+    )
     pts, rots, ts, f = unpack(sol.x)
 
     def energy(p, ext, focal):

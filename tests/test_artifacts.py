@@ -21,7 +21,13 @@ def _geometry(v=3, h=20, w=24, seed=0):
     depth = rng.uniform(1.0, 2.0, size=(v, h, w)).astype(np.float32)
     k = np.tile(np.array([[30.0, 0.0, w / 2], [0.0, 30.0, h / 2], [0.0, 0.0, 1.0]], np.float32), (v, 1, 1))
     ext = np.stack([look_at(rng.normal(size=3) * 3, np.zeros(3)) for _ in range(v)]).astype(np.float32)
-    return {"depth": depth, "depth_conf": np.ones_like(depth), "extrinsic": ext, "intrinsic": k, "points": unproject_depths(depth, k, ext)}
+    return {
+        "depth": depth,
+        "depth_conf": np.ones_like(depth),
+        "extrinsic": ext,
+        "intrinsic": k,
+        "points": unproject_depths(depth, k, ext),
+    }
 
 
 def _store(tmp_path, stage, arrays, fp="f0"):
@@ -43,7 +49,11 @@ def test_points_that_are_the_unprojected_depth_are_recomputed_on_read(tmp_path):
     ws, art = _store(tmp_path, "geometry", arrays)
     assert not (tmp_path / "ws" / "geometry" / "f0.zarr" / "points").exists()  # nothing stored
     rec = art.attrs["integrity"]["arrays"]["points"]
-    assert rec["derived"] == "unproject_depths" and rec["from"] == ["depth", "intrinsic", "extrinsic"] and rec["max_deviation"] == 0.0
+    assert (
+        rec["derived"] == "unproject_depths"
+        and rec["from"] == ["depth", "intrinsic", "extrinsic"]
+        and rec["max_deviation"] == 0.0
+    )
     assert "points" in art.names() and "points" in art and art.shape("points") == (3, 20, 24, 3)
     np.testing.assert_array_equal(art["points"], arrays["points"])  # bit-identical
     np.testing.assert_array_equal(art.array("points")[1], arrays["points"][1])
@@ -62,7 +72,16 @@ def test_points_within_round_off_are_recomputed_those_beyond_are_stored(tmp_path
     _, art = _store(tmp_path / "b", "geometry", head)
     assert "derived" not in art.attrs["integrity"]["arrays"]["points"] and len(_chunk_files(art, "points")) == 1
     np.testing.assert_array_equal(art["points"], head["points"])
-    _, art = _store(tmp_path / "c", "tracks", {"points": arrays["points"], "depth": arrays["depth"], "intrinsic": arrays["intrinsic"], "extrinsic": arrays["extrinsic"]})
+    _, art = _store(
+        tmp_path / "c",
+        "tracks",
+        {
+            "points": arrays["points"],
+            "depth": arrays["depth"],
+            "intrinsic": arrays["intrinsic"],
+            "extrinsic": arrays["extrinsic"],
+        },
+    )
     assert len(_chunk_files(art, "points")) >= 1  # only the geometry stage's points have the rule
 
 
@@ -72,7 +91,10 @@ def test_recomputed_points_that_miss_their_checksum_are_damage(tmp_path):
     rec["attributes"]["integrity"]["arrays"]["points"]["crc32c"] = "crc32c:00000000"
     (tmp_path / "ws/geometry/f0.zarr/zarr.json").write_text(json.dumps(rec))
     art = ws.open("geometry", "f0")
-    with pytest.raises(ArtifactDamaged, match="array 'points' \\(recomputed from depth, intrinsic, extrinsic\\) does not match its checksum"):
+    with pytest.raises(
+        ArtifactDamaged,
+        match="array 'points' \\(recomputed from depth, intrinsic, extrinsic\\) does not match its checksum",
+    ):
         art["points"]
     assert any("points" in p for p in art.verify())
 
@@ -82,7 +104,9 @@ def test_points_a_plugin_claims_are_its_depth_unprojected_are_not_recomputed_at_
 
     arrays = _geometry()
     rule = artifacts.DERIVED["geometry"]["points"]
-    monkeypatch.setitem(artifacts.DERIVED["geometry"], "points", (rule[0], lambda *a: pytest.fail("recomputed at write")))
+    monkeypatch.setitem(
+        artifacts.DERIVED["geometry"], "points", (rule[0], lambda *a: pytest.fail("recomputed at write"))
+    )
     ws = Workspace(tmp_path / "ws")
     with ws.begin("geometry", "f0", {"stage": "geometry"}) as pending:
         pending.write(Result(arrays=arrays, derived=("points",)), {})
@@ -111,6 +135,7 @@ def test_chunks_of_about_a_mebibyte_and_blosc_for_floats(tmp_path):
     _, art = _store(tmp_path, "uv", arrays)
     assert len(_chunk_files(art, "texture")) == 13  # 170 rows a chunk, not 2048 chunk files
     assert len(_chunk_files(art, "uv")) == 4 and len(_chunk_files(art, "small")) == 1
+
     def codecs(name):
         meta = json.loads((tmp_path / "ws/uv/f0.zarr" / name / "zarr.json").read_text())
         return [c["name"] for c in meta["codecs"]]
@@ -137,7 +162,11 @@ def test_read_only_workspace(capsys, done, monkeypatch):
     capsys.readouterr()
     assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # fully cached: only reads
     assert capsys.readouterr().out.count("cached") == 3
-    clean(capsys, ["run", str(done.parent), "-w", str(done), "--until", "geometry", "--set", "geometry.depth=2"], "is not writable")
+    clean(
+        capsys,
+        ["run", str(done.parent), "-w", str(done), "--until", "geometry", "--set", "geometry.depth=2"],
+        "is not writable",
+    )
     assert kept(done)
 
 
@@ -157,6 +186,11 @@ def test_current_json_holding_a_list(capsys, done):
     (done / "frames" / "current.json").write_text("[1, 2]")
     clean(capsys, ["stage", "run", "geometry", "-w", str(done)], "frames/current.json is damaged")
     capsys.readouterr()
-    assert main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0  # a run rewrites both from the cache
+    assert (
+        main(["run", str(done.parent), "-w", str(done), "--until", "geometry"]) == 0
+    )  # a run rewrites both from the cache
     assert " s " not in capsys.readouterr().out and kept(done)  # nothing ran (no seconds column)
-    assert json.loads((done / "geometry" / "current.json").read_text())["fingerprint"] == Workspace(done).current("geometry").fingerprint
+    assert (
+        json.loads((done / "geometry" / "current.json").read_text())["fingerprint"]
+        == Workspace(done).current("geometry").fingerprint
+    )

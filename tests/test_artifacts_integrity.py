@@ -22,7 +22,18 @@ from tests import toy_plugins as toy
 from tests.helpers import PROJECT_ROOT
 
 STAGES = ["template", "frames", "geometry"]
-TOYS = ["--set", "template=toy", "--set", "frames=toy", "--set", "geometry=toy", "--set", "frames.views=3", "--until", "geometry"]
+TOYS = [
+    "--set",
+    "template=toy",
+    "--set",
+    "frames=toy",
+    "--set",
+    "geometry=toy",
+    "--set",
+    "frames.views=3",
+    "--until",
+    "geometry",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -104,7 +115,8 @@ def rename(src, dst):
     return real(src, dst)
 toy.register_all()
 os.rename = rename
-Pipeline(sys.argv[1], merge(toy.TOY_CONFIG, {"geometry": {"depth": 3.0}})).run(["template", "frames", "geometry"], force={"geometry"})
+pipe = Pipeline(sys.argv[1], merge(toy.TOY_CONFIG, {"geometry": {"depth": 3.0}}))
+pipe.run(["template", "frames", "geometry"], force={"geometry"})
 """
 
 
@@ -113,7 +125,9 @@ def test_sigkill_between_the_two_renames_of_a_replacement(tmp_path):
     ws_path = tmp_path / "ws"
     first = {o.stage: o for o in Pipeline(ws_path, cfg).run(STAGES)}
     env = dict(os.environ, PYTHONPATH=str(PROJECT_ROOT))
-    dead = subprocess.run([sys.executable, "-c", _KILL_IN_COMMIT, str(ws_path)], env=env, capture_output=True, text=True, timeout=120)
+    dead = subprocess.run(
+        [sys.executable, "-c", _KILL_IN_COMMIT, str(ws_path)], env=env, capture_output=True, text=True, timeout=120
+    )
     assert dead.returncode == -signal.SIGKILL, dead.stderr
     gdir = ws_path / "geometry"
     fp = first["geometry"].fingerprint
@@ -139,12 +153,18 @@ def test_moving_the_capture_folder_recomputes_nothing(tmp_path):
     for i in range(2):
         _photo(photos / f"view_{i}.png", 40 + i)
     ws = tmp_path / "ws"
-    first = {o.stage: o for o in Pipeline(ws, merge(toy.TOY_CONFIG, {"frames": {"plugin": "images", "input": str(photos)}})).run(STAGES)}
+    first = {
+        o.stage: o
+        for o in Pipeline(ws, merge(toy.TOY_CONFIG, {"frames": {"plugin": "images", "input": str(photos)}})).run(STAGES)
+    }
     moved = tmp_path / "b" / "elsewhere"
     moved.parent.mkdir()
     shutil.move(str(photos), moved)
     toy.CALLS.clear()
-    second = {o.stage: o for o in Pipeline(ws, merge(toy.TOY_CONFIG, {"frames": {"plugin": "images", "input": str(moved)}})).run(STAGES)}
+    second = {
+        o.stage: o
+        for o in Pipeline(ws, merge(toy.TOY_CONFIG, {"frames": {"plugin": "images", "input": str(moved)}})).run(STAGES)
+    }
     assert {s: o.status for s, o in second.items()} == {s: "cached" for s in STAGES}
     assert second["frames"].fingerprint == first["frames"].fingerprint and toy.CALLS == {}
     # the cached artifact is read with the new location
@@ -167,4 +187,6 @@ def test_template_path_and_env_var_naming_the_same_files_share_a_fingerprint(sha
     by_env = fp({"template": {"plugin": "flame-face"}})
     assert by_param == by_env == by_dir
     monkeypatch.delenv("VGGTFACE_TEMPLATE")
-    assert fp({"template": {"plugin": "flame-face", "path": str(copy), "subdivision": 0}}) != by_dir  # a real param still counts
+    assert (
+        fp({"template": {"plugin": "flame-face", "path": str(copy), "subdivision": 0}}) != by_dir
+    )  # a real param still counts

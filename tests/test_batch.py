@@ -15,14 +15,23 @@ import numpy as np
 import pytest
 
 from tests.pixel3dmm_support import write_tiny_checkpoint
-from tests.batch_support import BROKEN_SENTENCE, NAMES, SETS, UNTIL, captures, mesh_arrays, reference, set_args, stage_fingerprints
+from tests.batch_support import (
+    BROKEN_SENTENCE,
+    NAMES,
+    SETS,
+    UNTIL,
+    captures,
+    mesh_arrays,
+    reference,
+    set_args,
+    stage_fingerprints,
+)
 from vggtface.artifacts import LOCK_NAME, Workspace
 from vggtface.batch import Capture, captures_from_inputs, read_manifest, read_status, run_batch
 from vggtface.batch.plan import parse_workers, phases
 from vggtface.cli import main
 from vggtface.errors import UserError
 from vggtface.stages import ORDER
-
 
 
 def _stores(root: Path) -> list[str]:
@@ -33,7 +42,17 @@ def test_local_batch_equals_run_reports_the_broken_capture_and_resumes(tmp_path_
     base = tmp_path_factory.getbasetemp()
     caps = captures(base)
     root = tmp_path / "root"
-    args = ["batch", *(str(caps[n]) for n in (*NAMES, "broken")), "-w", str(root), "--until", UNTIL, *set_args(), "--workers", "cpu=1"]
+    args = [
+        "batch",
+        *(str(caps[n]) for n in (*NAMES, "broken")),
+        "-w",
+        str(root),
+        "--until",
+        UNTIL,
+        *set_args(),
+        "--workers",
+        "cpu=1",
+    ]
     assert main(args) == 0  # a failed capture is reported, not an error exit (without --strict)
     out = capsys.readouterr()
     assert "3 done, 0 cached, 1 failed" in out.out and "1 of 4 captures failed: broken." in out.err
@@ -52,7 +71,9 @@ def test_local_batch_equals_run_reports_the_broken_capture_and_resumes(tmp_path_
         solve = Workspace(ref).current("solve")
         assert float(row["rmse_px"]) == pytest.approx(solve.attrs["report"]["rmse_px"]["after"])
         assert row["mesh"].endswith("mesh.ply") and Path(row["mesh"]).is_file()
-        assert float(row["s_solve"]) == pytest.approx(float(Workspace(root / name).current("solve").attrs["seconds"]), abs=1e-3)
+        assert float(row["s_solve"]) == pytest.approx(
+            float(Workspace(root / name).current("solve").attrs["seconds"]), abs=1e-3
+        )
     broken = rows["broken"]
     assert broken["status"] == "failed" and broken["error"].startswith(BROKEN_SENTENCE) and broken["mesh"] == ""
     assert not (root / "broken" / "frames").exists() or not any((root / "broken" / "frames").glob("*.zarr"))
@@ -66,7 +87,10 @@ def test_local_batch_equals_run_reports_the_broken_capture_and_resumes(tmp_path_
     before = _stores(root)
     assert main([*args, "--strict"]) == 1
     out = capsys.readouterr()
-    assert "0 done, 3 cached, 1 failed" in out.out and "nothing recomputed: every stage of the 3 finished captures was cached" in out.out
+    assert (
+        "0 done, 3 cached, 1 failed" in out.out
+        and "nothing recomputed: every stage of the 3 finished captures was cached" in out.out
+    )
     assert _stores(root) == before
     rows = {r["name"]: r for r in read_status(str(root))}
     assert [rows[n]["status"] for n in NAMES] == ["cached"] * 3 and all(rows[n]["ran"] == "" for n in NAMES)
@@ -82,7 +106,9 @@ def test_manifests_names_and_per_capture_sets(tmp_path):
     (tmp_path / "list.txt").write_text("# subjects\na  subj-a --set solve.lam=3\n\n'a' --set=tracks.k=4\n")
     caps = read_manifest(tmp_path / "list.txt")
     assert [(c.input, c.name, c.sets) for c in caps] == [
-        (str(tmp_path / "a"), "subj-a", ["solve.lam=3"]), (str(tmp_path / "a"), "", ["tracks.k=4"])]
+        (str(tmp_path / "a"), "subj-a", ["solve.lam=3"]),
+        (str(tmp_path / "a"), "", ["tracks.k=4"]),
+    ]
     (tmp_path / "m.csv").write_text("input,name,set\na,x1,solve.lam=3; tracks.k=4\na,,\n")
     caps = captures_from_inputs([str(tmp_path / "m.csv")])
     assert [(c.name, c.sets) for c in caps] == [("x1", ["solve.lam=3", "tracks.k=4"]), ("", [])]
@@ -123,15 +149,29 @@ def tiny_models(tmp_path):
     vggt = tmp_path / "tiny.safetensors"
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(vggt))
     ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=1)  # a small random Pixel3DMM UV network
-    return [f"geometry.weights={vggt}", "geometry.preset=tiny", "geometry.image_size=56", "geometry.device=cpu",
-            "uv=pixel3dmm", f"uv.checkpoint={ckpt}", "uv.mask=none", "uv.device=cpu", "uv.mirror_ensemble=false"]
+    return [
+        f"geometry.weights={vggt}",
+        "geometry.preset=tiny",
+        "geometry.image_size=56",
+        "geometry.device=cpu",
+        "uv=pixel3dmm",
+        f"uv.checkpoint={ckpt}",
+        "uv.mask=none",
+        "uv.device=cpu",
+        "uv.mirror_ensemble=false",
+    ]
 
 
 def test_model_workers_load_their_weights_once(tmp_path_factory, tmp_path, tiny_models):
     caps = captures(tmp_path_factory.getbasetemp())
     names = NAMES[:2]
-    summary = run_batch([Capture(str(caps[n])) for n in names], tmp_path / "root", sets=["template=procedural", *tiny_models],
-                        until="uv", workers={"geometry": 1, "uv": 1, "cpu": 1})
+    summary = run_batch(
+        [Capture(str(caps[n])) for n in names],
+        tmp_path / "root",
+        sets=["template=procedural", *tiny_models],
+        until="uv",
+        workers={"geometry": 1, "uv": 1, "cpu": 1},
+    )
     assert [r["status"] for r in summary.rows] == ["done"] * 2, [r["error"] for r in summary.rows]
     workers = {w["id"]: w for w in summary.workers}
     assert workers["geometry-0"]["tasks"] == 2 and workers["geometry-0"]["loads"] == {"vggt": 1}
@@ -144,6 +184,7 @@ def test_model_workers_load_their_weights_once(tmp_path_factory, tmp_path, tiny_
 
 def _kill_when_running(root: Path, capture: str, stage: str, pid_box: dict, killed: dict) -> threading.Thread:
     """SIGKILL the worker of ``capture`` as soon as its ``stage`` store is being written."""
+
     def watch():
         deadline = time.time() + 60
         folder = root / capture / stage
@@ -193,7 +234,9 @@ def test_a_worker_killed_mid_stage_is_replaced_and_its_capture_retried(tmp_path_
     watcher = None
     target.update(phase="prepare", stage="template")
     root = tmp_path / "root2"
-    summary = run_batch([str(caps["c1"])], root, sets=SETS, until="template", workers={"cpu": 1}, retries=0, on_event=on_event)
+    summary = run_batch(
+        [str(caps["c1"])], root, sets=SETS, until="template", workers={"cpu": 1}, retries=0, on_event=on_event
+    )
     watcher.join(5)
     row = summary.rows[0]
     assert killed.get("pid") and row["status"] == "failed" and "was lost 1 times" in row["error"]
@@ -210,18 +253,35 @@ def test_a_bom_manifest_duplicates_and_the_end_table(tmp_path):
     (tmp_path / "m.csv").write_bytes(manifest.encode("utf-8-sig"))  # with a byte-order mark: Excel's "CSV UTF-8"
     caps, notes = dedupe(normalise(read_manifest(tmp_path / "m.csv")))
     assert [(c.name, c.sets) for c in caps] == [("a", []), ("b", ["solve.lam=3"])]  # other settings stay
-    assert notes == [f"{tmp_path / 'a'} is given twice with the same settings (captures 'a' and 'a-2'): "
-                     "it is computed once, in 'a'."]
+    assert notes == [
+        f"{tmp_path / 'a'} is given twice with the same settings (captures 'a' and 'a-2'): it is computed once, in 'a'."
+    ]
     (tmp_path / "latin.csv").write_bytes("input\nd\xe9j\xe0\n".encode("latin-1"))
     with pytest.raises(UserError, match="is not UTF-8 text"):
         read_manifest(tmp_path / "latin.csv")
-    rows = [{"name": "a-capture-name-longer-than-twenty", "status": "done", "attempts": 1, "seconds": 12.34,
-             "rmse_px": 0.5, "ran": "frames template geometry uv tracks", "mesh": "/r/x/mesh.ply"},
-            {"name": "b", "status": "failed", "attempts": 3, "seconds": 1.0, "error": "it broke."}]
+    rows = [
+        {
+            "name": "a-capture-name-longer-than-twenty",
+            "status": "done",
+            "attempts": 1,
+            "seconds": 12.34,
+            "rmse_px": 0.5,
+            "ran": "frames template geometry uv tracks",
+            "mesh": "/r/x/mesh.ply",
+        },
+        {"name": "b", "status": "failed", "attempts": 3, "seconds": 1.0, "error": "it broke."},
+    ]
     lines = format_table(rows).splitlines()
     import re
 
-    assert re.split(r"\s{2,}", lines[1]) == ["a-capture-name-longer-than-twenty", "done", "1", "12.3", "0.500",
-                                       "frames template geometry uv tracks", "/r/x/mesh.ply"]
+    assert re.split(r"\s{2,}", lines[1]) == [
+        "a-capture-name-longer-than-twenty",
+        "done",
+        "1",
+        "12.3",
+        "0.500",
+        "frames template geometry uv tracks",
+        "/r/x/mesh.ply",
+    ]
     assert lines[0].index("status") == lines[1].index("done") == lines[2].index("failed")
     assert lines[0].index("mesh / error") == lines[1].index("/r/x/mesh.ply") == lines[2].index("it broke.")

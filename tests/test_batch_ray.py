@@ -11,7 +11,16 @@ import time
 import numpy as np
 import pytest
 
-from tests.batch_support import BROKEN_SENTENCE, NAMES, SETS, UNTIL, captures, mesh_arrays, reference, stage_fingerprints
+from tests.batch_support import (
+    BROKEN_SENTENCE,
+    NAMES,
+    SETS,
+    UNTIL,
+    captures,
+    mesh_arrays,
+    reference,
+    stage_fingerprints,
+)
 from vggtface.batch import run_batch
 from vggtface.errors import UserError
 
@@ -35,12 +44,16 @@ def test_ray_batch_equals_run_and_survives_a_killed_actor(cluster, tmp_path_fact
         if kind == "dispatch" and info["capture"] == "c1" and info["phase"] == "uv" and not killed:
             folder = root / "c1" / "uv"
             deadline = time.time() + 30
-            while time.time() < deadline and not (folder.is_dir() and any(p.name.startswith(".tmp-") for p in folder.iterdir())):
+            while time.time() < deadline and not (
+                folder.is_dir() and any(p.name.startswith(".tmp-") for p in folder.iterdir())
+            ):
                 time.sleep(0.002)
             os.kill(info["pid"], signal.SIGKILL)
             killed["pid"] = info["pid"]
 
-    summary = run_batch([str(caps[n]) for n in (*NAMES, "broken")], root, sets=SETS, until=UNTIL, executor="ray", on_event=on_event)
+    summary = run_batch(
+        [str(caps[n]) for n in (*NAMES, "broken")], root, sets=SETS, until=UNTIL, executor="ray", on_event=on_event
+    )
     rows = {r["name"]: r for r in summary.rows}
     assert [rows[n]["status"] for n in NAMES] == ["done"] * 3, [rows[n]["error"] for n in NAMES]
     assert rows["c1"]["attempts"] == 2 and rows["c0"]["attempts"] == 1  # the killed uv phase ran again on a fresh actor

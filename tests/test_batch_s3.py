@@ -49,12 +49,16 @@ def test_s3_root_batch_then_run_is_a_cache_hit(s3, tmp_path_factory, capsys):
     assert [r["status"] for r in summary.rows] == ["done"], [r["error"] for r in summary.rows]
     assert summary.rows[0]["workspace"] == f"{root}/c0"
     keys = s3.find(f"{BUCKET}/study")
-    assert f"{BUCKET}/study/batch.csv" in keys and any(k.startswith(f"{BUCKET}/study/c0/geometry/") and k.endswith("/zarr.json") for k in keys)
+    assert f"{BUCKET}/study/batch.csv" in keys and any(
+        k.startswith(f"{BUCKET}/study/c0/geometry/") and k.endswith("/zarr.json") for k in keys
+    )
     assert not any("/.tmp-" in k or k.endswith(LOCK_NAME) for k in keys)  # committed stores only, locks released
     assert [(r["name"], r["status"]) for r in read_status(root)] == [("c0", "done")]
 
     capsys.readouterr()
     assert main(["run", str(caps["c0"]), "-w", f"{root}/c0", "--until", UNTIL, *set_args()]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("  ") and "output:" not in line]
-    assert [line.split()[0] for line in lines] == ["template", "frames", "geometry"] and all("cached" in line for line in lines)
+    assert [line.split()[0] for line in lines] == ["template", "frames", "geometry"] and all(
+        "cached" in line for line in lines
+    )
     assert sorted(s3.find(f"{BUCKET}/study", refresh=True)) == sorted(keys)  # the cache hit wrote nothing

@@ -13,7 +13,9 @@ from vggtface.cli import main
 def test_every_bench_module_is_registered_and_nothing_lives_elsewhere():
     eps = tomllib.loads((PROJECT_ROOT / "pyproject.toml").read_text())["project"]["entry-points"]["vggtface.bench"]
     registered = {value.split(":")[0] for value in eps.values()}
-    modules = {f"vggtface.bench.{p.stem}" for p in (PROJECT_ROOT / "vggtface" / "bench").glob("*.py") if p.stem != "__init__"}
+    modules = {
+        f"vggtface.bench.{p.stem}" for p in (PROJECT_ROOT / "vggtface" / "bench").glob("*.py") if p.stem != "__init__"
+    }
     assert registered == modules
     assert all(value.endswith(":main") for value in eps.values())
     assert not (PROJECT_ROOT / "benchmarks").exists()
@@ -22,7 +24,11 @@ def test_every_bench_module_is_registered_and_nothing_lives_elsewhere():
 def test_bench_help_lists_each_benchmark_with_its_summary():
     out = run_cli(["bench", "help"])
     assert out.returncode == 0, out.stderr
-    for name, summary in (("synthetic", "every solver on identical inputs"), ("pipeline", "seconds per stage"), ("texture-report", "PSNR")):
+    for name, summary in (
+        ("synthetic", "every solver on identical inputs"),
+        ("pipeline", "seconds per stage"),
+        ("texture-report", "PSNR"),
+    ):
         assert any(line.split()[:1] == [name] and summary in line for line in out.stdout.splitlines()), out.stdout
 
 

@@ -12,7 +12,9 @@ from vggtface.bench import vggt as bench
 
 def test_bench_in_process_rows_and_table(tmp_path, capsys):
     out = tmp_path / "rows.json"
-    code = bench.main(["--preset", "tiny", "--views", "2", "--size", "56", "--device", "cpu", "--in-process", "--json", str(out)])
+    code = bench.main(
+        ["--preset", "tiny", "--views", "2", "--size", "56", "--device", "cpu", "--in-process", "--json", str(out)]
+    )
     assert code == 0
     rows = json.loads(out.read_text())
     assert [(r["views"], r["mode"]) for r in rows] == [(2, "lean"), (2, "keep-all")]
@@ -43,7 +45,12 @@ def test_lean_mode_holds_fewer_aggregator_layers_than_keep_all_for_the_same_dept
     images = torch.rand(1, 3, 3, 56, 56, generator=torch.Generator().manual_seed(0))
     outs = {}
     for mode, keep_all, chunk in (("lean", False, 1), ("keep-all", True, None)):
-        hook = model.aggregator.register_forward_hook(lambda m, a, kw, out, mode=mode: held.__setitem__(mode, sum(t.numel() * t.element_size() for t in out.values())), with_kwargs=True)
+        hook = model.aggregator.register_forward_hook(
+            lambda m, a, kw, out, mode=mode: held.__setitem__(
+                mode, sum(t.numel() * t.element_size() for t in out.values())
+            ),
+            with_kwargs=True,
+        )
         with torch.inference_mode():
             outs[mode] = model(images, keep_all=keep_all, frames_chunk=chunk)
         hook.remove()
@@ -57,7 +64,9 @@ def test_bench_subprocess_worker_and_build_only(tmp_path, capsys):
     out = tmp_path / "rows.json"
     assert bench.main(["--preset", "tiny", "--build-only", "--dtype", "float32", "bfloat16", "--json", str(out)]) == 0
     rows = {r["dtype"]: r for r in json.loads(out.read_text())}
-    assert set(rows) == {"float32", "bfloat16"} and all(r["mode"] == "build" and "error" not in r for r in rows.values())
+    assert set(rows) == {"float32", "bfloat16"} and all(
+        r["mode"] == "build" and "error" not in r for r in rows.values()
+    )
     assert rows["bfloat16"]["params_million"] == rows["float32"]["params_million"] > 0
     assert rows["bfloat16"]["param_mb"] * 2 == pytest.approx(rows["float32"]["param_mb"], abs=0.15)  # 2 of 4 bytes
     ratio = rows["bfloat16"]["model_mb"] / rows["float32"]["model_mb"]
@@ -66,8 +75,24 @@ def test_bench_subprocess_worker_and_build_only(tmp_path, capsys):
 
 def test_format_table_ratios():
     rows = [
-        {"preset": "p", "device": "cpu", "dtype": "float32", "views": 4, "mode": "lean", "seconds": 9.0, "activation_mb": 50.0},
-        {"preset": "p", "device": "cpu", "dtype": "float32", "views": 4, "mode": "keep-all", "seconds": 10.0, "activation_mb": 100.0},
+        {
+            "preset": "p",
+            "device": "cpu",
+            "dtype": "float32",
+            "views": 4,
+            "mode": "lean",
+            "seconds": 9.0,
+            "activation_mb": 50.0,
+        },
+        {
+            "preset": "p",
+            "device": "cpu",
+            "dtype": "float32",
+            "views": 4,
+            "mode": "keep-all",
+            "seconds": 10.0,
+            "activation_mb": 100.0,
+        },
     ]
     table = bench.format_table(rows)
     assert "p float32 4 views: lean/keep-all activation 50%, time 0.90x" in table

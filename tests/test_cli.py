@@ -30,7 +30,18 @@ def one_sentence_error(capsys, argv, match):
 
 
 def toy_args(ws):
-    return ["-w", str(ws), "--set", "template=toy", "--set", "frames=toy", "--set", "geometry=toy", "--until", "geometry"]
+    return [
+        "-w",
+        str(ws),
+        "--set",
+        "template=toy",
+        "--set",
+        "frames=toy",
+        "--set",
+        "geometry=toy",
+        "--until",
+        "geometry",
+    ]
 
 
 def test_missing_input_folder(capsys, tmp_path):
@@ -38,22 +49,44 @@ def test_missing_input_folder(capsys, tmp_path):
 
 
 def test_unknown_plugin(capsys, tmp_path):
-    one_sentence_error(capsys, ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry=magic"], "Unknown geometry plugin 'magic'")
+    one_sentence_error(
+        capsys,
+        ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry=magic"],
+        "Unknown geometry plugin 'magic'",
+    )
 
 
 def test_unknown_stage_in_set(capsys, tmp_path):
-    one_sentence_error(capsys, ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--set", "sovle.x=1"], "unknown stage 'sovle'")
+    one_sentence_error(
+        capsys, ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--set", "sovle.x=1"], "unknown stage 'sovle'"
+    )
 
 
 def test_bad_parameter_value_and_name(capsys, tmp_path):
-    one_sentence_error(capsys, ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry.depth=-1"], "geometry.depth")
-    one_sentence_error(capsys, ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry.dept=1"], "Unknown parameter geometry.dept")
+    one_sentence_error(
+        capsys, ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry.depth=-1"], "geometry.depth"
+    )
+    one_sentence_error(
+        capsys,
+        ["run", str(tmp_path), *toy_args(tmp_path / "ws"), "--set", "geometry.dept=1"],
+        "Unknown parameter geometry.dept",
+    )
 
 
 def test_a_rule_over_two_parameters_names_both(capsys, tmp_path):
     err = one_sentence_error(
         capsys,
-        ["stage", "run", "solve", "-w", str(tmp_path), "--set", "solve.linear_solver=CGNR", "--set", "solve.trust_region=dogleg"],
+        [
+            "stage",
+            "run",
+            "solve",
+            "-w",
+            str(tmp_path),
+            "--set",
+            "solve.linear_solver=CGNR",
+            "--set",
+            "solve.trust_region=dogleg",
+        ],
         "Invalid parameters for the solve plugin 'ceres-topba'",
     )
     assert "solve.trust_region=levenberg-marquardt" in err
@@ -71,8 +104,14 @@ def test_stage_run_on_missing_workspace(capsys, tmp_path):
 def test_bad_config_file(capsys, tmp_path):
     cfg = tmp_path / "cfg.toml"
     cfg.write_text("[solve\n")
-    one_sentence_error(capsys, ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--config", str(cfg)], "is not valid TOML")
-    one_sentence_error(capsys, ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--config", str(tmp_path / "no.toml")], "does not exist")
+    one_sentence_error(
+        capsys, ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--config", str(cfg)], "is not valid TOML"
+    )
+    one_sentence_error(
+        capsys,
+        ["run", str(tmp_path), "-w", str(tmp_path / "ws"), "--config", str(tmp_path / "no.toml")],
+        "does not exist",
+    )
 
 
 def test_run_stage_run_and_stage_list(capsys, tmp_path):
@@ -98,7 +137,23 @@ def test_config_file_and_set_precedence(capsys, tmp_path):
     ws = tmp_path / "ws"
     assert main(["run", str(tmp_path), "-w", str(ws), "--config", str(cfg), "--until", "geometry"]) == 0
     np.testing.assert_allclose(Workspace(ws).current("geometry")["depth"], 35.0)
-    assert main(["run", str(tmp_path), "-w", str(ws), "--config", str(cfg), "--set", "geometry.depth=1", "--until", "geometry"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path),
+                "-w",
+                str(ws),
+                "--config",
+                str(cfg),
+                "--set",
+                "geometry.depth=1",
+                "--until",
+                "geometry",
+            ]
+        )
+        == 0
+    )
     np.testing.assert_allclose(Workspace(ws).current("geometry")["depth"], 7.0)
 
 
@@ -114,7 +169,20 @@ def test_help_lists_the_verbs():
     assert proc.returncode == 0
     lines = proc.stdout.splitlines()
     start = next(i for i, line in enumerate(lines) if "Commands" in line)
-    listed = {line.strip("│ ").split()[0] for line in lines[start + 1 :] if line.startswith("│ ") and not line.startswith("│  ")}
-    assert {"run", "stage", "plugins", "inspect", "demo", "eval", "synth", "bench"} <= listed  # each as a command of the panel
+    listed = {
+        line.strip("│ ").split()[0]
+        for line in lines[start + 1 :]
+        if line.startswith("│ ") and not line.startswith("│  ")
+    }
+    assert {
+        "run",
+        "stage",
+        "plugins",
+        "inspect",
+        "demo",
+        "eval",
+        "synth",
+        "bench",
+    } <= listed  # each as a command of the panel
     for verb in ("run", "stage", "plugins", "inspect", "demo", "eval", "synth"):
         assert main([verb, "--help"]) == 0, verb  # and each answers its own --help

@@ -180,8 +180,21 @@ def test_plugins_agrees_with_the_run_about_offline_weights(tmp_path, env):
 
 def test_batch_offline_reaches_its_workers(tmp_path, env):
     (tmp_path / "cap1").mkdir()
-    args = ["batch", str(tmp_path / "cap1"), "-w", str(tmp_path / "root"), "--until", "geometry", "--set", "template=toy",
-            "--set", "frames=toy", "--set", "geometry=toy-weights", "--offline"]
+    args = [
+        "batch",
+        str(tmp_path / "cap1"),
+        "-w",
+        str(tmp_path / "root"),
+        "--until",
+        "geometry",
+        "--set",
+        "template=toy",
+        "--set",
+        "frames=toy",
+        "--set",
+        "geometry=toy-weights",
+        "--offline",
+    ]
     proc = _run(args, env)
     assert proc.returncode == 0, proc.stderr  # a failed capture is reported, not fatal (no --strict)
     summary = (tmp_path / "root" / "batch.csv").read_text()

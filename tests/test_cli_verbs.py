@@ -105,7 +105,10 @@ def test_eval_of_a_similarity_moved_copy_is_zero_and_of_the_demo_small(demo, tmp
     rot = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
     moved = 2.5 * g["vertices"] @ rot.T + np.array([0.1, -0.2, 0.3])
     obj = tmp_path / "moved.obj"
-    obj.write_text("".join(f"v {x:.9f} {y:.9f} {z:.9f}\n" for x, y, z in moved) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in g["faces"]))
+    obj.write_text(
+        "".join(f"v {x:.9f} {y:.9f} {z:.9f}\n" for x, y, z in moved)
+        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in g["faces"])
+    )
     capsys.readouterr()
     assert main(["eval", str(obj), "--gt", str(gt), "--json", str(tmp_path / "m.json")]) == 0
     metrics = json.loads((tmp_path / "m.json").read_text())
@@ -137,13 +140,17 @@ def test_plugins_says_weights_will_be_downloaded_and_lists_allowed_values_and_de
     server.listen()
     try:
         port = server.getsockname()[1]
-        proc, _ = cli_process(["plugins", "geometry"], HF_HOME=str(tmp_path / "hf"), HF_ENDPOINT=f"http://127.0.0.1:{port}")
+        proc, _ = cli_process(
+            ["plugins", "geometry"], HF_HOME=str(tmp_path / "hf"), HF_ENDPOINT=f"http://127.0.0.1:{port}"
+        )
     finally:
         server.close()
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
-    block = out[out.index("  vggt (default)"):out.index("  vggt-pointmap")]
-    assert f"status: weights not cached; will download about 5 GB from http://127.0.0.1:{port}/facebook/VGGT-1B" in block
+    block = out[out.index("  vggt (default)") : out.index("  vggt-pointmap")]
+    assert (
+        f"status: weights not cached; will download about 5 GB from http://127.0.0.1:{port}/facebook/VGGT-1B" in block
+    )
     assert "dtype (one of auto|float32|bfloat16|float16) = 'auto'" in block
     assert "level (one of none|low|typical|hard|stress)" in out and "  oracle (default)" not in out
     assert sum(line.strip().startswith(tuple(f"{n} (default)" for n in ("vggt",))) for line in out.splitlines()) == 1

@@ -23,7 +23,9 @@ def test_auto_and_explicit_devices():
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without CUDA")
 def test_cuda_without_a_gpu_names_the_parameter_and_the_fix():
     for name in ("cuda", "cuda:1"):
-        with pytest.raises(UserError, match=rf"Parameter 'device' is {name} but torch sees no CUDA GPU: use device=auto or device=cpu"):
+        with pytest.raises(
+            UserError, match=rf"Parameter 'device' is {name} but torch sees no CUDA GPU: use device=auto or device=cpu"
+        ):
             pick_device(name)
 
 
@@ -35,8 +37,19 @@ def test_cuda_index_beyond_the_gpus_is_refused():
         pick_device(f"cuda:{n}")
 
 
-@pytest.mark.parametrize("value, ok", [("cuda:1", True), ("cuda", True), ("cpu", True), ("mps", True), ("auto", True),
-                                       ("gpu", False), ("cuda:x", False), ("cuda1", False)])
+@pytest.mark.parametrize(
+    "value, ok",
+    [
+        ("cuda:1", True),
+        ("cuda", True),
+        ("cpu", True),
+        ("mps", True),
+        ("auto", True),
+        ("gpu", False),
+        ("cuda:x", False),
+        ("cuda1", False),
+    ],
+)
 def test_one_device_syntax_for_geometry_and_uv(value, ok):
     from vggtface.registry import load, make_params
 

@@ -10,7 +10,9 @@ from vggtface.pipeline import Pipeline
 
 @pytest.fixture(scope="module")
 def procedural_capture(tmp_path_factory):
-    return make_synthetic_capture(tmp_path_factory.mktemp("cap") / "procedural", template="procedural", views=16, seed=0)
+    return make_synthetic_capture(
+        tmp_path_factory.mktemp("cap") / "procedural", template="procedural", views=16, seed=0
+    )
 
 
 def _run(capture, ws, template_cfg, level, *sets):

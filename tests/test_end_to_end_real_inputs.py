@@ -17,15 +17,22 @@ def test_default_pipeline_on_real_photos_keeps_frames_and_names_the_missing_weig
     photos = shared("data", "nersemble_example1")
     template = shared("data", "flame_face", "flame_face_template.ply")
     ws = tmp_path / "ws"
-    proc = run_cli(["run", str(photos), "-w", str(ws), "--set", f"template.path={template}"], env={"HF_HUB_OFFLINE": "1"})
+    proc = run_cli(
+        ["run", str(photos), "-w", str(ws), "--set", f"template.path={template}"], env={"HF_HUB_OFFLINE": "1"}
+    )
     assert proc.returncode == 2
     err = proc.stderr.strip().splitlines()
     assert "Traceback" not in proc.stderr
     assert err[0].startswith("Error: ") and err[0].endswith(" problems, found before any stage ran:")
-    assert "Stage 'geometry'" in err[1] and "huggingface-cli download facebook/VGGT-1B" in err[1]  # all missing pieces at once
+    assert (
+        "Stage 'geometry'" in err[1] and "huggingface-cli download facebook/VGGT-1B" in err[1]
+    )  # all missing pieces at once
     assert any("Stage 'uv'" in line and "vggtface models download pixel3dmm" in line for line in err[2:])
     assert Workspace(ws).current("frames") is None  # refused before the first stage, not after VGGT's minutes
-    proc = run_cli(["run", str(photos), "-w", str(ws), "--set", f"template.path={template}", "--until", "frames"], env={"HF_HUB_OFFLINE": "1"})
+    proc = run_cli(
+        ["run", str(photos), "-w", str(ws), "--set", f"template.path={template}", "--until", "frames"],
+        env={"HF_HUB_OFFLINE": "1"},
+    )
     assert proc.returncode == 0, proc.stderr
     frames = Workspace(ws).current("frames")
     assert frames is not None and frames.shape("images") == (16, 550, 550, 3)
@@ -56,8 +63,24 @@ def test_imported_npz_geometry_and_uv_folder_run_to_a_mesh(tmp_path):
     root = tmp_path / "official"
     geo = _official_layout(capture, root)
     ws = tmp_path / "ws"
-    args = ["run", str(root), "-w", str(ws), "--set", "template=procedural", "--set", "frames=folder",
-            "--set", "geometry=npz", "--set", f"geometry.path={root / 'vggt.npz'}", "--set", "uv=folder", "--set", "solve=none"]
+    args = [
+        "run",
+        str(root),
+        "-w",
+        str(ws),
+        "--set",
+        "template=procedural",
+        "--set",
+        "frames=folder",
+        "--set",
+        "geometry=npz",
+        "--set",
+        f"geometry.path={root / 'vggt.npz'}",
+        "--set",
+        "uv=folder",
+        "--set",
+        "solve=none",
+    ]
     proc = run_cli(args)
     assert proc.returncode == 0, proc.stderr
     w = Workspace(ws)

@@ -24,10 +24,17 @@ def _workspace_with_tracks(path):
         "uv_distance": np.zeros((v, n), np.float32),
         "points": cand,
     }
-    template = {"vertices": (2.0 * truth).astype(np.float32), "faces": np.array([[0, 1, 2]], np.int32), "uvs": np.zeros((n, 2), np.float32)}
+    template = {
+        "vertices": (2.0 * truth).astype(np.float32),
+        "faces": np.array([[0, 1, 2]], np.int32),
+        "uvs": np.zeros((n, 2), np.float32),
+    }
     write_artifact(ws, "template", "p0", template)
     write_artifact(ws, "tracks", "t0", tracks)
-    geometry = {"extrinsic": np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1)), "intrinsic": np.tile(np.eye(3, dtype=np.float32), (v, 1, 1))}
+    geometry = {
+        "extrinsic": np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1)),
+        "intrinsic": np.tile(np.eye(3, dtype=np.float32), (v, 1, 1)),
+    }
     write_artifact(ws, "geometry", "g0", geometry)
     return ws, truth
 
@@ -41,12 +48,18 @@ def test_example_plugin_is_listed_and_runs_through_the_cli(tmp_path):
     assert "median" in listing.stdout and "min_views" in listing.stdout
 
     ws, truth = _workspace_with_tracks(tmp_path / "ws")
-    proc = run_cli(["stage", "run", "fusion", "-w", str(tmp_path / "ws"), "--plugin", "median", "--set", "min_views=2"], extra_path=path)
+    proc = run_cli(
+        ["stage", "run", "fusion", "-w", str(tmp_path / "ws"), "--plugin", "median", "--set", "min_views=2"],
+        extra_path=path,
+    )
     assert proc.returncode == 0, proc.stderr
     art = ws.current("fusion")
     assert art.attrs["plugin"] == "median" and art.attrs["params"] == {"min_views": 2}
     np.testing.assert_allclose(art["points"], truth, atol=1e-5)
     np.testing.assert_array_equal(art["seen"], np.arange(20) >= 4)
 
-    bad = run_cli(["stage", "run", "fusion", "-w", str(tmp_path / "ws"), "--plugin", "median", "--set", "min_views=0"], extra_path=path)
+    bad = run_cli(
+        ["stage", "run", "fusion", "-w", str(tmp_path / "ws"), "--plugin", "median", "--set", "min_views=0"],
+        extra_path=path,
+    )
     assert bad.returncode == 2 and "fusion.min_views" in bad.stderr and "Traceback" not in bad.stderr

@@ -67,7 +67,11 @@ def test_export_pngs(ws, tmp_path):
     assert uvp[7, 8].tolist() == [64, 64, 0]  # u=v=1 outside the mask: dimmed
     assert uvp[0, 0].tolist() == [0, 0, 0]
     maskp = _png(out / "uv/mask_00.png")
-    assert maskp[7, 8].tolist() == [0, 0, 0] and maskp[9, 9].tolist() == [128, 128, 128] and maskp[0, 0].tolist() == [255] * 3
+    assert (
+        maskp[7, 8].tolist() == [0, 0, 0]
+        and maskp[9, 9].tolist() == [128, 128, 128]
+        and maskp[0, 0].tolist() == [255] * 3
+    )
 
     ov = _png(out / "tracks/overlay_00.png")
     assert ov.shape == (H, W, 3)  # backbone resolution, not the crop size
@@ -113,10 +117,19 @@ def test_export_plys(ws, tmp_path):
 
 def test_export_mesh_files_and_errors(ws, tmp_path):
     w, d = ws
-    _put(w, "mesh", "me0", {"vertices": d["verts"], "faces": d["faces"], "uvs": d["uvs"], "kept": np.arange(N, dtype=np.int32)},
-         files={"mesh.ply": b"ply-bytes", "cameras/cameras.txt": b"# cams"}, inputs={"solve": "s0", "template": "t0"})
+    _put(
+        w,
+        "mesh",
+        "me0",
+        {"vertices": d["verts"], "faces": d["faces"], "uvs": d["uvs"], "kept": np.arange(N, dtype=np.int32)},
+        files={"mesh.ply": b"ply-bytes", "cameras/cameras.txt": b"# cams"},
+        inputs={"solve": "s0", "template": "t0"},
+    )
     paths = ex.export(w, tmp_path / "o", stages=["mesh"])
-    assert sorted(p.relative_to(tmp_path / "o").as_posix() for p in paths) == ["mesh/files/cameras/cameras.txt", "mesh/files/mesh.ply"]
+    assert sorted(p.relative_to(tmp_path / "o").as_posix() for p in paths) == [
+        "mesh/files/cameras/cameras.txt",
+        "mesh/files/mesh.ply",
+    ]
     assert (tmp_path / "o/mesh/files/mesh.ply").read_bytes() == b"ply-bytes"
     assert "mesh.ply  (9 B)" in insp.summarize(w, "mesh")
     with pytest.raises(UserError, match="Unknown stage 'depth'"):

@@ -109,7 +109,11 @@ def test_rotation_from_vector_is_rodrigues_batched_and_exact_at_zero():
     # the axis is fixed, the angle is |w|
     np.testing.assert_allclose(np.einsum("nij,nj->ni", r, w), w, atol=1e-12)
     cos = (np.trace(r, axis1=1, axis2=2) - 1) / 2
-    np.testing.assert_allclose(np.arccos(np.clip(cos, -1, 1)), np.minimum(np.linalg.norm(w, axis=1), 2 * np.pi - np.linalg.norm(w, axis=1)) % (2 * np.pi), atol=1e-9)
+    np.testing.assert_allclose(
+        np.arccos(np.clip(cos, -1, 1)),
+        np.minimum(np.linalg.norm(w, axis=1), 2 * np.pi - np.linalg.norm(w, axis=1)) % (2 * np.pi),
+        atol=1e-9,
+    )
     # a quarter turn about z
     np.testing.assert_allclose(rotation_from_vector([0, 0, np.pi / 2]), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
     np.testing.assert_array_equal(rotation_from_vector(np.zeros(3)), np.eye(3))

@@ -4,8 +4,8 @@ Inside a function, ``plugins/``, ``stages/`` and ``vggtface/`` may import the pr
 modules only where ALLOWED names the pair (importing file, target module) with the reason:
 the target pulls a heavy package (torch, ...) at its top, importing it at the top would make a
 cycle, or (``start-up:``) it serves one command only and ``import vggtface.cli`` (every
-command's start, a cached ``run`` included) must not pay for it. Everything else (the project's light modules) is imported at module top, so the
-dependencies of a module are read in its first lines.
+command's start, a cached ``run`` included) must not pay for it. Everything else (the project's
+light modules) is imported at module top, so the dependencies of a module are read in its first lines.
 """
 
 from __future__ import annotations
@@ -120,7 +120,9 @@ def test_the_allowed_heavy_targets_do_pull_a_heavy_package():
     pulled = json.loads(proc.stdout.strip().splitlines()[-1])
     for (f, t), why in ALLOWED.items():
         if why.startswith("pulls "):
-            assert why.removeprefix("pulls ") in pulled[t], f"{f}: {t} is allowed as heavy ({why}) but imports only {pulled[t]}"
+            assert why.removeprefix("pulls ") in pulled[t], (
+                f"{f}: {t} is allowed as heavy ({why}) but imports only {pulled[t]}"
+            )
 
 
 def test_the_allowed_cycles_are_cycles():
@@ -133,13 +135,17 @@ def test_the_allowed_cycles_are_cycles():
         tree = ast.parse(by_name[t].read_text())
         tops = {_target(n, by_name[t].relative_to(ROOT)) for n in tree.body if isinstance(n, ast.ImportFrom)}
         tops |= {a.name for n in tree.body if isinstance(n, ast.Import) for a in n.names}
-        assert me in tops, f"{f} imports {t} in a function for a cycle, but {t} no longer imports {me} at its top: move it up"
+        assert me in tops, (
+            f"{f} imports {t} in a function for a cycle, but {t} no longer imports {me} at its top: move it up"
+        )
 
 
 def test_the_start_up_targets_stay_out_of_the_cli_import():
     """A ``start-up:`` entry holds only while ``import vggtface.cli`` does not import its target
     (some other top-level import would make the function-level one pointless)."""
-    targets = sorted({t for (f, t), why in ALLOWED.items() if why.startswith("start-up:") and not f.startswith("vggtface/bench/")})
+    targets = sorted(
+        {t for (f, t), why in ALLOWED.items() if why.startswith("start-up:") and not f.startswith("vggtface/bench/")}
+    )
     probe = f"import json, sys\nimport vggtface.cli\nprint(json.dumps([m for m in {targets!r} if m in sys.modules]))"
     proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

@@ -79,18 +79,45 @@ def build_workspace(path) -> tuple[Workspace, dict]:
                                "regions/mouth_interior": np.array([1, 2], np.int32)})
     _put(w, "frames", "f0", {"images": d["images"], "crop": np.zeros((V, 4), np.float32)},
          extra={"sources": ["a.jpg", "b.jpg", "c.jpg"]})
-    geo = {"depth": d["depth"], "depth_conf": d["conf"], "points": d["points"], "extrinsic": d["ext"], "intrinsic": d["K"]}
+    geo = {
+        "depth": d["depth"],
+        "depth_conf": d["conf"],
+        "points": d["points"],
+        "extrinsic": d["ext"],
+        "intrinsic": d["K"],
+    }
     _put(w, "geometry", "g-old", {**geo, "depth": d["depth"] * 2}, plugin="oracle", inputs={"frames": "f0"})
     _put(w, "geometry", "g1", geo, plugin="oracle", inputs={"frames": "f0"})
     _put(w, "uv", "u0", {"uv": d["uv"], "mask": d["mask"]}, inputs={"frames": "f0"})
-    _put(w, "tracks", "k0", {"tracks": d["tracks"], "visible": d["visible"],
-                             "uv_distance": np.full((V, N), 0.01, np.float32), "points": d["points"][:, 0, :N]},
-         inputs={"template": "t0", "geometry": "g1", "uv": "u0"})
-    _put(w, "fusion", "fu0", {"points": d["verts"], "seen": d["seen"]}, inputs={"template": "t0", "tracks": "k0", "geometry": "g1"})
+    _put(
+        w,
+        "tracks",
+        "k0",
+        {
+            "tracks": d["tracks"],
+            "visible": d["visible"],
+            "uv_distance": np.full((V, N), 0.01, np.float32),
+            "points": d["points"][:, 0, :N],
+        },
+        inputs={"template": "t0", "geometry": "g1", "uv": "u0"},
+    )
+    _put(
+        w,
+        "fusion",
+        "fu0",
+        {"points": d["verts"], "seen": d["seen"]},
+        inputs={"template": "t0", "tracks": "k0", "geometry": "g1"},
+    )
     report = {"iterations": 7, "rmse_px": {"before": 3.25, "after": 0.5}, "termination": "CONVERGENCE"}
-    _put(w, "solve", "s0", {"points": d["verts"] + 1, "extrinsic": d["ext"], "intrinsic": d["K"],
-                            "inliers": d["visible"]}, plugin="ceres-ba",
-         inputs={"tracks": "k0", "fusion": "fu0", "geometry": "g1", "template": "t0"}, extra={"report": report})
+    _put(
+        w,
+        "solve",
+        "s0",
+        {"points": d["verts"] + 1, "extrinsic": d["ext"], "intrinsic": d["K"], "inliers": d["visible"]},
+        plugin="ceres-ba",
+        inputs={"tracks": "k0", "fusion": "fu0", "geometry": "g1", "template": "t0"},
+        extra={"report": report},
+    )
     return w, d
 
 

@@ -9,7 +9,9 @@ from vggtface.min_reprojection import min_reprojection_fusion
 def scene(n=30, v=4, seed=0):
     rng = np.random.default_rng(seed)
     truth = rng.normal(size=(n, 3)) * 0.05
-    ext = np.stack([look_at(np.array([np.sin(a), 0.1, -np.cos(a)]) * 0.6, np.zeros(3)) for a in np.linspace(-0.8, 0.8, v)])
+    ext = np.stack(
+        [look_at(np.array([np.sin(a), 0.1, -np.cos(a)]) * 0.6, np.zeros(3)) for a in np.linspace(-0.8, 0.8, v)]
+    )
     k = np.tile(np.array([[700.0, 0, 259], [0, 700.0, 259], [0, 0, 1]]), (v, 1, 1))
     tracks, _ = project_views(truth, k, ext)
     return truth, ext, k, tracks
@@ -69,7 +71,15 @@ def test_min_reprojection_matches_the_dense_rule_in_any_chunking():
     for only_visible in (True, False):
         want = _dense_min_reprojection(cand, vis, noisy, k.astype(np.float32), ext.astype(np.float32), only_visible)
         for chunk in (1, 50, 1 << 18):  # one vertex per chunk, a few, all
-            fused, seen = min_reprojection_fusion(cand, vis, noisy, k.astype(np.float32), ext.astype(np.float32), only_visible=only_visible, chunk_elements=chunk)
+            fused, seen = min_reprojection_fusion(
+                cand,
+                vis,
+                noisy,
+                k.astype(np.float32),
+                ext.astype(np.float32),
+                only_visible=only_visible,
+                chunk_elements=chunk,
+            )
             np.testing.assert_array_equal(fused, want)  # the same candidate chosen for every vertex
             np.testing.assert_array_equal(seen, vis.any(axis=0))
         if only_visible:  # the one seeing view's candidate is the only one in the running

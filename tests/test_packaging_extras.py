@@ -13,7 +13,9 @@ def _project() -> dict:
 
 
 def test_models_extra_brings_the_model_packages_and_keeps_opencv_below_5():
-    extra = {r.split(">")[0].split("<")[0].split("=")[0].strip(): r for r in _project()["optional-dependencies"]["models"]}
+    extra = {
+        r.split(">")[0].split("<")[0].split("=")[0].strip(): r for r in _project()["optional-dependencies"]["models"]
+    }
     assert {"timm", "gdown", "pyfacer"} <= set(extra)
     # pyfacer pulls opencv-python unpinned; held to the same range as our headless wheel, both resolve to
     # one version (both write the same cv2 package), and OpenCV 5 would drop the Haar cascades crop=face uses
@@ -32,5 +34,7 @@ def test_installed_opencv_wheels_agree_and_keep_the_cascades():
             pass
     assert len(set(versions.values())) == 1, versions  # two different versions would mix files in one cv2 folder
     assert cv2.__version__ == next(iter(versions.values())).rsplit(".", 1)[0]
-    assert hasattr(cv2, "CascadeClassifier") and not cv2.CascadeClassifier(
-        cv2.data.haarcascades + "haarcascade_frontalface_default.xml").empty()
+    assert (
+        hasattr(cv2, "CascadeClassifier")
+        and not cv2.CascadeClassifier(cv2.data.haarcascades + "haarcascade_frontalface_default.xml").empty()
+    )

@@ -36,7 +36,18 @@ def test_first_run_writes_complete_stores_with_attrs(tmp_path):
     assert [o.status for o in out.values()] == ["ran"] * 3
     ws = Workspace(tmp_path / "ws")
     art = ws.current("geometry")
-    for key in ("stage", "plugin", "plugin_version", "params", "inputs", "fingerprint", "vggtface_version", "created", "seconds", "complete"):
+    for key in (
+        "stage",
+        "plugin",
+        "plugin_version",
+        "params",
+        "inputs",
+        "fingerprint",
+        "vggtface_version",
+        "created",
+        "seconds",
+        "complete",
+    ):
         assert key in art.attrs, key
     assert art.attrs["complete"] is True
     assert art.attrs["inputs"] == {"frames": out["frames"].fingerprint}
@@ -144,7 +155,9 @@ def test_memory_filesystem_workspace():
 def test_unknown_plugin_and_bad_param_name_the_problem(tmp_path):
     with pytest.raises(UserError, match=r"Unknown geometry plugin 'nope'; installed geometry plugins: .*toy"):
         run(tmp_path / "ws", geometry={"plugin": "nope"})
-    with pytest.raises(UserError, match=r"Unknown parameter geometry\.dpth .*its parameters are: bad_views, depth, sleep"):
+    with pytest.raises(
+        UserError, match=r"Unknown parameter geometry\.dpth .*its parameters are: bad_views, depth, sleep"
+    ):
         run(tmp_path / "ws", geometry={"dpth": 1})
     with pytest.raises(UserError, match=r"Invalid value 'abc' for geometry\.depth"):
         run(tmp_path / "ws", geometry={"depth": "abc"})
@@ -181,7 +194,9 @@ def test_plugin_warnings_are_told_once_per_run_and_again_from_the_cache(tmp_path
     for expected_status in ("ran", "cached"):
         events = []
         pipe = Pipeline(tmp_path / "ws", merge(toy.TOY_CONFIG, {"template": {"plugin": "toy-warns"}}))
-        pipe.on_event = lambda stage, outcome, message: events.append((stage, outcome.status if outcome else None, message))
+        pipe.on_event = lambda stage, outcome, message: events.append(
+            (stage, outcome.status if outcome else None, message)
+        )
         pipe.run(["template"])
         warnings = [m for s, o, m in events if m.startswith("warning:")]
         assert warnings == ["warning: template: the fan is degenerate"], (expected_status, events)

@@ -121,7 +121,12 @@ def test_killed_forced_rerun_keeps_the_previous_store(tmp_path):
     assert done.returncode == 0, done.stderr
     ws = Workspace(ws_path)
     fp = ws.current("geometry").fingerprint
-    forced = subprocess.Popen(_cmd(ws_path, 0.0) + ["--force", "geometry"], env=_env(tmp_path, VGGTFACE_TOY_SLEEP="30"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    forced = subprocess.Popen(
+        _cmd(ws_path, 0.0) + ["--force", "geometry"],
+        env=_env(tmp_path, VGGTFACE_TOY_SLEEP="30"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     _wait_for_temporary(ws_path, forced)
     os.kill(forced.pid, signal.SIGKILL)
     forced.wait()
@@ -146,7 +151,8 @@ def rename(src, dst):
     return real(src, dst)
 toy.register_all()
 os.rename = rename
-Pipeline(sys.argv[1], merge(toy.TOY_CONFIG, {"frames": {"views": 3}})).run(["template", "frames", "geometry"], force={"geometry"})
+pipe = Pipeline(sys.argv[1], merge(toy.TOY_CONFIG, {"frames": {"views": 3}}))
+pipe.run(["template", "frames", "geometry"], force={"geometry"})
 """
 
 
@@ -160,7 +166,13 @@ def test_kill_inside_the_replacement_window_of_commit_keeps_the_previous_store(t
     cfg = merge(toy.TOY_CONFIG, {"frames": {"views": 3}})
     ws_path = tmp_path / "ws"
     first = {o.stage: o for o in Pipeline(ws_path, cfg).run(["template", "frames", "geometry"])}
-    dead = subprocess.run([sys.executable, "-c", _DIE_IN_COMMIT, str(ws_path)], env=_env(tmp_path), capture_output=True, text=True, timeout=120)
+    dead = subprocess.run(
+        [sys.executable, "-c", _DIE_IN_COMMIT, str(ws_path)],
+        env=_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert dead.returncode == 137, dead.stderr
     toy.CALLS.clear()
     again = {o.stage: o for o in Pipeline(ws_path, cfg).run(["template", "frames", "geometry"])}
@@ -168,7 +180,10 @@ def test_kill_inside_the_replacement_window_of_commit_keeps_the_previous_store(t
     assert again["geometry"].fingerprint == first["geometry"].fingerprint
     ws = Workspace(ws_path)
     np.testing.assert_array_equal(ws.current("geometry")["depth"], 7.0)
-    assert sorted(p.name for p in (ws_path / "geometry").iterdir()) == [f"{first['geometry'].fingerprint}.zarr", "current.json"]
+    assert sorted(p.name for p in (ws_path / "geometry").iterdir()) == [
+        f"{first['geometry'].fingerprint}.zarr",
+        "current.json",
+    ]
 
 
 def test_ctrl_c_exits_130_with_one_line_saying_what_was_kept(tmp_path):
@@ -176,16 +191,25 @@ def test_ctrl_c_exits_130_with_one_line_saying_what_was_kept(tmp_path):
     site.mkdir(parents=True)
     (site / "METADATA").write_text("Metadata-Version: 2.1\nName: toys\nVersion: 0.0\n")
     (site / "entry_points.txt").write_text(
-        "[vggtface.template]\ntoy = tests.toy_plugins:ToyTemplate\n[vggtface.frames]\ntoy = tests.toy_plugins:ToyFrames\n"
+        "[vggtface.template]\ntoy = tests.toy_plugins:ToyTemplate\n[vggtface.frames]\ntoy = "
+        "tests.toy_plugins:ToyFrames\n"
         "[vggtface.geometry]\ntoy = tests.toy_plugins:ToyGeometry\n"
     )
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "site"), str(PROJECT_ROOT)]), VGGTFACE_QUIET="1")
     ws = tmp_path / "ws"
     cmd = [sys.executable, "-m", "vggtface", "run", str(tmp_path), "-w", str(ws), *TOYS, "--set", "geometry.sleep=30"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 60
-    while time.time() < deadline and not ((ws / "geometry").is_dir() and any(p.name.startswith(".tmp-") for p in (ws / "geometry").iterdir())):
+    while time.time() < deadline and not (
+        (ws / "geometry").is_dir() and any(p.name.startswith(".tmp-") for p in (ws / "geometry").iterdir())
+    ):
         time.sleep(0.02)
     time.sleep(0.2)
     proc.send_signal(signal.SIGINT)

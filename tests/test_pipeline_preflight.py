@@ -19,11 +19,37 @@ def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, 
     monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
     ws = tmp_path / "ws"
     capsys.readouterr()
-    assert main(["run", str(capture), "-w", str(ws), "--set", "template=procedural", "--set", f"geometry.weights={tmp_path / 'no.safetensors'}",
-                 "--set", f"uv.checkpoint={tmp_path / 'no.ckpt'}", "--set", "uv.mask=none"]) == 2
+    assert (
+        main(
+            [
+                "run",
+                str(capture),
+                "-w",
+                str(ws),
+                "--set",
+                "template=procedural",
+                "--set",
+                f"geometry.weights={tmp_path / 'no.safetensors'}",
+                "--set",
+                f"uv.checkpoint={tmp_path / 'no.ckpt'}",
+                "--set",
+                "uv.mask=none",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.startswith("Error: 2 problems, found before any stage ran:")
-    assert f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not exist" in err
-    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `vggtface models download pixel3dmm`" in err
-    assert len(err.strip().splitlines()) == 4  # the header, the geometry sentence, the uv sentence and its one line of what to do
+    assert (
+        f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not "
+        "exist"
+        in err
+    )
+    assert (
+        "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err
+        and "\n    To fix: `vggtface models download pixel3dmm`" in err
+    )
+    assert (
+        len(err.strip().splitlines()) == 4
+    )  # the header, the geometry sentence, the uv sentence and its one line of what to do
     assert not ws.exists() or not (ws / "template").exists()  # nothing ran first

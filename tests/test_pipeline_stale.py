@@ -45,7 +45,9 @@ def test_stage_list_marks_stale_stages_and_the_input_that_changed(capsys, ws):
     rows = table(capsys, ws)
     assert rows["tracks"].split()[1] == "complete"
     assert rows["fusion"].split()[1] == "stale" and "(tracks changed)" in rows["fusion"]
-    assert rows["solve"].split()[1] == "stale" and "tracks changed" in rows["solve"] and "fusion is stale" in rows["solve"]
+    assert (
+        rows["solve"].split()[1] == "stale" and "tracks changed" in rows["solve"] and "fusion is stale" in rows["solve"]
+    )
     assert rows["mesh"].split()[1] == "stale" and "solve is stale" in rows["mesh"]
     assert rows["geometry"].split()[1] == "complete"
 
@@ -58,9 +60,16 @@ def test_stage_run_rebuilds_the_stale_stages_between(capsys, ws):
     assert main(["stage", "run", "solve", "-w", str(ws)]) == 0
     fusion, solve = w.current("fusion"), w.current("solve")
     assert fusion.attrs["inputs"]["tracks"] == tracks.fingerprint  # rebuilt from the k=8 tracks
-    assert solve.attrs["inputs"]["tracks"] == tracks.fingerprint and solve.attrs["inputs"]["fusion"] == fusion.fingerprint
+    assert (
+        solve.attrs["inputs"]["tracks"] == tracks.fingerprint and solve.attrs["inputs"]["fusion"] == fusion.fingerprint
+    )
     rows = table(capsys, ws)
-    assert [rows[s].split()[1] for s in ("tracks", "fusion", "solve", "mesh")] == ["complete", "complete", "complete", "stale"]
+    assert [rows[s].split()[1] for s in ("tracks", "fusion", "solve", "mesh")] == [
+        "complete",
+        "complete",
+        "complete",
+        "stale",
+    ]
 
 
 def test_run_until_prints_only_outputs_of_its_own_stages(capsys, base, ws):

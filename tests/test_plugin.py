@@ -18,7 +18,9 @@ def test_user_error_has_its_own_module_and_the_old_import_still_works():
 
 def test_a_stored_artifact_and_the_test_double_both_offer_what_a_plugin_may_read(tmp_path):
     ws = Workspace(tmp_path / "ws")
-    write_artifact(ws, "tracks", "t0", {"visible": np.ones((2, 3), bool), "regions/eyes": np.zeros((3, 2), np.float32)}, {"k": 1})
+    write_artifact(
+        ws, "tracks", "t0", {"visible": np.ones((2, 3), bool), "regions/eyes": np.zeros((3, 2), np.float32)}, {"k": 1}
+    )
     stored = ws.current("tracks")
     double = ArtifactDouble({"visible": np.ones((2, 3), bool), "regions/eyes": np.zeros((3, 2), np.float32)}, {"k": 1})
     for art in (stored, double):
@@ -73,6 +75,11 @@ def test_changed_params_leave_out_the_defaults_and_the_location_params():
 def test_a_plugins_identity_is_its_name_version_changed_params_and_resources():
     p = _FilePlugin()
     ident = p.identity(_FileParams(path="b.ply", rows=5))
-    assert ident == {"plugin": "file", "version": "4", "settings": {"rows": 5}, "resources": {"ply": "sha256:b.ply", "z": "sha256:2"}}
+    assert ident == {
+        "plugin": "file",
+        "version": "4",
+        "settings": {"rows": 5},
+        "resources": {"ply": "sha256:b.ply", "z": "sha256:2"},
+    }
     assert list(ident["resources"]) == ["ply", "z"]  # sorted, as JSON compares them
     assert plugin.Plugin().suggested_config(plugin.Params(), {}) == {}  # the default hook suggests nothing

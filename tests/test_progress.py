@@ -19,7 +19,23 @@ def test_no_progress_output_when_not_a_tty(capsys, capture, tmp_path, monkeypatc
     monkeypatch.delenv("VGGTFACE_PROGRESS", raising=False)
     monkeypatch.delenv("VGGTFACE_QUIET", raising=False)
     capsys.readouterr()
-    assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(capture),
+                "-w",
+                str(tmp_path / "ws"),
+                "--set",
+                "geometry=oracle",
+                "--set",
+                "uv=oracle",
+                "--until",
+                "solve",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err  # pytest's capture is not a TTY
     assert "━" not in err and "\x1b[" not in err and "running ..." not in err, err
 
@@ -34,7 +50,9 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     monkeypatch.delenv("VGGTFACE_QUIET", raising=False)
     monkeypatch.setenv("VGGTFACE_PROGRESS", "1")
     stream = io.StringIO()
-    assert enabled(stream) and list(progress(range(0, 5, 2), "uv: batches", total=5, weight=lambda s: min(5, s + 2) - s, stream=stream)) == [0, 2, 4]
+    assert enabled(stream) and list(
+        progress(range(0, 5, 2), "uv: batches", total=5, weight=lambda s: min(5, s + 2) - s, stream=stream)
+    ) == [0, 2, 4]
     text = stream.getvalue()
     assert all(f"{k}/5" in text for k in (2, 4, 5)) and "uv: batches" in text  # by the units of each batch
     monkeypatch.setenv("VGGTFACE_QUIET", "1")
@@ -45,6 +63,22 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     uv = predict_uv(lambda x: torch.zeros(x.shape[0], 1, 2, 8, 8), np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
     err = capsys.readouterr().err
     assert uv.shape == (5, 8, 8, 2) and "uv: Pixel3DMM (images)" in err and "4/5" in err and "5/5" in err
-    assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(capture),
+                "-w",
+                str(tmp_path / "ws"),
+                "--set",
+                "geometry=oracle",
+                "--set",
+                "uv=oracle",
+                "--until",
+                "solve",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert "frames: reading photos" in err and "3/3" in err and "solve: rounds" in err

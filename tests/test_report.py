@@ -51,7 +51,9 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     assert q["faces"] == len(mesh["faces"]) and q["non_manifold_edges"] == 0 and q["self_intersecting_faces"] == 0
     assert set(tex.files()) >= {"texture.png", "mesh.obj", "mesh.mtl", "mesh.glb"}
     assert np.array_equal(_png(tex.read_file("texture.png")), tex["texture"])
-    assert 0.5 < tex.attrs["seen_share"] <= 1.0 and tex.attrs["seen_share"] + tex.attrs["filled_share"] == pytest.approx(1.0)
+    assert 0.5 < tex.attrs["seen_share"] <= 1.0 and tex.attrs["seen_share"] + tex.attrs[
+        "filled_share"
+    ] == pytest.approx(1.0)
     assert "map_Kd texture.png" in tex.read_file("mesh.mtl").decode()
     # OBJ: vt = (u, 1 - v) of the mesh's UVs (OBJ's v grows upwards, the texture's rows downwards)
     obj_lines = tex.read_file("mesh.obj").decode().splitlines()
@@ -82,7 +84,11 @@ def test_texture_stage_writes_obj_mtl_png_and_a_glb_that_loads(demo):
     np.testing.assert_array_equal(same.faces, ply.faces)
 
 
-GLTF_VALIDATOR = Path(os.environ.get("VGGTFACE_GLTF_VALIDATOR", Path.home() / ".cache" / "vggtface-ci-node" / "node_modules" / "gltf-validator"))
+GLTF_VALIDATOR = Path(
+    os.environ.get(
+        "VGGTFACE_GLTF_VALIDATOR", Path.home() / ".cache" / "vggtface-ci-node" / "node_modules" / "gltf-validator"
+    )
+)
 """The Khronos glTF validator (npm package gltf-validator); .ci/run installs it there."""
 
 
@@ -98,10 +104,14 @@ def test_glb_passes_the_khronos_gltf_validator(demo, tmp_path):
         "const v = require(process.argv[1]); const fs = require('fs');"
         "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2]))).then(r => console.log(JSON.stringify(r)));"
     )
-    out = subprocess.run([node, "-e", script, str(GLTF_VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [node, "-e", script, str(GLTF_VALIDATOR), str(glb)], capture_output=True, text=True, timeout=120
+    )
     report = json.loads(out.stdout)
     assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]["messages"][:5]
-    assert report["info"]["version"] == "2.0" and report["info"]["totalVertexCount"] == len(Workspace(demo / "workspace").current("mesh")["vertices"])
+    assert report["info"]["version"] == "2.0" and report["info"]["totalVertexCount"] == len(
+        Workspace(demo / "workspace").current("mesh")["vertices"]
+    )
 
 
 def test_texture_stage_is_cached_and_swappable(demo, capsys):
@@ -178,7 +188,9 @@ def _chromium() -> str | None:
 def test_report_opens_in_headless_chromium_with_every_image(demo, tmp_path):
     browser = _chromium()
     if browser is None:
-        pytest.skip("chromium not installed (apt-get install chromium; .ci/run installs it): the report's browser test needs it")
+        pytest.skip(
+            "chromium not installed (apt-get install chromium; .ci/run installs it): the report's browser test needs it"
+        )
     ws_dir = str(demo / "workspace")
     page = tmp_path / "report.html"
     assert main(["report", ws_dir, "-o", str(page), "--gt", str(demo / "capture" / "ground_truth.ply")]) == 0

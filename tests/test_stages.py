@@ -12,7 +12,13 @@ from vggtface.stages import ORDER, STAGES, upstream_closure
 
 
 def _template(n: int) -> ArtifactDouble:
-    return ArtifactDouble({"vertices": np.zeros((n, 3), np.float32), "faces": np.zeros((1, 3), np.int32), "uvs": np.zeros((n, 2), np.float32)})
+    return ArtifactDouble(
+        {
+            "vertices": np.zeros((n, 3), np.float32),
+            "faces": np.zeros((1, 3), np.int32),
+            "uvs": np.zeros((n, 2), np.float32),
+        }
+    )
 
 
 def test_the_template_is_a_declared_input_of_every_stage_that_reads_it():
@@ -24,7 +30,11 @@ def test_the_template_is_a_declared_input_of_every_stage_that_reads_it():
 
 
 def test_fusion_points_are_checked_against_the_template_vertex_count():
-    inputs = {"template": _template(5), "tracks": ArtifactDouble({"visible": np.ones((2, 5), bool)}), "geometry": ArtifactDouble({})}
+    inputs = {
+        "template": _template(5),
+        "tracks": ArtifactDouble({"visible": np.ones((2, 5), bool)}),
+        "geometry": ArtifactDouble({}),
+    }
     ok = Result(arrays={"points": np.zeros((5, 3), np.float32), "seen": np.ones(5, bool)})
     STAGES["fusion"].validate(ok, inputs, "mean")
     bad = Result(arrays={"points": np.zeros((4, 3), np.float32), "seen": np.ones(4, bool)})

@@ -117,7 +117,19 @@ def test_write_and_load_round_trip(small, tmp_path):
     info = json.loads((out / "capture.json").read_text())
     assert info["units"] == "metres" and info["views"] == 6 and info["size"] == 128 and info["level"] == "typical"
     back = load_capture(out)
-    for name in ("vertices_gt", "faces", "uvs", "extrinsic", "intrinsic", "depth", "uv", "coverage", "mask", "tri_id", "images"):
+    for name in (
+        "vertices_gt",
+        "faces",
+        "uvs",
+        "extrinsic",
+        "intrinsic",
+        "depth",
+        "uv",
+        "coverage",
+        "mask",
+        "tri_id",
+        "images",
+    ):
         assert np.array_equal(getattr(back, name), getattr(c, name)), name
     gt = trimesh.load(out / "ground_truth.ply", process=False)
     assert np.allclose(gt.vertices, c.vertices_gt, atol=1e-6) and np.array_equal(gt.faces, c.faces)
@@ -143,7 +155,9 @@ def test_flame_capture_is_metric_and_upright(shared):
     assert px[0, eyes, 1].mean() < px[0, mouth, 1].mean() - 10  # eyes above the mouth
     # the subject's left eye appears on the image's right in the frontal view 0
     assert px[0, regions["left_eye_indices"], 0].mean() > px[0, regions["right_eye_indices"], 0].mean()
-    ipd = np.linalg.norm(c.vertices_gt[regions["left_eye_indices"]].mean(0) - c.vertices_gt[regions["right_eye_indices"]].mean(0))
+    ipd = np.linalg.norm(
+        c.vertices_gt[regions["left_eye_indices"]].mean(0) - c.vertices_gt[regions["right_eye_indices"]].mean(0)
+    )
     assert 0.05 < ipd < 0.09  # metres
 
 

@@ -34,7 +34,11 @@ def test_layout_files_and_shapes(tmp_path, capture, family):
         m = np.load(out / "mask" / f"{s}.npy")
         assert m.shape == (160, 160) and 0.0 <= m.min() and m.max() <= 1.0
     with np.load(out / "vggt_pred.npz") as z:
-        assert z["depth"].shape == (3, 160, 160) and z["extrinsic"].shape == (3, 3, 4) and z["intrinsic"].shape == (3, 3, 3)
+        assert (
+            z["depth"].shape == (3, 160, 160)
+            and z["extrinsic"].shape == (3, 3, 4)
+            and z["intrinsic"].shape == (3, 3, 3)
+        )
         np.testing.assert_allclose(z["extrinsic"][0], np.eye(3, 4), atol=1e-6)  # world = reported view 0
         assert (z["depth"] > 0).all()
     assert json.loads((out / "capture.json").read_text())["family"] == family

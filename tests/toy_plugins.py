@@ -55,7 +55,9 @@ class ToyFrames(Plugin):
         time.sleep(params.sleep)
         images = np.full((params.views, 8, 8, 3), params.value, np.uint8)
         crop = np.tile(np.array([0, 0, 8, 1], np.float32), (params.views, 1))
-        return Result(arrays={"images": images, "crop": crop}, attrs={"sources": [f"v{i}" for i in range(params.views)]})
+        return Result(
+            arrays={"images": images, "crop": crop}, attrs={"sources": [f"v{i}" for i in range(params.views)]}
+        )
 
 
 class ToyGeometryParams(Params):
@@ -79,7 +81,9 @@ class ToyGeometry(Plugin):
         ext = np.tile(np.eye(3, 4, dtype=np.float32), (v, 1, 1))
         k = np.tile(np.array([[4, 0, 2], [0, 4, 2], [0, 0, 1]], np.float32), (v, 1, 1))
         pts = np.zeros((v, 4, 4, 3), np.float32)
-        return Result(arrays={"depth": depth, "depth_conf": np.ones_like(depth), "points": pts, "extrinsic": ext, "intrinsic": k})
+        return Result(
+            arrays={"depth": depth, "depth_conf": np.ones_like(depth), "points": pts, "extrinsic": ext, "intrinsic": k}
+        )
 
 
 def register_all() -> None:

@@ -170,10 +170,14 @@ def open_artifact(workspace: str | Path | Workspace, stage: str, fingerprint: st
     if fingerprint is None:
         art = ws.current(stage)
         if art is None:
-            raise UserError(f"Workspace {ws.url} has no current '{stage}' artifact; run the pipeline (or `vggtface stage run {stage}`) first.")
+            raise UserError(f"Workspace {ws.url} has no current '{stage}' artifact; run the pipeline (or `vggtface "
+                f"stage run {stage}`) first.")
         return art
     if fingerprint not in ws.runs(stage):
-        raise UserError(f"Workspace {ws.url} has no complete '{stage}' store {fingerprint}; its runs: {', '.join(ws.runs(stage)) or 'none'}.")
+        raise UserError(
+            f"Workspace {ws.url} has no complete '{stage}' store {fingerprint}; its runs: "
+            f"{', '.join(ws.runs(stage)) or 'none'}."
+        )
     return ws.open(stage, fingerprint)
 
 

@@ -95,7 +95,9 @@ def _compressors(arr: np.ndarray):
     return BloscCodec(cname="lz4", clevel=5, shuffle=shuffle)
 
 
-def _derivation(stage: str, name: str, arrays: dict[str, np.ndarray], claimed: bool = False) -> tuple[np.ndarray, float] | None:
+def _derivation(
+    stage: str, name: str, arrays: dict[str, np.ndarray], claimed: bool = False
+) -> tuple[np.ndarray, float] | None:
     """(the recomputed array, its largest deviation) when ``arrays[name]`` of ``stage`` can be
     recomputed on read from the other arrays to float32 round-off; else None. ``claimed``: the
     plugin computed it by the rule from these arrays (``Result.derived``), so it is not recomputed."""
@@ -133,7 +135,10 @@ class ArtifactDamaged(UserError):
 
     def __init__(self, stage: str, fingerprint: str, path: str, what: str):
         self.stage, self.fingerprint, self.what = stage, fingerprint, what
-        super().__init__(f"The {stage} artifact {path} is damaged ({what}); it is recomputed by the next run (`vggtface verify WS` checks a whole workspace).")
+        super().__init__(
+            f"The {stage} artifact {path} is damaged ({what}); it is recomputed by the next run (`vggtface verify WS` "
+            "checks a whole workspace)."
+        )
 
 
 class Artifact:
@@ -204,7 +209,9 @@ class Artifact:
         rec = self._derived(name)
         rule = DERIVED.get(self.stage, {}).get(name)
         if rule is None or list(rule[0]) != list(rec.get("from", [])):
-            raise self._damaged(f"array '{name}' is recomputed from {rec.get('from')} by a rule this version does not know")
+            raise self._damaged(
+                f"array '{name}' is recomputed from {rec.get('from')} by a rule this version does not know"
+            )
         data = np.asarray(rule[1](*(self[d] for d in rule[0])))
         if crc32c(data) != rec.get("crc32c"):
             raise self._damaged(f"array '{name}' (recomputed from {', '.join(rule[0])}) does not match its checksum")
@@ -233,7 +240,10 @@ class Artifact:
         for name, rec in record.get("arrays", {}).items():
             have = found.get(name, (0, 0))
             if have != (rec.get("chunks"), rec.get("bytes")):
-                return f"array '{name}' has {have[0]} chunk files of {have[1]} bytes, {rec.get('chunks')} of {rec.get('bytes')} at commit"
+                return (
+                    f"array '{name}' has {have[0]} chunk files of {have[1]} bytes, {rec.get('chunks')} of "
+                    f"{rec.get('bytes')} at commit"
+                )
         for name in record.get("files", {}):
             if not self.workspace.fs.exists(f"{self.path}/files/{name}"):
                 return f"file '{name}' is missing"
@@ -348,11 +358,11 @@ def _inventory(fs, store: str, listing: dict[str, Any] | None = None) -> dict[st
         listing = fs.find(store, detail=True)
     arrays = set()
     for path, info in listing.items():
-        rel = path[len(base):] if path.startswith(base) else path
+        rel = path[len(base) :] if path.startswith(base) else path
         if rel.endswith("/zarr.json"):
             arrays.add(rel[: -len("/zarr.json")])
     for path, info in listing.items():
-        parts = (path[len(base):] if path.startswith(base) else path).split("/")
+        parts = (path[len(base) :] if path.startswith(base) else path).split("/")
         for i, part in enumerate(parts):
             head = "/".join(parts[:i])
             if part == "c" and head in arrays:
@@ -423,8 +433,10 @@ class Workspace:
 
     def store_path(self, stage: str, fingerprint: str) -> str:
         if not is_fingerprint(fingerprint):
-            raise UserError(f"'{fingerprint}' is not a fingerprint of a {stage} store "
-                            f"(letters and digits, as `vggtface stage list` shows).")
+            raise UserError(
+                f"'{fingerprint}' is not a fingerprint of a {stage} store "
+                f"(letters and digits, as `vggtface stage list` shows)."
+            )
         return f"{self.stage_dir(stage)}/{fingerprint}.zarr"
 
     def exists(self) -> bool:
@@ -446,7 +458,8 @@ class Workspace:
     def open(self, stage: str, fingerprint: str) -> Artifact:
         if not self.is_complete(stage, fingerprint):
             raise UserError(
-                f"The {stage} artifact {self.display(self.store_path(stage, fingerprint))} is missing or incomplete; re-run that stage."
+                f"The {stage} artifact {self.display(self.store_path(stage, fingerprint))} is missing or incomplete; "
+                "re-run that stage."
             )
         return Artifact(self, stage, fingerprint)
 
@@ -536,7 +549,9 @@ class Workspace:
         tmp = f"{self.stage_dir(stage)}/.tmp-{fingerprint}-{uuid.uuid4().hex[:8]}.zarr"
         try:  # the temporary is removed even when the interrupt lands while it is created
             group = zarr.open_group(self.zarr_url(tmp), mode="w", zarr_format=3)
-            group.update_attributes(to_jsonable({**attrs, "complete": False}))  # one metadata write (attrs.update writes per key)
+            group.update_attributes(
+                to_jsonable({**attrs, "complete": False})
+            )  # one metadata write (attrs.update writes per key)
             yield PendingStore(self, stage, fingerprint, tmp, group)
         except BaseException:
             self._remove_temporary(tmp)
@@ -571,7 +586,7 @@ class Workspace:
                     continue
                 if name.startswith(".tmp-old-") and name.endswith(".zarr"):
                     # a commit killed between its two renames: the old complete store goes back
-                    final = f"{stage_dir.rstrip('/')}/{name[len('.tmp-old-'):].rsplit('-', 1)[0]}.zarr"
+                    final = f"{stage_dir.rstrip('/')}/{name[len('.tmp-old-') :].rsplit('-', 1)[0]}.zarr"
                     if not self.fs.exists(final):
                         self._rename(entry, final)
                         continue
@@ -591,7 +606,7 @@ class Workspace:
             self.fs.mv(src, dst)
             return
         head = src.rstrip("/") + "/zarr.json"
-        target = lambda f: dst.rstrip("/") + f[len(src.rstrip("/")):]  # noqa: E731
+        target = lambda f: dst.rstrip("/") + f[len(src.rstrip("/")) :]  # noqa: E731
         body = [f for f in files if f != head]
         if body:
             self.fs.copy(body, [target(f) for f in body])  # concurrent on async file systems
@@ -744,7 +759,12 @@ class PendingStore:
             for d in dirs:
                 parent = parent.require_group(d)
             node = parent.create_array(
-                leaf, shape=arr.shape, dtype=arr.dtype, chunks=_chunks(arr), compressors=_compressors(arr), overwrite=True
+                leaf,
+                shape=arr.shape,
+                dtype=arr.dtype,
+                chunks=_chunks(arr),
+                compressors=_compressors(arr),
+                overwrite=True,
             )
             if arr.size:
                 node[...] = arr
@@ -768,7 +788,9 @@ class PendingStore:
             | derived,
             "files": {rel: crc32c(bytes(data)) for rel, data in result.files.items()},
         }
-        self.group.update_attributes(to_jsonable({**attrs, **result.attrs, "integrity": integrity}))  # one metadata write
+        self.group.update_attributes(
+            to_jsonable({**attrs, **result.attrs, "integrity": integrity})
+        )  # one metadata write
 
     def commit(self) -> None:
         """Mark complete (the last attribute written), then move into place.

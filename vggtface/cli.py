@@ -122,7 +122,9 @@ def run(
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP),
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
     force: List[str] = typer.Option([], help="Re-run this stage and the stages after it, even if cached (repeatable)."),
-    fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
+    fresh: bool = typer.Option(
+        False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."
+    ),
     offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Run the whole pipeline on INPUT; cached stages are reused; missing model files are fetched first (not --offline).
@@ -133,8 +135,16 @@ def run(
     _check_stages(force, "--force")
     if until is not None:
         _stage_index(until)
-    outcomes = api.run(input, workspace, config=config, sets=set_, until=until, force=force, fresh=fresh,
-                       on_event=_printer(workspace=workspace))  # the Python API: the same fingerprints
+    outcomes = api.run(
+        input,
+        workspace,
+        config=config,
+        sets=set_,
+        until=until,
+        force=force,
+        fresh=fresh,
+        on_event=_printer(workspace=workspace),
+    )  # the Python API: the same fingerprints
     _report_outputs(outcomes)
 
 
@@ -160,11 +170,15 @@ def stage_run(
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    api.run_stage(stage, ws, sets=set_, plugin=plugin, config=config, force=force, on_event=_printer(workspace=workspace))
+    api.run_stage(
+        stage, ws, sets=set_, plugin=plugin, config=config, force=force, on_event=_printer(workspace=workspace)
+    )
 
 
 @stage_app.command("list")
-def stage_list(workspace: str = typer.Option(..., "-w", "--workspace", help="Workspace directory or fsspec URL.")) -> None:
+def stage_list(
+    workspace: str = typer.Option(..., "-w", "--workspace", help="Workspace directory or fsspec URL."),
+) -> None:
     """Status, plugin, fingerprint and seconds of every stage."""
     ws = Workspace(workspace)
     if not ws.exists():
@@ -174,10 +188,15 @@ def stage_list(workspace: str = typer.Option(..., "-w", "--workspace", help="Wor
     for row in rows:
         secs = "" if row["seconds"] is None else f"{row['seconds']:.2f}"
         note = f"  ({row['stale']})" if row["stale"] else ""
-        _echo(f"{row['stage']:<10}{row['status']:<10}{row['plugin']:<18}{row['fingerprint']:<18}{secs:>9}{row['runs']:>6}{note}")
+        _echo(
+            f"{row['stage']:<10}{row['status']:<10}{row['plugin']:<18}{row['fingerprint']:<18}{secs:>9}{row['runs']:>6}{note}"
+        )
     stale = [row["stage"] for row in rows if row["status"] == "stale"]
     if stale:
-        _echo(f"stale (built from inputs that changed since): {', '.join(stale)}; `vggtface stage run {stale[-1]} -w {workspace}` rebuilds them.")
+        _echo(
+            f"stale (built from inputs that changed since): {', '.join(stale)}; `vggtface stage run {stale[-1]} -w "
+            f"{workspace}` rebuilds them."
+        )
 
 
 @app.command("config")
@@ -219,8 +238,10 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
             f"{' '.join('--force ' + s for s in dict.fromkeys(unmarked))}."
         )
     if damaged:
-        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, "
-                        f"and the next run that uses them recomputes them.")
+        raise UserError(
+            f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, "
+            f"and the next run that uses them recomputes them."
+        )
     _echo(f"{checked} stores ok")
 
 
@@ -246,8 +267,11 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
         _echo(f"[{name}]")
         for info in registry.describe(name):
             if info.cls is None:
-                why = info.error if info.error.endswith(".") else (
-                    f"{info.error} ({info.target}); reinstall the package that provides it")
+                why = (
+                    info.error
+                    if info.error.endswith(".")
+                    else (f"{info.error} ({info.target}); reinstall the package that provides it")
+                )
                 _echo(f"  {info.name:<18} BROKEN  {why}")
                 continue
             cls = info.cls
@@ -350,8 +374,10 @@ def _models_list(sets: List[str], verify: bool) -> None:
         groups = sorted({wf.group for wf in missing})
         total = downloads.about(sum(wf.size or 0 for wf in missing))
         which = groups[0] if len(groups) == 1 else "all"
-        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {which}` "
-              "(`vggtface run` also fetches them before its first stage, unless --offline).")
+        _echo(
+            f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {which}` "
+            "(`vggtface run` also fetches them before its first stage, unless --offline)."
+        )
     else:
         _echo("Every file a run would read is present.")
 
@@ -419,8 +445,15 @@ def models_download(
 def inspect(
     workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL."),
     stage: Optional[str] = typer.Argument(None, help="Only this stage."),
-    export: Optional[Path] = typer.Option(None, "--export", help="Write PNG views, overlays, renders and PLY point clouds here."),
-    gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh with the template's vertices (e.g. a synth capture's ground_truth.ply): adds solve/error_mm.png."),
+    export: Optional[Path] = typer.Option(
+        None, "--export", help="Write PNG views, overlays, renders and PLY point clouds here."
+    ),
+    gt: Optional[Path] = typer.Option(
+        None,
+        "--gt",
+        help="Ground-truth mesh with the template's vertices (e.g. a synth capture's ground_truth.ply): adds "
+            "solve/error_mm.png.",
+    ),
 ) -> None:
     """Summaries of the artifacts (arrays, ranges, attrs, timings); --export writes PNG/PLY views."""
     ws = Workspace(workspace)
@@ -430,9 +463,11 @@ def inspect(
         _stage_index(stage)
     gt_vertices = _gt_vertices(gt)
     from vggtface.inspection import summarize
+
     _echo(summarize(ws, stage))
     if export is not None:
         from vggtface.export import export as export_views
+
         paths = export_views(ws, export, None if stage is None else [stage], gt=gt_vertices)
         _echo(f"wrote {len(paths)} files to {export}")
 
@@ -445,14 +480,19 @@ def _gt_vertices(gt: Optional[Path]):
     if not gt.is_file():
         raise UserError(f"--gt file {gt} does not exist.")
     from vggtface.evaluation import load_mesh
+
     return load_mesh(gt)["vertices"]
 
 
 @app.command()
 def report(
     workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL."),
-    out: Optional[Path] = typer.Option(None, "-o", "--out", help="HTML file to write (default: WS/report.html for a local workspace)."),
-    gt: Optional[Path] = typer.Option(None, "--gt", help="Ground-truth mesh with the template's vertices: adds the error in mm."),
+    out: Optional[Path] = typer.Option(
+        None, "-o", "--out", help="HTML file to write (default: WS/report.html for a local workspace)."
+    ),
+    gt: Optional[Path] = typer.Option(
+        None, "--gt", help="Ground-truth mesh with the template's vertices: adds the error in mm."
+    ),
 ) -> None:
     """One self-contained HTML page: configuration, stages, warnings, convergence, overlays, renders, texture."""
     ws = Workspace(workspace)
@@ -463,6 +503,7 @@ def report(
             raise UserError(f"Workspace {workspace} is not a local folder; pass -o FILE for the report.")
         out = Path(str(workspace).removeprefix("file://")) / "report.html"
     from vggtface.report import write_report
+
     info = write_report(ws, out, _gt_vertices(gt))
     _echo(f"wrote {info['path']} ({info['bytes'] / 1e6:.2f} MB, {info['images']} images, {info['seconds']:.2f} s)")
 
@@ -496,7 +537,16 @@ def demo(
     seed: int = typer.Option(0, help="Random seed."),
 ) -> None:
     """Offline end-to-end run on a synthetic capture; prints stage times and errors in mm."""
-    run_demo(out, level=level, views=views, template=template or "procedural", sets=set_, seed=seed, echo=_echo, on_event=_printer())
+    run_demo(
+        out,
+        level=level,
+        views=views,
+        template=template or "procedural",
+        sets=set_,
+        seed=seed,
+        echo=_echo,
+        on_event=_printer(),
+    )
 
 
 MESH_FILE = "<ws>/mesh/<run>.zarr/files/mesh.ply"
@@ -519,6 +569,7 @@ def eval_(
         if not p.is_file():
             raise UserError(f"{what} file {p} does not exist.")
     from vggtface.evaluation import evaluate
+
     metrics = evaluate(mesh, gt, samples=samples)
     for key, value in metrics.items():
         _echo(f"{key:<28} {value:.4f}" if isinstance(value, float) else f"{key:<28} {value}")
@@ -532,7 +583,9 @@ def models_convert(
     out: Path = typer.Argument(..., help="safetensors file to write (weights + config as JSON metadata)."),
     plugin: str = typer.Option("pixel3dmm", "--plugin", "-p", help="uv plugin whose checkpoint format SRC is in."),
     trust_checkpoint: bool = typer.Option(
-        False, "--trust-checkpoint", help="Read SRC with full unpickling (may run code from the file); default: an allow-list."
+        False,
+        "--trust-checkpoint",
+        help="Read SRC with full unpickling (may run code from the file); default: an allow-list.",
     ),
 ) -> None:
     """Convert a UV network checkpoint to safetensors, so that only a file that cannot run code is kept."""
@@ -543,8 +596,10 @@ def models_convert(
     summary = convert(str(src), str(out), trust=trust_checkpoint)
     _echo(f"wrote {out}: {summary['tensors']} tensors, {summary['values']:,} values, {summary['bytes'] / 2**20:.1f} MB")
     if "backbone" in summary:
-        _echo(f"checked: it loads as uv={plugin} (backbone {summary['backbone']}; "
-              f"{len(summary['skipped'])} tensor(s) not on the UV path kept but unused)")
+        _echo(
+            f"checked: it loads as uv={plugin} (backbone {summary['backbone']}; "
+            f"{len(summary['skipped'])} tensor(s) not on the UV path kept but unused)"
+        )
     _echo(f"use it with --set uv.checkpoint={out}")
 
 
@@ -556,7 +611,9 @@ def _bench_summary(ep) -> str:
 
 
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
-def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `vggtface bench help` lists them.")) -> None:
+def bench(
+    ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `vggtface bench help` lists them.")
+) -> None:
     """Benchmark tables (solvers on synthetic captures, VGGT, the pipeline, batch, ...). Extra args go to it."""
     from importlib.metadata import entry_points
 
@@ -575,27 +632,62 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: `
 
 @app.command()
 def batch(
-    inputs: Optional[List[str]] = typer.Argument(None, help="Capture folders or videos, or one manifest (.csv with input,name,set columns, or text: INPUT [NAME] [--set ...] per line)."),
-    workspace: Optional[str] = typer.Option(None, "-w", "--workspace", help="ROOT folder or fsspec URL (s3://...): capture NAME goes to ROOT/NAME."),
-    executor: str = typer.Option("local", "--executor", "-e", help="local (processes on this machine) or ray (Ray actors; needs the optional extra: pip install 'vggtface\\[ray]')."),
-    address: Optional[str] = typer.Option(None, "--address", help="Ray cluster address (default: a local Ray instance)."),
+    inputs: Optional[List[str]] = typer.Argument(
+        None,
+        help="Capture folders or videos, or one manifest (.csv with input,name,set columns, or text: INPUT [NAME] "
+            "[--set ...] per line).",
+    ),
+    workspace: Optional[str] = typer.Option(
+        None, "-w", "--workspace", help="ROOT folder or fsspec URL (s3://...): capture NAME goes to ROOT/NAME."
+    ),
+    executor: str = typer.Option(
+        "local",
+        "--executor",
+        "-e",
+        help="local (processes on this machine) or ray (Ray actors; needs the optional extra: pip install "
+            "'vggtface\\[ray]').",
+    ),
+    address: Optional[str] = typer.Option(
+        None, "--address", help="Ray cluster address (default: a local Ray instance)."
+    ),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file for every capture."),
-    set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Applies to every capture; a manifest's per-capture --set comes after."),
+    set_: List[str] = typer.Option(
+        [], "--set", "-s", help=SET_HELP + " Applies to every capture; a manifest's per-capture --set comes after."
+    ),
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
-    workers: List[str] = typer.Option([], "--workers", help="Workers per pool, e.g. cpu=3,geometry=1,uv=1 (default: from the resources)."),
-    model_gpus: Optional[float] = typer.Option(None, "--model-gpus", help="GPUs declared per model worker (Ray; default: a share of one GPU, 0 without GPUs)."),
+    workers: List[str] = typer.Option(
+        [], "--workers", help="Workers per pool, e.g. cpu=3,geometry=1,uv=1 (default: from the resources)."
+    ),
+    model_gpus: Optional[float] = typer.Option(
+        None, "--model-gpus", help="GPUs declared per model worker (Ray; default: a share of one GPU, 0 without GPUs)."
+    ),
     retries: int = typer.Option(2, help="Times a capture whose worker died is run again."),
     strict: bool = typer.Option(False, "--strict", help="Exit 1 when any capture failed (default: report and exit 0)."),
-    status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
+    status: Optional[str] = typer.Option(
+        None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."
+    ),
     offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in
+    ROOT/batch.csv."""
     _go_offline(offline)
     from vggtface.batch.command import batch_command
+
     code = batch_command(
-        list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),
-        sets=set_, until=until, workers=workers, model_gpus=model_gpus, retries=retries, strict=strict, status=status,
-        echo=_echo, err=lambda text: typer.echo(text, err=True),
+        list(inputs or []),
+        workspace,
+        executor=executor,
+        address=address,
+        config=None if config is None else str(config),
+        sets=set_,
+        until=until,
+        workers=workers,
+        model_gpus=model_gpus,
+        retries=retries,
+        strict=strict,
+        status=status,
+        echo=_echo,
+        err=lambda text: typer.echo(text, err=True),
     )
     raise typer.Exit(code)
 
@@ -645,8 +737,10 @@ def main(argv: list[str] | None = None) -> int:
                     typer.echo(text)
                 return 0
             subs = sorted(getattr(ctx.command, "commands", {}) or {})
-            return _fail(f"`{ctx.command_path}` needs a command ({', '.join(subs) or 'see its help'}); "
-                         f"see `{ctx.command_path} --help`.")
+            return _fail(
+                f"`{ctx.command_path}` needs a command ({', '.join(subs) or 'see its help'}); "
+                f"see `{ctx.command_path} --help`."
+            )
         if kind in ("usage", "click"):
             return _fail(_usage_sentence(exc, argv))
         ws, running = _PROGRESS.get("workspace"), _PROGRESS.get("running")
@@ -658,11 +752,17 @@ def main(argv: list[str] | None = None) -> int:
         traceback.print_exception(exc)
         owner = registry.third_party_owner(exc.__traceback__)
         if owner is not None:
-            typer.echo(f"This is a bug in the plugin package {owner}, not something you did; please report it to its "
-                       f"authors with the command you ran and the traceback above.", err=True)
+            typer.echo(
+                f"This is a bug in the plugin package {owner}, not something you did; please report it to its "
+                f"authors with the command you ran and the traceback above.",
+                err=True,
+            )
         else:
-            typer.echo(f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
-                       f"with the command you ran and the traceback above.", err=True)
+            typer.echo(
+                f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
+                f"with the command you ran and the traceback above.",
+                err=True,
+            )
         return 1
     finally:
         signals.restore(previous)

@@ -68,7 +68,8 @@ class StageContract:
                     bound = {s: known.get(s, s) for s in dims}
                     expected = ",".join(str(bound[s]) if not s.isdigit() else s for s in dims)
                     raise UserError(
-                        f"The {where} returned '{name}' with shape {list(arr.shape)}, expected [{expected}] ([{spec.shape}])."
+                        f"The {where} returned '{name}' with shape {list(arr.shape)}, expected [{expected}] "
+                        f"([{spec.shape}])."
                     )
             if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
                 raise UserError(f"The {where} returned non-finite values in '{name}'.")

@@ -68,7 +68,9 @@ def make_synthetic_capture(
     template_cfg = _template_config(template, [s for s in template_sets if s.startswith("template")])
     arrays = load_template_arrays(template_cfg)
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
-    capture = make_capture(arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions)
+    capture = make_capture(
+        arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions
+    )
     capture.template = template_record(template_cfg)
     out = Path(out)
     write_capture(capture, out)
@@ -81,7 +83,9 @@ def check_seed(seed: int) -> None:
         raise UserError(f"--seed {seed}: give a seed of 0 or more.")
 
 
-def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]) -> dict[str, Any]:
+def demo_config(
+    capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]
+) -> dict[str, Any]:
     base = {
         "template": template_cfg,
         "frames": {"plugin": "auto", "input": str(capture_dir.resolve())},
@@ -132,7 +136,13 @@ def run_demo(
     t0 = time.perf_counter()
     if not (capture_dir / "synthetic.npz").exists():
         echo(f"synthesising a {views}-view capture ({template} template) in {capture_dir} ...")
-        make_synthetic_capture(capture_dir, template=template, template_sets=[s for s in sets if s.startswith("template")], views=views, seed=seed)
+        make_synthetic_capture(
+            capture_dir,
+            template=template,
+            template_sets=[s for s in sets if s.startswith("template")],
+            views=views,
+            seed=seed,
+        )
     echo(f"running the pipeline (oracle backbone and UV at noise level '{level}') in {out / 'workspace'}:")
     pipe = Pipeline(out / "workspace", demo_config(capture_dir, template_cfg, level, seed, sets), on_event=on_event)
     outcomes = pipe.run()
@@ -146,4 +156,7 @@ def run_demo(
         if name.startswith("mesh."):
             echo(f"  output: {mesh.file_path(name)}")
     echo(f"done in {total:.1f} s; inspect with: vggtface inspect {out / 'workspace'}")
-    return {"errors": errs, "stages": {o.stage: {"plugin": o.plugin, "status": o.status, "seconds": o.seconds} for o in outcomes}}
+    return {
+        "errors": errs,
+        "stages": {o.stage: {"plugin": o.plugin, "status": o.status, "seconds": o.seconds} for o in outcomes},
+    }

@@ -38,13 +38,20 @@ def pick_device(device: str, param: str = "device") -> str:
     kind, colon, index = device.partition(":")
     if kind == "cuda" and (not colon or index.isdigit()):
         if not torch.cuda.is_available():
-            raise UserError(f"Parameter '{param}' is {device} but torch sees no CUDA GPU: use {param}=auto or {param}=cpu.")
+            raise UserError(
+                f"Parameter '{param}' is {device} but torch sees no CUDA GPU: use {param}=auto or {param}=cpu."
+            )
         count = torch.cuda.device_count()
         if colon and int(index) >= count:
-            raise UserError(f"Parameter '{param}' is {device} but torch sees {count} CUDA GPU(s): use {param}=cuda:0 to cuda:{count - 1}.")
+            raise UserError(
+                f"Parameter '{param}' is {device} but torch sees {count} CUDA GPU(s): use {param}=cuda:0 to "
+                f"cuda:{count - 1}."
+            )
         return device
     if device == "mps" and not has_mps:
-        raise UserError(f"Parameter '{param}' is mps but the MPS backend is not available: use {param}=auto or {param}=cpu.")
+        raise UserError(
+            f"Parameter '{param}' is mps but the MPS backend is not available: use {param}=auto or {param}=cpu."
+        )
     if device not in ("cpu", "mps"):
         raise UserError(f"Parameter '{param}' must be auto, cpu, cuda, cuda:N or mps, not '{device}'.")
     return device

@@ -65,7 +65,9 @@ SHEET_TILE = 256
 # -- colour helpers ---------------------------------------------------------------------------
 
 
-def robust_range(values: np.ndarray, valid: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0) -> tuple[float, float]:
+def robust_range(
+    values: np.ndarray, valid: np.ndarray, lo_pct: float = 1.0, hi_pct: float = 99.0
+) -> tuple[float, float]:
     """Percentile range of ``values[valid]`` (a sample of at most ~1M values); (0, 1) if empty."""
     v = np.asarray(values)[np.asarray(valid, dtype=bool)]
     if v.size == 0:
@@ -184,7 +186,9 @@ def write_png(path: Path, image: np.ndarray) -> Path:
     return path
 
 
-def write_ply(path: Path, points: np.ndarray, colors: np.ndarray | None = None, faces: np.ndarray | None = None) -> Path:
+def write_ply(
+    path: Path, points: np.ndarray, colors: np.ndarray | None = None, faces: np.ndarray | None = None
+) -> Path:
     """Binary PLY of points (optional u8 colours, optional triangles) at ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(ply_bytes(points, faces, colors=colors, comment="written by vggtface"))
@@ -195,7 +199,9 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray | None = None, 
 
 
 class _Context:
-    def __init__(self, ws: "Workspace", out: Path, conf_quantile: float, dot_radius: float, gt: np.ndarray | None = None):
+    def __init__(
+        self, ws: "Workspace", out: Path, conf_quantile: float, dot_radius: float, gt: np.ndarray | None = None
+    ):
         self.gt = gt
         self.ws = ws
         self.out = out
@@ -206,7 +212,9 @@ class _Context:
     def png(self, rel: str, image: np.ndarray) -> None:
         self.written.append(write_png(self.out / rel, image))
 
-    def ply(self, rel: str, points: np.ndarray, colors: np.ndarray | None = None, faces: np.ndarray | None = None) -> None:
+    def ply(
+        self, rel: str, points: np.ndarray, colors: np.ndarray | None = None, faces: np.ndarray | None = None
+    ) -> None:
         if len(points) == 0:
             return
         self.written.append(write_ply(self.out / rel, points, colors, faces))
@@ -271,7 +279,6 @@ def _export_geometry(ctx: _Context, art: "Artifact") -> None:
     valid = np.isfinite(depth) & (depth > 0)
     lo, hi = robust_range(depth, valid)
     ctx.series("geometry", "depth", [colorize(d, m, lo, hi) for d, m in zip(depth, valid)])
-
 
     uv = ctx.ws.current("uv")
     faces_px = []
@@ -388,7 +395,8 @@ def _export_solve(ctx: _Context, art: "Artifact") -> None:
         gt = np.asarray(ctx.gt, np.float64)
         if len(gt) != len(pts):
             raise UserError(
-                f"The ground truth has {len(gt)} vertices but the solve {len(pts)}; pass a mesh with the template's vertices (e.g. ground_truth.ply of `vggtface synth`)."
+                f"The ground truth has {len(gt)} vertices but the solve {len(pts)}; pass a mesh with the template's "
+                "vertices (e.g. ground_truth.ply of `vggtface synth`)."
             )
         err = per_vertex_error_mm(np.asarray(pts, np.float64), gt)
         hi = float(np.percentile(err, 99)) or 1.0
@@ -471,7 +479,9 @@ def export(
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"Cannot create the export folder {out} ({exc.strerror}); pass a writable --export DIR.") from None
+        raise UserError(
+            f"Cannot create the export folder {out} ({exc.strerror}); pass a writable --export DIR."
+        ) from None
     ctx = _Context(workspace, out, conf_quantile, dot_radius, gt)
     for stage in names:
         art = workspace.current(stage)

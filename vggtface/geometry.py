@@ -52,7 +52,9 @@ def project_views(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.nda
     return px, z
 
 
-def squared_reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+def squared_reprojection_errors(
+    points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray
+) -> np.ndarray:
     """||pi_i(p_j) - q_ij||^2 [V,N] (px^2) of points [N,3] projected into every view against tracks
     [V,N,2] (px); +inf where a point is behind the camera."""
     px, z = project_views(points, intrinsics, extrinsics)
@@ -60,7 +62,9 @@ def squared_reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extr
     return np.where(z > 0, s, np.inf)
 
 
-def reprojection_errors(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray) -> np.ndarray:
+def reprojection_errors(
+    points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray, tracks: np.ndarray
+) -> np.ndarray:
     """||pi_i(p_j) - q_ij|| [V,N] (px): the square root of :func:`squared_reprojection_errors`."""
     return np.sqrt(squared_reprojection_errors(points, intrinsics, extrinsics, tracks))
 
@@ -164,7 +168,9 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
-def umeyama(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
+def umeyama(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None, scale: bool = True
+) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity (s, R, t) minimising sum w ||s R source + t - target||^2 (Umeyama 1991).
 
     source, target: [N,3]; returns s (float), R [3,3] (det +1), t [3].

@@ -221,7 +221,8 @@ def _runs_lines(ws: "Workspace", stage: str, current_fp: str | None) -> list[str
         sec = f"{float(seconds):.3f} s" if isinstance(seconds, (int, float)) else "? s"
         params = _short(attrs.get("params", {}), 120)
         lines.append(
-            f"{_INDENT * 2}{mark} {fp:<{width}}  {attrs.get('plugin', '?')}  {attrs.get('created', '?')}  {sec}  params {params}"
+            f"{_INDENT * 2}{mark} "
+            f"{fp:<{width}}  {attrs.get('plugin', '?')}  {attrs.get('created', '?')}  {sec}  params {params}"
         )
     return lines
 

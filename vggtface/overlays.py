@@ -143,7 +143,8 @@ def solve_overlay(frame: np.ndarray, points: np.ndarray, faces: np.ndarray, extr
     ok = (z > 0) & np.all(np.isfinite(tracks), axis=1)
     kept_idx = np.flatnonzero(kept & ok)
     step = max(1, int(np.ceil(len(kept_idx) / max_kept)))
-    for idx, line_col, dot_col in ((kept_idx[::step], RES_KEPT, KEPT), (np.flatnonzero(rejected & ok), RES_REJECTED, REJECTED)):
+    groups = ((kept_idx[::step], RES_KEPT, KEPT), (np.flatnonzero(rejected & ok), RES_REJECTED, REJECTED))
+    for idx, line_col, dot_col in groups:
         q = tracks[idx]
         a = fixed(q)
         b = fixed(q + residual_scale * (px[idx] - q))
@@ -154,13 +155,17 @@ def solve_overlay(frame: np.ndarray, points: np.ndarray, faces: np.ndarray, extr
     shown = f", 1 in {step} shown" if step > 1 else ""
     if not legend:
         return out
-    return _legend(out, [
-        (KEPT, f"kept track ({int(kept.sum())}{shown})", "dot"),
-        (REJECTED, f"rejected track ({int(rejected.sum())})", "dot"),
-        (RES_KEPT, f"residual x{residual_scale:g}, kept (track -> projection)", "line"),
-        (RES_REJECTED, f"residual x{residual_scale:g}, rejected", "line"),
-        (WIRE, "solved mesh (front faces)", "line"),
-    ], scale=up)
+    return _legend(
+        out,
+        [
+            (KEPT, f"kept track ({int(kept.sum())}{shown})", "dot"),
+            (REJECTED, f"rejected track ({int(rejected.sum())})", "dot"),
+            (RES_KEPT, f"residual x{residual_scale:g}, kept (track -> projection)", "line"),
+            (RES_REJECTED, f"residual x{residual_scale:g}, rejected", "line"),
+            (WIRE, "solved mesh (front faces)", "line"),
+        ],
+        scale=up,
+    )
 
 
 def _legend(image: np.ndarray, items: list[tuple[tuple[int, int, int], str, str]], scale: int = 1) -> np.ndarray:
@@ -182,14 +187,21 @@ def _legend(image: np.ndarray, items: list[tuple[tuple[int, int, int], str, str]
     return np.asarray(img)
 
 
-def orbit_cameras(points: np.ndarray, yaws_deg: tuple[float, ...], size: int, forward: np.ndarray | None = None,
-                  up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def orbit_cameras(
+    points: np.ndarray,
+    yaws_deg: tuple[float, ...],
+    size: int,
+    forward: np.ndarray | None = None,
+    up: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Extrinsics [K,3,4] and intrinsic [3,3] of cameras around ``points`` (world = view 0: the
     face looks along -z, image up is -y), at the yaw angles given, framing the points."""
     p = np.asarray(points, np.float64)
     c = 0.5 * (p.min(0) + p.max(0))
     r = float(np.max(np.linalg.norm(p - c, axis=1))) or 1.0
-    forward = np.array([0.0, 0.0, -1.0]) if forward is None else np.asarray(forward, np.float64)  # from the face to camera 0
+    forward = (
+        np.array([0.0, 0.0, -1.0]) if forward is None else np.asarray(forward, np.float64)
+    )  # from the face to camera 0
     up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, np.float64)
     f = 1.2 * size
     dist = f * r / (0.45 * size)
@@ -203,8 +215,17 @@ def orbit_cameras(points: np.ndarray, yaws_deg: tuple[float, ...], size: int, fo
     return np.stack(exts), k
 
 
-def render_values(points: np.ndarray, faces: np.ndarray, values: np.ndarray, lo: float, hi: float, label: str,
-                  yaws_deg: tuple[float, ...] = (-50.0, 0.0, 50.0), size: int = 320, reverse: bool = False) -> np.ndarray:
+def render_values(
+    points: np.ndarray,
+    faces: np.ndarray,
+    values: np.ndarray,
+    lo: float,
+    hi: float,
+    label: str,
+    yaws_deg: tuple[float, ...] = (-50.0, 0.0, 50.0),
+    size: int = 320,
+    reverse: bool = False,
+) -> np.ndarray:
     """The mesh from each yaw angle side by side, coloured by per-vertex ``values`` mapped from
     ``lo`` (dark) to ``hi`` (yellow) (``reverse``: the other way), shaded by a headlight, on a
     white background; a colour bar on the right."""

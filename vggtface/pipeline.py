@@ -129,7 +129,12 @@ class Pipeline:
     ends.
     """
 
-    def __init__(self, workspace: str | Workspace, config: Mapping[str, Mapping[str, Any]] | None = None, on_event: EventHook | None = None):
+    def __init__(
+        self,
+        workspace: str | Workspace,
+        config: Mapping[str, Mapping[str, Any]] | None = None,
+        on_event: EventHook | None = None,
+    ):
         self.workspace = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
         self.config: Config = merge(defaults(), config or {})
         self.on_event = on_event
@@ -137,7 +142,12 @@ class Pipeline:
         self._overrides: Config = dict(config or {})
 
     @classmethod
-    def from_workspace(cls, workspace: str | Workspace, overrides: Mapping[str, Mapping[str, Any]] | None = None, on_event: EventHook | None = None) -> "Pipeline":
+    def from_workspace(
+        cls,
+        workspace: str | Workspace,
+        overrides: Mapping[str, Mapping[str, Any]] | None = None,
+        on_event: EventHook | None = None,
+    ) -> "Pipeline":
         """A pipeline with the configuration last used in ``workspace`` plus ``overrides``."""
         ws = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
         saved = ws.read_json(CONFIG_FILE)
@@ -199,7 +209,9 @@ class Pipeline:
         return out
 
     # running -------------------------------------------------------------------------------
-    def run(self, stages: list[str] | None = None, force: set[str] | frozenset[str] = frozenset()) -> list[StageOutcome]:
+    def run(
+        self, stages: list[str] | None = None, force: set[str] | frozenset[str] = frozenset()
+    ) -> list[StageOutcome]:
         """Run ``stages`` (default: all, in order) and whatever they need that is not current.
 
         Upstream stages not listed are taken from the workspace's current artifacts when they
@@ -235,8 +247,9 @@ class Pipeline:
             self.workspace.write_json(CONFIG_FILE, self.config)  # only once every stage succeeded
         return [outcomes[s] for s in needed]
 
-    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage],
-                  force: set[str] | frozenset[str] = frozenset()) -> list[tuple[str, "downloads.WeightFile"]]:
+    def preflight(
+        self, needed: list[str], resolved: Mapping[str, ResolvedStage], force: set[str] | frozenset[str] = frozenset()
+    ) -> list[tuple[str, "downloads.WeightFile"]]:
         """Before the first stage runs: every needed stage that is not stored (or is forced) must
         have its model files (``Plugin.weights``: present with a good checksum, or downloadable
         now) and be able to run here (``availability``), and every plugin's choice must fit the
@@ -276,8 +289,12 @@ class Pipeline:
         if len(problems) == 1:
             raise UserError(problems[0])
         if problems:
-            raise UserError(f"{len(problems)} problems, found before any stage ran:\n" + "\n".join(
-                ("  " if i == 0 else "    ") + line for p in problems for i, line in enumerate(p.splitlines())))
+            raise UserError(
+                f"{len(problems)} problems, found before any stage ran:\n"
+                + "\n".join(
+                    ("  " if i == 0 else "    ") + line for p in problems for i, line in enumerate(p.splitlines())
+                )
+            )
         return fetch
 
     @staticmethod
@@ -299,8 +316,10 @@ class Pipeline:
         if len(planned.problems) == 1:
             raise UserError(self._cannot(rs, planned.problems[0]))
         if planned.problems:
-            raise UserError(f"{len(planned.problems)} problems with the model files of stage '{rs.stage}':\n"
-                            + "\n".join("  " + self._cannot(rs, p) for p in planned.problems))
+            raise UserError(
+                f"{len(planned.problems)} problems with the model files of stage '{rs.stage}':\n"
+                + "\n".join("  " + self._cannot(rs, p) for p in planned.problems)
+            )
         self._download([(rs.stage, wf) for wf in planned.fetch])
         return bool(planned.fetch)
 
@@ -334,7 +353,9 @@ class Pipeline:
     def _discard(self, exc: ArtifactDamaged) -> None:
         """Warn about a damaged store and remove it, so that its stage runs again."""
         ws = self.workspace
-        self._emit(exc.stage, None, f"warning: {exc.stage} store {exc.fingerprint} is damaged ({exc.what}); recomputing it")
+        self._emit(
+            exc.stage, None, f"warning: {exc.stage} store {exc.fingerprint} is damaged ({exc.what}); recomputing it"
+        )
         path = ws.store_path(exc.stage, exc.fingerprint)
         if ws.fs.exists(path):
             ws.fs.rm(path, recursive=True)
@@ -358,10 +379,12 @@ class Pipeline:
             why = chosen[name].plugin.consistency(chosen[name].params, others)
             if why:
                 raise UserError(why)
+
         def missing(name: str) -> UserError:
             return UserError(
                 f"Stage '{stage}' needs the '{name}' artifact, which workspace {self.workspace.url} does not have; "
-                f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w {self.workspace.url}` first."
+                f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w "
+                f"{self.workspace.url}` first."
             )
 
         present = {name: self.workspace.current(name) for name in [*chain, stage]}
@@ -389,7 +412,10 @@ class Pipeline:
                         recorded = art.attrs.get("inputs")
                         changed = art.quick_check() is not None or (
                             isinstance(recorded, dict)
-                            and any(i in upstream and recorded.get(i) != upstream[i].fingerprint for i in STAGES[name].inputs)
+                            and any(
+                                i in upstream and recorded.get(i) != upstream[i].fingerprint
+                                for i in STAGES[name].inputs
+                            )
                         )
                         if changed:  # stale or damaged: rebuild it on the current upstream
                             for i in STAGES[name].inputs:
@@ -397,13 +423,17 @@ class Pipeline:
                                     raise missing(i)
                             upstream[name] = self._run_one(self.resolve(name), upstream, force=False)
                         else:
-                            upstream[name] = StageOutcome(name, art.attrs.get("plugin", "?"), art.fingerprint, "current", 0.0, art)
+                            upstream[name] = StageOutcome(
+                                name, art.attrs.get("plugin", "?"), art.fingerprint, "current", 0.0, art
+                            )
                     outcome = self._run_one(resolved, upstream, force=force)
                     break
                 except ArtifactDamaged as exc:
                     self._discard(exc)
             else:  # pragma: no cover - a store damaged again at every attempt
-                raise UserError(f"The stores of workspace {self.workspace.url} keep failing their checksums; check the disk.")
+                raise UserError(
+                    f"The stores of workspace {self.workspace.url} keep failing their checksums; check the disk."
+                )
             saved = self.workspace.read_json(CONFIG_FILE) or {}
             for name in [*chain, stage]:
                 if upstream.get(name) is None or upstream[name].status != "current":
@@ -528,7 +558,17 @@ def stage_table(workspace: Workspace) -> list[dict[str, Any]]:
         art = workspace.current(stage)
         runs = workspace.runs(stage)
         if art is None:
-            rows.append({"stage": stage, "status": "not run", "stale": "", "plugin": "", "fingerprint": "", "seconds": None, "runs": len(runs)})
+            rows.append(
+                {
+                    "stage": stage,
+                    "status": "not run",
+                    "stale": "",
+                    "plugin": "",
+                    "fingerprint": "",
+                    "seconds": None,
+                    "runs": len(runs),
+                }
+            )
         else:
             rows.append(
                 {

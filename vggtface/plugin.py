@@ -224,7 +224,9 @@ class Plugin:
         folder the frames stage reads). What the runner calls; default: :meth:`resources`."""
         return self.resources(params)
 
-    def suggested_config(self, params: Params, others: Mapping[str, tuple["Plugin", Params]]) -> dict[str, dict[str, Any]]:
+    def suggested_config(
+        self, params: Params, others: Mapping[str, tuple["Plugin", Params]]
+    ) -> dict[str, dict[str, Any]]:
         """Configuration entries (stage -> ``{"plugin": ..., param: value}``) this plugin suggests
         for the run whose stages chose ``others`` (stage -> (plugin, params), as planned): the
         runner applies an entry only to a stage that neither the given configuration nor the
@@ -248,8 +250,12 @@ class Plugin:
         :meth:`changed_params` and :meth:`resources` (the files' checksums). A record that can be
         compared later without the runner: a synthetic capture keeps its template's, and the
         oracle plugins compare it with the template of the run."""
-        return {"plugin": self.name, "version": self.version, "settings": self.changed_params(params),
-                "resources": dict(sorted(self.resources(params).items()))}
+        return {
+            "plugin": self.name,
+            "version": self.version,
+            "settings": self.changed_params(params),
+            "resources": dict(sorted(self.resources(params).items())),
+        }
 
     def run(self, inputs: Inputs, params: Params) -> Result:
         """Compute this stage's arrays from the upstream artifacts (keyed by stage name).

@@ -172,7 +172,8 @@ def load(stage: str, name: str) -> Plugin:
         cls = eps[name].load()
     except Exception as exc:
         raise UserError(
-            f"The {stage} plugin '{name}' ({eps[name].value}) could not be imported ({type(exc).__name__}: {exc}); reinstall the package that provides it."
+            f"The {stage} plugin '{name}' ({eps[name].value}) could not be imported ({type(exc).__name__}: {exc}); "
+            "reinstall the package that provides it."
         ) from None
     why = _lacks(stage, name, eps[name], cls)
     if why:

@@ -41,7 +41,8 @@ def build_frames(frames: Sequence[Frame], params: FramesParams, input_value: Any
     frames = list(frames)
     if len(frames) < 2:
         raise UserError(
-            f"Only {len(frames)} usable frame(s) in {_input_text(input_value)}: at least 2 views of the face are needed."
+            f"Only {len(frames)} usable frame(s) in {_input_text(input_value)}: at least 2 views of the face are "
+            "needed."
         )
     sizes_wh = np.array([[f.image.shape[1], f.image.shape[0]] for f in frames], dtype=np.int64)
     faces_info: list[dict] | None = None
@@ -59,7 +60,8 @@ def build_frames(frames: Sequence[Frame], params: FramesParams, input_value: Any
         found = sum(b is not None for b in boxes)
         if found < 2:
             raise UserError(
-                f"A face was found in only {found} of {len(frames)} frames of {_input_text(input_value)}: at least 2 are "
+                f"A face was found in only {found} of {len(frames)} frames of {_input_text(input_value)}: at least 2 "
+                "are "
                 "needed; use frames with a clearly visible face, or frames.crop=center."
             )
         frames = [frames[i] for i in keep]

@@ -56,7 +56,10 @@ class FaceBox:
         return side * PROFILE_SIZE if self.detector.startswith("profile") else side
 
     def to_json(self) -> dict:
-        return {"box": [round(self.x, 2), round(self.y, 2), round(self.w, 2), round(self.h, 2)], "detector": self.detector}
+        return {
+            "box": [round(self.x, 2), round(self.y, 2), round(self.w, 2), round(self.h, 2)],
+            "detector": self.detector,
+        }
 
 
 class HaarFaceDetector:
@@ -135,6 +138,7 @@ class HaarFaceDetector:
                     self._extend(cands[i], ran[i], g, s, [rank])
             chosen = choose_faces(cands, ref=ref)
         if temporal and ref > 0:
+
             def more(i: int) -> list[FaceBox]:
                 g, s = prepared[i]
                 self._extend(cands[i], ran[i], g, s, range(1, len(self._cascades)))
@@ -150,13 +154,15 @@ class HaarFaceDetector:
                 boxes.extend(self._run(gray, s, rank))
 
 
-def temporal_check(chosen: list[FaceBox | None], candidates, ref: float, window: int = 3, tol: float = 0.6) -> list[FaceBox | None]:
+def temporal_check(
+    chosen: list[FaceBox | None], candidates, ref: float, window: int = 3, tol: float = 0.6
+) -> list[FaceBox | None]:
     """Make faces of consecutive video frames agree in position.
 
     For each frame, the median centre of the faces of up to ``window`` frames on each side (at
-    least three of them) is the expected position; a face farther than ``tol`` x ``ref`` from it (a stray box on clothes) is
-    replaced by the nearest in-size candidate within that distance (``candidates(i)`` gives frame
-    i's boxes from every cascade), or by None.
+    least three of them) is the expected position; a face farther than ``tol`` x ``ref`` from it
+    (a stray box on clothes) is replaced by the nearest in-size candidate within that distance
+    (``candidates(i)`` gives frame i's boxes from every cascade), or by None.
     """
     out = list(chosen)
     centres = np.array([b.center if b is not None else (np.nan, np.nan) for b in chosen], dtype=np.float64)
@@ -202,6 +208,7 @@ def choose_faces(
     if len(centres) >= 3:
         mid = np.median(centres, axis=0)
         chosen = [
-            min(ok, key=lambda b: (b.rank, float(np.hypot(*(np.asarray(b.center) - mid))))) if ok else None for ok in oks
+            min(ok, key=lambda b: (b.rank, float(np.hypot(*(np.asarray(b.center) - mid))))) if ok else None
+            for ok in oks
         ]
     return chosen

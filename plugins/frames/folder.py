@@ -27,7 +27,9 @@ class FolderFramesParams(Params):
         default="", description="the preprocessed folder (holding mv_image/) or its mv_image folder"
     )
     views: int = Field(
-        default=16, ge=0, description="all images when there are at most this many, else this many spread evenly; 0 = all"
+        default=16,
+        ge=0,
+        description="all images when there are at most this many, else this many spread evenly; 0 = all",
     )
 
 
@@ -40,7 +42,9 @@ def image_folder(value: Union[str, list[str]]) -> Path:
         return path / "mv_image"
     if path.is_dir() and path.name == "mv_image":
         return path
-    raise UserError(f"The folder {path} has no mv_image/ subfolder: give the output folder of the official preprocess.py.")
+    raise UserError(
+        f"The folder {path} has no mv_image/ subfolder: give the output folder of the official preprocess.py."
+    )
 
 
 def layout_images(value: Union[str, list[str]]) -> list[Path]:
@@ -93,7 +97,8 @@ def run_folder(value: Union[str, list[str]], views: int) -> Result:
         if img.shape[0] != img.shape[1] or (images and img.shape != images[0].shape):
             raise UserError(
                 f"The image {p} is {img.shape[1]}x{img.shape[0]}; every mv_image must be square and of one size "
-                f"(expected {images[0].shape[1] if images else img.shape[0]}x{images[0].shape[0] if images else img.shape[0]})."
+                "(expected "
+                f"{images[0].shape[1] if images else img.shape[0]}x{images[0].shape[0] if images else img.shape[0]})."
             )
         images.append(img)
     s = images[0].shape[0]

@@ -38,9 +38,14 @@ def run_photos(params: FramesParams) -> Result:
     frames, bad = read_photos([paths[i] for i in chosen], params.skip_bad)
     extra: dict = {"photos_total": len(paths), "dropped": [dict(b, reason="unreadable: " + b["reason"]) for b in bad]}
     if len(chosen) < len(paths):  # say what was kept and why, never a silent cut
-        why = f"frames.views={params.views} keeps {len(chosen)} of {len(paths)} photos spread evenly over the sorted names"
+        why = (
+            f"frames.views={params.views} keeps {len(chosen)} of {len(paths)} photos spread evenly over the sorted "
+            "names"
+        )
         keep = set(chosen)
-        extra["dropped"] += [{"source": str(p), "reason": f"not selected: {why}"} for i, p in enumerate(paths) if i not in keep]
+        extra["dropped"] += [
+            {"source": str(p), "reason": f"not selected: {why}"} for i, p in enumerate(paths) if i not in keep
+        ]
         extra["warnings"] = [f"{why}; set frames.views=0 to use all {len(paths)}."]
     videos = ignored_videos(params.input)
     if videos:  # a folder of photos with a clip beside them: the photos are the input, say so

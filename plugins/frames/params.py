@@ -46,7 +46,9 @@ class FramesParams(Params):
         "of the common size",
     )
     max_size: int = Field(
-        default=1024, ge=16, description="largest side of the stored square crops in pixels (larger crops are downsampled)"
+        default=1024,
+        ge=16,
+        description="largest side of the stored square crops in pixels (larger crops are downsampled)",
     )
     skip_bad: bool = Field(
         default=False, description="skip unreadable photos (listed in the artifact) instead of stopping"

@@ -65,7 +65,8 @@ def read_photos(paths: Sequence[Path], skip_bad: bool) -> tuple[list[Frame], lis
         names = ", ".join(f"{Path(b['source']).name} ({b['reason']})" for b in bad[:5])
         more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
         raise UserError(
-            f"Cannot read {len(bad)} photo(s): {names}{more}; fix or remove them, or set frames.skip_bad=true to skip them."
+            f"Cannot read {len(bad)} photo(s): {names}{more}; fix or remove them, or set frames.skip_bad=true to skip "
+            "them."
         )
     return frames, bad
 
@@ -111,7 +112,9 @@ def _open_video(path: Path):
     try:
         container = av.open(str(path))
     except Exception as exc:
-        raise UserError(f"Cannot open the video {path} ({type(exc).__name__}: {exc}); give an MP4/MOV/MKV file.") from None
+        raise UserError(
+            f"Cannot open the video {path} ({type(exc).__name__}: {exc}); give an MP4/MOV/MKV file."
+        ) from None
     if not container.streams.video:
         container.close()
         raise UserError(f"The file {path} has no video stream; give an MP4/MOV/MKV video.")

@@ -54,7 +54,8 @@ def folder_videos(folder: Path) -> list[Path]:
 def _require_input(value: InputValue) -> None:
     if isinstance(value, str) and not value.strip() or not isinstance(value, str) and len(value) == 0:
         raise UserError(
-            "No input was given (frames.input is empty): pass the photo folder or video, e.g. `vggtface run PHOTOS -w WS`."
+            "No input was given (frames.input is empty): pass the photo folder or video, e.g. `vggtface run PHOTOS -w "
+            "WS`."
         )
 
 
@@ -95,7 +96,9 @@ def photo_paths(value: InputValue) -> list[Path]:
             paths = [path]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
-        raise UserError(f"These photos do not exist: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; fix the list.")
+        raise UserError(
+            f"These photos do not exist: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}; fix the list."
+        )
     return paths
 
 

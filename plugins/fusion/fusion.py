@@ -51,7 +51,8 @@ class _FusionBase(Plugin):
         template_vertices = inputs["template"]["vertices"].astype(np.float64)
         if seen.sum() < 3:
             raise UserError(
-                f"Only {int(seen.sum())} template vertices were seen by any view, too few to place the template; check the uv masks (vggtface inspect WS uv --export DIR) or lower tracks.mask_threshold."
+                f"Only {int(seen.sum())} template vertices were seen by any view, too few to place the template; check "
+                "the uv masks (vggtface inspect WS uv --export DIR) or lower tracks.mask_threshold."
             )
         points = fill_from_template(fused, seen, template_vertices)
         attrs = {"vertices_seen": int(seen.sum()), "vertices_unseen": int((~seen).sum())}
@@ -76,5 +77,10 @@ class MinReprojectionFusion(_FusionBase):
     def fuse(self, inputs, params):
         t, g = inputs["tracks"], inputs["geometry"]
         return min_reprojection_fusion(
-            t["points"], t["visible"], t["tracks"], g["intrinsic"], g["extrinsic"], only_visible=params.candidates == "visible"
+            t["points"],
+            t["visible"],
+            t["tracks"],
+            g["intrinsic"],
+            g["extrinsic"],
+            only_visible=params.candidates == "visible",
         )

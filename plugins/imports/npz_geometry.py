@@ -25,10 +25,13 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class NpzGeometryParams(Params):
-    path: str = Field(default="", description=".npz with depth [V,h,w], extrinsic [V,3,4], intrinsic [V,3,3] (+ points, depth_conf)")
+    path: str = Field(
+        default="", description=".npz with depth [V,h,w], extrinsic [V,3,4], intrinsic [V,3,3] (+ points, depth_conf)"
+    )
     pixel_centers: Literal["integer", "half"] = Field(
         default="integer",
-        description="pixel-centre convention of the file's intrinsics: integer (VGGT; shifted by +0.5 on import) or half",
+        description="pixel-centre convention of the file's intrinsics: integer (VGGT; shifted by +0.5 on import) or "
+            "half",
     )
 
 
@@ -62,7 +65,9 @@ def _check(name: str, arr: np.ndarray, expected: tuple, where: Path, symbols: st
     ok = arr.ndim == len(expected) and all(e is None or e == s for e, s in zip(expected, arr.shape))
     if not ok:
         text = ",".join("?" if e is None else str(e) for e in expected)
-        raise UserError(f"The geometry file {where}: array '{name}' has shape {list(arr.shape)}, expected [{symbols}] = [{text}].")
+        raise UserError(
+            f"The geometry file {where}: array '{name}' has shape {list(arr.shape)}, expected [{symbols}] = [{text}]."
+        )
     if arr.dtype.kind not in "fiu":
         raise UserError(f"The geometry file {where}: array '{name}' has dtype {arr.dtype}, expected float.")
     arr = arr.astype(np.float32, copy=False)  # arrays fresh from np.load: ours to mask in place
@@ -80,13 +85,17 @@ def _check_cameras(ext: np.ndarray, k: np.ndarray, where: Path) -> None:
     if bad.size:
         i = int(bad[0])
         raise UserError(
-            f"The geometry file {where}: extrinsic of view {i} is no rotation (R^T R differs from I by {err[i]:.3g}, det {det[i]:.3g}; "
+            f"The geometry file {where}: extrinsic of view {i} is no rotation (R^T R differs from I by {err[i]:.3g}, "
+            f"det {det[i]:.3g}; "
             f"{bad.size} of {len(r)} views); give OpenCV camera-from-world [R|t] poses."
         )
     f = np.stack([k[:, 0, 0], k[:, 1, 1]], 1)
     badk = np.flatnonzero(~(f > 0).all(1))
     if badk.size:
-        raise UserError(f"The geometry file {where}: intrinsic of view {int(badk[0])} has focal lengths {f[badk[0]].tolist()}; they must be positive pixels.")
+        raise UserError(
+            f"The geometry file {where}: intrinsic of view {int(badk[0])} has focal lengths {f[badk[0]].tolist()}; "
+            "they must be positive pixels."
+        )
 
 
 BASELINE = 1e-3
@@ -124,7 +133,8 @@ def _mask_invalid(out: dict[str, np.ndarray], where: Path) -> str | None:
     if negative.size:
         count = int((np.where(bad, 0.0, depth) < 0).sum())
         raise UserError(
-            f"The geometry file {where}: array 'depth' holds {count} negative values (first in view {int(negative[0])}); "
+            f"The geometry file {where}: array 'depth' holds {count} negative values (first in view "
+            f"{int(negative[0])}); "
             "depths are distances along the optical axis, at least 0."
         )
     if not bad.any():
@@ -133,7 +143,10 @@ def _mask_invalid(out: dict[str, np.ndarray], where: Path) -> str | None:
     pixels = depth[0].size
     dead = np.flatnonzero(per_view == pixels)
     if dead.size:
-        raise UserError(f"The geometry file {where}: view {int(dead[0])} has no finite depth at all; remove that view or fix the file.")
+        raise UserError(
+            f"The geometry file {where}: view {int(dead[0])} has no finite depth at all; remove that view or fix the "
+            "file."
+        )
     depth[bad] = 0.0
     out["depth_conf"][bad] = 0.0
     if "points" in out:
@@ -145,7 +158,9 @@ def _mask_invalid(out: dict[str, np.ndarray], where: Path) -> str | None:
     )
 
 
-def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list[str] | None = None) -> dict[str, np.ndarray]:
+def load_geometry(
+    path: Path, views: int | None, pixel_centers: str, notes: list[str] | None = None
+) -> dict[str, np.ndarray]:
     """The validated geometry arrays of an .npz in the project's conventions (float32).
 
     Cameras must be rigid and depths non-negative (else a UserError); non-finite pixels are
@@ -171,7 +186,9 @@ def load_geometry(path: Path, views: int | None, pixel_centers: str, notes: list
     arrays = {k: _drop_batch(k, a) for k, a in arrays.items() if k in _NDIM}
     for name in ("depth", "extrinsic", "intrinsic"):
         if name not in arrays:
-            raise UserError(f"The geometry file {path} has no array '{name}' (it has: {', '.join(sorted(arrays)) or 'none'}).")
+            raise UserError(
+                f"The geometry file {path} has no array '{name}' (it has: {', '.join(sorted(arrays)) or 'none'})."
+            )
     depth = arrays["depth"]
     v = views if views is not None else (depth.shape[0] if depth.ndim >= 1 else None)
     depth = _check("depth", depth, (v, None, None), path, "V,h,w")
@@ -233,7 +250,9 @@ class NpzGeometry(Plugin):
         arrays = load_geometry(path, _views(inputs), params.pixel_centers, notes)
         with np.load(path, allow_pickle=False) as data:
             names = set(data.files)
-        points_from = "points" if "points" in names else _POINTS_ALIAS if _POINTS_ALIAS in names else "depth (unprojected)"
+        points_from = (
+            "points" if "points" in names else _POINTS_ALIAS if _POINTS_ALIAS in names else "depth (unprojected)"
+        )
         attrs = {"source": str(path), "pixel_centers": params.pixel_centers, "points_from": points_from}
         if notes:
             attrs["warnings"] = notes

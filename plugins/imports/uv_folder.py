@@ -45,7 +45,9 @@ def layout_folder(params: FolderUVParams, frames: object | None) -> Path:
         if path.name == "mv_image":
             path = path.parent
     if not (path / "uv").is_dir():
-        raise UserError(f"The folder {path} has no uv/ subfolder: set uv.path to the output folder of the official preprocess.py.")
+        raise UserError(
+            f"The folder {path} has no uv/ subfolder: set uv.path to the output folder of the official preprocess.py."
+        )
     return path
 
 
@@ -60,7 +62,11 @@ def read_uv_folder(folder: Path, stems: list[str]) -> tuple[np.ndarray, list[str
             raise UserError(f"Cannot read the UV map {p} ({type(exc).__name__}: {exc}).") from None
         expected = maps[0].shape if maps else None
         if arr.ndim != 3 or arr.shape[-1] != 2 or arr.shape[0] != arr.shape[1] or (expected and arr.shape != expected):
-            want = f"[{expected[0]},{expected[1]},2]" if expected else "[H,W,2] square (512,512,2 from the official scripts)"
+            want = (
+                f"[{expected[0]},{expected[1]},2]"
+                if expected
+                else "[H,W,2] square (512,512,2 from the official scripts)"
+            )
             raise UserError(f"The UV map {p} has shape {list(arr.shape)}, expected {want}.")
         if arr.dtype.kind != "f" or not np.all(np.isfinite(arr)):
             raise UserError(f"The UV map {p} must hold finite floats (it has dtype {arr.dtype}).")
@@ -84,7 +90,10 @@ class FolderUV(Plugin):
 
     def availability(self, params: FolderUVParams) -> str | None:
         if params.path and not (Path(params.path).expanduser() / "uv").is_dir():
-            return f"the folder {params.path} has no uv/ subfolder: set uv.path to the output folder of the official preprocess.py."
+            return (
+                f"the folder {params.path} has no uv/ subfolder: set uv.path to the output folder of the official "
+                "preprocess.py."
+            )
         if params.mask != "file" or params.mask_path:
             return mask_availability(params)
         return None
@@ -119,7 +128,9 @@ class FolderUV(Plugin):
         attrs: dict = {"source": str(folder), "uv_files": uv_files}
         if params.mask == "file" and not params.mask_path:
             if not (folder / "mask").is_dir():
-                raise UserError(f"The folder {folder} has no mask/ subfolder: add the masks, or set uv.mask=facer or uv.mask=none.")
+                raise UserError(
+                    f"The folder {folder} has no mask/ subfolder: add the masks, or set uv.mask=facer or uv.mask=none."
+                )
             mask, used = read_mask_folder(folder / "mask", stems, size, normalise=True)
             attrs.update({"mask": "file", "mask_files": used})
         else:

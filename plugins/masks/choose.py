@@ -126,12 +126,18 @@ def make_masks(
     files = weight_files(params.facer_detector_weights, params.facer_parser_weights)
     key = (*(str(f) for f in files), *(quick_identity(f) for f in files), device, params.facer_bbox_scale)
     masker = cached_model(  # a worker loads the detector and parser once
-        "facer", key, lambda: FacerMasker(device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale)
+        "facer",
+        key,
+        lambda: FacerMasker(
+            device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale
+        ),
     )
     masks, found = masker.masks(resize_squares(images, size))
     missing = [i for i, f in enumerate(found) if not f]
     if missing:
         import logging
 
-        logging.getLogger("vggtface.uv").warning("no face found by the face parser in view(s) %s: mask left empty", missing)
+        logging.getLogger("vggtface.uv").warning(
+            "no face found by the face parser in view(s) %s: mask left empty", missing
+        )
     return masks, {"mask": "facer", "mask_no_face_views": missing}

@@ -105,11 +105,14 @@ def availability(detector: str = "", parser: str = "") -> str | None:
     """Why mask=facer cannot run here (one sentence with the fix), or None."""
     hub = torch_hub_checkpoints()
     if importlib.util.find_spec("facer") is None:
-        return "mask=facer needs the pyfacer package, which is not installed.\n" + INSTALL.format(hub=hub, files=f"{DETECTOR_FILE} and {PARSER_FILE}")
+        return "mask=facer needs the pyfacer package, which is not installed.\n" + INSTALL.format(
+            hub=hub, files=f"{DETECTOR_FILE} and {PARSER_FILE}"
+        )
     missing = [p for p in weight_files(detector, parser) if not p.is_file()]
     if missing:
-        return (f"mask=facer is missing the model file(s) {', '.join(map(str, missing))}.\n"
-                + INSTALL.format(hub=hub, files=" and ".join(p.name for p in missing)))
+        return f"mask=facer is missing the model file(s) {', '.join(map(str, missing))}.\n" + INSTALL.format(
+            hub=hub, files=" and ".join(p.name for p in missing)
+        )
     return None
 
 
@@ -146,7 +149,9 @@ class FacerMasker:
         try:
             import facer
         except Exception as exc:
-            raise UserError(f"Importing pyfacer failed ({type(exc).__name__}: {exc}); reinstall it with `pip install pyfacer`.") from None
+            raise UserError(
+                f"Importing pyfacer failed ({type(exc).__name__}: {exc}); reinstall it with `pip install pyfacer`."
+            ) from None
         det_path, par_path = weight_files(detector_weights, parser_weights)
         try:
             self.detector = facer.face_detector(DETECTOR_NAME, device=device, model_path=str(det_path))
@@ -180,7 +185,9 @@ class FacerMasker:
                 best = best_face_per_image(ids.cpu().numpy(), faces["scores"].float().cpu().numpy(), len(chunk))
                 keep = [b for b in best if b is not None]
                 sel = torch.as_tensor(keep, dtype=torch.long, device=ids.device)
-                one = {k: (v[sel] if torch.is_tensor(v) and v.shape[:1] == ids.shape[:1] else v) for k, v in faces.items()}
+                one = {
+                    k: (v[sel] if torch.is_tensor(v) and v.shape[:1] == ids.shape[:1] else v) for k, v in faces.items()
+                }
                 kw = {"bbox_scale_factor": self.bbox_scale} if self._scale_kw else {}
                 parsed = self.parser(x, one, **kw)
                 prob = kept_probability(parsed["seg"]["logits"], parsed["seg"]["label_names"]).cpu().numpy()

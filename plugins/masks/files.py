@@ -66,7 +66,9 @@ def match_files(folder: Path, stems: Sequence[str], exts: Sequence[str] = MASK_E
     return files
 
 
-def read_mask_folder(folder: Path, stems: Sequence[str], size: int, normalise: bool = False) -> tuple[np.ndarray, list[str]]:
+def read_mask_folder(
+    folder: Path, stems: Sequence[str], size: int, normalise: bool = False
+) -> tuple[np.ndarray, list[str]]:
     """Masks [V,size,size] float32 in [0,1] for the views named ``stems``; the files used.
 
     ``normalise`` divides each mask by its maximum (the official loader does this for its masks).

@@ -32,5 +32,6 @@ class MaskParams(Params):
     facer_bbox_scale: float = Field(
         default=1.25,
         gt=0.0,
-        description="mask=facer: face box scale passed to parsers that accept bbox_scale_factor (the reference uses 1.25)",
+        description="mask=facer: face box scale passed to parsers that accept bbox_scale_factor (the reference uses "
+            "1.25)",
     )

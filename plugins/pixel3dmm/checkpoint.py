@@ -258,7 +258,10 @@ def read_weights(path: str | os.PathLike, trust: bool = False, config: Mapping |
 
 
 def convert_to_safetensors(
-    src: str | os.PathLike, out: str | os.PathLike, trust: bool = False, check: Callable[[dict, dict], Any] | None = None
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    trust: bool = False,
+    check: Callable[[dict, dict], Any] | None = None,
 ) -> dict:
     """Write the weights of checkpoint ``src`` and its config (JSON metadata) to ``out``.
 
@@ -287,5 +290,9 @@ def convert_to_safetensors(
     partial = out.with_name(out.name + ".partial")
     save_file(tensors, str(partial), metadata={FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)})
     os.replace(partial, out)
-    return {"tensors": len(tensors), "values": sum(t.numel() for t in tensors.values()), "bytes": out.stat().st_size,
-            "checked": checked}
+    return {
+        "tensors": len(tensors),
+        "values": sum(t.numel() for t in tensors.values()),
+        "bytes": out.stat().st_size,
+        "checked": checked,
+    }

@@ -33,17 +33,28 @@ from .solution import Solution
 
 
 class _AlternatingFields(CeresBAParams):
-    weight_points: float = Field(10000.0, gt=0.0, description="weight of the data term of the template fit (the reference: 10000)")
-    weight_laplacian: float = Field(3000.0, ge=0.0, description="weight of the Laplacian term of the template fit (the reference: 3000)")
+    weight_points: float = Field(
+        10000.0, gt=0.0, description="weight of the data term of the template fit (the reference: 10000)"
+    )
+    weight_laplacian: float = Field(
+        3000.0, ge=0.0, description="weight of the Laplacian term of the template fit (the reference: 3000)"
+    )
     steps: int = Field(400, ge=1, le=100000, description="Adam steps of the template fit (the reference: 400)")
-    smoothing: float = Field(19.0, ge=0.0, description="large-steps parameterisation weight lambda_M in u = (I + lambda_M L) x (the reference: 19)")
-    lr: float = Field(1e-2, gt=0.0, description="Adam learning rate, cosine-annealed to 0.3 x (the reference: 1e-2 -> 3e-3)")
+    smoothing: float = Field(
+        19.0,
+        ge=0.0,
+        description="large-steps parameterisation weight lambda_M in u = (I + lambda_M L) x (the reference: 19)",
+    )
+    lr: float = Field(
+        1e-2, gt=0.0, description="Adam learning rate, cosine-annealed to 0.3 x (the reference: 1e-2 -> 3e-3)"
+    )
 
 
 AlternatingParams = preset(
     _AlternatingFields,
     "AlternatingParams",
-    "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates, the focal unbounded; a degenerate solve is reported, not repaired (it is the baseline).",
+    "The reference scheme's defaults: plain squared loss, a focal per view, converged BA, fixed later gates, the focal "
+    "unbounded; a degenerate solve is reported, not repaired (it is the baseline).",
     loss="none",
     shared_intrinsics=False,
     refine_focal=True,
@@ -142,7 +153,9 @@ def alternating(problem: SolveProblem, params: AlternatingParams) -> Solution:
     assert sol is not None
     first, last = reports[0]["ba"], reports[-1]["ba"]
     # the reprojection error of the returned (fitted) vertices, over the last BA's tracks
-    rep_final = reprojection_cost(sol.points, sol.intrinsic, sol.extrinsic, problem.tracks, sol.inliers, params.loss, params.loss_scale)
+    rep_final = reprojection_cost(
+        sol.points, sol.intrinsic, sol.extrinsic, problem.tracks, sol.inliers, params.loss, params.loss_scale
+    )
     rmse_final = reprojection_rmse(sol.points, sol.intrinsic, sol.extrinsic, problem.tracks, sol.inliers)
     report = dict(last)
     report.update(

@@ -63,7 +63,9 @@ class CeresBundle:
         return ext, intr
 
 
-def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, image_size: tuple[int, int]) -> CeresBundle:
+def build_bundle(
+    objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, image_size: tuple[int, int]
+) -> CeresBundle:
     """Build the reconstruction and the Ceres problem of an Objective's reprojection terms (and
     its focal prior). A vertex enters the BA with its used tracks (at least two); views with
     none are left out. The Laplacian term is added by the caller (ceres_topba).
@@ -83,13 +85,24 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
     for i in range(1 if shared else v):
         k = k0[i]
         rec.add_camera_with_trivial_rig(
-            pycolmap.Camera(model="SIMPLE_PINHOLE", width=w, height=h, params=[k[0, 0], k[0, 2], k[1, 2]], camera_id=int(camera_ids[i]))
+            pycolmap.Camera(
+                model="SIMPLE_PINHOLE",
+                width=w,
+                height=h,
+                params=[k[0, 0], k[0, 2], k[1, 2]],
+                camera_id=int(camera_ids[i]),
+            )
         )
     pos = np.full((v, n), -1, dtype=np.int64)
     for i in range(v):
         idx = np.flatnonzero(use[i])
         pos[i, idx] = np.arange(len(idx))
-        img = pycolmap.Image(name=f"view_{i:03d}", keypoints=tracks[i, idx].astype(np.float64), camera_id=int(camera_ids[i]), image_id=i + 1)
+        img = pycolmap.Image(
+            name=f"view_{i:03d}",
+            keypoints=tracks[i, idx].astype(np.float64),
+            camera_id=int(camera_ids[i]),
+            image_id=i + 1,
+        )
         e = extrinsic[i]
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(e[:, :3]), e[:, 3]))
     point_ids = np.full(n, -1, dtype=np.int64)
@@ -138,7 +151,9 @@ def build_bundle(objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic
         for g in objective.prior_groups():
             cam = rec.cameras[int(camera_ids[g[0]])]
             f0, sigma = objective.prior_sigma(g)
-            cost = pyceres.factors.NormalPrior(np.array([f0, cam.params[1], cam.params[2]]), np.diag([sigma**2, 1.0, 1.0]))
+            cost = pyceres.factors.NormalPrior(
+                np.array([f0, cam.params[1], cam.params[2]]), np.diag([sigma**2, 1.0, 1.0])
+            )
             bundle.keep_alive.append(cost)
             problem.add_residual_block(cost, None, [cam.params])
     return bundle
@@ -155,8 +170,14 @@ def resolve_trust_region(trust_region: str, linear_solver: str) -> str:
     return trust_region
 
 
-def solver_options(max_iterations: int, tolerance: float, linear_solver: str = "SPARSE_SCHUR", threads: int = 1,
-                   trust_region: str = "auto", forcing: float = 0.1):
+def solver_options(
+    max_iterations: int,
+    tolerance: float,
+    linear_solver: str = "SPARSE_SCHUR",
+    threads: int = 1,
+    trust_region: str = "auto",
+    forcing: float = 0.1,
+):
     """pyceres.SolverOptions for our problems (never DENSE_SCHUR; single thread by default).
 
     ``trust_region``: ``dogleg`` (traditional dogleg, initial radius 1e5: after a rejected step

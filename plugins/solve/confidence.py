@@ -50,7 +50,9 @@ def vertex_confidence(
     pts = np.asarray(points, dtype=np.float64)
     used = np.asarray(inliers, dtype=bool)
     n = pts.shape[0]
-    s2 = squared_reprojection_errors(pts, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), problem.tracks)
+    s2 = squared_reprojection_errors(
+        pts, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), problem.tracks
+    )
     s2 = np.where(used & np.isfinite(s2), s2, 0.0)
     tracks_used = used.sum(0)
     residual = np.sqrt(s2.sum(0) / np.maximum(tracks_used, 1))
@@ -73,4 +75,3 @@ def vertex_confidence(
         "laplacian_share": np.clip(share, 0.0, 1.0).astype(np.float32),
         "confidence": conf.astype(np.float32),
     }
-

@@ -90,7 +90,9 @@ def aligned_template(template: np.ndarray, points: np.ndarray, mask: np.ndarray 
     return apply_similarity(template, s, r, t)
 
 
-def laplacian_target(lap, variant: str, template: np.ndarray, points: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+def laplacian_target(
+    lap, variant: str, template: np.ndarray, points: np.ndarray, mask: np.ndarray | None
+) -> np.ndarray:
     """b [N,3]: zero for ``uniform``, L @ aligned template for ``template-delta``."""
     if variant == "uniform":
         return np.zeros((lap.shape[0], 3))

@@ -84,7 +84,11 @@ class Objective:
         return f0, self.focal_prior * f0 / np.sqrt(n)
 
     def costs(self, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray) -> dict[str, float]:
-        out = {"reprojection": reprojection_cost(points, intrinsic, extrinsic, self.tracks, self.used, self.loss, self.loss_scale)}
+        out = {
+            "reprojection": reprojection_cost(
+                points, intrinsic, extrinsic, self.tracks, self.used, self.loss, self.loss_scale
+            )
+        }
         if self.lap is not None:
             out["laplacian"] = laplacian_cost(points, self.lap, self.target, self.mu)
         if self.focal_prior > 0 and self.refine_focal:

@@ -30,8 +30,14 @@ def checked_start(problem: SolveProblem) -> tuple[SolveProblem, int]:
     """(the problem with the checked start, how many vertices were moved to a candidate)."""
     if problem.candidates is None or problem.start_is_min_reprojection:
         return problem, 0
-    best, _ = min_reprojection_fusion(problem.candidates, problem.visible, problem.tracks, problem.intrinsic, problem.extrinsic)
-    better = problem.seen & problem.visible.any(axis=0) & (total_start_error(problem, best) < total_start_error(problem, problem.points))
+    best, _ = min_reprojection_fusion(
+        problem.candidates, problem.visible, problem.tracks, problem.intrinsic, problem.extrinsic
+    )
+    better = (
+        problem.seen
+        & problem.visible.any(axis=0)
+        & (total_start_error(problem, best) < total_start_error(problem, problem.points))
+    )
     if not better.any():
         return problem, 0
     points = problem.points.copy()

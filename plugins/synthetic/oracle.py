@@ -24,9 +24,14 @@ Level = Literal["none", "low", "typical", "hard", "stress"]
 
 
 class OracleParams(Params):
-    level: Level = Field("typical", description="Noise level: none (exact), low, typical, hard, stress (large independent per-view errors).")
+    level: Level = Field(
+        "typical",
+        description="Noise level: none (exact), low, typical, hard, stress (large independent per-view errors).",
+    )
     seed: int = Field(0, ge=0, description="Seed of the noise (with the capture's own seed).")
-    capture: str | None = Field(None, description="Folder with synthetic.npz (default: the folder the frames stage read).")
+    capture: str | None = Field(
+        None, description="Folder with synthetic.npz (default: the folder the frames stage read)."
+    )
 
 
 def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
@@ -38,12 +43,18 @@ def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
         if isinstance(given, (list, tuple)):
             given = str(Path(given[0]).parent) if given else None
         if not given:
-            raise UserError("The oracle plugins need a synthetic capture: run on a folder written by `vggtface synth`, or set capture=FOLDER.")
+            raise UserError(
+                "The oracle plugins need a synthetic capture: run on a folder written by `vggtface synth`, or set "
+                "capture=FOLDER."
+            )
         folder = Path(str(given)).expanduser()
         if folder.is_file():
             folder = folder.parent
     if not (folder / "synthetic.npz").is_file():
-        raise UserError(f"{folder / 'synthetic.npz'} does not exist: the oracle plugins need a folder written by `vggtface synth` (set capture=FOLDER).")
+        raise UserError(
+            f"{folder / 'synthetic.npz'} does not exist: the oracle plugins need a folder written by `vggtface synth` "
+            "(set capture=FOLDER)."
+        )
     return folder
 
 
@@ -52,7 +63,10 @@ def _load(inputs: Inputs, params: OracleParams):
     try:
         capture = load_capture(folder, images=False)
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise UserError(f"{folder / 'synthetic.npz'} is not a readable synthetic capture ({exc}); write it again with `vggtface synth`.") from None
+        raise UserError(
+            f"{folder / 'synthetic.npz'} is not a readable synthetic capture ({exc}); write it again with `vggtface "
+            "synth`."
+        ) from None
     frames = inputs.get("frames")
     if frames is not None:
         n = int(frames.shape("images")[0])
@@ -81,7 +95,9 @@ def recorded_template(folder: str | Path) -> dict | None:
         config = record.get("config", {}) if isinstance(record, dict) else None
         identity = record.get("identity") if isinstance(record, dict) else None
         if record is not None and not (
-            isinstance(record, dict) and isinstance(config, dict) and isinstance(config.get("plugin", ""), str)
+            isinstance(record, dict)
+            and isinstance(config, dict)
+            and isinstance(config.get("plugin", ""), str)
             and (_is_identity(identity) or (identity is None and isinstance(record.get("fingerprint"), str)))
         ):
             raise ValueError("its 'template' entry is not {config, identity}")
@@ -96,8 +112,13 @@ def recorded_template(folder: str | Path) -> dict | None:
 
 
 def _is_identity(value) -> bool:
-    return (isinstance(value, dict) and isinstance(value.get("plugin"), str) and isinstance(value.get("version"), str)
-            and isinstance(value.get("settings"), dict) and isinstance(value.get("resources"), dict))
+    return (
+        isinstance(value, dict)
+        and isinstance(value.get("plugin"), str)
+        and isinstance(value.get("version"), str)
+        and isinstance(value.get("settings"), dict)
+        and isinstance(value.get("resources"), dict)
+    )
 
 
 def _planned_folder(params: OracleParams, others) -> str | None:
@@ -115,7 +136,9 @@ def _planned_folder(params: OracleParams, others) -> str | None:
 def _describe(identity: dict) -> str:
     """'plugin' (its changed params), as the template check names a template."""
     shown = identity["settings"]
-    return f"'{identity['plugin']}'" + (f" ({', '.join(f'{k}={v}' for k, v in sorted(shown.items()))})" if shown else "")
+    return f"'{identity['plugin']}'" + (
+        f" ({', '.join(f'{k}={v}' for k, v in sorted(shown.items()))})" if shown else ""
+    )
 
 
 class _Oracle(Plugin):
@@ -140,20 +163,25 @@ class _Oracle(Plugin):
         used = {"plugin": plugin.name, "settings": plugin.changed_params(tparams)}
         if (made["plugin"], made["settings"]) != (used["plugin"], used["settings"]):
             setting = "".join(f" --set template.{k}={v}" for k, v in made["settings"].items())
-            return (f"The synthetic capture {folder} was made with the template {_describe(made)} "
-                    f"but this run uses the template {_describe(used)}, so the oracle's ground truth would not match it: "
-                    f"run with --set template={made['plugin']}{setting}, or make the capture again with this template.")
+            return (
+                f"The synthetic capture {folder} was made with the template {_describe(made)} "
+                f"but this run uses the template {_describe(used)}, so the oracle's ground truth would not match it: "
+                f"run with --set template={made['plugin']}{setting}, or make the capture again with this template."
+            )
         try:
             current = plugin.identity(tparams)
         except UserError:  # its files are missing: the template stage reports that itself
             return None
         if (current["version"], current["resources"]) == (made["version"], made["resources"]):
             return None
-        return (f"The synthetic capture {folder} was made with the template {_describe(made)} as this run, but its "
-                f"files had other contents or the plugin another version (made with version {made['version']}, "
-                f"{made['resources'] or 'no files'}; this run: version {current['version']}, {current['resources'] or 'no files'}), "
-                "so the oracle's ground truth would not match it: make the capture again with `vggtface synth`, "
-                "or use the template files it was made with.")
+        return (
+            f"The synthetic capture {folder} was made with the template {_describe(made)} as this run, but its "
+            f"files had other contents or the plugin another version (made with version {made['version']}, "
+            f"{made['resources'] or 'no files'}; this run: version {current['version']}, "
+            f"{current['resources'] or 'no files'}), "
+            "so the oracle's ground truth would not match it: make the capture again with `vggtface synth`, "
+            "or use the template files it was made with."
+        )
 
     def suggested_config(self, params: OracleParams, others) -> dict[str, dict]:
         """The template the capture was made with (its recorded configuration), for a run that
@@ -187,8 +215,13 @@ class OracleGeometry(_Oracle):
     def run(self, inputs: Inputs, params: OracleParams) -> Result:
         folder, capture = _load(inputs, params)
         arrays, info = geometry_observation(capture, params.level, params.seed, return_info=True)
-        attrs = {"capture": str(folder), "level": params.level, "seed": params.seed,
-                 "metres_per_unit": info["metres_per_unit"], "noise": {k: v for k, v in info.items() if k not in ("level", "seed", "metres_per_unit")}}
+        attrs = {
+            "capture": str(folder),
+            "level": params.level,
+            "seed": params.seed,
+            "metres_per_unit": info["metres_per_unit"],
+            "noise": {k: v for k, v in info.items() if k not in ("level", "seed", "metres_per_unit")},
+        }
         return Result(arrays=arrays, attrs=attrs)
 
 

@@ -56,12 +56,14 @@ def fetch_file(url: str, sha256: str, dest: str | Path, timeout: float = 60.0) -
         except (urllib.error.URLError, OSError, ValueError) as exc:
             reason = getattr(exc, "reason", exc)
             raise UserError(
-                f"Could not download the template file {url} ({reason}); check the network or set VGGTFACE_TEMPLATE to a local copy."
+                f"Could not download the template file {url} ({reason}); check the network or set VGGTFACE_TEMPLATE to "
+                "a local copy."
             ) from None
         got = h.hexdigest()
         if got != sha256:
             raise UserError(
-                f"The downloaded template file {url} has sha256 {got}, expected {sha256}; nothing was cached, set VGGTFACE_TEMPLATE to a verified local copy."
+                f"The downloaded template file {url} has sha256 {got}, expected {sha256}; nothing was cached, set "
+                "VGGTFACE_TEMPLATE to a verified local copy."
             )
         os.replace(tmp, dest)
     finally:

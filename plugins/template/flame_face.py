@@ -55,26 +55,45 @@ def _build_code_identity() -> str:
 class FlameFaceParams(Params):
     path: str | None = Field(
         default=None,
-        description="template PLY (with <stem>_uvs.npy beside it) or a directory holding one; default: $VGGTFACE_TEMPLATE, then the cached official download",
+        description="template PLY (with <stem>_uvs.npy beside it) or a directory holding one; default: "
+            "$VGGTFACE_TEMPLATE, then the cached official download",
     )
-    uvs: str | None = Field(default=None, description="per-vertex UV .npy [N,2] (default: <ply stem>_uvs.npy beside the PLY)")
+    uvs: str | None = Field(
+        default=None, description="per-vertex UV .npy [N,2] (default: <ply stem>_uvs.npy beside the PLY)"
+    )
     regions: str | None = Field(
         default=None,
-        description="regions JSON (name -> vertex indices); default: a *regions.json beside the PLY if any, else derived; 'derived' forces derivation",
+        description="regions JSON (name -> vertex indices); default: a *regions.json beside the PLY if any, else "
+            "derived; 'derived' forces derivation",
     )
-    subdivision: int = Field(default=1, ge=0, le=4, description="midpoint subdivision passes (1: 1372 -> 5346 vertices, as the reference)")
-    region_rings: int = Field(default=0, ge=0, le=20, description="derived regions: edge rings (of the base mesh) grown around each boundary loop")
+    subdivision: int = Field(
+        default=1, ge=0, le=4, description="midpoint subdivision passes (1: 1372 -> 5346 vertices, as the reference)"
+    )
+    region_rings: int = Field(
+        default=0,
+        ge=0,
+        le=20,
+        description="derived regions: edge rings (of the base mesh) grown around each boundary loop",
+    )
     scale: float = Field(default=1.0, gt=0, description="factor applied to the vertex positions")
-    cache_dir: str | None = Field(default=None, description="download cache (default $VGGTFACE_CACHE or ~/.cache/vggtface)")
+    cache_dir: str | None = Field(
+        default=None, description="download cache (default $VGGTFACE_CACHE or ~/.cache/vggtface)"
+    )
     download: bool = Field(default=True, description="download the official assets when no local template is given")
-    base_url: str = Field(default=_dl.BASE_URL, description="where the official assets are downloaded from (pinned commit)")
+    base_url: str = Field(
+        default=_dl.BASE_URL, description="where the official assets are downloaded from (pinned commit)"
+    )
     build_cache: bool = Field(
-        default=True, description="reuse the built template (subdivision, regions) from the user cache ($VGGTFACE_CACHE or the platform's), keyed by the files' contents"
+        default=True,
+        description="reuse the built template (subdivision, regions) from the user cache ($VGGTFACE_CACHE or the "
+            "platform's), keyed by the files' contents",
     )
 
 
 class _Files:
-    def __init__(self, ply: Path, uvs: Path, regions: Path | None, origin: str, known_sha: dict[str, str] | None = None):
+    def __init__(
+        self, ply: Path, uvs: Path, regions: Path | None, origin: str, known_sha: dict[str, str] | None = None
+    ):
         self.ply, self.uvs, self.regions, self.origin = ply, uvs, regions, origin
         self.known_sha = known_sha or {}
 
@@ -87,7 +106,9 @@ def _ply_in_dir(d: Path, what: str) -> Path:
     if len(plys) == 1:
         return plys[0]
     found = "none" if not plys else ", ".join(p.name for p in plys)
-    raise UserError(f"The template directory {d} ({what}) must hold flame_template.ply or exactly one .ply file (found {found}).")
+    raise UserError(
+        f"The template directory {d} ({what}) must hold flame_template.ply or exactly one .ply file (found {found})."
+    )
 
 
 def _local_files(target: str, what: str, params: FlameFaceParams) -> _Files:
@@ -97,10 +118,15 @@ def _local_files(target: str, what: str, params: FlameFaceParams) -> _Files:
     elif p.is_file():
         ply = p
     else:
-        raise UserError(f"The template {what} {p} does not exist; give a PLY file or a directory holding flame_template.ply and flame_template_uvs.npy.")
+        raise UserError(
+            f"The template {what} {p} does not exist; give a PLY file or a directory holding flame_template.ply and "
+            "flame_template_uvs.npy."
+        )
     uvs = Path(params.uvs) if params.uvs else ply.with_name(f"{ply.stem}_uvs.npy")
     if not uvs.is_file():
-        raise UserError(f"The template UV file {uvs} does not exist; put <stem>_uvs.npy beside {ply.name} or set template.uvs.")
+        raise UserError(
+            f"The template UV file {uvs} does not exist; put <stem>_uvs.npy beside {ply.name} or set template.uvs."
+        )
     return _Files(ply, uvs, _regions_file(params, ply), what)
 
 
@@ -110,7 +136,9 @@ def _regions_file(params: FlameFaceParams, ply: Path | None) -> Path | None:
     if params.regions:
         r = Path(os.path.expanduser(params.regions))
         if not r.is_file():
-            raise UserError(f"The template regions file {r} (template.regions) does not exist; give a JSON file or 'derived'.")
+            raise UserError(
+                f"The template regions file {r} (template.regions) does not exist; give a JSON file or 'derived'."
+            )
         return r
     if ply is None:
         return None
@@ -131,7 +159,8 @@ def resolve_files(params: FlameFaceParams, *, fetch: bool) -> _Files:
         return _local_files(env, f"${ENV_VAR}", params)
     if not params.download:
         raise UserError(
-            f"No FLAME face template given: set template.path or ${ENV_VAR} to flame_template.ply (with flame_template_uvs.npy beside it), or allow template.download."
+            f"No FLAME face template given: set template.path or ${ENV_VAR} to flame_template.ply (with "
+            "flame_template_uvs.npy beside it), or allow template.download."
         )
     root = Path(params.cache_dir) if params.cache_dir else _dl.default_cache_dir()
     if fetch:
@@ -164,7 +193,9 @@ def load_uvs(path: Path, n: int) -> np.ndarray:
     except (OSError, ValueError) as exc:
         raise UserError(f"The template UV file {path} could not be read as a plain .npy array ({exc}).") from None
     if uv.shape != (n, 2):
-        raise UserError(f"The template UV file {path} has shape {list(uv.shape)}, expected [{n}, 2] (one UV per PLY vertex).")
+        raise UserError(
+            f"The template UV file {path} has shape {list(uv.shape)}, expected [{n}, 2] (one UV per PLY vertex)."
+        )
     return np.asarray(uv, dtype=np.float64)
 
 
@@ -184,7 +215,9 @@ def _reachable(url: str, timeout: float = 1.0) -> bool:
     if parts.scheme == "file":
         return Path(parts.path).exists()
     try:
-        with socket.create_connection((parts.hostname or "", parts.port or (443 if parts.scheme == "https" else 80)), timeout=timeout):
+        with socket.create_connection(
+            (parts.hostname or "", parts.port or (443 if parts.scheme == "https" else 80)), timeout=timeout
+        ):
             return True
     except OSError:
         return False
@@ -208,9 +241,12 @@ class FlameFaceTemplate(Plugin):
             return str(exc)
         missing = _missing_download(files)
         if missing and not _reachable(params.base_url):
-            return (f"the template files {', '.join(missing)} are not cached and {params.base_url.split('/')[2] if '://' in params.base_url else params.base_url} "
-                    f"cannot be reached (no network?).\nTo fix: set template.path or ${ENV_VAR} to flame_template.ply "
-                    f"(flame_template_uvs.npy beside it), or run once with network access.")
+            return (
+                f"the template files {', '.join(missing)} are not cached and "
+                f"{params.base_url.split('/')[2] if '://' in params.base_url else params.base_url} "
+                f"cannot be reached (no network?).\nTo fix: set template.path or ${ENV_VAR} to flame_template.ply "
+                f"(flame_template_uvs.npy beside it), or run once with network access."
+            )
         return None
 
     def notice(self, params: FlameFaceParams) -> str | None:
@@ -219,7 +255,11 @@ class FlameFaceTemplate(Plugin):
             missing = _missing_download(resolve_files(params, fetch=False))
         except UserError:
             return None
-        return f"template files not cached; will download {', '.join(missing)} from {params.base_url} on first use" if missing else None
+        return (
+            f"template files not cached; will download {', '.join(missing)} from {params.base_url} on first use"
+            if missing
+            else None
+        )
 
     def resources(self, params: FlameFaceParams) -> dict[str, str]:
         files = resolve_files(params, fetch=False)
@@ -235,13 +275,23 @@ class FlameFaceTemplate(Plugin):
 
     def run(self, inputs: Inputs, params: FlameFaceParams) -> Result:
         files = resolve_files(params, fetch=True)
-        where = {"source": files.origin, "ply": str(files.ply), "uvs_file": str(files.uvs), "units": "template file units x scale"}
+        where = {
+            "source": files.origin,
+            "ply": str(files.ply),
+            "uvs_file": str(files.uvs),
+            "units": "template file units x scale",
+        }
 
         def build() -> Result:
             v, f = load_ply(files.ply)
             uv = load_uvs(files.uvs, len(v))
             return _build.build_template(
-                v * params.scale, f, uv, subdivision=params.subdivision, region_rings=params.region_rings, regions_json=files.regions
+                v * params.scale,
+                f,
+                uv,
+                subdivision=params.subdivision,
+                region_rings=params.region_rings,
+                regions_json=files.regions,
             )
 
         if not params.build_cache:

@@ -20,9 +20,13 @@ from .build import build_template
 
 class ProceduralParams(Params):
     width: float = Field(default=0.15, gt=0, description="face width in metres (height is 4/3 of it)")
-    spacing: float = Field(default=0.005, gt=0, description="edge length of the base mesh in metres at width 0.15 (scales with width)")
+    spacing: float = Field(
+        default=0.005, gt=0, description="edge length of the base mesh in metres at width 0.15 (scales with width)"
+    )
     subdivision: int = Field(default=1, ge=0, le=4, description="midpoint subdivision passes")
-    region_rings: int = Field(default=0, ge=0, le=20, description="edge rings (of the base mesh) grown around each boundary loop")
+    region_rings: int = Field(
+        default=0, ge=0, le=20, description="edge rings (of the base mesh) grown around each boundary loop"
+    )
 
 
 # Layout in units of the half-width: (centre x, centre y, semi-axis x, semi-axis y).
@@ -54,11 +58,11 @@ def _height(p: np.ndarray) -> np.ndarray:
     """Face-like relief z(x, y) in half-width units: a curved cap, a nose, brows, cheeks."""
     x, y = p[:, 0], p[:, 1]
     cap = 0.9 * np.sqrt(np.clip(1.0 - (x / 1.25) ** 2 - (y / 1.6) ** 2, 0.0, None))
-    nose = 0.32 * np.exp(-(x / 0.13) ** 2 - ((y + 0.02) / 0.32) ** 2)
-    tip = 0.08 * np.exp(-(x / 0.09) ** 2 - ((y + 0.28) / 0.09) ** 2)
-    brow = 0.07 * np.exp(-((np.abs(x) - 0.42) / 0.28) ** 2 - ((y - 0.55) / 0.1) ** 2)
-    cheeks = 0.05 * np.exp(-((np.abs(x) - 0.5) / 0.25) ** 2 - ((y + 0.15) / 0.25) ** 2)
-    lips = 0.05 * np.exp(-(x / 0.35) ** 2 - ((y + 0.6) / 0.12) ** 2)
+    nose = 0.32 * np.exp(-((x / 0.13) ** 2) - ((y + 0.02) / 0.32) ** 2)
+    tip = 0.08 * np.exp(-((x / 0.09) ** 2) - ((y + 0.28) / 0.09) ** 2)
+    brow = 0.07 * np.exp(-(((np.abs(x) - 0.42) / 0.28) ** 2) - ((y - 0.55) / 0.1) ** 2)
+    cheeks = 0.05 * np.exp(-(((np.abs(x) - 0.5) / 0.25) ** 2) - ((y + 0.15) / 0.25) ** 2)
+    lips = 0.05 * np.exp(-((x / 0.35) ** 2) - ((y + 0.6) / 0.12) ** 2)
     return cap + nose + tip + brow + cheeks + lips
 
 

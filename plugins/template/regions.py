@@ -171,12 +171,15 @@ def json_regions(
     p = Path(path)
     if p.suffix.lower() in (".pkl", ".pickle"):
         raise UserError(
-            f"Template regions file {p} is a pickle, which vggtface never loads; convert it to a JSON object of name -> index list."
+            f"Template regions file {p} is a pickle, which vggtface never loads; convert it to a JSON object of name "
+            "-> index list."
         )
     try:
         data = json.loads(p.read_text())
     except (OSError, ValueError) as exc:
-        raise UserError(f"Template regions file {p} could not be read as JSON ({exc}); pass a JSON object of name -> index list.") from None
+        raise UserError(
+            f"Template regions file {p} could not be read as JSON ({exc}); pass a JSON object of name -> index list."
+        ) from None
     if not isinstance(data, dict):
         raise UserError(f"Template regions file {p} must hold a JSON object of name -> vertex index list.")
     coarse: dict[str, np.ndarray] = {}
@@ -197,7 +200,9 @@ def json_regions(
     out: dict[str, np.ndarray] = {}
     for name, idx in coarse.items():
         if idx.size and (idx.min() < 0 or idx.max() >= n_base):
-            raise UserError(f"Template regions file {p}: '{name}' has indices outside the template's {n_base} vertices.")
+            raise UserError(
+                f"Template regions file {p}: '{name}' has indices outside the template's {n_base} vertices."
+            )
         n = n_base
         for edges in subdivision_edges:
             idx = lift_region(idx, edges, n)
@@ -206,6 +211,9 @@ def json_regions(
     if len(subdivision_edges) == 1:
         for name, idx in refined.items():
             if idx.size and (idx.min() < 0 or idx.max() >= n_final):
-                raise UserError(f"Template regions file {p}: '{name}_refine' has indices outside the subdivided template's {n_final} vertices.")
+                raise UserError(
+                    f"Template regions file {p}: '{name}_refine' has indices outside the subdivided template's "
+                    f"{n_final} vertices."
+                )
             out[name] = idx
     return _finish(out)

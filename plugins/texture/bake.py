@@ -75,8 +75,14 @@ def uv_raster(uvs: np.ndarray, faces: np.ndarray, size: int) -> UVRaster:
     area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
     inv = 1.0 / np.where(np.abs(area) > 1e-12, area, 1e-12)
     # b_k(p) = a_k x + c_k y + d_k for k = 1, 2 (b_0 = 1 - b_1 - b_2)
-    coef = [((y2 - y0) * inv, (x0 - x2) * inv, (x2 * y0 - x0 * y2) * inv), ((y0 - y1) * inv, (x1 - x0) * inv, (x0 * y1 - x1 * y0) * inv)]
-    bs = [ca.astype(np.float32)[tri] * cx + cc.astype(np.float32)[tri] * cy + cd.astype(np.float32)[tri] for ca, cc, cd in coef]
+    coef = [
+        ((y2 - y0) * inv, (x0 - x2) * inv, (x2 * y0 - x0 * y2) * inv),
+        ((y0 - y1) * inv, (x1 - x0) * inv, (x0 * y1 - x1 * y0) * inv),
+    ]
+    bs = [
+        ca.astype(np.float32)[tri] * cx + cc.astype(np.float32)[tri] * cy + cd.astype(np.float32)[tri]
+        for ca, cc, cd in coef
+    ]
     b = np.stack([1.0 - bs[0] - bs[1], bs[0], bs[1]], axis=1)
     b = np.maximum(b, 0.0)
     b /= np.maximum(b.sum(1, keepdims=True), 1e-12)
@@ -95,7 +101,9 @@ def remap_linear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     my = np.zeros(rows * cols, dtype=np.float32)
     mx[:n] = x - 0.5
     my[:n] = y - 0.5
-    out = cv2.remap(image, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(
+        image, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     return out.reshape(-1, image.shape[2])[:n].astype(np.float32)
 
 
@@ -129,14 +137,19 @@ def pull_push(image: np.ndarray, known: np.ndarray) -> np.ndarray:
         up = cv2.resize(filled, (c.shape[1], c.shape[0]), interpolation=cv2.INTER_LINEAR).reshape(c.shape)
         a = np.minimum(wt, 1.0)[..., None]
         filled = c + (1.0 - a) * up  # c = a * own value (premultiplied)
-    up = cv2.resize(filled, (image.shape[1] + image.shape[1] % 2, image.shape[0] + image.shape[0] % 2), interpolation=cv2.INTER_LINEAR)
+    up = cv2.resize(
+        filled,
+        (image.shape[1] + image.shape[1] % 2, image.shape[0] + image.shape[0] % 2),
+        interpolation=cv2.INTER_LINEAR,
+    )
     up = cv2.convertScaleAbs(np.ascontiguousarray(up[:h0, :w0])).reshape(image.shape)
     cv2.copyTo(up, (~known).astype(np.uint8), image)
     return image
 
 
-def zbuffers(cam: np.ndarray, faces: np.ndarray, intrinsic: np.ndarray, size_hw: tuple[int, int],
-             zsize: int, front: np.ndarray) -> tuple[np.ndarray, float]:
+def zbuffers(
+    cam: np.ndarray, faces: np.ndarray, intrinsic: np.ndarray, size_hw: tuple[int, int], zsize: int, front: np.ndarray
+) -> tuple[np.ndarray, float]:
     """Depth maps f4 [V,zh,zw] of the front faces at ``zsize`` px on the long side, and the
     scale from image pixels to z-buffer pixels."""
     h, w = size_hw
@@ -296,7 +309,9 @@ def bake_texture(
             continue
         bw = flat_blend[fi]
         sel = np.flatnonzero(bw > 0)
-        colour[mi[sel]] += (bw[sel] * 1.0)[:, None] * remap_linear(images[i], x[sel], y[sel]) * gains[i].astype(np.float32)
+        colour[mi[sel]] += (
+            (bw[sel] * 1.0)[:, None] * remap_linear(images[i], x[sel], y[sel]) * gains[i].astype(np.float32)
+        )
     timing["blend"] = time.perf_counter() - t0 - sum(timing.values())
 
     texture = np.zeros((size * size, 3), dtype=np.uint8)

@@ -48,17 +48,36 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, png: byt
         return len(views) - 1
 
     accessors = [
-        {"bufferView": add(pos.tobytes(), _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(pos), "type": "VEC3",
-         "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
+        {
+            "bufferView": add(pos.tobytes(), _ARRAY_BUFFER),
+            "componentType": _FLOAT,
+            "count": len(pos),
+            "type": "VEC3",
+            "min": pos.min(0).tolist(),
+            "max": pos.max(0).tolist(),
+        },
         {"bufferView": add(tex.tobytes(), _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(tex), "type": "VEC2"},
-        {"bufferView": add(idx.tobytes(), _ELEMENT_ARRAY_BUFFER), "componentType": _UINT, "count": int(len(idx)), "type": "SCALAR",
-         "min": [int(idx.min())] if len(idx) else [0], "max": [int(idx.max())] if len(idx) else [0]},
+        {
+            "bufferView": add(idx.tobytes(), _ELEMENT_ARRAY_BUFFER),
+            "componentType": _UINT,
+            "count": int(len(idx)),
+            "type": "SCALAR",
+            "min": [int(idx.min())] if len(idx) else [0],
+            "max": [int(idx.max())] if len(idx) else [0],
+        },
     ]
     attributes = {"POSITION": 0, "TEXCOORD_0": 1}
     if normals is not None:
         nrm = np.asarray(normals, dtype=np.float64)
         nrm = (nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-20)).astype(np.float32)
-        accessors.append({"bufferView": add(nrm.tobytes(), _ARRAY_BUFFER), "componentType": _FLOAT, "count": len(nrm), "type": "VEC3"})
+        accessors.append(
+            {
+                "bufferView": add(nrm.tobytes(), _ARRAY_BUFFER),
+                "componentType": _FLOAT,
+                "count": len(nrm),
+                "type": "VEC3",
+            }
+        )
         attributes["NORMAL"] = len(accessors) - 1
     image_view = add(png)
     doc = {
@@ -67,8 +86,17 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, png: byt
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0, "name": name}],
         "meshes": [{"name": name, "primitives": [{"attributes": attributes, "indices": 2, "material": 0, "mode": 4}]}],
-        "materials": [{"name": "face", "doubleSided": True,
-                       "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}}],
+        "materials": [
+            {
+                "name": "face",
+                "doubleSided": True,
+                "pbrMetallicRoughness": {
+                    "baseColorTexture": {"index": 0},
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 1.0,
+                },
+            }
+        ],
         "textures": [{"source": 0, "sampler": 0}],
         "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33071, "wrapT": 33071}],
         "images": [{"bufferView": image_view, "mimeType": "image/png"}],
@@ -79,5 +107,10 @@ def glb_bytes(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, png: byt
     js = _pad(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
     binary = b"".join(chunks)
     total = 12 + 8 + len(js) + 8 + len(binary)
-    return (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(js), b"JSON") + js
-            + struct.pack("<I4s", len(binary), b"BIN\x00") + binary)
+    return (
+        struct.pack("<4sII", b"glTF", 2, total)
+        + struct.pack("<I4s", len(js), b"JSON")
+        + js
+        + struct.pack("<I4s", len(binary), b"BIN\x00")
+        + binary
+    )

@@ -38,20 +38,37 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 class KnnUVParams(Params):
     k: int = Field(5, ge=1, le=64, description="Nearest masked pixels blended per vertex and view.")
-    percentile: float = Field(70.0, gt=0.0, le=100.0, description="Visible when the K-th UV distance is below this percentile of the view's distances.")
+    percentile: float = Field(
+        70.0,
+        gt=0.0,
+        le=100.0,
+        description="Visible when the K-th UV distance is below this percentile of the view's distances.",
+    )
     mask_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="Pixels with a face mask above this are used.")
     eps: float = Field(1e-6, gt=0.0, description="Added to UV distances before inverting them into weights.")
     max_distance_factor: float = Field(
-        0.0, ge=0.0, description="Also require the K-th UV distance below this multiple of the view's 20th-percentile distance (0 = off, the reference)."
+        0.0,
+        ge=0.0,
+        description="Also require the K-th UV distance below this multiple of the view's 20th-percentile distance (0 = "
+            "off, the reference).",
     )
     fit: Literal["idw", "affine"] = Field(
         "affine",
-        description="the track: idw = the inverse-UV-distance blend of the K neighbours' pixel centres (the reference); affine = their weighted "
-        "affine fit over the UV offsets, taken at the vertex UV (sub-pixel, unbiased where the neighbours lie on one side)",
+        description="the track: idw = the inverse-UV-distance blend of the K neighbours' pixel centres (the "
+            "reference); affine = their weighted "
+        "affine fit over the UV offsets, taken at the vertex UV (sub-pixel, unbiased where the neighbours lie on one "
+        "side)",
     )
-    ridge: float = Field(0.01, ge=0.0, description="fit=affine: the slopes' ridge, relative to the neighbours' UV spread (large: towards the idw blend)")
+    ridge: float = Field(
+        0.01,
+        ge=0.0,
+        description="fit=affine: the slopes' ridge, relative to the neighbours' UV spread (large: towards the idw "
+            "blend)",
+    )
     resample: Literal["masked", "bilinear"] = Field(
-        "masked", description="UV maps at another size than the depth: masked = bilinear over face pixels only; bilinear = the reference (blends in off-face UVs at the silhouette)."
+        "masked",
+        description="UV maps at another size than the depth: masked = bilinear over face pixels only; bilinear = the "
+            "reference (blends in off-face UVs at the silhouette).",
     )
 
 
@@ -66,10 +83,13 @@ def resample(maps: np.ndarray, height: int, width: int) -> np.ndarray:
 
 
 def _resize(image: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """``image`` [hu,wu] or [hu,wu,C] bilinearly resampled (OpenCV, half-pixel centres) into ``out`` [h,w,...]; returns ``out``."""
+    """``image`` [hu,wu] or [hu,wu,C] bilinearly resampled (OpenCV, half-pixel centres) into ``out``
+    [h,w,...]; returns ``out``."""
     import cv2
 
-    out[...] = cv2.resize(np.ascontiguousarray(image, dtype=np.float32), (out.shape[1], out.shape[0]), interpolation=cv2.INTER_LINEAR).reshape(out.shape)
+    out[...] = cv2.resize(
+        np.ascontiguousarray(image, dtype=np.float32), (out.shape[1], out.shape[0]), interpolation=cv2.INTER_LINEAR
+    ).reshape(out.shape)
     return out
 
 
@@ -182,8 +202,16 @@ def knn_uv_tracks(
     return out
 
 
-def _view_tracks(queries: np.ndarray, uv: np.ndarray, mask: np.ndarray, points, i: int, params: KnnUVParams, out: dict[str, np.ndarray],
-                 kdtree) -> None:
+def _view_tracks(
+    queries: np.ndarray,
+    uv: np.ndarray,
+    mask: np.ndarray,
+    points,
+    i: int,
+    params: KnnUVParams,
+    out: dict[str, np.ndarray],
+    kdtree,
+) -> None:
     """View ``i`` of :func:`knn_uv_tracks` from its UV [h,w,2] and mask [h,w] at the points'
     resolution, written into row ``i`` of ``out``'s arrays; ``kdtree`` is scipy's cKDTree."""
     n, w = len(queries), mask.shape[1]
@@ -197,13 +225,17 @@ def _view_tracks(queries: np.ndarray, uv: np.ndarray, mask: np.ndarray, points, 
     weight = 1.0 / (dist + params.eps)
     weight /= weight.sum(axis=1, keepdims=True)
     centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
-    near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(np.float64)
+    near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(
+        np.float64
+    )
     if params.fit == "affine":
         offsets = uv.reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
         out["tracks"][i] = affine_at_query(offsets, weight, centres, params.ridge)
     else:
         out["tracks"][i] = np.einsum("nk,nkc->nc", weight, centres)
-    out["points"][i] = np.einsum("nk,nkc->nc", weight, near)  # a blend of real points: a fit extrapolates across depth edges
+    out["points"][i] = np.einsum(
+        "nk,nkc->nc", weight, near
+    )  # a blend of real points: a fit extrapolates across depth edges
     dist_k = dist[:, -1].astype(np.float32)
     out["uv_distance"][i] = dist_k
     visible = dist_k < np.percentile(dist_k, params.percentile)
@@ -218,8 +250,10 @@ class KnnUVTracks(Plugin):
     name = "knn-uv"
     version = "3"  # 2: no copy of the template in the artifact; 3: fit=affine the default
     Params = KnnUVParams
-    summary = ("K nearest masked pixels in UV space, a weighted affine fit at the vertex UV "
-               "(fit=idw: the reference's inverse-distance blend)")
+    summary = (
+        "K nearest masked pixels in UV space, a weighted affine fit at the vertex UV "
+        "(fit=idw: the reference's inverse-distance blend)"
+    )
 
     def run(self, inputs: Inputs, params: KnnUVParams) -> Result:
         template, geometry, uvart = inputs["template"], inputs["geometry"], inputs["uv"]
@@ -231,7 +265,10 @@ class KnnUVTracks(Plugin):
         _, h, w, _ = points.shape
         uv, mask = uvart["uv"], uvart["mask"]
         if uv.shape[0] != points.shape[0]:
-            raise UserError(f"The uv artifact has {uv.shape[0]} views but the geometry artifact has {points.shape[0]}; re-run both stages on the same frames.")
+            raise UserError(
+                f"The uv artifact has {uv.shape[0]} views but the geometry artifact has {points.shape[0]}; re-run both "
+                "stages on the same frames."
+            )
         out = knn_uv_tracks(template["uvs"], uv, mask, points, params)
         seen = out["visible"].any(axis=0)
         attrs = {

@@ -27,7 +27,10 @@ class CameraHead(nn.Module):
         self.cfg = cfg
         dim = cfg.dim_in
         self.trunk = nn.Sequential(
-            *(Block(dim, cfg.num_heads, cfg.mlp_ratio, init_values=cfg.init_values or None) for _ in range(cfg.trunk_depth))
+            *(
+                Block(dim, cfg.num_heads, cfg.mlp_ratio, init_values=cfg.init_values or None)
+                for _ in range(cfg.trunk_depth)
+            )
         )
         self.token_norm = nn.LayerNorm(dim)
         self.trunk_norm = nn.LayerNorm(dim)

@@ -132,7 +132,8 @@ class VGGTConfig:
             if len(head.out_channels) != 4 or len(head.intermediate_layer_idx) != 4:
                 problems.append(f"{name} needs 4 out_channels and 4 intermediate layers")
             if any(not 0 <= i < a.depth for i in head.intermediate_layer_idx):
-                problems.append(f"{name}.intermediate_layer_idx {list(head.intermediate_layer_idx)} outside 0..{a.depth - 1}")
+                problems.append(f"{name}.intermediate_layer_idx {list(head.intermediate_layer_idx)} outside "
+                    f"0..{a.depth - 1}")
         if self.camera_head.dim_in != 2 * a.embed_dim:
             problems.append("camera_head.dim_in != 2 * aggregator.embed_dim")
         if problems:

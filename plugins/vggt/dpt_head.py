@@ -49,7 +49,9 @@ def _resize(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return torch.cat([F.interpolate(c, size=size, mode="bilinear", align_corners=True) for c in x.chunk(parts)])
 
 
-def grid_embedding(channels: int, rows: int, cols: int, aspect: float, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def grid_embedding(
+    channels: int, rows: int, cols: int, aspect: float, dtype: torch.dtype, device: torch.device
+) -> torch.Tensor:
     """Sinusoidal embedding [channels, rows, cols] of a pixel grid spanning the image.
 
     Grid coordinates lie on a centred plane whose diagonal has length 2 (x span aspect/diag,
@@ -100,7 +102,9 @@ class FusionBlock(nn.Module):
         self.resConfUnit1 = ResidualConvUnit(features) if has_skip else None
         self.resConfUnit2 = ResidualConvUnit(features)
 
-    def forward(self, x: torch.Tensor, skip: torch.Tensor | None = None, size: tuple[int, int] | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, skip: torch.Tensor | None = None, size: tuple[int, int] | None = None
+    ) -> torch.Tensor:
         if self.resConfUnit1 is not None and skip is not None:
             x = self.resConfUnit1(skip).add_(x)
         x = self.resConfUnit2(x)
@@ -155,8 +159,12 @@ class DPTHead(nn.Module):
         step = s if not frames_chunk or frames_chunk >= s else int(frames_chunk)
         preds, confs = [], []
         embeddings: dict[tuple, torch.Tensor] = {}  # the same grid embeddings for every chunk
-        for start in progress(range(0, s, step), f"geometry: VGGT dense head (views, {step} per pass)", total=s,
-                              weight=lambda f0: min(s, f0 + step) - f0):
+        for start in progress(
+            range(0, s, step),
+            f"geometry: VGGT dense head (views, {step} per pass)",
+            total=s,
+            weight=lambda f0: min(s, f0 + step) - f0,
+        ):
             p, c = self._forward_frames(tokens, image_hw, patch_start_idx, start, min(s, start + step), embeddings)
             preds.append(p)
             confs.append(c)

@@ -94,7 +94,9 @@ def build_model(cfg: VGGTConfig, point_head: bool = False, device: str | torch.d
         return VGGT(cfg, point_head=point_head)
 
 
-def init_random_(model: VGGT, seed: int = 0, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> VGGT:
+def init_random_(
+    model: VGGT, seed: int = 0, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32
+) -> VGGT:
     """Materialise a meta-built model with random weights (for benchmarks): N(0, 0.02) for
     weights, zero biases, ones for norm weights, LayerScale at 0.01."""
     model = model.to(dtype).to_empty(device=device)

@@ -42,7 +42,8 @@ class VGGTParams(Params):
         "hub", description="'hub' (Hugging Face cache, downloads on first use) or a local .safetensors/.pt file"
     )
     hub_repo: Literal["facebook/VGGT-1B", "facebook/VGGT-1B-Commercial"] = Field(
-        "facebook/VGGT-1B", description="hub repository of the weights (the Commercial one has a licence for commercial use)"
+        "facebook/VGGT-1B",
+        description="hub repository of the weights (the Commercial one has a licence for commercial use)",
     )
     revision: str = Field("", description="hub revision; empty = the pinned revision of hub_repo")
     filename: str = Field("model.safetensors", description="file in the hub repository (model.safetensors or model.pt)")
@@ -50,7 +51,9 @@ class VGGTParams(Params):
     dtype: Literal["auto", "float32", "bfloat16", "float16"] = Field(
         "auto", description="weights precision; auto = float32 weights, bf16/fp16 autocast on CUDA, float32 on CPU"
     )
-    device: DeviceName = Field("auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps")
+    device: DeviceName = Field(
+        "auto", description="torch device: auto (cuda, else mps, else cpu), cpu, cuda, cuda:1, mps"
+    )
     image_size: int = Field(518, ge=14, description="long side of the network input in pixels (multiple of 14)")
     frames_chunk: int = Field(2, ge=1, description="frames per pass of the dense head (less memory when smaller)")
 
@@ -67,7 +70,8 @@ def _config(params: VGGTParams):
         return resolve_config(params.preset)
     except KeyError:
         raise UserError(
-            f"Parameter 'preset' is '{params.preset}': use one of {', '.join(PRESETS)} or the path of a config JSON file."
+            f"Parameter 'preset' is '{params.preset}': use one of {', '.join(PRESETS)} or the path of a config JSON "
+            "file."
         ) from None
     except (ValueError, TypeError, OSError) as exc:
         raise UserError(f"VGGT config file {params.preset} is not usable ({exc}).") from exc
@@ -92,7 +96,11 @@ class VGGTGeometry(Plugin):
 
     def availability(self, params: VGGTParams) -> str | None:
         p = params
-        for module, package in (("torch", "torch"), ("safetensors", "safetensors"), ("huggingface_hub", "huggingface-hub")):
+        for module, package in (
+            ("torch", "torch"),
+            ("safetensors", "safetensors"),
+            ("huggingface_hub", "huggingface-hub"),
+        ):
             if importlib.util.find_spec(module) is None:
                 return f"the package {package} is missing: run `pip install {package}`"
         if p.weights != "hub":

@@ -1,4 +1,5 @@
-"""Running the backbone: precision choice (the device: :func:`vggtface.device.pick_device`), the per-process model cache, inference.
+"""Running the backbone: precision choice (the device: :func:`vggtface.device.pick_device`), the
+per-process model cache, inference.
 
 Precision: on CUDA the aggregator runs under bfloat16 autocast where the GPU supports it
 (float16 otherwise) with float32 weights; on CPU and MPS everything is float32 unless the

@@ -89,7 +89,9 @@ class WeightsSource:
         return f"huggingface-cli download {self.repo} {self.filename}{rev}"
 
 
-def hub_source(repo: str = DEFAULT_REPO, revision: str | None = None, filename: str = "model.safetensors") -> WeightsSource:
+def hub_source(
+    repo: str = DEFAULT_REPO, revision: str | None = None, filename: str = "model.safetensors"
+) -> WeightsSource:
     if repo not in HUB_REPOS:
         raise UserError(f"Unknown VGGT hub repository '{repo}': use one of {', '.join(HUB_REPOS)}.")
     return WeightsSource(repo=repo, revision=revision or HUB_REPOS[repo]["revision"], filename=filename)
@@ -205,7 +207,8 @@ def _open_pt(path: Path) -> Mapping[str, "torch.Tensor"]:
             obj = torch.load(path, map_location="cpu", weights_only=True)  # legacy (non-zip) format
     except pickle.UnpicklingError as exc:
         raise UserError(
-            f"VGGT weights file {path} is not a plain tensor checkpoint (torch.load with weights_only=True refused it): "
+            f"VGGT weights file {path} is not a plain tensor checkpoint (torch.load with weights_only=True refused "
+            "it): "
             "use the official model.pt or model.safetensors."
         ) from exc
     except Exception as exc:
@@ -318,7 +321,9 @@ def read_state_dict(
     return out
 
 
-def load_into(model: "torch.nn.Module", path: str | os.PathLike, dtype: "torch.dtype | None" = None) -> "torch.nn.Module":
+def load_into(
+    model: "torch.nn.Module", path: str | os.PathLike, dtype: "torch.dtype | None" = None
+) -> "torch.nn.Module":
     """Assign the checkpoint's tensors to a (meta-built) model, strictly by name."""
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     prefixes = sorted({k.split(".", 1)[0] + "." for k in expected})

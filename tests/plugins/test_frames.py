@@ -284,7 +284,8 @@ def test_more_than_16_photos_says_what_was_kept(capsys, tmp_path):
     _photos(tmp_path / "photos", 20)
     capsys.readouterr()
     ws = tmp_path / "ws"
-    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    args = ["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images"]
+    assert main([*args, "--until", "frames"]) == 0
     err = capsys.readouterr().err
     assert "keeps 16 of 20 photos" in err and "frames.views=0" in err, err
     frames = Workspace(ws).current("frames")
@@ -300,7 +301,23 @@ def test_heic_photos_are_read(tmp_path):
     pillow_heif.register_heif_opener()
     _photos(tmp_path / "photos", 3, ".heic")
     ws = tmp_path / "ws"
-    assert main(["run", str(tmp_path / "photos"), "-w", str(ws), "--set", "template=toy", "--set", "frames=images", "--until", "frames"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(tmp_path / "photos"),
+                "-w",
+                str(ws),
+                "--set",
+                "template=toy",
+                "--set",
+                "frames=images",
+                "--until",
+                "frames",
+            ]
+        )
+        == 0
+    )
     images = Workspace(ws).current("frames")["images"]
     assert images.shape[0] == 3
     np.testing.assert_allclose(images.reshape(3, -1).mean(1), [0, 10, 20], atol=2)

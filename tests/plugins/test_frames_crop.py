@@ -103,7 +103,9 @@ def test_temporal_check_replaces_a_stray_face():
 def _frames_with_face(monkeypatch, found: list[bool], w: int = 100, h: int = 80):
     frames = [Frame(np.full((h, w, 3), i, np.uint8), f"f{i}.png") for i in range(len(found))]
     boxes = [FaceBox(30 + i, 20, 20, 20, "frontal") if ok else None for i, ok in enumerate(found)]
-    monkeypatch.setattr("vggtface.plugins.frames.build.detect_faces", lambda fr: [boxes[int(f.image[0, 0, 0])] for f in fr])
+    monkeypatch.setattr(
+        "vggtface.plugins.frames.build.detect_faces", lambda fr: [boxes[int(f.image[0, 0, 0])] for f in fr]
+    )
     return frames
 
 

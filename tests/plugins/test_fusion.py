@@ -1,4 +1,5 @@
-"""fusion=mean and fusion=min-reprojection (its rule: tests/test_min_reprojection.py) on candidates with known answers."""
+"""fusion=mean and fusion=min-reprojection (its rule: tests/test_min_reprojection.py) on candidates
+with known answers."""
 
 import numpy as np
 
@@ -28,7 +29,10 @@ def test_plugin_needs_three_seen_vertices_and_fills_the_rest_from_the_template()
     visible[0, :2] = True  # two vertices seen: too few to place the template
     cand = np.repeat(placed[None], 2, axis=0)
     inputs = {"template": {"vertices": template}, "tracks": {"points": cand, "visible": visible}}
-    with pytest.raises(UserError, match="Only 2 template vertices were seen by any view, too few to place the template; check the uv masks"):
+    with pytest.raises(
+        UserError,
+        match="Only 2 template vertices were seen by any view, too few to place the template; check the uv masks",
+    ):
         MeanFusion().run(inputs, MeanFusion.Params())
     visible[1, 2] = True  # three
     res = MeanFusion().run(inputs, MeanFusion.Params())

@@ -62,7 +62,9 @@ def test_npz_geometry_half_centres_points_and_4x4(tmp_path):
     pts = np.random.default_rng(1).random((2, 4, 5, 3)).astype(np.float32)
     conf = np.full((2, 4, 5), 3.0, np.float32)
     np.savez(tmp_path / "g.npz", depth=depth, intrinsic=k, extrinsic=ext44, points=pts, depth_conf=conf)
-    res = NpzGeometry().run({"frames": _frames(2)}, NpzGeometry.Params(path=str(tmp_path / "g.npz"), pixel_centers="half"))
+    res = NpzGeometry().run(
+        {"frames": _frames(2)}, NpzGeometry.Params(path=str(tmp_path / "g.npz"), pixel_centers="half")
+    )
     np.testing.assert_array_equal(res.arrays["intrinsic"], k)
     np.testing.assert_array_equal(res.arrays["extrinsic"], ext)
     np.testing.assert_array_equal(res.arrays["points"], pts)
@@ -73,8 +75,16 @@ def test_npz_geometry_reads_vggt_demo_predictions(tmp_path):
     """The VGGT demo's saved predictions: batch axis of 1, depth [..,1], world_points_from_depth."""
     depth, k, ext = _geometry()
     pts = np.random.default_rng(2).random((2, 4, 5, 3)).astype(np.float32)
-    np.savez(tmp_path / "p.npz", depth=depth[None, ..., None], depth_conf=depth[None] * 2, extrinsic=ext[None],
-             intrinsic=k[None], world_points_from_depth=pts[None], world_points=pts[None] + 9, images=np.zeros((1, 2, 3, 4, 5)))
+    np.savez(
+        tmp_path / "p.npz",
+        depth=depth[None, ..., None],
+        depth_conf=depth[None] * 2,
+        extrinsic=ext[None],
+        intrinsic=k[None],
+        world_points_from_depth=pts[None],
+        world_points=pts[None] + 9,
+        images=np.zeros((1, 2, 3, 4, 5)),
+    )
     res = NpzGeometry().run({"frames": _frames(2)}, NpzGeometry.Params(path=str(tmp_path / "p.npz")))
     np.testing.assert_array_equal(res.arrays["points"], pts)
     np.testing.assert_array_equal(res.arrays["depth"], depth)
@@ -100,7 +110,9 @@ def test_npz_geometry_validation_names_array_and_shape(tmp_path):
     bad = ext.copy()
     bad[0, 0, 0] = np.nan
     np.savez(tmp_path / "e.npz", depth=depth, intrinsic=k, extrinsic=bad)
-    with pytest.raises(UserError, match="'extrinsic' holds non-finite"):  # (non-finite depth pixels are masked: test_npz_non_finite_pixels_are_masked_and_counted)
+    with pytest.raises(
+        UserError, match="'extrinsic' holds non-finite"
+    ):  # (non-finite depth pixels are masked: test_npz_non_finite_pixels_are_masked_and_counted)
         p.run({}, p.Params(path=str(tmp_path / "e.npz")))
     with pytest.raises(UserError, match="does not exist"):
         p.run({}, p.Params(path=str(tmp_path / "none.npz")))
@@ -153,7 +165,9 @@ def test_frames_folder_reads_layout_images(tmp_path):
     auto = AutoFrames()
     res2 = auto.run({}, auto.Params(input=str(tmp_path / "pre")))
     assert res2.attrs["input_kind"] == "folder" and res2.attrs["sources"] == res.attrs["sources"]
-    assert auto.resources(auto.Params(input=str(tmp_path / "pre"))) == p.resources(p.Params(input=str(tmp_path / "pre")))
+    assert auto.resources(auto.Params(input=str(tmp_path / "pre"))) == p.resources(
+        p.Params(input=str(tmp_path / "pre"))
+    )
     Image.fromarray(np.zeros((32, 30, 3), np.uint8)).save(tmp_path / "pre" / "mv_image" / "d.png")
     with pytest.raises(UserError, match=r"d\.png is 30x32"):
         p.run({}, p.Params(input=str(tmp_path / "pre")))
@@ -196,7 +210,9 @@ def test_uv_folder_validation(tmp_path):
     with pytest.raises(UserError, match="no uv/ subfolder"):
         p.run({"frames": frames}, p.Params(path=str(tmp_path)))
     assert "no uv/ subfolder" in p.availability(p.Params(path=str(tmp_path)))
-    face = ArtifactDouble({"images": np.zeros((3, 8, 8, 3), np.uint8)}, {"sources": ["a", "b", "c"], "crop_mode": "face"})
+    face = ArtifactDouble(
+        {"images": np.zeros((3, 8, 8, 3), np.uint8)}, {"sources": ["a", "b", "c"], "crop_mode": "face"}
+    )
     with pytest.raises(UserError, match="frames.crop=center"):
         p.run({"frames": face}, p.Params(path=str(tmp_path / "pre"), mask="none"))
     frames4 = ArtifactDouble({"images": np.zeros((4, 8, 8, 3), np.uint8)}, {"sources": ["a", "b", "c", "d"]})

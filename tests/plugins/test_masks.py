@@ -40,7 +40,15 @@ def facer_double(monkeypatch, tmp_path):
 
 
 def test_kept_classes_follow_celebm_label_order():
-    assert [CELEBM_LABELS[i] for i in keep_indices(CELEBM_LABELS)] == ["face", "rb", "lb", "nose", "imouth", "llip", "ulip"]
+    assert [CELEBM_LABELS[i] for i in keep_indices(CELEBM_LABELS)] == [
+        "face",
+        "rb",
+        "lb",
+        "nose",
+        "imouth",
+        "llip",
+        "ulip",
+    ]
     assert keep_indices(CELEBM_LABELS) == [2, 6, 7, 10, 11, 12, 13]
     # the reference's list of dropped indices, minus glasses (15) which this toolkit drops too
     reference_bad = {0, 1, 3, 4, 5, 8, 9, 14, 16, 17, 18}
@@ -88,8 +96,9 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     np.testing.assert_array_equal(masks, fallback)
     assert attrs["mask"] == FALLBACK and attrs["mask_requested"] == "facer"
     (warning,) = attrs["warnings"]
-    assert warning.startswith("uv.mask=facer cannot run (pyfacer is not installed), so every pixel counts as face "
-                              f"(uv.mask={FALLBACK}): ")
+    assert warning.startswith(
+        f"uv.mask=facer cannot run (pyfacer is not installed), so every pixel counts as face (uv.mask={FALLBACK}): "
+    )
     assert "1-4 % per-vertex and 5-7 % chamfer error" in warning and "`vggtface models download facer`" in warning
     assert mask_resources(MaskParams()) == {"mask_fallback": f"{FALLBACK} (pyfacer is not installed)"}
     assert availability().startswith("mask=facer needs the pyfacer package")  # what loading the masker itself says
@@ -100,8 +109,10 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     _, attrs = make_masks(MaskParams(), imgs, [], 8, "cpu")
     assert f"are not in {hub}" in attrs["warnings"][0] and attrs["mask"] == FALLBACK
     named = MaskParams(facer_detector_weights=str(tmp_path / "det.pth"))
-    assert mask_availability(named) == (f"the face detector weights file {tmp_path / 'det.pth'} does not exist: "
-                                        "fix uv.facer_detector_weights or leave it empty.")
+    assert mask_availability(named) == (
+        f"the face detector weights file {tmp_path / 'det.pth'} does not exist: "
+        "fix uv.facer_detector_weights or leave it empty."
+    )
 
 
 def test_mask_none_and_files(tmp_path):
@@ -155,7 +166,7 @@ def test_ellipse_finds_the_face_of_a_real_frontal_photo(shared):
     photo = np.asarray(Image.open(shared("data", "nersemble_example1", "222200037.png")).convert("RGB"))
     h, w = photo.shape[:2]
     top = (h - w) // 2
-    crop = photo[top:top + w]  # the centre square, as frames.crop=center
+    crop = photo[top : top + w]  # the centre square, as frames.crop=center
     masks, found = ellipse_masks(crop[None], 128)
     assert found == [True]
     inside = masks[0] > 0.5

@@ -143,7 +143,9 @@ def test_unknown_region_and_point_count_mismatch_are_user_errors():
     solve, template, _ = _scene(n_views=2)
     with pytest.raises(UserError, match=r"no region 'lips' \(mesh.remove_regions\); it has: .*mouth_interior"):
         TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams(remove_regions=["lips"]))
-    res = TemplateMesh().run({"solve": solve, "template": template}, TemplateMeshParams(remove_regions=[], colmap=False))
+    res = TemplateMesh().run(
+        {"solve": solve, "template": template}, TemplateMeshParams(remove_regions=[], colmap=False)
+    )
     assert len(res.arrays["kept"]) == len(solve["points"]) and "cameras/cameras.txt" not in res.files
     short = FakeArtifact({**{k: solve[k] for k in solve.names()}, "points": solve["points"][:-1]})
     with pytest.raises(UserError, match="re-run"):
@@ -163,11 +165,20 @@ def test_frame_template_is_the_template_metres_with_the_cameras_moved_along(tmp_
     ext = solve["extrinsic"].astype(np.float64)
     r_new = ext[:, :, :3] @ rot.T
     ext_solve = np.concatenate([r_new, (s * ext[:, :, 3] - r_new @ tr)[..., None]], axis=2)
-    moved = type(solve)({**{k: solve[k] for k in solve.names()}, "points": pts.astype(np.float32), "extrinsic": ext_solve.astype(np.float32)}, solve.attrs)
+    moved = type(solve)(
+        {
+            **{k: solve[k] for k in solve.names()},
+            "points": pts.astype(np.float32),
+            "extrinsic": ext_solve.astype(np.float32),
+        },
+        solve.attrs,
+    )
     res = TemplateMesh().run({"solve": moved, "template": template}, TemplateMeshParams())
     assert res.attrs["frame"] == "template" and abs(res.attrs["similarity"]["scale"] - 1 / s) < 1e-5
     kept = res.arrays["kept"]
-    np.testing.assert_allclose(res.arrays["vertices"], t.arrays["vertices"][kept], atol=2e-5)  # back in the template's metres
+    np.testing.assert_allclose(
+        res.arrays["vertices"], t.arrays["vertices"][kept], atol=2e-5
+    )  # back in the template's metres
     np.testing.assert_allclose(res.arrays["extrinsic"], ext, atol=2e-5)  # and the cameras with it
     camera = TemplateMesh().run({"solve": moved, "template": template}, TemplateMeshParams(frame="camera"))
     np.testing.assert_allclose(camera.arrays["vertices"], pts[kept], atol=1e-5)
@@ -188,8 +199,11 @@ def test_colmap_model_writes_the_frames_it_names_at_the_cameras_resolution():
     images = np.random.default_rng(0).integers(0, 255, (3, 64, 64, 3), dtype=np.uint8)
     frames = FakeArtifact({"images": images})
     res = TemplateMesh().run({"solve": solve, "template": template, "frames": frames}, TemplateMeshParams())
-    named = [line.split()[-1] for line in res.files["cameras/images.txt"].decode().splitlines()
-             if line and not line.startswith("#") and line.split()[-1].endswith(".jpg")]
+    named = [
+        line.split()[-1]
+        for line in res.files["cameras/images.txt"].decode().splitlines()
+        if line and not line.startswith("#") and line.split()[-1].endswith(".jpg")
+    ]
     assert named == ["view_000.jpg", "view_001.jpg", "view_002.jpg"]
     for i, name in enumerate(named):
         img = Image.open(io.BytesIO(res.files[f"images/{name}"]))

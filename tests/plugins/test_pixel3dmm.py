@@ -321,7 +321,9 @@ def test_missing_checkpoint_and_timm_messages(tmp_path, monkeypatch):
     monkeypatch.delenv("PIXEL3DMM_UV_CKPT", raising=False)
     monkeypatch.delenv("PIXEL3DMM_CODE_BASE", raising=False)
     monkeypatch.setenv("VGGTFACE_CACHE", str(tmp_path / "cache"))
-    assert loader.checkpoint_path("") == loader.cache_checkpoint() == tmp_path / "cache" / "models" / "pixel3dmm" / "uv.ckpt"
+    assert loader.checkpoint_path("") == loader.cache_checkpoint() == tmp_path / "cache" / "models" / (
+        "pixel3dmm"
+    ) / "uv.ckpt"
     assert loader.availability("") is None  # the runner fetches the user cache's file (or says why not)
     missing = tmp_path / "x.ckpt"
     first, fix = loader.availability(str(missing)).split("\n")
@@ -343,8 +345,12 @@ def test_the_official_package_is_imported_nowhere():
     from tests.helpers import PROJECT_ROOT
 
     pkg = "pixel" + "3dmm"  # not spelled out, so that this file does not match itself
-    hits = [str(p) for d in ("vggtface", "plugins", "stages", "tests") for p in (PROJECT_ROOT / d).rglob("*.py")
-            if f"import {pkg}" in p.read_text() or f"from {pkg}" in p.read_text()]
+    hits = [
+        str(p)
+        for d in ("vggtface", "plugins", "stages", "tests")
+        for p in (PROJECT_ROOT / d).rglob("*.py")
+        if f"import {pkg}" in p.read_text() or f"from {pkg}" in p.read_text()
+    ]
     assert hits == [] and "pixel3dmm" not in sys.modules
 
 

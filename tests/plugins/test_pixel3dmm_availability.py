@@ -19,8 +19,22 @@ def test_timm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tm
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("timm", "facer") else real(n, *a))
     (tmp_path / "uv.ckpt").write_bytes(b"a checkpoint stand-in")  # the weights are there; the packages are not
-    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
-                         "--set", f"uv.checkpoint={tmp_path / 'uv.ckpt'}"], "uv=pixel3dmm needs the timm package")
+    err = clean(
+        capsys,
+        [
+            "run",
+            str(capture),
+            "-w",
+            str(tmp_path / "ws"),
+            "--set",
+            "template=procedural",
+            "--set",
+            "geometry=oracle",
+            "--set",
+            f"uv.checkpoint={tmp_path / 'uv.ckpt'}",
+        ],
+        "uv=pixel3dmm needs the timm package",
+    )
     first, fix = err.splitlines()
     assert "pyfacer" not in err and first.count(". ") == 0 and first.endswith(".")  # without pyfacer: the fallback mask
     assert fix.startswith("To fix: `pip install 'vggtface[models]'`") and len(err) < 450, len(err)

@@ -89,7 +89,9 @@ def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp
     np.testing.assert_allclose(res.arrays["mask"][0], mask, atol=1e-5)
     np.testing.assert_allclose(res.arrays["mask"][1], mask, atol=1e-5)
     np.testing.assert_array_equal(res.arrays["mask"][2], 0.0)
-    assert res.attrs["mirror_ensemble"] is True and res.attrs["mask"] == "facer" and res.attrs["mask_no_face_views"] == [2]
+    assert (
+        res.attrs["mirror_ensemble"] is True and res.attrs["mask"] == "facer" and res.attrs["mask_no_face_views"] == [2]
+    )
     assert facer.ParserDouble.scales == [params.facer_bbox_scale]
 
 
@@ -106,7 +108,13 @@ def test_parser_without_bbox_scale_factor_is_called_without_it(doubles, monkeypa
 
     monkeypatch.setattr(facer.ParserDouble, "forward", forward)
     imgs = np.random.default_rng(1).integers(60, 256, (2, 12, 12, 3), dtype=np.uint8)
-    masks, attrs = make_masks(MaskParams(mask="facer", facer_detector_weights=det, facer_parser_weights=par, facer_bbox_scale=1.4), imgs, ["a", "b"], 16, "cpu")
+    masks, attrs = make_masks(
+        MaskParams(mask="facer", facer_detector_weights=det, facer_parser_weights=par, facer_bbox_scale=1.4),
+        imgs,
+        ["a", "b"],
+        16,
+        "cpu",
+    )
     assert facer.ParserDouble.scales == [1.0]  # the parser's own default: the keyword was dropped
     np.testing.assert_allclose(masks, np.stack([_facer_mask(facer, 16)] * 2), atol=1e-5)
     assert attrs == {"mask": "facer", "mask_no_face_views": []}

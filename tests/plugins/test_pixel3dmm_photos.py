@@ -17,8 +17,25 @@ def test_tiny_networks_on_four_real_photos_through_every_stage(shared, tmp_path)
     shared("reference", "pixel3dmm", "pixel3dmm_tiny.ckpt")  # skips (with the reason) without the data
     shared("data", "nersemble_example1")
     out = tmp_path / "rows.json"
-    proc = run_cli(["bench", "models", "--sizes", "tiny", "--views", "4", "--uv-views", "0", "--work", str(tmp_path / "w"),
-                    "--set", "solve.max_iterations=5", "--json", str(out)], timeout=300)
+    proc = run_cli(
+        [
+            "bench",
+            "models",
+            "--sizes",
+            "tiny",
+            "--views",
+            "4",
+            "--uv-views",
+            "0",
+            "--work",
+            str(tmp_path / "w"),
+            "--set",
+            "solve.max_iterations=5",
+            "--json",
+            str(out),
+        ],
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr + proc.stdout
     rows = json.loads(out.read_text())["rows"]
     ran = {r["stage"]: r for r in rows if r["status"] == "ran"}

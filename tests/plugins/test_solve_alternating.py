@@ -6,12 +6,17 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from vggtface.plugins.solve.alternating import Alternating, AlternatingParams, alternating, combinatorial_laplacian, largesteps_fit
+from vggtface.plugins.solve.alternating import (
+    Alternating,
+    AlternatingParams,
+    alternating,
+    combinatorial_laplacian,
+    largesteps_fit,
+)
 from vggtface.synth.problems import aligned_error_mm, face_surface
 from tests.helpers import solve_case
 from tests.doubles.solve_inputs import inputs_from_problem
 from vggtface.stages.solve import CONTRACT
-
 
 
 def test_largesteps_fit_follows_the_points_and_fills_the_rest():

@@ -93,7 +93,10 @@ def test_rounds_rerejects_against_the_solution():
     assert len(two.report["rounds"]) == 2
     assert (two.inliers & case.outliers).sum() == 0 < (one.inliers & case.outliers).sum()
     well = p.visible.sum(0) >= 2
-    assert aligned_error_mm(two.points, case.true_points, well)[well].mean() < aligned_error_mm(one.points, case.true_points, well)[well].mean()
+    assert (
+        aligned_error_mm(two.points, case.true_points, well)[well].mean()
+        < aligned_error_mm(one.points, case.true_points, well)[well].mean()
+    )
 
 
 def test_too_strict_gate_is_a_user_error(exact):
@@ -108,7 +111,9 @@ def test_shared_intrinsics_and_focal_prior(exact):
     assert shared.intrinsic[0, 0, 0] == pytest.approx(exact.true_intrinsic[0, 0, 0], rel=1e-6)
     # a strong prior keeps the focal near the start; the principal point never moves
     strong = ceres_ba(p, CeresBAParams(refine_focal=True, min_inliers=50, shared_intrinsics=False, focal_prior=1e-5))
-    np.testing.assert_allclose(strong.intrinsic[:, 0, 0], 0.5 * (p.intrinsic[:, 0, 0] + p.intrinsic[:, 1, 1]), rtol=1e-4)
+    np.testing.assert_allclose(
+        strong.intrinsic[:, 0, 0], 0.5 * (p.intrinsic[:, 0, 0] + p.intrinsic[:, 1, 1]), rtol=1e-4
+    )
     np.testing.assert_allclose(strong.intrinsic[:, :2, 2], p.intrinsic[:, :2, 2])
     assert strong.report["costs"]["focal_prior"]["final"] > 0
 

@@ -30,7 +30,9 @@ def solved():
     tracks = p.tracks.copy()
     tracks[::2][:, bad] += np.array([5.0, -3.0])  # half the views see the patch 6 px off (passes the gate)
     problem = p.with_(visible=visible, tracks=tracks, template=template)
-    sol = ceres_topba(problem, CeresTopBAParams(min_inliers=10, refine_focal=True, tolerance=1e-5))  # the case perturbs the start focal; converged
+    sol = ceres_topba(
+        problem, CeresTopBAParams(min_inliers=10, refine_focal=True, tolerance=1e-5)
+    )  # the case perturbs the start focal; converged
     conf = vertex_confidence(problem, sol.points, sol.extrinsic, sol.intrinsic, sol.inliers, sol.objective)
     err = aligned_error_mm(sol.points, true)
     rest = np.setdiff1d(np.arange(p.num_points), np.r_[occ, bad])
@@ -58,7 +60,9 @@ def test_patches_with_a_larger_error_rank_below_the_rest(solved):
 def test_components_follow_their_definitions(solved):
     problem, sol, conf, *_ = solved
     used = sol.inliers
-    assert np.array_equal(conf["tracks_used"], used.sum(0)) and np.array_equal(conf["views_seen"], problem.visible.sum(0))
+    assert np.array_equal(conf["tracks_used"], used.sum(0)) and np.array_equal(
+        conf["views_seen"], problem.visible.sum(0)
+    )
     from vggtface.geometry import project_views
 
     px, _ = project_views(sol.points, sol.intrinsic, sol.extrinsic)
@@ -66,7 +70,9 @@ def test_components_follow_their_definitions(solved):
     r = np.linalg.norm(px[used[:, j], j] - problem.tracks[used[:, j], j], axis=1)
     assert conf["residual_px"][j] == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-4)
     n = int(used[:, j].sum())
-    assert conf["confidence"][j] == pytest.approx((1 - 0.5 ** (n - 1)) / (1 + (conf["residual_px"][j] / 2.0) ** 2), rel=1e-4)
+    assert conf["confidence"][j] == pytest.approx(
+        (1 - 0.5 ** (n - 1)) / (1 + (conf["residual_px"][j] / 2.0) ** 2), rel=1e-4
+    )
     share = conf["laplacian_share"][used.any(0)]
     assert 0.0 < share.mean() < 1.0
 

@@ -23,20 +23,52 @@ def dome():
 # the uniform Laplacian flattens the dome into the focal/distance valley if the focal is free: held there
 @pytest.mark.parametrize("solver", ["ceres-topba", "joint-lm"])
 @pytest.mark.parametrize("laplacian, lam, refine_focal", [("template-delta", 1.0, True), ("uniform", 0.3, False)])
-def test_topba_solvers_reach_the_optimum_of_an_independent_dense_least_squares(dome, solver, laplacian, lam, refine_focal):
+def test_topba_solvers_reach_the_optimum_of_an_independent_dense_least_squares(
+    dome, solver, laplacian, lam, refine_focal
+):
     d = dome
     ref = solve_reference(
-        d["tracks"], d["visible"], d["points"], d["extrinsic"], d["intrinsic"], d["faces"], d["template"], lam, laplacian, gate=1e6, refine_focal=refine_focal
+        d["tracks"],
+        d["visible"],
+        d["points"],
+        d["extrinsic"],
+        d["intrinsic"],
+        d["faces"],
+        d["template"],
+        lam,
+        laplacian,
+        gate=1e6,
+        refine_focal=refine_focal,
     )
     problem = SolveProblem(
-        tracks=d["tracks"], visible=d["visible"], points=d["points"], seen=d["visible"].any(0), extrinsic=d["extrinsic"],
-        intrinsic=d["intrinsic"], faces=d["faces"], template=d["template"], image_size=d["image_size"],
+        tracks=d["tracks"],
+        visible=d["visible"],
+        points=d["points"],
+        seen=d["visible"].any(0),
+        extrinsic=d["extrinsic"],
+        intrinsic=d["intrinsic"],
+        faces=d["faces"],
+        template=d["template"],
+        image_size=d["image_size"],
     )
     explicit = dict(  # every parameter of the objective explicit: no dependence on defaults
-        lam=lam, laplacian=laplacian, weights="uniform", loss="none", rounds=1, adaptive_gate=0.0, regate=0.0,
-        max_reproj_error=1e6, min_inliers=1, shared_intrinsics=True, refine_focal=refine_focal, focal_prior=0.0,
-        tolerance=1e-10, max_iterations=500, trust_region="dogleg",
-        guard=False, focal_bound=0.5,  # no second solve, and a focal bound that stays inactive (the focal moves 1.5 %)
+        lam=lam,
+        laplacian=laplacian,
+        weights="uniform",
+        loss="none",
+        rounds=1,
+        adaptive_gate=0.0,
+        regate=0.0,
+        max_reproj_error=1e6,
+        min_inliers=1,
+        shared_intrinsics=True,
+        refine_focal=refine_focal,
+        focal_prior=0.0,
+        tolerance=1e-10,
+        max_iterations=500,
+        trust_region="dogleg",
+        guard=False,
+        focal_bound=0.5,  # no second solve, and a focal bound that stays inactive (the focal moves 1.5 %)
     )
     if solver == "ceres-topba":
         sol = ceres_topba(problem, CeresTopBAParams(**explicit, linear_solver="SPARSE_NORMAL_CHOLESKY"))

@@ -172,7 +172,8 @@ def test_the_template_check_compares_the_recorded_identity(folder, tmp_path):
     capture = _recorded(folder, tmp_path, made)
     oracle, params = OracleGeometry(), OracleGeometry.Params(capture=str(capture))
     assert oracle.consistency(params, _others(_TemplateParams(path="a.ply", spacing=0.02))) is None
-    assert oracle.consistency(params, _others(_TemplateParams(path="missing.ply", spacing=0.02))) is None  # the template stage says so
+    # a missing template file: the template stage says so
+    assert oracle.consistency(params, _others(_TemplateParams(path="missing.ply", spacing=0.02))) is None
     other = oracle.consistency(params, _others(_TemplateParams(path="a.ply")))
     assert "made with the template 'file-face' (spacing=0.02) but this run uses the template 'file-face'," in other
     assert "run with --set template=file-face --set template.spacing=0.02" in other
@@ -201,12 +202,25 @@ def capture(tmp_path_factory):
     return synth_capture(tmp_path_factory.mktemp("synth") / "capture")
 
 
-@pytest.mark.parametrize("sets, used", [(["--set", "template=flame-face"], "'flame-face'"),
-                                        (["--set", "template=procedural", "--set", "template.spacing=0.006"], "'procedural' (spacing=0.006)")])
-def test_oracle_refuses_a_capture_made_with_another_template(capsys, capture, tmp_path, sets, used, shared, monkeypatch):
-    monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))  # flame-face can run
+@pytest.mark.parametrize(
+    "sets, used",
+    [
+        (["--set", "template=flame-face"], "'flame-face'"),
+        (["--set", "template=procedural", "--set", "template.spacing=0.006"], "'procedural' (spacing=0.006)"),
+    ],
+)
+def test_oracle_refuses_a_capture_made_with_another_template(
+    capsys, capture, tmp_path, sets, used, shared, monkeypatch
+):
+    monkeypatch.setenv(
+        "VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply"))
+    )  # flame-face can run
     ws = tmp_path / "ws"
-    err = clean(capsys, ["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", *sets], "made with the template 'procedural'")
+    err = clean(
+        capsys,
+        ["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", *sets],
+        "made with the template 'procedural'",
+    )
     assert f"this run uses the template {used}" in err and "--set template=procedural" in err
     assert not (ws / "template").exists()  # refused before the first stage ran
 
@@ -219,21 +233,45 @@ def test_oracle_reads_a_capture_without_a_recorded_template(capsys, capture, tmp
     info = json.loads((old / "capture.json").read_text())
     del info["template"]
     (old / "capture.json").write_text(json.dumps(info))
-    assert main(["run", str(old), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
-                 "--set", "uv=oracle", "--until", "uv"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(old),
+                "-w",
+                str(tmp_path / "ws"),
+                "--set",
+                "template=procedural",
+                "--set",
+                "geometry=oracle",
+                "--set",
+                "uv=oracle",
+                "--until",
+                "uv",
+            ]
+        )
+        == 0
+    )
 
 
 def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_path, shared, monkeypatch):
     monkeypatch.setenv("VGGTFACE_TEMPLATE", str(shared("data", "flame_face", "flame_face_template.ply")))
     ws = tmp_path / "ws"
-    assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
+    assert (
+        main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"])
+        == 0
+    )
     before = Workspace(ws).current("geometry").fingerprint
     # a --set for another stage is refused by `stage run` (it would be ignored) ...
-    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face"],
-          "runs only the geometry stage")
+    clean(
+        capsys,
+        ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face"],
+        "runs only the geometry stage",
+    )
     # ... so the template changes through its own stage, and the oracle stages then refuse it
     assert main(["stage", "run", "template", "-w", str(ws), "--set", "template=flame-face"]) == 0
-    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "level=low"],
-          "made with the template 'procedural'")
+    clean(
+        capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "level=low"], "made with the template 'procedural'"
+    )
     clean(capsys, ["stage", "run", "tracks", "-w", str(ws)], "this run uses the template 'flame-face'")
     assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None

@@ -313,7 +313,8 @@ def test_template_download_is_announced_and_fails_at_once_without_network(tmp_pa
         up = FlameFaceParams(cache_dir=str(tmp_path / "cache"), base_url=f"http://127.0.0.1:{httpd.server_address[1]}/assets")
         assert plugin.availability(up) is None
         note = plugin.notice(up)
-        assert note.startswith("template files not cached; will download flame_template.ply, flame_template_uvs.npy from http://127.0.0.1:")
+        assert note.startswith("template files not cached; will download flame_template.ply, flame_template_uvs.npy "
+            "from http://127.0.0.1:")
     finally:
         httpd.shutdown()
         httpd.server_close()

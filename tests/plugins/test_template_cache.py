@@ -137,7 +137,12 @@ def test_file_hashes_are_remembered_across_processes_in_the_user_cache(tmp_path,
     monkeypatch.setattr(identity, "_SHA_CACHE", {})
     monkeypatch.setattr(identity, "_PERSISTED", None)
     real_open = open
-    monkeypatch.setattr("builtins.open", lambda p, *a, **k: pytest.fail(f"{p} was read") if str(p) == str(old) else real_open(p, *a, **k))
+    def guarded_open(p, *a, **k):
+        if str(p) == str(old):
+            pytest.fail(f"{p} was read")
+        return real_open(p, *a, **k)
+
+    monkeypatch.setattr("builtins.open", guarded_open)
     assert identity.files_identity([old, fresh]) == expected
     monkeypatch.setattr("builtins.open", real_open)
     old.write_bytes(b"settled photx")  # same size, new mtime: hashed again

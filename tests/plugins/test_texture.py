@@ -28,7 +28,9 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 def capture():
     arrays = load_template_arrays({"plugin": "procedural", "spacing": 0.006})
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
-    cap = make_capture(arrays["vertices"], arrays["faces"], arrays["uvs"], views=6, seed=3, size=256, uv_size=32, regions=regions)
+    cap = make_capture(
+        arrays["vertices"], arrays["faces"], arrays["uvs"], views=6, seed=3, size=256, uv_size=32, regions=regions
+    )
     truth = pattern_texture(SIZE, seed=2)
     gains = np.array([1.0, 1.12, 0.88, 1.08, 0.93, 1.05])
     images = render_textured(cap, truth, gains)
@@ -36,8 +38,17 @@ def capture():
 
 
 def _bake(cap, images, **kw):
-    return bake_texture(cap.vertices_gt, cap.faces, cap.uvs, images, cap.extrinsic, cap.intrinsic,
-                        cap.mask.astype(np.float32), size=SIZE, **kw)
+    return bake_texture(
+        cap.vertices_gt,
+        cap.faces,
+        cap.uvs,
+        images,
+        cap.extrinsic,
+        cap.intrinsic,
+        cap.mask.astype(np.float32),
+        size=SIZE,
+        **kw,
+    )
 
 
 def test_bake_recovers_a_known_texture_and_fills_the_unseen(capture):

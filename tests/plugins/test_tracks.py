@@ -80,7 +80,10 @@ def test_default_percentile_70_keeps_70_percent_of_a_view():
     d = out["uv_distance"][0]
     np.testing.assert_array_equal(out["visible"][0], d < np.percentile(d, 70))
     assert out["visible"][0].sum() == 350  # distinct distances: exactly 70 % of 500
-    assert knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32), KnnUVParams(percentile=90))["visible"].sum() == 450
+    assert (
+        knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32), KnnUVParams(percentile=90))["visible"].sum()
+        == 450
+    )
 
 
 def test_plugin_refuses_uv_and_geometry_with_different_view_counts():
@@ -89,11 +92,18 @@ def test_plugin_refuses_uv_and_geometry_with_different_view_counts():
 
     verts = np.zeros((4, 3), np.float32)
     inputs = {
-        "template": {"vertices": verts, "faces": np.array([[0, 1, 2]], np.int32), "uvs": np.full((4, 2), 0.5, np.float32)},
+        "template": {
+            "vertices": verts,
+            "faces": np.array([[0, 1, 2]], np.int32),
+            "uvs": np.full((4, 2), 0.5, np.float32),
+        },
         "geometry": {"points": np.zeros((4, 16, 16, 3), np.float32)},
         "uv": {"uv": linear_uv(16, 16)[None].repeat(3, 0), "mask": np.ones((3, 16, 16), np.float32)},
     }
-    with pytest.raises(UserError, match="The uv artifact has 3 views but the geometry artifact has 4; re-run both stages on the same frames"):
+    with pytest.raises(
+        UserError,
+        match="The uv artifact has 3 views but the geometry artifact has 4; re-run both stages on the same frames",
+    ):
         KnnUVTracks().run(inputs, KnnUVParams())
 
 
@@ -149,7 +159,13 @@ def test_plugin_on_a_store_with_a_recomputed_point_map_unprojects_only_the_neigh
     depth = rng.uniform(1.8, 2.2, size=(v, h, w)).astype(np.float32)
     points = unproject_depths(depth, k, ext)
     ws = Workspace(tmp_path / "ws")
-    geo = {"depth": depth, "depth_conf": np.ones_like(depth), "extrinsic": ext, "intrinsic": k.astype(np.float32), "points": points}
+    geo = {
+        "depth": depth,
+        "depth_conf": np.ones_like(depth),
+        "extrinsic": ext,
+        "intrinsic": k.astype(np.float32),
+        "points": points,
+    }
     write_artifact(ws, "geometry", "g" * 16, geo)
     art = ws.current("geometry")
     assert art.recomputed("points")  # the store keeps only its checksum
@@ -160,7 +176,9 @@ def test_plugin_on_a_store_with_a_recomputed_point_map_unprojects_only_the_neigh
     }
     full = KnnUVTracks().run({**inputs, "geometry": geo}, KnnUVParams())
     sources = DERIVED["geometry"]["points"][0]
-    monkeypatch.setitem(DERIVED["geometry"], "points", (sources, lambda *a: pytest.fail("the full point map was computed")))
+    monkeypatch.setitem(
+        DERIVED["geometry"], "points", (sources, lambda *a: pytest.fail("the full point map was computed"))
+    )
     lazy = KnnUVTracks().run({**inputs, "geometry": art}, KnnUVParams())
     for name, value in full.arrays.items():
         np.testing.assert_array_equal(lazy.arrays[name], value, err_msg=name)
@@ -171,11 +189,14 @@ def test_affine_fit_is_sub_pixel_where_the_blend_is_biased():
     position to a few thousandths of a pixel; the blend is off by a tenth."""
     h, w = 40, 50
     ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+
     def warp(x, y):
         return np.stack([x / w + 0.05 * np.sin(y / h * 3), y / h + 0.03 * (x / w) ** 2], -1)
 
     uv = warp(xs, ys).astype(np.float32)[None]
-    pts = np.stack([xs * 0.01, ys * 0.01, np.full_like(xs, 2.0)], -1).astype(np.float32)[None]  # a plane, 1 cm per pixel
+    pts = np.stack([xs * 0.01, ys * 0.01, np.full_like(xs, 2.0)], -1).astype(np.float32)[
+        None
+    ]  # a plane, 1 cm per pixel
     rng = np.random.default_rng(0)
     px, py = rng.uniform(5, w - 5, 300), rng.uniform(5, h - 5, 300)
     q = warp(px, py)

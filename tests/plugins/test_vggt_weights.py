@@ -102,7 +102,9 @@ def test_missing_file_and_unknown_suffix(tmp_path):
     missing = tmp_path / "nothing.safetensors"
     with pytest.raises(UserError, match="does not exist") as err:
         W.resolve_file(W.local_source(missing))
-    assert str(missing) in str(err.value) and "huggingface-cli download facebook/VGGT-1B model.safetensors" in str(err.value)
+    assert str(missing) in str(err.value) and "huggingface-cli download facebook/VGGT-1B model.safetensors" in str(
+        err.value
+    )
     with pytest.raises(UserError, match="unknown type"):
         W.local_source(tmp_path / "weights.npz")
 
@@ -206,7 +208,9 @@ def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, of
     env = {"HF_HOME": str(tmp_path / "hf"), "HF_ENDPOINT": f"http://127.0.0.1:{closed_port()}"}
     if offline == "HF_HUB_OFFLINE":
         env["HF_HUB_OFFLINE"] = "1"
-    proc, seconds = cli_process(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
+    proc, seconds = cli_process(
+        ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env
+    )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, command, path

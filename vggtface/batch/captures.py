@@ -40,7 +40,8 @@ class Capture:
 def _check_name(name: str, where: str) -> str:
     if not _NAME_OK.match(name):
         raise UserError(
-            f"{where}: the capture name '{name}' is not usable as a folder name; use letters, digits, '.', '_' or '-' (starting with a letter or digit)."
+            f"{where}: the capture name '{name}' is not usable as a folder name; use letters, digits, '.', '_' or '-' "
+            "(starting with a letter or digit)."
         )
     return name
 
@@ -79,7 +80,10 @@ def read_manifest(path: str | Path) -> list[Capture]:
         rows = list(csv.DictReader(text.splitlines(), delimiter="\t" if p.suffix.lower() == ".tsv" else ","))
         header = [h.strip() for h in (rows[0].keys() if rows else [])]
         if rows and "input" not in header:
-            raise UserError(f"The manifest {p} has no 'input' column (its header is: {', '.join(header)}); add one naming each capture's folder or video.")
+            raise UserError(
+                f"The manifest {p} has no 'input' column (its header is: {', '.join(header)}); add one naming each "
+                "capture's folder or video."
+            )
         for i, row in enumerate(rows, start=2):
             row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
             if not row.get("input"):
@@ -106,13 +110,15 @@ def read_manifest(path: str | Path) -> list[Capture]:
                     sets.append(rest[j + 1])
                     j += 2
                 elif tok.startswith("--set="):
-                    sets.append(tok[len("--set="):])
+                    sets.append(tok[len("--set=") :])
                     j += 1
                 elif not name:
                     name = _check_name(tok, f"{p} line {i}")
                     j += 1
                 else:
-                    raise UserError(f"{p} line {i}: unexpected '{tok}'; a line is INPUT [NAME] [--set stage.param=value ...].")
+                    raise UserError(
+                        f"{p} line {i}: unexpected '{tok}'; a line is INPUT [NAME] [--set stage.param=value ...]."
+                    )
             out.append(Capture(_resolve(inp, base), name, sets))
     if not out:
         raise UserError(f"The manifest {p} lists no capture; write one capture folder or video per line.")
@@ -137,7 +143,9 @@ def normalise(captures: Iterable[Capture | str]) -> list[Capture]:
         if cap.name:
             _check_name(cap.name, f"capture {cap.input}")
             if cap.name in explicit:
-                raise UserError(f"Two captures are named '{cap.name}'; give each capture its own name (one workspace each).")
+                raise UserError(
+                    f"Two captures are named '{cap.name}'; give each capture its own name (one workspace each)."
+                )
             explicit.add(cap.name)
     seen: set[str] = set(explicit)
     for cap in caps:

@@ -34,25 +34,37 @@ class _Progress:
         if kind == "start":
             self.phases = len(info["phases"])
             workers = ", ".join(f"{k} x{v}" for k, v in info["workers"].items())
-            self.echo(f"batch of {len(info['captures'])} captures into {info['root']} on {info['executor']} (workers: {workers})")
+            self.echo(
+                f"batch of {len(info['captures'])} captures into {info['root']} on {info['executor']} (workers: "
+                f"{workers})"
+            )
             for note in info.get("notes") or []:
                 self.echo(f"  note: {note}")
             if enabled():
                 from rich.console import Console
                 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-                self.bar = Progress(TextColumn("  {task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                    transient=True, console=Console(stderr=True))
+                self.bar = Progress(
+                    TextColumn("  {task.description}"),
+                    BarColumn(),
+                    MofNCompleteColumn(),
+                    TimeElapsedColumn(),
+                    transient=True,
+                    console=Console(stderr=True),
+                )
                 self.bar.start()
                 self.task = self.bar.add_task("captures x phases", total=len(info["captures"]) * self.phases)
         elif kind == "phase":
             self.done_phases[info["capture"]] = self.done_phases.get(info["capture"], 0) + 1
             if self.bar is not None:
                 self.bar.update(self.task, advance=1, description=f"{info['capture']}: {info['phase']} done")
-            for note in (info["answer"].get("warnings") or []):
+            for note in info["answer"].get("warnings") or []:
                 self.err(f"Warning: {info['capture']}: {note}")
         elif kind == "retry":
-            self.err(f"Warning: {info['capture']}: the worker {info['worker']} was lost during {info['phase']}; running it again on a fresh worker.")
+            self.err(
+                f"Warning: {info['capture']}: the worker {info['worker']} was lost during {info['phase']}; running it "
+                "again on a fresh worker."
+            )
         elif kind == "capture":
             if self.bar is not None:
                 left = self.phases - self.done_phases.get(info["name"], 0)
@@ -99,8 +111,17 @@ def batch_command(
     progress = _Progress(echo, err)
     try:
         summary: BatchSummary = run_batch(
-            captures, root, config=config, sets=sets, executor=executor, address=address,
-            workers=parse_workers(workers), model_gpus=model_gpus, retries=retries, until=until, on_event=progress,
+            captures,
+            root,
+            config=config,
+            sets=sets,
+            executor=executor,
+            address=address,
+            workers=parse_workers(workers),
+            model_gpus=model_gpus,
+            retries=retries,
+            until=until,
+            on_event=progress,
         )
     finally:
         progress.close()
@@ -116,6 +137,9 @@ def batch_command(
         echo("model loads per worker: " + ", ".join(f"{k} {'/'.join(map(str, v))}" for k, v in sorted(loads.items())))
     echo(f"summary: {summary.root.rstrip('/')}/batch.csv ({summary.seconds:.1f} s)")
     if summary.failed:
-        err(f"{len(summary.failed)} of {len(summary.rows)} captures failed: {', '.join(r['name'] for r in summary.failed)}.")
+        err(
+            f"{len(summary.failed)} of {len(summary.rows)} captures failed: "
+            f"{', '.join(r['name'] for r in summary.failed)}."
+        )
         return 1 if strict else 0
     return 0

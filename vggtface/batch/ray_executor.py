@@ -28,7 +28,9 @@ def _import_ray():
     try:
         import ray
     except ImportError:
-        raise UserError("--executor ray needs Ray: run `pip install 'vggtface[ray]'` (or use --executor local).") from None
+        raise UserError(
+            "--executor ray needs Ray: run `pip install 'vggtface[ray]'` (or use --executor local)."
+        ) from None
     return ray
 
 
@@ -58,7 +60,10 @@ class RayBackend:
             try:
                 ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
             except ConnectionError as exc:
-                raise UserError(f"Cannot connect to the Ray cluster at {address} ({exc}); start it with `ray start --head` or fix --address.") from None
+                raise UserError(
+                    f"Cannot connect to the Ray cluster at {address} ({exc}); start it with `ray start --head` or fix "
+                    "--address."
+                ) from None
             self._owns = True
         res = ray.cluster_resources()
         self.cpus = float(res.get("CPU", 0.0))
@@ -133,7 +138,11 @@ class RayBackend:
         t0 = time.perf_counter()
         actors = []
         for wid, pool in specs:
-            opts = {"num_cpus": 1.0, "num_gpus": 0} if pool == CPU_POOL else {"num_cpus": MODEL_CPUS, "num_gpus": self._gpu_share(model)}
+            opts = (
+                {"num_cpus": 1.0, "num_gpus": 0}
+                if pool == CPU_POOL
+                else {"num_cpus": MODEL_CPUS, "num_gpus": self._gpu_share(model)}
+            )
             actors.append((wid, pool, cls.options(**opts).remote()))
         pids = self._ray.get([a.pid.remote() for _, _, a in actors])
         out = []
@@ -166,7 +175,16 @@ class RayBackend:
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError, ray.exceptions.ObjectLostError):
                 out.append((w, LOST))
             except ray.exceptions.RayError as exc:  # anything else Ray reports: this task failed
-                out.append((w, {"ok": False, "kind": "crash", "error": f"Ray: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}))
+                out.append(
+                    (
+                        w,
+                        {
+                            "ok": False,
+                            "kind": "crash",
+                            "error": f"Ray: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                        },
+                    )
+                )
         return out
 
     def restart(self, worker: RayWorker) -> RayWorker:

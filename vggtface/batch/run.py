@@ -180,10 +180,20 @@ def run_batch(
         else:
             handles = [backend.start(wid, pool) for wid, pool in specs]
         info: dict[str, dict[str, Any]] = {
-            h.id: {"id": h.id, "pool": h.pool, "pids": [h.pid], "tasks": 0, "loads": {}, "start_seconds": None} for h in handles
+            h.id: {"id": h.id, "pool": h.pool, "pids": [h.pid], "tasks": 0, "loads": {}, "start_seconds": None}
+            for h in handles
         }
-        emit("start", {"captures": [c.name for c in caps], "phases": [p.name for p in plan], "workers": counts,
-                       "executor": backend.describe(), "root": root_url, "notes": duplicates})
+        emit(
+            "start",
+            {
+                "captures": [c.name for c in caps],
+                "phases": [p.name for p in plan],
+                "workers": counts,
+                "executor": backend.describe(),
+                "root": root_url,
+                "notes": duplicates,
+            },
+        )
         idle: dict[str, deque] = {p: deque(h for h in handles if h.pool == p) for p in used}
         ready: dict[str, list[_State]] = {p: [] for p in used}
         for st in states:
@@ -212,7 +222,9 @@ def run_batch(
             early = min(queue, key=lambda s: (s.phase, s.index))
             late = max(queue, key=lambda s: (s.phase, -s.index))
             if first_model is not None and early.phase == 0:
-                feeding = len(ready[first_model]) + sum(1 for w, (s, _) in running.items() if s.phase < len(plan) and plan[s.phase].pool == first_model)
+                feeding = len(ready[first_model]) + sum(
+                    1 for w, (s, _) in running.items() if s.phase < len(plan) and plan[s.phase].pool == first_model
+                )
                 if feeding <= counts.get(first_model, 1):  # keep one capture waiting per model pool
                     queue.remove(early)
                     return early
@@ -237,7 +249,9 @@ def run_batch(
                         st.started = time.perf_counter()
                     backend.submit(h, task_for(st))
                     running[h.id] = (st, time.perf_counter() - start)
-                    emit("dispatch", {"capture": st.cap.name, "phase": plan[st.phase].name, "worker": h.id, "pid": h.pid})
+                    emit(
+                        "dispatch", {"capture": st.cap.name, "phase": plan[st.phase].name, "worker": h.id, "pid": h.pid}
+                    )
             for h, answer in backend.wait(0.5):
                 st, t_start = running.pop(h.id)
                 ph = plan[st.phase]
@@ -251,24 +265,50 @@ def run_batch(
                     idle[h.pool].append(fresh)
                     _release_lock(st.url, h.pid)
                     st.lost += 1
-                    summary.timeline.append({"capture": st.cap.name, "phase": ph.name, "pool": ph.pool, "worker": h.id,
-                                             "start": t_start, "end": now, "worker_seconds": None, "lost": True})
+                    summary.timeline.append(
+                        {
+                            "capture": st.cap.name,
+                            "phase": ph.name,
+                            "pool": ph.pool,
+                            "worker": h.id,
+                            "start": t_start,
+                            "end": now,
+                            "worker_seconds": None,
+                            "lost": True,
+                        }
+                    )
                     if st.lost > retries:
-                        st.error = (f"the worker running its {ph.name} phase ({', '.join(ph.stages)}) was lost {st.lost} times "
-                                    f"(killed or out of memory); nothing it left is trusted, re-run the batch to try again.")
+                        st.error = (
+                            f"the worker running its {ph.name} phase ({', '.join(ph.stages)}) was lost {st.lost} times "
+                            f"(killed or out of memory); nothing it left is trusted, re-run the batch to try again."
+                        )
                         finish(st, "failed")
                     else:
-                        emit("retry", {"capture": st.cap.name, "phase": ph.name, "worker": h.id, "reason": "worker lost"})
+                        emit(
+                            "retry", {"capture": st.cap.name, "phase": ph.name, "worker": h.id, "reason": "worker lost"}
+                        )
                         ready[h.pool].append(st)
                     continue
                 idle[h.pool].append(h)
                 w["tasks"] += 1
                 loads = answer.get("loads") or {}
                 w.setdefault("_loads_by_pid", {})[answer.get("pid", h.pid)] = loads
-                w["loads"] = {k: sum(d.get(k, 0) for d in w["_loads_by_pid"].values()) for k in {k for d in w["_loads_by_pid"].values() for k in d}}
-                summary.timeline.append({"capture": st.cap.name, "phase": ph.name, "pool": ph.pool, "worker": h.id,
-                                         "start": t_start, "end": now, "worker_seconds": answer.get("seconds"),
-                                         "cpu_seconds": answer.get("cpu_seconds")})
+                w["loads"] = {
+                    k: sum(d.get(k, 0) for d in w["_loads_by_pid"].values())
+                    for k in {k for d in w["_loads_by_pid"].values() for k in d}
+                }
+                summary.timeline.append(
+                    {
+                        "capture": st.cap.name,
+                        "phase": ph.name,
+                        "pool": ph.pool,
+                        "worker": h.id,
+                        "start": t_start,
+                        "end": now,
+                        "worker_seconds": answer.get("seconds"),
+                        "cpu_seconds": answer.get("cpu_seconds"),
+                    }
+                )
                 emit("phase", {"capture": st.cap.name, "phase": ph.name, "answer": answer})
                 st.warnings.extend(answer.get("warnings") or [])
                 if not answer.get("ok"):

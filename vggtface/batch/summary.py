@@ -21,7 +21,20 @@ from vggtface.errors import UserError
 from vggtface.stages import ORDER
 
 CSV_NAME = "batch.csv"
-COLUMNS: list[str] = ["name", "status", "attempts", "seconds", *(f"s_{s}" for s in ORDER), "ran", "rmse_px", "warnings", "mesh", "workspace", "input", "error"]
+COLUMNS: list[str] = [
+    "name",
+    "status",
+    "attempts",
+    "seconds",
+    *(f"s_{s}" for s in ORDER),
+    "ran",
+    "rmse_px",
+    "warnings",
+    "mesh",
+    "workspace",
+    "input",
+    "error",
+]
 
 
 @dataclass

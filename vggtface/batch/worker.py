@@ -76,7 +76,13 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
             **base,
             "ok": True,
             "outcomes": [
-                {"stage": o.stage, "plugin": o.plugin, "fingerprint": o.fingerprint, "status": o.status, "seconds": float(o.seconds)}
+                {
+                    "stage": o.stage,
+                    "plugin": o.plugin,
+                    "fingerprint": o.fingerprint,
+                    "status": o.status,
+                    "seconds": float(o.seconds),
+                }
                 for o in mine
             ],
             "config": pipe.config,
@@ -87,13 +93,27 @@ def run_phase(task: dict[str, Any]) -> dict[str, Any]:
             **_facts(mine),
         }
     except UserError as exc:
-        return {**base, "ok": False, "kind": "user", "error": str(exc), "warnings": warnings, "loads": load_counts(),
-                "seconds": time.perf_counter() - start}
+        return {
+            **base,
+            "ok": False,
+            "kind": "user",
+            "error": str(exc),
+            "warnings": warnings,
+            "loads": load_counts(),
+            "seconds": time.perf_counter() - start,
+        }
     except Exception as exc:  # a plugin bug: reported for this capture, the batch goes on
         last = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
         where = f" at {os.path.basename(last.filename)}:{last.lineno}" if last else ""
-        return {**base, "ok": False, "kind": "crash", "error": f"{type(exc).__name__}: {exc}{where}", "warnings": warnings,
-                "loads": load_counts(), "seconds": time.perf_counter() - start}
+        return {
+            **base,
+            "ok": False,
+            "kind": "crash",
+            "error": f"{type(exc).__name__}: {exc}{where}",
+            "warnings": warnings,
+            "loads": load_counts(),
+            "seconds": time.perf_counter() - start,
+        }
 
 
 def serve(conn) -> None:

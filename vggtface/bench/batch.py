@@ -102,17 +102,28 @@ def main(argv: list[str] | None = None) -> int:
         sets += ["geometry=oracle"]
     else:
         ckpt = _tiny_checkpoint(work / "vggt-tiny.safetensors")
-        sets += [f"geometry.weights={ckpt}", "geometry.preset=tiny", "geometry.device=cpu", f"geometry.image_size={args.image_size}",
-                 "solve.max_reproj_error=1e6", "solve.min_inliers=1"]
+        sets += [
+            f"geometry.weights={ckpt}",
+            "geometry.preset=tiny",
+            "geometry.device=cpu",
+            f"geometry.image_size={args.image_size}",
+            "solve.max_reproj_error=1e6",
+            "solve.min_inliers=1",
+        ]
     caps = []
     t0 = time.perf_counter()
     for i in range(args.captures):
         folder = work / "captures" / f"s{i:02d}"
         if not (folder / "synthetic.npz").exists():
-            make_synthetic_capture(folder, views=args.views, size=args.size, seed=i + 1, template_sets=["template.subdivision=0"])
+            make_synthetic_capture(
+                folder, views=args.views, size=args.size, seed=i + 1, template_sets=["template.subdivision=0"]
+            )
         caps.append(folder)
-    print(f"{args.captures} captures x {args.views} views at {args.size} px made in {time.perf_counter() - t0:.1f} s; "
-          f"geometry={args.geometry}; {os.cpu_count()} cores", flush=True)
+    print(
+        f"{args.captures} captures x {args.views} views at {args.size} px made in {time.perf_counter() - t0:.1f} s; "
+        f"geometry={args.geometry}; {os.cpu_count()} cores",
+        flush=True,
+    )
 
     rows = []
     for name in [e.strip() for e in args.executors.split(",") if e.strip()]:
@@ -122,14 +133,34 @@ def main(argv: list[str] | None = None) -> int:
         if name == "loop":
             failed = 0
             for folder in caps:
-                cmd = [sys.executable, "-m", "vggtface", "run", str(folder), "-w", str(root / folder.name), "--until", "mesh"]
+                cmd = [
+                    sys.executable,
+                    "-m",
+                    "vggtface",
+                    "run",
+                    str(folder),
+                    "-w",
+                    str(root / folder.name),
+                    "--until",
+                    "mesh",
+                ]
                 for s in sets:
                     cmd += ["--set", s]
                 proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "VGGTFACE_QUIET": "1"})
                 failed += proc.returncode != 0
             wall = time.perf_counter() - start
-            rows.append({"executor": "loop of run", "wall": wall, "failed": failed, "startup": None, "sched": None, "runner": None,
-                         "overlap": None, "cpu": _cpu_since(kids)})
+            rows.append(
+                {
+                    "executor": "loop of run",
+                    "wall": wall,
+                    "failed": failed,
+                    "startup": None,
+                    "sched": None,
+                    "runner": None,
+                    "overlap": None,
+                    "cpu": _cpu_since(kids),
+                }
+            )
         else:
             summary = run_batch([str(c) for c in caps], root, sets=sets, executor=name, until="mesh")
             wall = time.perf_counter() - start
@@ -138,20 +169,35 @@ def main(argv: list[str] | None = None) -> int:
             compute = sum(float(r.get(f"s_{s}") or 0.0) for r in summary.rows for s in r.get("ran", "").split())
             runner = (sum(t["worker_seconds"] for t in tasks) - compute) / len(caps)
             startup = max((w["start_seconds"] or 0.0) for w in summary.workers)
-            rows.append({"executor": f"batch --executor {name}", "wall": wall, "failed": len(summary.failed),
-                         "startup": startup / len(caps), "sched": sched, "runner": runner, "overlap": overlap_share(summary.timeline),
-                         # local: every worker process is our child (start-up included); Ray: the tasks' CPU only
-                         "cpu": _cpu_since(kids) if name == "local" else sum(t.get("cpu_seconds") or 0.0 for t in tasks)})
+            rows.append(
+                {
+                    "executor": f"batch --executor {name}",
+                    "wall": wall,
+                    "failed": len(summary.failed),
+                    "startup": startup / len(caps),
+                    "sched": sched,
+                    "runner": runner,
+                    "overlap": overlap_share(summary.timeline),
+                    # local: every worker process is our child (start-up included); Ray: the tasks' CPU only
+                    "cpu": _cpu_since(kids) if name == "local" else sum(t.get("cpu_seconds") or 0.0 for t in tasks),
+                }
+            )
         print(f"  {rows[-1]['executor']}: {wall:.1f} s", flush=True)
 
     loop = next((r["wall"] for r in rows if r["executor"] == "loop of run"), None)
     fmt = lambda v, f: "" if v is None else f.format(v)  # noqa: E731
-    print(f"\n{'executor':<24}{'wall s':>8}{'capt/min':>9}{'speed-up':>9}{'cpu s':>8}{'failed':>7}"
-          f"{'start/capt s':>13}{'sched/capt s':>13}{'runner/capt s':>14}{'model||solve':>13}")
+    print(
+        f"\n{'executor':<24}{'wall s':>8}{'capt/min':>9}{'speed-up':>9}{'cpu s':>8}{'failed':>7}"
+        f"{'start/capt s':>13}{'sched/capt s':>13}{'runner/capt s':>14}{'model||solve':>13}"
+    )
     for r in rows:
-        print(f"{r['executor']:<24}{r['wall']:8.1f}{60 * args.captures / r['wall']:9.2f}{fmt(loop and loop / r['wall'], '{:8.2f}x'):>9}"
-              f"{fmt(r['cpu'], '{:.0f}'):>8}{r['failed']:>7}{fmt(r['startup'], '{:.2f}'):>13}{fmt(r['sched'], '{:.3f}'):>13}{fmt(r['runner'], '{:.2f}'):>14}"
-              f"{fmt(r['overlap'], '{:.0%}'):>13}")
+        print(
+            f"{r['executor']:<24}{r['wall']:8.1f}{60 * args.captures / r['wall']:9.2f}"
+            f"{fmt(loop and loop / r['wall'], '{:8.2f}x'):>9}"
+            f"{fmt(r['cpu'], '{:.0f}'):>8}{r['failed']:>7}{fmt(r['startup'], '{:.2f}'):>13}"
+            f"{fmt(r['sched'], '{:.3f}'):>13}{fmt(r['runner'], '{:.2f}'):>14}"
+            f"{fmt(r['overlap'], '{:.0%}'):>13}"
+        )
     return 0
 
 

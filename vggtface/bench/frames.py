@@ -36,7 +36,9 @@ def contact_sheet(images: np.ndarray, labels: list[str], cols: int = 4, tile: in
         small = cv2.resize(img, (tile, tile), interpolation=cv2.INTER_AREA)
         y, x = r * (tile + pad), c * tile
         sheet[y : y + tile, x : x + tile] = small
-        cv2.putText(sheet, labels[i][:34], (x + 4, y + tile + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(
+            sheet, labels[i][:34], (x + 4, y + tile + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA
+        )
     return sheet
 
 

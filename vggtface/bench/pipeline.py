@@ -81,7 +81,11 @@ def _byte_compile() -> None:
     """Byte-compile the project's modules (vggtface, its plugins and stages) in place."""
     import compileall
 
-    for folder in {Path(vggtface.__file__).parent, *map(Path, vggtface.plugins.__path__), *map(Path, vggtface.stages.__path__)}:
+    for folder in {
+        Path(vggtface.__file__).parent,
+        *map(Path, vggtface.plugins.__path__),
+        *map(Path, vggtface.stages.__path__),
+    }:
         compileall.compile_dir(str(folder), quiet=1)
 
 
@@ -100,7 +104,17 @@ def _config(args, capture: Path, layout: Path | None) -> dict:
 
 def _cli(cfg: dict, workspace: Path, env: dict) -> tuple[float, subprocess.CompletedProcess]:
     """Wall seconds of ``vggtface run ... --until mesh`` in a new process."""
-    cmd = [sys.executable, "-m", "vggtface", "run", str(cfg["frames"]["input"]), "-w", str(workspace), "--until", "mesh"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "vggtface",
+        "run",
+        str(cfg["frames"]["input"]),
+        "-w",
+        str(workspace),
+        "--until",
+        "mesh",
+    ]
     for stage, entry in cfg.items():
         cmd += ["--set", f"{stage}={entry['plugin']}"]
         cmd += [x for k, v in entry.items() if k not in ("plugin", "input") for x in ("--set", f"{stage}.{k}={v}")]
@@ -139,8 +153,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--level", default="typical", help="oracle noise level (--inputs oracle)")
     ap.add_argument("--solve", default="ceres-topba")
     ap.add_argument("--out", default="/tmp/vggtface-bench-pipeline")
-    ap.add_argument("--repeat", type=int, default=3, help="runs of the geometry half (the first run, then forced re-runs) whose median is reported")
-    ap.add_argument("--runs", type=int, default=3, help="timed whole `vggtface run`s (new process, new workspace) whose median is reported; 0: none")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="runs of the geometry half (the first run, then forced re-runs) whose median is reported",
+    )
+    ap.add_argument(
+        "--runs",
+        type=int,
+        default=3,
+        help="timed whole `vggtface run`s (new process, new workspace) whose median is reported; 0: none",
+    )
     ap.add_argument("--detail", type=int, default=16, help="the view count whose per-artifact table is printed")
     args = ap.parse_args(argv)
 
@@ -158,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = []
     for views in args.views:
         speed = _speed()
-        capture = make_synthetic_capture(out / f"capture-{views}", template=args.template, template_sets=args.template_sets, views=views, seed=0)
+        capture = make_synthetic_capture(
+            out / f"capture-{views}", template=args.template, template_sets=args.template_sets, views=views, seed=0
+        )
         layout = None
         if args.inputs == "imported":
             layout = write_layout(out / f"official-{views}", load_capture(capture), "blobs", "typical", 0)
@@ -176,9 +202,15 @@ def main(argv: list[str] | None = None) -> int:
         if views == args.detail:
             rows = _detail(outcomes, out)
             print(f"\n{views} views ({args.inputs} inputs, {args.template}), per artifact; load average {_load()}")
-            print(f"{'stage':<10}{'plugin':<18}{'run s':>8}{'write s':>9}{'read s':>8}{'size MB':>9}{'disk MB':>9}  recomputed on read")
+            print(
+                f"{'stage':<10}{'plugin':<18}{'run s':>8}{'write s':>9}{'read s':>8}{'size MB':>9}{'disk MB':>9}  "
+                "recomputed on read"
+            )
             for stage, plugin, run_s, write_s, read_s, size, disk, derived in rows:
-                print(f"{stage:<10}{plugin:<18}{run_s:>8.3f}{write_s:>9.3f}{read_s:>8.3f}{size / 1e6:>9.2f}{disk / 1e6:>9.2f}  {', '.join(derived)}")
+                print(
+                    f"{stage:<10}{plugin:<18}{run_s:>8.3f}{write_s:>9.3f}{read_s:>8.3f}"
+                    f"{size / 1e6:>9.2f}{disk / 1e6:>9.2f}  {', '.join(derived)}"
+                )
             print("errors (mm): " + ", ".join(f"{k} {v:.3f}" for k, v in errs.items()))
         wall, first, cached_s = [], float("nan"), float("nan")
         if args.runs > 0:
@@ -202,14 +234,24 @@ def main(argv: list[str] | None = None) -> int:
 
 def _table(args, summary: list[tuple]) -> None:
     """The per-view-count table (printed again after every view count, so a cut run keeps its rows)."""
-    print(f"\ngeometry half (median of {args.repeat}) and whole runs (median of {args.runs}), {args.inputs} inputs, seconds; load average {_load()}")
-    head = "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB | speed s |"
+    print(
+        f"\ngeometry half (median of {args.repeat}) and whole runs (median of {args.runs}), {args.inputs} inputs, "
+        f"seconds; load average {_load()}"
+    )
+    head = (
+        "| views | " + " | ".join(HALF) + " | half | whole run | first run | cached re-run | workspace MB | speed s |"
+    )
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for views, med, wall, first, cached_s, size, disk, speed in summary:
         whole = f"{statistics.median(wall):.2f}" if wall else "-"
-        print(f"| {views} | " + " | ".join(f"{med[st]:.3f}" for st in HALF) + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} "
-              f"| {size / 1e6:.1f} ({disk / 1e6:.1f}) | {speed:.3f} |", flush=True)
+        print(
+            f"| {views} | "
+            + " | ".join(f"{med[st]:.3f}" for st in HALF)
+            + f" | {sum(med.values()):.3f} | {whole} | {first:.2f} | {cached_s:.2f} "
+            f"| {size / 1e6:.1f} ({disk / 1e6:.1f}) | {speed:.3f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -140,7 +140,8 @@ def _fmt(value: Any) -> str:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """A plain-text table plus lean/keep-all ratios per view count."""
-    cols = ["preset", "device", "dtype", "views", "mode", "seconds", "cpu_seconds", "model_mb", "activation_mb", "peak_rss_mb"]
+    cols = ["preset", "device", "dtype", "views", "mode", "seconds", "cpu_seconds"]
+    cols += ["model_mb", "activation_mb", "peak_rss_mb"]
     if any("peak_gpu_mb" in r for r in rows):
         cols += ["model_gpu_mb", "activation_gpu_mb", "peak_gpu_mb"]
     if any("error" in r for r in rows):
@@ -151,7 +152,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     lines.append("  ".join("-" * w for w in widths))
     lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)) for b in body]
     key = "activation_gpu_mb" if any("activation_gpu_mb" in r for r in rows) else "activation_mb"
-    for (preset, dtype, views) in sorted({(r["preset"], r["dtype"], r["views"]) for r in rows if "error" not in r}):
+    for preset, dtype, views in sorted({(r["preset"], r["dtype"], r["views"]) for r in rows if "error" not in r}):
         pair = {r["mode"]: r for r in rows if (r["preset"], r["dtype"], r["views"]) == (preset, dtype, views)}
         lean, full = pair.get("lean"), pair.get("keep-all")
         if lean and full and lean.get(key) and full.get(key):
@@ -177,7 +178,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--size", type=int, default=518, help="square input size in pixels")
     ap.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda", "mps"])
     ap.add_argument(
-        "--dtype", nargs="+", default=["float32"], choices=["float32", "bfloat16", "float16"],
+        "--dtype",
+        nargs="+",
+        default=["float32"],
+        choices=["float32", "bfloat16", "float16"],
         help="weights precision on CPU; autocast precision on CUDA",
     )
     ap.add_argument("--mode", default="both", choices=["lean", "keep-all", "both"])
@@ -201,7 +205,7 @@ def main(argv: list[str]) -> int:
     modes = ["build"] if args.build_only else (["lean", "keep-all"] if args.mode == "both" else [args.mode])
     specs = []
     for dtype in args.dtype:
-        for views in ([0] if args.build_only else args.views):
+        for views in [0] if args.build_only else args.views:
             for mode in modes:
                 specs.append(
                     {

@@ -46,10 +46,34 @@ class DriftLevel:
 
 
 DRIFT_LEVELS = {
-    "typical": DriftLevel(orbit_deg=0.25, depth_gain=0.004, depth_offset=0.003, focal=0.03, focal_view=0.008,
-                          uv_rot_deg=0.4, uv_scale=0.006, uv_shift_mm=0.8, rim_lag_mm=2.0, mirror=2, isolated=0.01, mask_offset=1.5),
-    "hard": DriftLevel(orbit_deg=0.5, depth_gain=0.008, depth_offset=0.006, focal=0.05, focal_view=0.015,
-                       uv_rot_deg=0.8, uv_scale=0.012, uv_shift_mm=1.6, rim_lag_mm=3.5, mirror=4, isolated=0.02, mask_offset=2.5),
+    "typical": DriftLevel(
+        orbit_deg=0.25,
+        depth_gain=0.004,
+        depth_offset=0.003,
+        focal=0.03,
+        focal_view=0.008,
+        uv_rot_deg=0.4,
+        uv_scale=0.006,
+        uv_shift_mm=0.8,
+        rim_lag_mm=2.0,
+        mirror=2,
+        isolated=0.01,
+        mask_offset=1.5,
+    ),
+    "hard": DriftLevel(
+        orbit_deg=0.5,
+        depth_gain=0.008,
+        depth_offset=0.006,
+        focal=0.05,
+        focal_view=0.015,
+        uv_rot_deg=0.8,
+        uv_scale=0.012,
+        uv_shift_mm=1.6,
+        rim_lag_mm=3.5,
+        mirror=4,
+        isolated=0.02,
+        mask_offset=2.5,
+    ),
 }
 
 
@@ -137,5 +161,13 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_drift_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``drift`` observations in the official layout. Returns the folder."""
-    info = {"family": "drift", "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(DRIFT_LEVELS[level])}
-    return write_official_layout(out_dir, capture, drift_geometry(capture, level, seed), drift_uv(capture, level, seed), info)
+    info = {
+        "family": "drift",
+        "level": level,
+        "seed": int(seed),
+        "shape_scale": shape_scale,
+        "magnitudes": asdict(DRIFT_LEVELS[level]),
+    }
+    return write_official_layout(
+        out_dir, capture, drift_geometry(capture, level, seed), drift_uv(capture, level, seed), info
+    )

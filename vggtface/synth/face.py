@@ -138,7 +138,9 @@ def person_deformation(vertices: np.ndarray, frame: FaceFrame, rng: np.random.Ge
     return local @ axes + frame.center
 
 
-def hotspots(uvs: np.ndarray, faces: np.ndarray, regions: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def hotspots(
+    uvs: np.ndarray, faces: np.ndarray, regions: dict[str, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """UV points [K,2] near which UV predictions err more, and which of them belong to the mouth
     (bool [K]; the others are eyes): eye and mouth regions where given, else the vertices of the
     template's holes (boundary loops other than the outer rim; the lowest of three is the mouth),
@@ -157,7 +159,6 @@ def hotspots(uvs: np.ndarray, faces: np.ndarray, regions: dict[str, np.ndarray] 
         if len(loops) >= 3:
             lowest = int(np.argmax([uv[loop, 1].mean() for loop in loops[:3]]))
             start = sum(len(loop) for loop in loops[:lowest])
-            label[start:start + len(loops[lowest])] = True
+            label[start : start + len(loops[lowest])] = True
         return uv[idx], label
     return _DEFAULT_HOTSPOTS_UV.copy(), np.array([False, False, True])
-

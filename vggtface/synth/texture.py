@@ -53,7 +53,11 @@ def render_textured(capture: SyntheticCapture, texture: np.ndarray, gains: np.nd
     grey ``background``. Same cameras and pixel convention as the capture."""
     n = capture.views
     s = capture.size
-    g = np.ones((n, 3)) if gains is None else np.broadcast_to(np.asarray(gains, dtype=np.float64).reshape(n, -1), (n, 3))
+    g = (
+        np.ones((n, 3))
+        if gains is None
+        else np.broadcast_to(np.asarray(gains, dtype=np.float64).reshape(n, -1), (n, 3))
+    )
     out = np.full((n, s, s, 3), background, dtype=np.uint8)
     for i in range(n):
         xc = to_camera(capture.vertices_gt, capture.extrinsic[i])

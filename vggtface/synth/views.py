@@ -60,17 +60,26 @@ def scaled_focal(intrinsic: np.ndarray, factor: float) -> np.ndarray:
     return k
 
 
-def unit_scene(depth: np.ndarray, conf: np.ndarray, intr: np.ndarray, extr: np.ndarray, surface: np.ndarray) -> dict[str, np.ndarray]:
+def unit_scene(
+    depth: np.ndarray, conf: np.ndarray, intr: np.ndarray, extr: np.ndarray, surface: np.ndarray
+) -> dict[str, np.ndarray]:
     """The reported scene in view 0's frame, scaled so that the points of ``surface`` (bool
     [V,h,w]) unprojected from ``depth`` lie at a mean distance 1 from the origin: float32 depth,
     depth_conf [V,h,w], extrinsic [V,3,4], intrinsic [V,3,3] (as a VGGT-like npz)."""
     extr, _ = rebase(extr, np.zeros((1, 3)))
     size = depth.shape[-1]
     pix = pixel_centers(size, size)
-    norms = [np.linalg.norm(unproject_pixels(pix[surface[i]], depth[i][surface[i]], intr[i], extr[i]), axis=1)
-             for i in range(len(depth)) if surface[i].any()]
+    norms = [
+        np.linalg.norm(unproject_pixels(pix[surface[i]], depth[i][surface[i]], intr[i], extr[i]), axis=1)
+        for i in range(len(depth))
+        if surface[i].any()
+    ]
     scale = 1.0 / float(np.concatenate(norms).mean()) if norms else 1.0
     extr[:, :, 3] *= scale
     depth = depth * scale
-    return {"depth": depth.astype(np.float32), "depth_conf": conf.astype(np.float32),
-            "extrinsic": extr.astype(np.float32), "intrinsic": intr.astype(np.float32)}
+    return {
+        "depth": depth.astype(np.float32),
+        "depth_conf": conf.astype(np.float32),
+        "extrinsic": extr.astype(np.float32),
+        "intrinsic": intr.astype(np.float32),
+    }

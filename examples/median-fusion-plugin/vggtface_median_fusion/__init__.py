@@ -31,6 +31,11 @@ class MedianFusion(Plugin):
             med = np.nanmedian(masked, axis=0)
         med[~seen] = 0.0
         if seen.sum() < 3:
-            raise UserError(f"Only {int(seen.sum())} vertices are seen by at least fusion.min_views={params.min_views} views; lower fusion.min_views.")
+            raise UserError(
+                f"Only {int(seen.sum())} vertices are seen by at least fusion.min_views={params.min_views} views; "
+                "lower fusion.min_views."
+            )
         points = fill_from_template(med, seen, inputs["template"]["vertices"].astype(np.float64))
-        return Result(arrays={"points": points.astype(np.float32), "seen": seen}, attrs={"vertices_seen": int(seen.sum())})
+        return Result(
+            arrays={"points": points.astype(np.float32), "seen": seen}, attrs={"vertices_seen": int(seen.sum())}
+        )
