@@ -16,6 +16,7 @@ TOPICS = {
     "imports_layout": "where the project's imports sit (module top or function)",
     "layers": "which way the project's imports point",
     "contributing": "CONTRIBUTING.md names real files and names in them",
+    "readme": "the README's commands parse",
     "packaging": "pyproject.toml against the tree (packages, entry points, version)",
     "tests_mirror": "this file",
 }

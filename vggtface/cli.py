@@ -668,8 +668,7 @@ def batch(
     ),
     offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in
-    ROOT/batch.csv."""
+    """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; summary in ROOT/batch.csv."""
     _go_offline(offline)
     from vggtface.batch.command import batch_command
 
