@@ -186,3 +186,22 @@ def test_help_lists_the_verbs():
     } <= listed  # each as a command of the panel
     for verb in ("run", "stage", "plugins", "inspect", "demo", "eval", "synth"):
         assert main([verb, "--help"]) == 0, verb  # and each answers its own --help
+
+
+def test_the_bug_line_names_the_tracker_of_the_installed_metadata(monkeypatch):
+    import importlib.metadata
+
+    from vggtface import cli
+
+    class Meta:
+        def __init__(self, urls):
+            self.urls = urls
+
+        def get_all(self, key):
+            return self.urls if key == "Project-URL" else None
+
+    urls = ["Homepage, https://example.org/vggtface", "Issues, https://example.org/vggtface/issues"]
+    monkeypatch.setattr(importlib.metadata, "metadata", lambda name: Meta(urls))
+    assert cli._issues_url() == "https://example.org/vggtface/issues"
+    monkeypatch.setattr(importlib.metadata, "metadata", lambda name: Meta(urls[:1]))
+    assert cli._issues_url() == cli.ISSUES_PLACEHOLDER
