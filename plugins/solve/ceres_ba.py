@@ -58,9 +58,7 @@ def ceres_backend(
 
 def ceres_ba(problem: SolveProblem, params: CeresBAParams) -> Solution:
     """The w/o-Laplacian bundle adjustment (see the module doc)."""
-    backend = ceres_backend(
-        problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance, params.trust_region
-    )
+    backend = ceres_backend(problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance, params.trust_region)
     return solve_rounds(problem, params, "ceres-ba", backend)
 
 
