@@ -71,7 +71,9 @@ def make_synthetic_capture(
     template_cfg = _template_config(template, [s for s in template_sets if s.startswith("template")])
     arrays = load_template_arrays(template_cfg)
     regions = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("regions/")}
-    capture = make_capture(arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions)
+    capture = make_capture(
+        arrays["vertices"], arrays["faces"], arrays["uvs"], views=views, seed=seed, size=size, regions=regions
+    )
     capture.template = template_record(template_cfg)
     out = Path(out)
     write_capture(capture, out)
@@ -119,7 +121,9 @@ def check_existing_capture(capture_dir: Path, views: int, seed: int, template: s
                         f"asked for, or give another output folder.")
 
 
-def demo_config(capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]) -> dict[str, Any]:
+def demo_config(
+    capture_dir: Path, template_cfg: dict[str, Any], level: str, seed: int, sets: Iterable[str]
+) -> dict[str, Any]:
     base = {
         "template": template_cfg,
         "frames": {"plugin": "auto", "input": str(capture_dir.resolve())},
@@ -191,4 +195,7 @@ def run_demo(
         if name.startswith("mesh."):
             echo(f"  output: {mesh.file_path(name)}")
     echo(f"done in {total:.1f} s; inspect with: vggtface inspect {out / 'workspace'}")
-    return {"errors": errs, "stages": {o.stage: {"plugin": o.plugin, "status": o.status, "seconds": o.seconds} for o in outcomes}}
+    return {
+        "errors": errs,
+        "stages": {o.stage: {"plugin": o.plugin, "status": o.status, "seconds": o.seconds} for o in outcomes},
+    }

@@ -266,7 +266,10 @@ def read_weights(path: str | os.PathLike, trust: bool = False, config: Mapping |
 
 
 def convert_to_safetensors(
-    src: str | os.PathLike, out: str | os.PathLike, trust: bool = False, check: Callable[[dict, dict], Any] | None = None
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    trust: bool = False,
+    check: Callable[[dict, dict], Any] | None = None,
 ) -> dict:
     """Write the weights of checkpoint ``src`` and its config (JSON metadata) to ``out``.
 
@@ -301,7 +304,8 @@ def convert_to_safetensors(
         from safetensors.torch import save_file
 
         try:
-            save_file(tensors, str(partial), metadata={FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)})
+            metadata = {FORMAT_KEY: FORMAT, CONFIG_KEY: json.dumps(cfg, sort_keys=True)}
+            save_file(tensors, str(partial), metadata=metadata)
         except Exception as exc:  # safetensors' own error type wraps the OSError (disk full, ...)
             if type(exc).__name__ != "SafetensorError":
                 raise
@@ -311,5 +315,9 @@ def convert_to_safetensors(
         os.replace(partial, out)
     finally:
         partial.unlink(missing_ok=True)
-    return {"tensors": len(tensors), "values": sum(t.numel() for t in tensors.values()), "bytes": out.stat().st_size,
-            "checked": checked}
+    return {
+        "tensors": len(tensors),
+        "values": sum(t.numel() for t in tensors.values()),
+        "bytes": out.stat().st_size,
+        "checked": checked,
+    }
