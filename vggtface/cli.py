@@ -564,7 +564,7 @@ MESH_FILE = "<ws>/mesh/<run>.zarr/files/mesh.ply"
 @app.command("eval")
 def eval_(
     mesh: Path = typer.Argument(..., help="Mesh to evaluate (PLY/OBJ)."),
-    gt: Path = typer.Option(..., "--gt", help="Ground-truth mesh (PLY/OBJ), metres."),
+    gt: Path = typer.Option(..., "--gt", help="Ground-truth mesh (PLY/OBJ), in the unit --gt-unit names."),
     json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the metrics as JSON."),
     samples: int = typer.Option(20000, "--samples", min=100, help="Area-uniform chamfer samples per surface."),
     gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
