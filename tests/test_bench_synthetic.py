@@ -102,19 +102,23 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 def test_family_summary_ratios_and_the_worst_family_choice():
     from vggtface.bench.synthetic import choose, family_summary
 
-    def row(fam, case, solver, ch, pv=1.0):
-        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv, "seconds": 1.0}
+    def row(fam, case, solver, ch, pv=1.0, flipped=0.0):
+        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv, "seconds": 1.0,
+                "flipped_percent": flipped}
 
     rows = [
         row("a", "x", "alternating", 1.0), row("a", "y", "alternating", 2.0),
         row("b", "x", "alternating", 1.0),
         row("a", "x", "s1", 0.5), row("a", "y", "s1", 1.0), row("b", "x", "s1", 1.2),  # great on a, bad on b
-        row("a", "x", "s2", 0.8), row("a", "y", "s2", 1.6), row("b", "x", "s2", 0.9),  # even
+        row("a", "x", "s2", 0.8, 0.5, 1.0), row("a", "y", "s2", 1.6, 1.5, 3.0), row("b", "x", "s2", 0.9),  # even
     ]
     summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
     assert summary[("a", "s1")]["ratio_mean"] == pytest.approx(0.5)
     assert summary[("b", "s1")]["ratio_worst"] == pytest.approx(1.2)
     assert summary[("all", "s2")]["ratio_mean"] == pytest.approx((0.8 + 0.8 + 0.9) / 3)
+    # per-vertex and flipped faces beside the chamfer: mean and worst case
+    assert summary[("a", "s2")]["per_vertex_ratio"] == pytest.approx(1.0) and summary[("a", "s2")]["per_vertex_ratio_worst"] == pytest.approx(1.5)
+    assert summary[("a", "s2")]["flipped_percent"] == pytest.approx(2.0) and summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"

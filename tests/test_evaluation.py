@@ -14,6 +14,7 @@ from vggtface.evaluation import (
     closest_point_on_triangles,
     closest_points_on_mesh,
     evaluate,
+    flipped_faces,
     icp_align,
     per_vertex_error_mm,
     similarity_align,
@@ -138,6 +139,27 @@ def test_evaluate_files_index_uv_and_icp(face, tmp_path):
     icp = evaluate(tmp_path / "nouv.npz", tmp_path / "gt.ply", samples=4000)
     assert icp["correspondence"] == "icp" and "per_vertex_mean_mm" not in icp
     assert icp["icp_rms_mm"] < 1e-3 and icp["chamfer_mean_mm"] < 1e-3
+
+
+def test_flipped_faces_are_the_faces_a_fold_turns_over(face, tmp_path):
+    """An interior vertex dragged past a neighbour of its 1-ring folds its fan: only faces of
+    that fan flip, a similarity flips none, and the file evaluation reports their share."""
+    v, f, uv = face["vertices"].astype(np.float64), face["faces"], face["uvs"]
+    assert not flipped_faces(v, v, f).any()
+    assert not flipped_faces(_similar(v), _similar(v), f).any()
+    counts = np.bincount(f.ravel(), minlength=len(v))
+    interior = np.flatnonzero(counts == 6)
+    j = int(interior[len(interior) // 2])
+    fan = np.flatnonzero((f == j).any(1))
+    k = int(next(x for x in f[fan[0]] if x != j))
+    folded = v.copy()
+    folded[j] = v[j] + 2.5 * (v[k] - v[j])
+    got = flipped_faces(folded, v, f)
+    assert 1 <= got.sum() < len(fan) and set(np.flatnonzero(got)) <= set(fan)
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uv))
+    (tmp_path / "folded.obj").write_bytes(obj_bytes(_similar(folded), f, uv))
+    row = evaluate(tmp_path / "folded.obj", tmp_path / "gt.ply", samples=2000)
+    assert row["flipped_faces_percent"] == pytest.approx(100.0 * got.sum() / len(f))
 
 
 def test_evaluate_user_errors(face, tmp_path):

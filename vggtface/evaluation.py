@@ -200,6 +200,18 @@ def per_vertex_error_mm(pred: np.ndarray, gt: np.ndarray, *, align: bool = True,
     return np.linalg.norm(p - np.asarray(gt, dtype=np.float64), axis=1) * 1000.0 * gt_unit_m
 
 
+def flipped_faces(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces [F] (bool) whose normal points against the same face of the ground truth: pred and
+    gt [N,3] are corresponding vertices, already aligned (a similarity keeps orientation), faces
+    [F,3] index both. A face of zero area on either side counts as flipped (a fold's edge)."""
+    p = np.asarray(pred, dtype=np.float64)
+    g = np.asarray(gt, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n_p = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    n_g = np.cross(g[f[:, 1]] - g[f[:, 0]], g[f[:, 2]] - g[f[:, 0]])
+    return np.einsum("ij,ij->i", n_p, n_g) <= 0.0
+
+
 def chamfer_mm(
     pred_vertices: np.ndarray,
     pred_faces: np.ndarray,
@@ -397,8 +409,8 @@ def evaluate(
     the matched vertices only (so removed regions do not count as missing surface).
 
     Returns a flat, JSON-serialisable dict: ``correspondence``, vertex counts, ``scale`` (of
-    the alignment), ``per_vertex_{mean,median,std,rmse,max}_mm`` (with correspondences) or
-    ``icp_rms_mm``, and ``chamfer_*_mm`` (see :func:`chamfer_mm`). ``return_errors`` adds
+    the alignment), ``per_vertex_{mean,median,std,rmse,max}_mm`` and ``flipped_faces_percent``
+    (faces whose normal points against the ground truth's; with correspondences) or ``icp_rms_mm``, and ``chamfer_*_mm`` (see :func:`chamfer_mm`). ``return_errors`` adds
     ``per_vertex_errors_mm`` (array [N'], None for icp).
     """
     pred = load_mesh(mesh_path)
@@ -452,6 +464,8 @@ def evaluate(
         gt_faces_eval = gf if mode == "index" else _submesh_faces(gf, len(gv), match)
         out["scale"] = float(sim[0])
         out.update({f"per_vertex_{k}_mm": v for k, v in _stats(errors).items()})
+        if len(pf):
+            out["flipped_faces_percent"] = float(100.0 * flipped_faces(aligned, gv[match], pf).mean())
     else:
         aligned, sim, rms = icp_align(pv, gv, gf)
         gt_faces_eval = gf

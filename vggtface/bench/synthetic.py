@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from vggtface.evaluation import chamfer_mm, similarity_transform
+from vggtface.evaluation import chamfer_mm, flipped_faces, similarity_transform
 from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Params
@@ -46,6 +46,8 @@ from vggtface.synth.capture import load_capture, make_capture, write_capture
 
 from .families import write_layout
 from .family_drift import write_drift_layout
+from .family_rig import rig_cameras, rig_detail, write_rig_layout
+from .family_selfie import selfie_cameras, selfie_detail, write_selfie_layout
 from .problems import make_case
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
@@ -81,6 +83,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
     "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
+    "topba-perview-prior": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.01}),
+    "topba-perview-prior3": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.003}),
+    "topba-perview-free": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True}),
     "topba-focal-held": ("ceres-topba", {"refine_focal": False}),
     "topba-2rounds": ("ceres-topba", {"rounds": 2}),
     "topba-gate8": ("ceres-topba", {"adaptive_gate": 0.0}),
@@ -113,9 +118,10 @@ def _solver(name: str) -> tuple[Callable, type]:
 
 # ------------------------------------------------------------------------------- evaluation
 def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int) -> dict[str, float]:
-    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m);
-    for each named vertex group (bool [N]), its size and the mean per-vertex error inside
-    (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
+    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m), and
+    the percentage of the evaluated faces flipped against the ground truth's
+    (``flipped_percent``); for each named vertex group (bool [N]), its size and the mean
+    per-vertex error inside (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
     sim = similarity_transform(points[keep], gt[keep])
     aligned = apply_similarity(points, *sim)
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
@@ -126,6 +132,7 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
         "chamfer_mean_mm": float(ch["mean"]),
         "chamfer_median_mm": float(ch["median"]),
         "chamfer_std_mm": float(ch["std"]),
+        "flipped_percent": float(100.0 * flipped_faces(aligned, gt, fk).mean()) if len(fk) else float("nan"),
     }
     for name, mask in groups.items():
         inside, outside = mask & keep, ~mask & keep
@@ -254,9 +261,49 @@ FAMILY_CASES["drift"] = {
     "typical-12": ("typical", 12, 1.0),
     "typical-20-shape1.5": ("typical", 20, 1.5),
 }
+FAMILY_CASES["selfie"] = {
+    "typical-6": ("typical", 6, 1.0),
+    "typical-4": ("typical", 4, 1.0),
+    "hard-6": ("hard", 6, 1.0),
+    "typical-10-shape2": ("typical", 10, 2.0),
+}
+FAMILY_CASES["rig"] = {
+    "typical-6": ("typical", 6, 1.0),
+    "typical-4": ("typical", 4, 1.0),
+    "hard-9": ("hard", 9, 1.0),
+    "typical-14-shape1.5": ("typical", 14, 1.5),
+}
 FAMILIES = ("classic", *FAMILY_CASES)
-HELD_OUT = "drift"
-"""The family kept out of the choice of the defaults (written last, to report them)."""
+HELD_OUT = "rig"
+"""The family kept out of every choice of the defaults, to report them (``drift`` was kept out
+of the choices before ``selfie`` and ``rig`` were written)."""
+
+# family -> (capture geometry, person detail, writer) of the families with their own captures
+OWN_CAPTURES = {
+    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout),
+    "rig": (rig_cameras, rig_detail, write_rig_layout),
+}
+
+
+def _magnitudes(family: str, level: str) -> dict:
+    from dataclasses import asdict
+
+    from .families import FAMILIES as LAYOUT_LEVELS
+    from .family_drift import DRIFT_LEVELS
+    from .family_rig import RIG_LEVELS
+    from .family_selfie import SELFIE_LEVELS
+
+    table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
+    return json.loads(json.dumps(asdict(table[level])))
+
+
+def _stale(cap_dir: Path, family: str, level: str) -> bool:
+    """Whether a cached capture was written with other magnitudes than the family's current ones."""
+    try:
+        info = json.loads((cap_dir / "capture.json").read_text())
+    except (OSError, ValueError):
+        return True
+    return info.get("magnitudes") != _magnitudes(family, level)
 
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
@@ -268,10 +315,16 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
     cap_dir = workdir / f"{family}-{name}-{seed}"
-    if not (cap_dir / "truth.npz").is_file():
+    if not (cap_dir / "truth.npz").is_file() or _stale(cap_dir, family, level):
+        hooks = {}
+        if family in OWN_CAPTURES:
+            cams, detail, _ = OWN_CAPTURES[family]
+            hooks = {"cameras": cams(level), "detail": detail(level)}
         cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
-                           regions=regions, shape_scale=shape)
-        if family == "drift":
+                           regions=regions, shape_scale=shape, **hooks)
+        if family in OWN_CAPTURES:
+            OWN_CAPTURES[family][2](cap_dir, cap, level, seed, shape)
+        elif family == "drift":
             write_drift_layout(cap_dir, cap, level, seed, shape)
         else:
             write_layout(cap_dir, cap, family, level, seed, shape)
@@ -356,6 +409,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_mean_mm", "{:.3f}"),
         ("chamfer_median_mm", "{:.3f}"),
         ("chamfer_std_mm", "{:.3f}"),
+        ("flipped_percent", "{:.2f}"),
         ("unseen2_vertices", "{}"),
         ("unseen2_per_vertex_mm", "{:.3f}"),
         ("unseen2_ring_per_vertex_mm", "{:.3f}"),
@@ -368,7 +422,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
+    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "flipped %", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
     cells = [head]
     for r in rows:
         cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])
@@ -379,8 +433,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -> list[dict[str, Any]]:
-    """Per family and solver (and ``all``): mean chamfer, the mean and worst per-case ratio of
-    the chamfer to ``reference``'s on the same case, and the per-vertex ratio."""
+    """Per family and solver (and ``all``): mean chamfer and per-vertex error (mm), the mean and
+    worst per-case ratio of each to ``reference``'s on the same case, and the mean and worst
+    percentage of faces flipped against the ground truth."""
     ref = {(r.get("family", "classic"), r["case"]): r for r in rows if r["solver"] == reference}
     out = []
     fams = sorted({r.get("family", "classic") for r in rows})
@@ -388,10 +443,16 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
         sel = [r for r in rows if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref]
         for solver in dict.fromkeys(r["solver"] for r in sel):
             rs = [r for r in sel if r["solver"] == solver]
-            ratio = [r["chamfer_mean_mm"] / ref[(r.get("family", "classic"), r["case"])]["chamfer_mean_mm"] for r in rs]
-            pv = [r["per_vertex_mm"] / ref[(r.get("family", "classic"), r["case"])]["per_vertex_mm"] for r in rs]
+            refs = [ref[(r.get("family", "classic"), r["case"])] for r in rs]
+            ratio = [r["chamfer_mean_mm"] / q["chamfer_mean_mm"] for r, q in zip(rs, refs)]
+            pv = [r["per_vertex_mm"] / q["per_vertex_mm"] for r, q in zip(rs, refs)]
+            flipped = [r.get("flipped_percent", float("nan")) for r in rs]
             out.append({"family": fam, "solver": solver, "cases": len(rs), "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
-                        "ratio_mean": float(np.mean(ratio)), "ratio_worst": float(np.max(ratio)), "per_vertex_ratio": float(np.mean(pv)),
+                        "ratio_mean": float(np.mean(ratio)), "ratio_worst": float(np.max(ratio)),
+                        "per_vertex_mm": float(np.mean([r["per_vertex_mm"] for r in rs])),
+                        "per_vertex_ratio": float(np.mean(pv)), "per_vertex_ratio_worst": float(np.max(pv)),
+                        "flipped_percent": float(np.mean(flipped)), "flipped_percent_worst": float(np.max(flipped)),
+                        "warned": sum(bool(r.get("warnings")) for r in rs),
                         "seconds": float(np.mean([r["seconds"] for r in rs]))})
     return out
 
@@ -406,9 +467,14 @@ def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
 
 
 def format_summary(summary: list[dict[str, Any]]) -> str:
-    lines = ["| family | solver | cases | chamfer mean mm | ratio to alternating (mean) | worst case | per-vertex ratio | s |", "|---|---|---|---|---|---|---|---|"]
+    """The per-family table of :func:`family_summary` (markdown)."""
+    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm | per-vertex ratio (mean) "
+             "| worst case | flipped % (mean) | worst case | warned | s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
-        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_ratio']:.3f} | {r['seconds']:.2f} |")
+        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} "
+                     f"| {r['per_vertex_mm']:.3f} | {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} "
+                     f"| {r['flipped_percent']:.2f} | {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
     return "\n".join(lines)
 
 
@@ -417,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
                     help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
-    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): classic {', '.join(CASES)}; bend/blobs {', '.join(FAMILY_CASES['bend'])}; drift {', '.join(FAMILY_CASES['drift'])}")
+    ap.add_argument("--cases", nargs="*", default=None, help="cases (default all): " + "; ".join(
+                    [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
     ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")

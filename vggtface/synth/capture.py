@@ -16,18 +16,27 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from vggtface.geometry import to_camera
 
-from .cameras import intrinsic_matrix, phone_cameras, rebase, scale_intrinsic
-from .face import face_frame, hotspots, metric_scale, person_deformation
+from .cameras import FOCAL_518, intrinsic_matrix, phone_cameras, rebase, scale_intrinsic
+from .face import FaceFrame, face_frame, hotspots, metric_scale, person_deformation
 from .raster import rasterize
 from .shade import albedo, feature_colours, shade
 
 LEVELS = ("none", "low", "typical", "hard", "stress")
 FORMAT_VERSION = 1
+
+CameraPath = Callable[[FaceFrame, int, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+"""(metric face frame, views, rng) -> (extrinsics [V,3,4] in the frame's coordinates, metres;
+focal lengths [V] in pixels of a 518 px view): a capture geometry other than the phone sweep."""
+
+Detail = Callable[[np.ndarray, np.ndarray, FaceFrame, np.random.Generator], np.ndarray]
+"""(person vertices [N,3] metres, faces [F,3], metric face frame, rng) -> vertices [N,3] with
+person-specific detail added (wrinkles, bumps: finer than the smooth person change)."""
 
 
 @dataclass
@@ -93,7 +102,8 @@ def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, views: int = 16,
                  level: str = "typical", seed: int = 0, size: int = 518, uv_size: int = 512,
                  regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None,
-                 shape_scale: float = 1.0) -> SyntheticCapture:
+                 shape_scale: float = 1.0, cameras: CameraPath | None = None,
+                 detail: Detail | None = None) -> SyntheticCapture:
     """Deform a template into a ground-truth face, place ``views`` phone cameras and render.
 
     vertices [N,3] (any unit: rescaled to a 15 cm wide face unless already 11-21 cm wide),
@@ -101,7 +111,9 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
     vertex index arrays (eye/mouth ones mark where UV errors grow), up: optional template up
     direction, shape_scale: how far the person departs from the template (1 = the usual 3 %
     stretch and 2 mm RMS of smooth change; 2 = twice as far). ``level`` is recorded as the capture's default noise level; ``seed`` fixes the
-    face change, the cameras and the background.
+    face change, the cameras and the background. ``cameras`` replaces the phone sweep (each view
+    then has its own focal length), ``detail`` adds fine person-specific detail; both draw from
+    a generator of their own, so a capture without them is unchanged.
     """
     if level not in LEVELS:
         raise ValueError(f"unknown noise level {level!r}; choose one of {', '.join(LEVELS)}")
@@ -118,15 +130,22 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
     frame_m = type(frame)(frame.center * s, frame.right, frame.up, frame.front, frame.width * s, frame.height * s)
     template_m = v0 * s
     gt_m = person_deformation(template_m, frame_m, rng, stretch=0.03 * shape_scale, amplitude=0.002 * shape_scale)
-    ext_t, _ = phone_cameras(frame_m, views, rng)
+    if detail is not None:
+        gt_m = np.asarray(detail(gt_m, f, frame_m, np.random.default_rng([int(seed), 7103])), dtype=np.float64)
+    if cameras is None:
+        ext_t, _ = phone_cameras(frame_m, views, rng)
+        focal_518 = np.full(views, FOCAL_518)
+    else:
+        ext_t, focal_518 = (np.asarray(a, dtype=np.float64) for a in cameras(frame_m, views, np.random.default_rng([int(seed), 7102])))
+        if ext_t.shape != (views, 3, 4) or focal_518.shape != (views,):
+            raise ValueError(f"cameras must give {views} extrinsics [V,3,4] and focals [V]")
     extrinsic, gt = rebase(ext_t, gt_m)
     _, template_w = rebase(ext_t, template_m)
 
     cr = np.cross(gt_m[f[:, 1]] - gt_m[f[:, 0]], gt_m[f[:, 2]] - gt_m[f[:, 0]])
     winding = 1.0 if float(cr.sum(0) @ frame.front) >= 0 else -1.0
     normals_w = winding * _vertex_normals(gt, f)
-    k = intrinsic_matrix(size)
-    k_uv = scale_intrinsic(k, uv_size / size)
+    ks = np.stack([intrinsic_matrix(size, float(fo)) for fo in focal_518])
     hot, hot_mouth = hotspots(uv_v, f, regions)
     tint_v = feature_colours(uv_v, hot, hot_mouth)
 
@@ -141,6 +160,7 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
         xc = to_camera(gt, extrinsic[i])
         fn = winding * np.cross(xc[f[:, 1]] - xc[f[:, 0]], xc[f[:, 2]] - xc[f[:, 0]])
         facing = np.einsum("fc,fc->f", fn, xc[f].mean(1)) < 0
+        k = ks[i]
         r = rasterize(xc, f, k, size, size)
         depth[i] = r.depth
         tri_id[i] = r.tri
@@ -151,14 +171,14 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
         nc /= np.maximum(np.linalg.norm(nc, axis=-1, keepdims=True), 1e-12)
         nc = np.where(mask[i][..., None], nc, -nc)  # back faces seen through holes: lit from inside
         images[i] = shade(nc, albedo(uv_full, tint), r.covered, rng)
-        ru = rasterize(xc, f, k_uv, uv_size, uv_size)
+        ru = rasterize(xc, f, scale_intrinsic(k, uv_size / size), uv_size, uv_size)
         uv_maps[i] = ru.interpolate(f, uv_v).astype(np.float32)
         coverage[i] = ru.covered & facing[np.maximum(ru.tri, 0)]
 
     regs = {str(n): np.asarray(ix, dtype=np.int64) for n, ix in (regions or {}).items()}
     return SyntheticCapture(
         vertices_gt=gt, template_vertices=template_w, faces=f, uvs=uv_v, extrinsic=extrinsic,
-        intrinsic=np.repeat(k[None], n_v, axis=0), images=images, depth=depth, mask=mask, tri_id=tri_id,
+        intrinsic=ks, images=images, depth=depth, mask=mask, tri_id=tri_id,
         uv=uv_maps, coverage=coverage, hotspots_uv=hot, level=level, seed=int(seed), template_scale=float(s),
         regions=regs,
     )
