@@ -339,6 +339,13 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+_BENCH_SUMMARIES = {
+    "synthetic": "solvers on synthetic captures (mm, px, s)",
+    "regressions": "the checks a change of the default solve must pass (time, fusion=mean, topba-paper, level none)",
+    "vggt": "VGGT speed and memory",
+}
+
+
 @app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
 def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: synthetic or vggt.")) -> None:
     """Benchmark tables (solvers on synthetic captures; VGGT speed and memory). Extra args go to it."""
@@ -349,7 +356,7 @@ def bench(ctx: typer.Context, name: str = typer.Argument(..., help="Benchmark: s
         _echo("Usage: vggtface bench NAME [ARGS]...\n")
         _echo("Benchmark tables; `vggtface bench NAME --help` lists the arguments of one.\n")
         for ep_name in sorted(eps):
-            _echo(f"  {ep_name:<12} {ep_name == 'synthetic' and 'solvers on synthetic captures (mm, px, s)' or ep_name == 'vggt' and 'VGGT speed and memory' or ep_name}")
+            _echo(f"  {ep_name:<12} {_BENCH_SUMMARIES.get(ep_name, ep_name)}")
         return
     if name not in eps:
         raise UserError(f"Unknown benchmark '{name}'; available: {', '.join(sorted(eps)) or 'none'}.")

@@ -1,0 +1,54 @@
+"""`vggtface bench regressions`: the time check runs a git revision's code beside this code on
+one problem."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vggtface.bench.problems import make_case
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _git_checkout() -> bool:
+    return shutil.which("git") is not None and subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _git_checkout(), reason="needs git and a git checkout of the project")
+def test_time_check_runs_the_baseline_revision_from_its_exported_tree(tmp_path):
+    from vggtface.bench.regressions import _run_timer, export_revision, save_problem, time_check
+
+    problem = make_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
+    root = export_revision("HEAD", tmp_path)
+    assert (root / "vggtface" / "__init__.py").is_file() and (root / "plugins" / "solve").is_dir()
+    assert export_revision("HEAD", tmp_path) == root  # exported once
+    path = save_problem(problem, tmp_path / "p.npz")
+    with np.load(path) as z:
+        np.testing.assert_array_equal(z["tracks"], problem.tracks)
+        assert "candidates" not in z.files  # None fields are left out
+    # the exported tree's code is what runs: a solver it breaks fails there, not here
+    (root / "vggtface" / "bench" / "synthetic.py").write_text("raise ImportError('the exported tree ran')\n")
+    with pytest.raises(RuntimeError, match="the exported tree ran"):
+        _run_timer(str(root), path, 1, {})
+    shutil.rmtree(root)
+    out = time_check(problem, tmp_path, "HEAD", {}, rounds=1, repeat=1)
+    assert set(out["seconds"]) == {"default", "baseline"} and out["ratio_cpu"] > 0
+    assert len(out["iterations"]["baseline"]) == len(out["iterations"]["default"]) == 1
+
+
+def test_baseline_overrides_reach_the_solver(tmp_path):
+    """--baseline-rev none: this code with --baseline-set; a set that changes the solve shows in
+    its iteration count."""
+    from vggtface.bench.regressions import _parse_sets, time_check
+
+    problem = make_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
+    sets = _parse_sets(["ceres-topba.max_iterations=1"])
+    assert sets == {"ceres-topba": {"max_iterations": 1}}
+    out = time_check(problem, tmp_path, None, sets, rounds=1, repeat=1)
+    assert out["iterations"]["baseline"][0] <= 2 < out["iterations"]["default"][0]
+    assert any("without converging" in w for w in out["warnings"]["baseline"]) and out["warnings"]["default"] == []
