@@ -10,14 +10,19 @@ A solution is degenerate when
   the start's in the world frame (view 0's camera), cameras and points together (a
   redescending loss lets a positions-Laplacian shrink everything towards view 0 while the
   tracks of the views it leaves behind stop costing);
-- a focal moved ``focal_bound`` (relative) from the backbone's or more (the Ceres solvers hold
-  it within that bound, so reaching the bound is the sign);
+- a focal moved ``focal_bound`` (relative) from its start or more: the backbone's focal of its
+  view, or their median for one shared focal (the Ceres solvers hold it within that bound, so
+  reaching the bound is the sign; a held focal cannot move);
 - the minimiser stopped without converging (Ceres NO_CONVERGENCE, iteration cap).
 Then the solve runs again with the focal held at the backbone's (which closes the valley), and
 if that is degenerate too, also with a squared loss (a redescending loss such as Cauchy lets a
 positions-Laplacian collapse the mesh, since the data term saturates). If both fail, the
 least degenerate result is kept. Either way the report gets a
 ``guard`` entry and the artifact a ``warnings`` sentence that the CLI prints.
+
+One shared focal (``shared_intrinsics``) for views whose backbone focals differ by more than
+``SHARED_SPREAD`` (separate cameras, a zoom, face crops at other distances) is not a degenerate
+solve but a camera model that cannot fit: the solution carries a warning that says so.
 """
 
 from __future__ import annotations
@@ -28,13 +33,15 @@ import numpy as np
 
 from vggtface.geometry import camera_centers
 
-from .cameras import focal_of
+from .cameras import focal_of, start_intrinsics
 from .params import BundleParams
 from .problem import Solution, SolveProblem
 from vggtface.errors import UserError
 
 SIZE_RATIO_LIMIT = 1.5
 SCALE_LIMIT = 10.0
+SHARED_SPREAD = 0.1
+"""Backbone focals farther than this (relative) from their median are not one camera's."""
 
 
 def rms_radius(points: np.ndarray) -> float:
@@ -48,8 +55,9 @@ def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) ->
     return rms_radius(points) / max(float(np.median(dist)), 1e-300)
 
 
-def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) -> list[str]:
-    """Why ``solution`` is degenerate (one short clause each), or [] (see the module doc)."""
+def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, shared: bool = False) -> list[str]:
+    """Why ``solution`` is degenerate (one short clause each), or [] (see the module doc);
+    ``shared``: the solve held one focal for all views (started at the backbone's median)."""
     reasons: list[str] = []
     arrays = (solution.points, solution.extrinsic, solution.intrinsic)
     if not all(np.isfinite(a).all() for a in arrays):
@@ -68,25 +76,49 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float) ->
     scale = rms_radius(solution.points) / max(rms_radius(problem.points), 1e-300)
     if not (1.0 / SCALE_LIMIT <= scale <= SCALE_LIMIT):
         reasons.append(f"the scene {'shrank' if scale < 1 else 'grew'} to {scale:.2g}x its start size, cameras and mesh together")
-    f0, f1 = focal_of(problem.intrinsic)[active], focal_of(solution.intrinsic)[active]
-    drift = float(np.max(np.abs(f1 / f0 - 1.0)))
+    f0 = focal_of(start_intrinsics(problem.intrinsic, active, shared))[active]
+    drift = float(np.max(np.abs(focal_of(solution.intrinsic)[active] / f0 - 1.0)))
     if focal_bound > 0 and drift > 0.98 * focal_bound:
-        reasons.append(f"the focal moved {100 * drift:.0f} % from the backbone's (bound {100 * focal_bound:.0f} %)")
+        start = "the backbone's median" if shared else "the backbone's"
+        reasons.append(f"the focal moved {100 * drift:.0f} % from {start} (bound {100 * focal_bound:.0f} %)")
     stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [str(solution.report.get("termination", ""))]
     if any(t.startswith("NO_CONVERGENCE") for t in stops):
         reasons.append(f"the minimiser stopped without converging after {solution.report.get('iterations')} iterations")
     return reasons
 
 
+def shared_focal_warning(problem: SolveProblem, params: BundleParams) -> str | None:
+    """The warning of one shared focal for views whose backbone focals are not one camera's
+    (farther than SHARED_SPREAD from their median), or None."""
+    if not params.shared_intrinsics:
+        return None
+    f = focal_of(problem.intrinsic)
+    f = f[np.isfinite(f) & (f > 0)]
+    if len(f) < 2 or float(np.max(np.abs(f / np.median(f) - 1.0))) <= SHARED_SPREAD:
+        return None
+    return (f"solve.shared_intrinsics=true holds one focal for views whose backbone focals range from {f.min():.0f} to {f.max():.0f} px "
+            "(separate cameras or a zoom); set solve.shared_intrinsics=false to keep each view's")
+
+
 def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
-    """``solve(params)``, checked; on a degenerate result solved again with the focal held."""
+    """``solve(params)``, checked (see the module doc); on a degenerate result solved again with
+    the focal held."""
+    solution = _guarded(problem, params, solve)
+    warning = shared_focal_warning(problem, params)
+    if warning is None:
+        return solution
+    report = {**solution.report, "warnings": [*solution.report.get("warnings", []), warning]}
+    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+
+
+def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
     try:
         first: Solution | None = solve(params)
     except (UserError, RuntimeError) as exc:  # a later round found nothing left after a degenerate one, or Ceres failed
         if not params.guard or not params.refine_focal:
             raise
         first, failure = None, exc
-    reasons = degeneracy(problem, first, params.focal_bound) if first is not None else [f"a round failed ({failure})"]
+    reasons = degeneracy(problem, first, params.focal_bound, params.shared_intrinsics) if first is not None else [f"a round failed ({failure})"]
     if not reasons:
         return first
     if not params.guard or not params.refine_focal:
@@ -99,7 +131,7 @@ def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[
             second = solve(params.model_copy(update=change))
         except (UserError, RuntimeError):
             continue
-        reasons2 = degeneracy(problem, second, params.focal_bound)
+        reasons2 = degeneracy(problem, second, params.focal_bound, params.shared_intrinsics)
         if not reasons2:
             return _with_guard(second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}")
         keep = second if keep is None or len(reasons2) <= len(reasons) else keep

@@ -104,3 +104,57 @@ def test_a_negative_backbone_focal_is_one_sentence_not_a_ceres_traceback(noisy):
         assert "\n" not in str(exc)
     else:
         assert sol.report["warnings"], "a solve from negative focals must not pass silently"
+
+
+def _mixed_focals(case, factors):
+    """The case seen by cameras whose focal lengths differ (separate cameras or a zoom): the
+    tracks re-projected with each view's own focal (the case's noise and outliers kept), and the
+    backbone's focals (3 % off) scaled alike."""
+    from vggtface.geometry import project_views
+
+    p = case.problem
+    k_true = case.true_intrinsic.copy()
+    k_true[:, 0, 0] *= factors
+    k_true[:, 1, 1] *= factors
+    noise = p.tracks - project_views(case.true_points, case.true_intrinsic, case.true_extrinsic)[0]
+    tracks = project_views(case.true_points, k_true, case.true_extrinsic)[0] + noise
+    k0 = p.intrinsic.copy()
+    k0[:, 0, 0] *= factors
+    k0[:, 1, 1] *= factors
+    return p.with_(tracks=tracks, intrinsic=k0)
+
+
+def test_views_with_different_focals_solve_without_a_warning_and_keep_their_focals(noisy):
+    """Backbone focals from 0.7x to 1.4x on one capture: the default keeps each view's (no
+    warning: nothing is wrong); one shared focal forced on them is named in a warning, not
+    called degenerate, and costs accuracy."""
+    from vggtface.bench.problems import aligned_error_mm
+    from vggtface.plugins.solve.cameras import focal_of
+    from vggtface.plugins.solve.guard import shared_focal_warning
+
+    factors = np.linspace(0.7, 1.4, noisy.problem.num_views)
+    p = _mixed_focals(noisy, factors)
+    sol = ceres_topba(p, CeresTopBAParams(min_inliers=50))
+    assert "guard" not in sol.report and sol.report.get("warnings", []) == []
+    np.testing.assert_allclose(focal_of(sol.intrinsic), focal_of(p.intrinsic), rtol=1e-9)
+    err = aligned_error_mm(sol.points, noisy.true_points).mean()
+    shared = ceres_topba(p, CeresTopBAParams(min_inliers=50, shared_intrinsics=True))
+    assert [w for w in shared.report["warnings"] if "solve.shared_intrinsics=true" in w]
+    assert not any("degenerate" in w for w in shared.report["warnings"])
+    assert aligned_error_mm(shared.points, noisy.true_points).mean() > 2.0 * err
+    assert shared_focal_warning(noisy.problem, CeresTopBAParams(shared_intrinsics=True)) is None  # one camera: shared is fine
+    # a focal per view refined under the paper's prior: no warning either
+    paper = ceres_topba(p, PaperTopBAParams(min_inliers=50))
+    assert paper.report.get("warnings", []) == []
+
+
+def test_a_shared_focal_that_runs_to_its_bound_is_still_degenerate(noisy):
+    """The focal check of a shared focal starts from the backbone's median, so sharing alone is no
+    drift, and a shared focal that moved 40 % from it still is."""
+    p = noisy.problem
+    from vggtface.plugins.solve.cameras import start_intrinsics
+
+    k = start_intrinsics(p.intrinsic, np.ones(p.num_views, bool), True)
+    assert degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True) == []
+    k[:, :2, :2] *= 1.4
+    assert any("focal moved 40 % from the backbone's median" in r for r in degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True))
