@@ -62,6 +62,8 @@ def test_detail_is_fine_and_of_its_magnitude(surface, family):
     amp = SELFIE_LEVELS["typical"].detail_mm if family == "selfie" else RIG_LEVELS["typical"].feature_mm
     assert 0.4 * amp < d.max() < 2.0 * amp
     assert np.median(d) < 0.35 * d.max()  # most of the face is untouched: the detail is local
+    assert plain.detail is None
+    np.testing.assert_allclose(rich.detail * 1000.0, d, atol=1e-9)  # what the bench's ``detail`` group reads
 
 
 def _uv_error_by_true_uv(cap, uv_maps, bins=12):
@@ -114,3 +116,14 @@ def test_layout_has_the_official_files_and_per_view_backbone_focals(tmp_path, su
         assert np.all(np.abs(rel / np.median(rel) - 1) < 0.1) and np.ptp(f) > 0.3 * np.ptp(true)
         assert (z["depth"] > 0).all()
     assert json.loads((out / "capture.json").read_text())["family"] == family
+    with np.load(out / "truth.npz") as z:
+        np.testing.assert_allclose(z["detail_mm"], 1000.0 * cap.detail)
+
+
+def test_a_written_capture_keeps_its_detail(tmp_path, surface):
+    from vggtface.synth.capture import load_capture, write_capture
+
+    cap = _capture(surface, "selfie", views=2)
+    back = load_capture(write_capture(cap, tmp_path / "cap"), images=False)
+    np.testing.assert_array_equal(back.detail, cap.detail)
+    np.testing.assert_array_equal(back.intrinsic, cap.intrinsic)

@@ -39,7 +39,8 @@ On disk (:func:`write_layout`): ``mv_image/view_XX.png`` (518 px), ``uv/view_XX_
 (512 x 512 x 2 float32 in [0,1]), ``mask/view_XX.npy`` (518 x 518 float32 soft mask),
 ``vggt_pred.npz`` (depth, depth_conf [V,518,518], extrinsic [V,3,4], intrinsic [V,3,3] with
 pixel centres at +0.5: read with ``geometry.pixel_centers=half``), ``truth.npz`` (vertices_gt
-[N,3] metres, faces) and ``capture.json``.
+[N,3] metres, faces; detail_mm [N], how far the person-specific detail moved each vertex, where
+the capture has it) and ``capture.json``.
 """
 
 from __future__ import annotations
@@ -363,7 +364,10 @@ def write_official_layout(out_dir: str | Path, capture, geometry: dict, observat
         np.save(out / "uv" / f"{stem}_uv.npy", observation["uv"][i])
         np.save(out / "mask" / f"{stem}.npy", observation["mask"][i])
     np.savez(out / "vggt_pred.npz", **geometry)
-    np.savez(out / "truth.npz", vertices_gt=np.asarray(capture.vertices_gt), faces=np.asarray(capture.faces))
+    truth = {"vertices_gt": np.asarray(capture.vertices_gt), "faces": np.asarray(capture.faces)}
+    if capture.detail is not None:
+        truth["detail_mm"] = 1000.0 * np.asarray(capture.detail)
+    np.savez(out / "truth.npz", **truth)
     (out / "capture.json").write_text(json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n")
     return out
 

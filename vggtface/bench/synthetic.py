@@ -275,6 +275,8 @@ FAMILY_CASES["rig"] = {
     "typical-14-shape1.5": ("typical", 14, 1.5),
 }
 FAMILIES = ("classic", *FAMILY_CASES)
+DETAIL_MM = 0.3
+"""A vertex the person-specific detail moved farther than this (mm) is in the ``detail`` group."""
 HELD_OUT = "rig"
 """The family kept out of every choice of the defaults, to report them (``drift`` was kept out
 of the choices before ``selfie`` and ``rig`` were written)."""
@@ -299,9 +301,14 @@ def _magnitudes(family: str, level: str) -> dict:
 
 
 def _stale(cap_dir: Path, family: str, level: str) -> bool:
-    """Whether a cached capture was written with other magnitudes than the family's current ones."""
+    """Whether a cached capture was written with other magnitudes than the family's current ones
+    (or, for a family with person detail, without its record)."""
     try:
         info = json.loads((cap_dir / "capture.json").read_text())
+        if family in OWN_CAPTURES:
+            with np.load(cap_dir / "truth.npz") as z:
+                if "detail_mm" not in z.files:
+                    return True
     except (OSError, ValueError):
         return True
     return info.get("magnitudes") != _magnitudes(family, level)
@@ -344,10 +351,13 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     problem = from_inputs(inputs)
     with np.load(cap_dir / "truth.npz") as z:
         gt = np.asarray(z["vertices_gt"], dtype=np.float64)
+        detail = np.asarray(z["detail_mm"]) if "detail_mm" in z.files else None
     keep = np.ones(problem.num_points, bool)
     if "mouth_interior" in regions:
         keep[regions["mouth_interior"]] = False
-    info = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
+    info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
+    if detail is not None:
+        info["groups"] = {"detail": detail > DETAIL_MM}
     return problem, gt, np.asarray(tpl["faces"]), keep, info
 
 
@@ -394,7 +404,9 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
     return None
 
 
-def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict) -> dict[str, Any]:
+def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict, groups: dict | None = None) -> dict[str, Any]:
+    """One solver (or variant) on a case, evaluated (:func:`evaluate_points`); ``groups``: vertex
+    groups of the case (bool [N]) reported beside the sparse ones."""
     solver, params = VARIANTS.get(label, (label, {}))
     fn, pcls = _solver(solver)
     kw = {**params, **overrides.get(solver, {})}
@@ -404,7 +416,7 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem, keep), samples))
+    row.update(evaluate_points(sol.points, gt, faces, keep, {**sparse_groups(problem, keep), **(groups or {})}, samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
@@ -430,11 +442,12 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("gated2_per_vertex_mm", "{:.3f}"),
         ("gated2_ring_per_vertex_mm", "{:.3f}"),
         ("gated2_rest_per_vertex_mm", "{:.3f}"),
+        ("detail_per_vertex_mm", "{:.3f}"),
         ("rmse_px", "{:.3f}"),
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "flipped %", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
+    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "flipped %", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "detail", "RMSE px", "s", "cpu s"]
     cells = [head]
     for r in rows:
         cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])
@@ -576,10 +589,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
             on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
-            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides)}
+            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
             if not args.quick:
                 row["fusion"] = args.fusion
-            row.update({k: v for k, v in info.items() if k != "upstream"})
+            row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
             rows.append(row)
     print(format_table(rows))
     if any(r["solver"] == "alternating" for r in rows):

@@ -49,7 +49,8 @@ class SyntheticCapture:
     depth f4 [V,size,size] (camera z, 0 = no surface), mask bool [V,size,size] (front-facing
     surface), tri_id i4 [V,size,size] (-1 = none), uv f4 [V,uv_size,uv_size,2] (0 = no surface),
     coverage bool [V,uv_size,uv_size] (front-facing surface), hotspots_uv f8 [K,2] (eyes/mouth),
-    regions (name -> vertex indices), level (the noise level the capture was made for), seed.
+    regions (name -> vertex indices), level (the noise level the capture was made for), seed,
+    detail f8 [N] (metres each vertex was moved by the person-specific detail; None without it).
     """
 
     vertices_gt: np.ndarray
@@ -70,6 +71,7 @@ class SyntheticCapture:
     template_scale: float = 1.0
     regions: dict[str, np.ndarray] = field(default_factory=dict)
     template: dict = field(default_factory=dict)
+    detail: np.ndarray | None = None
     """The template the capture was made from: ``{"config": {"plugin": ..., params...},
     "fingerprint": ...}`` (the template stage's fingerprint, a content identity); empty when
     unknown (captures written before it was recorded, or from arrays)."""
@@ -130,8 +132,11 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
     frame_m = type(frame)(frame.center * s, frame.right, frame.up, frame.front, frame.width * s, frame.height * s)
     template_m = v0 * s
     gt_m = person_deformation(template_m, frame_m, rng, stretch=0.03 * shape_scale, amplitude=0.002 * shape_scale)
+    moved = None
     if detail is not None:
+        plain = gt_m
         gt_m = np.asarray(detail(gt_m, f, frame_m, np.random.default_rng([int(seed), 7103])), dtype=np.float64)
+        moved = np.linalg.norm(gt_m - plain, axis=1)
     if cameras is None:
         ext_t, _ = phone_cameras(frame_m, views, rng)
         focal_518 = np.full(views, FOCAL_518)
@@ -180,7 +185,7 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
         vertices_gt=gt, template_vertices=template_w, faces=f, uvs=uv_v, extrinsic=extrinsic,
         intrinsic=ks, images=images, depth=depth, mask=mask, tri_id=tri_id,
         uv=uv_maps, coverage=coverage, hotspots_uv=hot, level=level, seed=int(seed), template_scale=float(s),
-        regions=regs,
+        regions=regs, detail=moved,
     )
 
 
@@ -199,6 +204,8 @@ def write_capture(capture: SyntheticCapture, out_dir: str | Path) -> Path:
     for i, img in enumerate(capture.images):
         Image.fromarray(img).save(out / f"view_{i:02d}.png", compress_level=1)
     arrays = {name: getattr(capture, name) for name in _ARRAYS}
+    if capture.detail is not None:
+        arrays["detail"] = capture.detail
     for name, idx in capture.regions.items():
         arrays[f"region__{name}"] = idx
     arrays["meta"] = np.array(json.dumps({"level": capture.level, "seed": capture.seed,
@@ -226,6 +233,7 @@ def load_capture(path: str | Path, images: bool = True) -> SyntheticCapture:
         raise FileNotFoundError(f"{npz_path} does not exist (write one with `vggtface synth {folder}`)")
     with np.load(npz_path, allow_pickle=False) as z:
         data = {name: z[name] for name in _ARRAYS}
+        data["detail"] = z["detail"] if "detail" in z.files else None
         regions = {n[len("region__"):]: z[n] for n in z.files if n.startswith("region__")}
         meta = json.loads(str(z["meta"]))
     v = data["extrinsic"].shape[0]
