@@ -81,6 +81,23 @@ class TopBAParams(BundleParams):
         description="before the first gate, a seen vertex whose per-view candidate reprojects into the views that see it with less total error "
         "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after fusion=min-reprojection)",
     )
+    surface: float = Field(
+        0.0,
+        ge=0.0,
+        description="weight of the dense surface term in a refinement of the points after the solve, cameras held (dimensionless: a vertex "
+        "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 = off; needs the geometry's depth)",
+    )
+    surface_scale: float = Field(1.0, gt=0.0, description="Cauchy scale (px at the face) of the surface term's point-to-plane distances")
+    surface_degree: int = Field(
+        1, ge=0, le=2, description="each view's depth correction fitted against the mesh: 0 a scale, 1 a scale and a tilt across the image, 2 also quadratic"
+    )
+    tangent_weight: float = Field(
+        1.0,
+        ge=1.0,
+        description="weight of the Laplacian's tangential components relative to its normal one in the refinement (1 = isotropic; larger "
+        "keeps triangles unfolded without smoothing the shape)",
+    )
+    refine_iterations: int = Field(3, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)")
 
 
 def preset(base: type[Params], name: str, doc: str, **defaults: Any) -> type[Params]:

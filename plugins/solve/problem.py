@@ -39,6 +39,8 @@ class SolveProblem:
     image_size: tuple[int, int]
     candidates: np.ndarray | None = None
     start_is_min_reprojection: bool = False
+    depth: np.ndarray | None = None
+    depth_conf: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -94,6 +96,8 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         image_size=(w, h),
         candidates=tr["points"] if "points" in tr else None,
         start_is_min_reprojection=_fused_by_min_reprojection(fu),
+        depth=ge["depth"],
+        depth_conf=ge["depth_conf"] if "depth_conf" in ge else None,
     )
 
 

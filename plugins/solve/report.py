@@ -28,6 +28,19 @@ def robust_rho(s: np.ndarray, loss: str, scale: float) -> np.ndarray:
     raise ValueError(f"unknown loss {loss!r}")
 
 
+def robust_weight(s: np.ndarray, loss: str, scale: float) -> np.ndarray:
+    """rho'(s) of :func:`robust_rho` (the reweighting of a Gauss-Newton step): none, huber, cauchy."""
+    s = np.asarray(s, dtype=np.float64)
+    if loss in ("none", "trivial") or scale <= 0:
+        return np.ones_like(s)
+    a2 = scale * scale
+    if loss == "huber":
+        return np.where(s <= a2, 1.0, scale / np.sqrt(np.maximum(s, a2)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + s / a2)
+    raise ValueError(f"unknown loss {loss!r}")
+
+
 def squared_reprojection(points: np.ndarray, intrinsic: np.ndarray, extrinsic: np.ndarray, tracks: np.ndarray) -> np.ndarray:
     """||pi(K_i, [R|t]_i, p_j) - q_ij||^2 [V,N] in px^2 (inf behind a camera)."""
     px, z = project_views(points, intrinsic, extrinsic)

@@ -20,8 +20,10 @@ from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import Solution, SolveProblem, reprojection_errors
+from .refine import RefineSettings, refine_points, refinement_problems
 from .report import make_report, reprojection_rmse
 from .start import checked_start
+from .surface import SurfaceMaps
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
 
@@ -56,11 +58,13 @@ def solve_rounds(
     laplacian: str = "uniform",
     weights: str = "uniform",
     extra_report: dict | None = None,
+    refine: RefineSettings | None = None,
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` under the degeneracy guard (guard.py) and
-    build the Solution with its report."""
+    build the Solution with its report; ``refine``: the points refinement after the last round
+    (refine.py), inside the guard."""
     return guarded_solve(
-        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report)
+        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report, refine)
     )
 
 
@@ -73,6 +77,7 @@ def _solve_rounds_once(
     laplacian: str,
     weights: str,
     extra_report: dict | None,
+    refine: RefineSettings | None = None,
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -126,7 +131,44 @@ def _solve_rounds_once(
         views_used=int(obj.active.sum()),
         **(extra_report or {}),
     )
+    if refine is not None and refine.active:
+        return _refined(problem, params, obj, Solution(pts, ext, intr, obj.used.copy(), report), refine, t0)
     return Solution(pts, ext, intr, obj.used.copy(), report)
+
+
+def _refined(problem: SolveProblem, params: BundleParams, obj: Objective, solution: Solution, settings: RefineSettings, t0: float) -> Solution:
+    """The solution with its points refined (refine.py) when its guard lets them through; the
+    report's ``refine`` entry either way, and a warning when the guard kept the solve's points."""
+    maps = None
+    if settings.surface > 0 and problem.depth is not None:
+        depth = np.asarray(problem.depth, np.float64)
+        if (depth > 0).any():
+            maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf, np.float64))
+    lap, target, mu = obj.lap, obj.target, obj.mu
+    if lap is None:
+        return solution
+    if maps is None and settings.tangent_weight == 1.0:  # nothing the solve did not already minimise
+        report = {**solution.report, "refine": {"surface": 0.0, "note": "no depth maps in the geometry artifact: the surface term was left out",
+                                                "surface_pairs": 0}}
+        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+    pts, entry = refine_points(solution.points, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, problem.faces,
+                               problem.template, problem.image_size, lap, target, mu, obj.loss, obj.loss_scale, settings, maps)
+    report = dict(solution.report)
+    problems = refinement_problems(solution.points, pts, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, entry) \
+        if params.guard else []
+    if settings.surface > 0 and maps is None:
+        entry["note"] = "no depth maps in the geometry artifact: the surface term was left out"
+    if problems:
+        entry["kept_solve_points"] = problems
+        report["warnings"] = [*report.get("warnings", []),
+                              f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or set solve.surface=0"]
+        report["refine"] = entry
+        report["seconds"] = time.perf_counter() - t0
+        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+    report["refine"] = entry
+    report["rmse_px"] = {**report["rmse_px"], "after": reprojection_rmse(pts, solution.intrinsic, solution.extrinsic, problem.tracks, solution.inliers)}
+    report["seconds"] = time.perf_counter() - t0
+    return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report)
 
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
@@ -145,4 +187,5 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         laplacian=params.laplacian,
         weights=params.weights,
         extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
+        refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations),
     )

@@ -8,7 +8,8 @@ from tests.doubles.artifact_double import ArtifactDouble
 
 
 def inputs_from_problem(problem, template_uvs=None) -> dict:
-    """Stage inputs (tracks, fusion, geometry, template) carrying a SolveProblem."""
+    """Stage inputs (tracks, fusion, geometry, template) carrying a SolveProblem (its depth maps,
+    or maps without a surface: depth 0 everywhere)."""
     v, n = problem.visible.shape
     w, h = problem.image_size
     uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
@@ -25,7 +26,7 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
         {
             "extrinsic": problem.extrinsic.astype(np.float32),
             "intrinsic": problem.intrinsic.astype(np.float32),
-            "depth": np.ones((v, h, w), np.float32),
+            "depth": problem.depth.astype(np.float32) if problem.depth is not None else np.zeros((v, h, w), np.float32),
         }
     )
     template = ArtifactDouble(

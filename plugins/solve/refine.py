@@ -1,0 +1,283 @@
+"""The refinement after a TopBA solve: the points solved again with the cameras held, under the
+dense surface term (surface.py) and the Laplacian's tangential weight (tangential.py).
+
+    E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s
+
+over the vertices only: the cameras, the used tracks, the loss, mu and the Laplacian target b
+are the solve's last round's (objective.py), so with ``surface`` 0 and ``tangent_weight`` 1 it
+is the solve's own objective with the cameras held. Gauss-Newton with the losses' reweighting
+(rho'): each step solves (B + mu L^T W L) dx = -g, B the 3 x 3 blocks of the reprojection and
+surface rows per vertex, by conjugate gradients preconditioned with one sparse LU of the scalar
+matrix diag(tr B_j / 3) + mu (1 + 2t)/3 L^T L applied to x, y and z. A step that raises E (the
+surface pairs, normals and corrections of its linearisation held) is halved, up to
+``HALVINGS`` times. It stops after ``refine_iterations`` steps or when E falls by less than
+``REFINE_TOLERANCE`` (relative). Lengths in the backbone's units, residuals in pixels at the
+geometry resolution.
+
+Its own guard: the refined points are kept only if they are finite, their reprojection RMSE over
+the used tracks is at most ``RMSE_LIMIT`` times the solve's (+0.5 px), their RMS radius within
+``SCALE_DRIFT`` of the solve's, and no view's depth correction exceeds ``MAX_DEPTH_CORRECTION``
+(a depth map that far from the cameras' scale is not this capture's); otherwise the solve's
+points are kept and the report says why (a warning the CLI prints).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vggtface.geometry import project_views
+
+from .laplacian import aligned_template
+from .report import robust_rho, robust_weight
+from .surface import SurfaceMaps, linearise, surface_cost, vertex_normals
+from .tangential import apply_weights, tangential_cost, tangential_gradient, tangential_weights
+
+HALVINGS = 4
+REFINE_TOLERANCE = 1e-4
+RMSE_LIMIT = 1.5
+SCALE_DRIFT = 0.05
+MAX_DEPTH_CORRECTION = 0.2
+
+
+@dataclass
+class RefineSettings:
+    """What the refinement minimises (module doc): surface weight gamma, its Cauchy scale (px),
+    the per-view correction's degree, the tangential weight t, the step count."""
+
+    surface: float = 0.0
+    surface_scale: float = 1.0
+    surface_degree: int = 1
+    tangent_weight: float = 1.0
+    iterations: int = 3
+
+    @property
+    def active(self) -> bool:
+        return self.surface > 0 or self.tangent_weight != 1.0
+
+
+def _reprojection(points, extrinsic, intrinsic, tracks, view, vertex, loss, scale, jacobians: bool = True):
+    """(cost, IRLS weights [M], Jacobians [M,2,3], residuals [M,2]) of the used pairs (cost alone
+    when not ``jacobians``)."""
+    rot, trans = extrinsic[view, :, :3], extrinsic[view, :, 3]
+    cam = np.einsum("mij,mj->mi", rot, points[vertex]) + trans
+    z = np.where(np.abs(cam[:, 2]) < 1e-12, 1e-12, cam[:, 2])
+    uv = cam[:, :2] / z[:, None]
+    f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
+    res = f[:, None] * uv + intrinsic[view, :2, 2] - tracks[view, vertex]
+    s = np.where(cam[:, 2] > 0, np.sum(res * res, axis=1), np.inf)
+    cost = 0.5 * float(np.sum(robust_rho(s, loss, scale)))
+    if not jacobians:
+        return cost, None, None, None
+    a = np.zeros((len(view), 2, 3))
+    a[:, 0, 0] = a[:, 1, 1] = f / z
+    a[:, 0, 2] = -f * uv[:, 0] / z
+    a[:, 1, 2] = -f * uv[:, 1] / z
+    return cost, robust_weight(np.where(np.isfinite(s), s, 0.0), loss, scale), a @ rot, res
+
+
+def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Sums of ``values`` [M,...] per ``index`` [M] into [n,...] (np.bincount per component)."""
+    flat = values.reshape(len(index), -1)
+    out = np.stack([np.bincount(index, weights=flat[:, k], minlength=n) for k in range(flat.shape[1])], axis=1)
+    return out.reshape((n,) + values.shape[1:])
+
+
+class _CorrectionBlock:
+    """The per-view depth corrections c [V,k] eliminated from one Gauss-Newton step.
+
+    With J_p = n_j^T and J_c = dr_dc * basis for each surface pair, weights w: H_cc per view
+    (k x k), H_cp and the gradient g_c; the points' system is the Schur complement
+    H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
+
+    def __init__(self, lin, views: int):
+        self.lin = lin
+        self.v = views
+        self.jc = lin.dr_dc[:, None] * lin.basis  # [M,k]
+        k = self.jc.shape[1]
+        wj = lin.weight[:, None] * self.jc
+        hcc = _sum_by(lin.view, wj[:, :, None] * self.jc[:, None, :], views)  # [V,k,k]
+        hcc += np.eye(k)[None] * (1e-9 * np.maximum(np.trace(hcc, axis1=1, axis2=2) / k, 1e-300))[:, None, None]
+        hcc[~lin.views] = np.eye(k)
+        self.hcc_inv = np.linalg.inv(hcc)
+        self.wj = wj
+        self.gc = _sum_by(lin.view, wj * lin.residual[:, None], views)  # [V,k]
+        self.nv = lin.normals[lin.vertex]
+        self.n = len(lin.normals)
+
+    def _hcp(self, x: np.ndarray) -> np.ndarray:
+        """H_cp x [V,k] for point increments x [N,3]."""
+        return _sum_by(self.lin.view, self.wj * np.einsum("mk,mk->m", self.nv, x[self.lin.vertex])[:, None], self.v)
+
+    def _hpc(self, y: np.ndarray) -> np.ndarray:
+        """H_pc y [N,3] for correction increments y [V,k]."""
+        return _sum_by(self.lin.vertex, np.einsum("mk,mk->m", self.wj, y[self.lin.view])[:, None] * self.nv, self.n)
+
+    def schur(self, x: np.ndarray) -> np.ndarray:
+        return self._hpc(np.einsum("vab,vb->va", self.hcc_inv, self._hcp(x)))
+
+    def schur_rhs(self) -> np.ndarray:
+        return self._hpc(np.einsum("vab,vb->va", self.hcc_inv, self.gc))
+
+    def corrections(self, dx: np.ndarray) -> np.ndarray:
+        dc = -np.einsum("vab,vb->va", self.hcc_inv, self.gc + self._hcp(dx))
+        dc[~self.lin.views] = 0.0
+        return dc
+
+
+def _pcg(matvec, precondition, b: np.ndarray, rtol: float = 1e-3, max_iter: int = 200) -> tuple[np.ndarray, int]:
+    """Preconditioned conjugate gradients for a symmetric positive definite operator on [N,3] arrays."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precondition(r)
+    p = z.copy()
+    rz = float(np.sum(r * z))
+    bnorm = float(np.sqrt(np.sum(b * b))) + 1e-300
+    for it in range(1, max_iter + 1):
+        q = matvec(p)
+        pq = float(np.sum(p * q))
+        if pq <= 0:
+            return x, it
+        alpha = rz / pq
+        x += alpha * p
+        r -= alpha * q
+        if np.sqrt(np.sum(r * r)) <= rtol * bnorm:
+            return x, it
+        z = precondition(r)
+        rz_new = float(np.sum(r * z))
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return x, max_iter
+
+
+def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, tracks: np.ndarray, used: np.ndarray,
+                  faces: np.ndarray, template: np.ndarray, image_size: tuple[int, int], lap, target: np.ndarray, mu: float,
+                  loss: str, loss_scale: float, settings: RefineSettings, maps: SurfaceMaps | None) -> tuple[np.ndarray, dict]:
+    """The refined points [N,3] and the refinement's report entry (module doc)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    t0 = time.perf_counter()
+    p = np.array(points, dtype=np.float64)
+    n = len(p)
+    view, vertex = np.nonzero(used)
+    lap = lap.tocsr()
+    lap_t = lap.T.tocsr()
+    t = float(settings.tangent_weight)
+    w_tan = None
+    if t != 1.0:
+        w_tan = tangential_weights(vertex_normals(aligned_template(template, p, used.any(0)), faces), t)
+    surface_on = settings.surface > 0 and maps is not None
+    lap_scalar = (lap_t @ lap).tocsc() * (mu * (1.0 + 2.0 * t) / 3.0)
+
+    def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float]:
+        e_rep = _reprojection(q, extrinsic, intrinsic, tracks, view, vertex, loss, loss_scale, jacobians=False)[0]
+        e_lap = tangential_cost(q, lap, target, mu, w_tan)
+        e_srf = surface_cost(maps, lin, q, extrinsic, intrinsic, image_size, settings.surface, settings.surface_scale,
+                             settings.surface_degree, corr) if lin is not None else 0.0
+        return e_rep, e_lap, e_srf
+
+    history = []
+    termination = "iterations"
+    pairs = 0
+    correction, views = None, None
+    first = None
+    lu = None
+    lin = None
+    for it in range(settings.iterations):
+        e_rep, w, jac, res = _reprojection(p, extrinsic, intrinsic, tracks, view, vertex, loss, loss_scale)
+        blocks = _sum_by(vertex, w[:, None, None] * np.einsum("mra,mrb->mab", jac, jac), n)
+        grad = _sum_by(vertex, w[:, None] * np.einsum("mra,mr->ma", jac, res), n)
+        lin = None
+        e_srf = 0.0
+        if surface_on:
+            lin = linearise(maps, p, faces, extrinsic, intrinsic, used, image_size, settings.surface, settings.surface_scale,
+                            settings.surface_degree, correction, views)
+            nv = lin.normals[lin.vertex]
+            blocks += _sum_by(lin.vertex, lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :], n)
+            grad += _sum_by(lin.vertex, (lin.weight * lin.residual)[:, None] * nv, n)
+            e_srf, pairs, correction, views = lin.cost, len(lin.vertex), lin.correction, lin.views
+            corr_sys = _CorrectionBlock(lin, len(extrinsic))
+        e_lap = tangential_cost(p, lap, target, mu, w_tan)
+        total = e_rep + e_lap + e_srf
+        if first is None:
+            first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
+        grad += tangential_gradient(p, lap, target, mu, w_tan)
+        diag = np.trace(blocks, axis1=1, axis2=2) / 3.0
+        if lu is None:  # the first step's scalar matrix preconditions every step (B changes little)
+            ridge = 1e-9 * max(float(np.mean(diag)), mu)
+            lu = splu((lap_scalar + sp.diags(diag + ridge)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+
+        def matvec(x: np.ndarray) -> np.ndarray:
+            out = np.einsum("nab,nb->na", blocks, x) + ridge * x + mu * (lap_t @ apply_weights(w_tan, lap @ x))
+            return out - corr_sys.schur(x) if lin is not None else out
+
+        rhs = -grad + (corr_sys.schur_rhs() if lin is not None else 0.0)
+        dx, cg_steps = _pcg(matvec, lambda r: lu.solve(r), rhs)
+        dc = corr_sys.corrections(dx) if lin is not None else None
+        step = 1.0
+        for _ in range(HALVINGS + 1):
+            cand = p + step * dx
+            cand_corr = correction + step * dc if dc is not None else None
+            new = sum(energy(cand, lin, cand_corr))
+            if np.isfinite(new) and new <= total:
+                break
+            step *= 0.5
+        else:
+            termination = "no descent"
+            break
+        p = cand
+        if dc is not None:
+            correction = cand_corr
+        history.append({"cost": total, "cost_after": new, "step": step, "cg_steps": cg_steps})
+        if (total - new) <= REFINE_TOLERANCE * max(total, 1e-300):
+            termination = "converged"
+            break
+    e_rep, e_lap, e_srf = energy(p, lin, correction)
+    final = {"reprojection": e_rep, "laplacian": e_lap, **({"surface": e_srf} if surface_on else {})}
+    report = {
+        "surface": settings.surface if surface_on else 0.0,
+        "surface_scale": settings.surface_scale,
+        "surface_degree": settings.surface_degree,
+        "tangent_weight": t,
+        "iterations": len(history),
+        "termination": termination,
+        "costs_initial": first or {},
+        "costs_final": final,
+        "surface_pairs": int(pairs),
+        "depth_correction_max": float(np.max(np.abs(correction[:, 0]))) if correction is not None and len(correction) else 0.0,
+        "steps": history,
+        "seconds": time.perf_counter() - t0,
+    }
+    return p, report
+
+
+def refinement_problems(before: np.ndarray, after: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, tracks: np.ndarray,
+                        used: np.ndarray, report: dict) -> list[str]:
+    """Why the refined points must not be kept (one clause each), or [] (module doc)."""
+    if not np.isfinite(after).all():
+        return ["non-finite refined points"]
+    out = []
+
+    def rmse(q):
+        px, z = project_views(q, intrinsic, extrinsic)
+        s = np.sum((px - tracks) ** 2, axis=-1)[used & (z > 0)]
+        return float(np.sqrt(np.mean(s))) if s.size else 0.0
+
+    r0, r1 = rmse(before), rmse(after)
+    if r1 > RMSE_LIMIT * r0 + 0.5:
+        out.append(f"its reprojection RMSE rose from {r0:.2f} to {r1:.2f} px")
+
+    def radius(q):
+        return float(np.sqrt(np.mean(np.sum((q - q.mean(0)) ** 2, axis=1))))
+
+    change = radius(after) / max(radius(before), 1e-300)
+    if abs(change - 1.0) > SCALE_DRIFT:
+        out.append(f"the mesh changed its size by {100 * (change - 1):+.0f} %")
+    corr = report.get("depth_correction_max", 0.0)
+    if corr > MAX_DEPTH_CORRECTION:
+        out.append(f"a view's depth map is {100 * corr:.0f} % off the cameras' scale")
+    return out

@@ -1,0 +1,189 @@
+"""The dense surface term: the mesh lies on the surface the backbone's depth maps agree on.
+
+For a vertex p_j whose track in view i is used, with the view's camera (R_i, t_i, K_i, centre
+C_i), its camera depth z_ij = (R_i p_j + t_i)_z, its projection u_ij and the view's depth map D_i
+(camera z, the backbone's units), the depth map's surface point on the vertex's ray is
+
+    Y_ij = C_i + (p_j - C_i) D'_i(u_ij) / z_ij,    D'_i(u) = D_i(u) (1 + a_i + b_i x + c_i y)
+
+with (x, y) the pixel in [-1, 1] over the image. The correction (a_i, b_i, c_i) (``degree`` 1;
+0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy) is each view's own, fitted by
+iteratively reweighted least squares to z_ij / D_i(u_ij) - 1 over the view's pairs, against the
+current mesh: a depth map's scale and tilt relative to the tracks' reconstruction are its own
+errors, what the term keeps is its shape beyond them. The term is
+
+    E_s = 1/2 gamma sum_ij s_ij^2 rho_c(r_ij^2),   r_ij = n_j . (p_j - Y_ij)   (scene units)
+
+a point-to-plane distance along the mesh's vertex normal n_j (area-weighted, recomputed at each
+linearisation, Y_ij held: an ICP step), s_ij = f_i / z_ij the pixels per scene unit at the vertex,
+rho_c Cauchy of scale ``scale`` px. So ``gamma`` is dimensionless: a vertex d scene units off a
+depth map's surface costs like d s sqrt(gamma) px of reprojection error on one track. Pairs (i, j)
+used: the solve's used tracks whose projection falls inside the image with a positive depth on all
+four bilinear neighbours, the vertex facing the view (|cos| of its normal against the ray above
+``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
+the backbone gives one; flying pixels at silhouettes have low confidence), and |r| s below ``GATE``
+px after the correction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MIN_FACING = 0.1
+"""Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used."""
+GATE = 10.0
+"""Pairs farther than this (px at the face) from the corrected depth surface are not used."""
+CONF_FLOOR = 0.5
+"""Pairs whose depth confidence is below this fraction of the view's median are not used."""
+
+
+def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals [N,3] of a triangle mesh (zero for isolated vertices)."""
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(points[f[:, 1]] - points[f[:, 0]], points[f[:, 2]] - points[f[:, 0]])
+    out = np.zeros_like(points, dtype=np.float64)
+    for k in range(3):
+        np.add.at(out, f[:, k], cross)
+    norm = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.where(norm > 0, out / np.maximum(norm, 1e-300), 0.0)
+
+
+def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values [M], all four neighbours positive [M]) of maps [V,h,w] at pixel positions px [M,2]
+    (+0.5 centres) in views ``view`` [M]; positions outside the image are clamped (callers mask them)."""
+    _, h, w = maps.shape
+    x = np.clip(px[:, 0] - 0.5, 0.0, w - 1.001)
+    y = np.clip(px[:, 1] - 0.5, 0.0, h - 1.001)
+    x0, y0 = x.astype(np.int64), y.astype(np.int64)
+    fx, fy = x - x0, y - y0
+    d00, d01 = maps[view, y0, x0], maps[view, y0, x0 + 1]
+    d10, d11 = maps[view, y0 + 1, x0], maps[view, y0 + 1, x0 + 1]
+    value = d00 * (1 - fx) * (1 - fy) + d01 * fx * (1 - fy) + d10 * (1 - fx) * fy + d11 * fx * fy
+    return value, (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
+
+
+def correction_basis(px: np.ndarray, image_size: tuple[int, int], degree: int) -> np.ndarray:
+    """The per-view correction's polynomial basis [M,k] at pixels px [M,2] (k = 1, 3 or 6)."""
+    x = 2.0 * px[:, 0] / image_size[0] - 1.0
+    y = 2.0 * px[:, 1] / image_size[1] - 1.0
+    cols = [np.ones_like(x)]
+    if degree >= 1:
+        cols += [x, y]
+    if degree >= 2:
+        cols += [x * x, y * y, x * y]
+    return np.stack(cols, axis=1)
+
+
+def robust_fit(basis: np.ndarray, target: np.ndarray, rounds: int = 4) -> np.ndarray:
+    """Coefficients c minimising sum w (basis c - target)^2, reweighted ``rounds`` times with a
+    Cauchy weight at 2.5 x the residuals' MAD scale."""
+    w = np.ones(len(target))
+    coef = np.zeros(basis.shape[1])
+    for _ in range(rounds):
+        coef = np.linalg.lstsq(basis * w[:, None], target * w, rcond=None)[0]
+        r = basis @ coef - target
+        scale = 1.4826 * float(np.median(np.abs(r))) + 1e-12
+        w = 1.0 / np.sqrt(1.0 + (r / (2.5 * scale)) ** 2)
+    return coef
+
+
+@dataclass
+class SurfaceMaps:
+    """The backbone's depth maps [V,h,w] (camera z) and their confidence [V,h,w] (or None)."""
+
+    depth: np.ndarray
+    conf: np.ndarray | None = None
+
+
+@dataclass
+class SurfaceLinearisation:
+    """The term at one state: pairs (view, vertex) [M], residuals r [M] (scene units), weights
+    gamma s^2 rho_c'(r^2 s^2) [M], the vertex normals [N,3], the per-view corrections [V,k], the
+    views that take part [V], the correction basis at the pairs [M,k], dr/d(correction) / basis
+    [M] (scene units: dr/dc_i = dr_dc * basis) and the cost E_s."""
+
+    view: np.ndarray
+    vertex: np.ndarray
+    residual: np.ndarray
+    weight: np.ndarray
+    normals: np.ndarray
+    correction: np.ndarray
+    views: np.ndarray
+    basis: np.ndarray
+    dr_dc: np.ndarray
+    cost: float
+
+
+def linearise(maps: SurfaceMaps, points: np.ndarray, faces: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray,
+              used: np.ndarray, image_size: tuple[int, int], gamma: float, scale: float, degree: int,
+              correction: np.ndarray | None = None, views: np.ndarray | None = None) -> SurfaceLinearisation:
+    """The surface term's pairs, residuals, IRLS weights and corrections at ``points`` (module doc);
+    ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them."""
+    view, vertex = np.nonzero(used)
+    normals = vertex_normals(points, faces)
+    rot, trans = extrinsic[view, :, :3], extrinsic[view, :, 3]
+    p = points[vertex]
+    cam = np.einsum("mij,mj->mi", rot, p) + trans
+    z = cam[:, 2]
+    zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
+    f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
+    px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
+    w, h = image_size
+    inside = (z > 0) & (px[:, 0] > 0.5) & (px[:, 1] > 0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] < h - 0.5)
+    depth, positive = bilinear(maps.depth, view, px)
+    centre = -np.einsum("mji,mj->mi", rot, trans)
+    ray = p - centre
+    facing = np.abs(np.einsum("mk,mk->m", ray, normals[vertex])) / np.maximum(np.linalg.norm(ray, axis=1), 1e-300)
+    keep = inside & positive & (facing > MIN_FACING)
+    conf = bilinear(maps.conf, view, px)[0] if maps.conf is not None else None
+    v = extrinsic.shape[0]
+    basis = correction_basis(px, image_size, degree)
+    fit = correction is None
+    coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
+    taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
+    for i in range(v):
+        sel = keep & (view == i)
+        if conf is not None and sel.any():
+            sel &= conf >= CONF_FLOOR * float(np.median(conf[sel]))
+        if not taking_part[i] or sel.sum() < 10 * basis.shape[1]:
+            taking_part[i] = False  # too few pairs to fit the view's correction: the view takes no part
+            keep &= view != i
+            continue
+        keep[view == i] = sel[view == i]
+        if fit:
+            coef[i] = robust_fit(basis[sel], z[sel] / depth[sel] - 1.0)
+    corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, coef[view]))
+    y = centre + ray * (corrected / zs)[:, None]
+    r = np.einsum("mk,mk->m", normals[vertex], p - y)
+    dr_dc = -np.einsum("mk,mk->m", normals[vertex], ray) * depth / zs
+    s = f / zs
+    r_px = r * s
+    keep &= np.abs(r_px) < GATE
+    r_px2 = np.where(keep, r_px * r_px, 0.0)
+    a2 = scale * scale
+    weight = np.where(keep, gamma * s * s / (1.0 + r_px2 / a2), 0.0)
+    cost = 0.5 * gamma * float(np.sum(np.where(keep, a2 * np.log1p(r_px2 / a2), 0.0)))
+    return SurfaceLinearisation(view[keep], vertex[keep], r[keep], weight[keep], normals, coef, taking_part, basis[keep], dr_dc[keep], cost)
+
+
+def surface_cost(maps: SurfaceMaps, lin: SurfaceLinearisation, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray,
+                 image_size: tuple[int, int], gamma: float, scale: float, degree: int, correction: np.ndarray | None = None) -> float:
+    """E_s at ``points`` with the pairs and normals of ``lin`` held and its corrections (or
+    ``correction`` [V,k]) (the step test)."""
+    correction = lin.correction if correction is None else correction
+    view, vertex = lin.view, lin.vertex
+    rot, trans = extrinsic[view, :, :3], extrinsic[view, :, 3]
+    p = points[vertex]
+    cam = np.einsum("mij,mj->mi", rot, p) + trans
+    zs = np.where(np.abs(cam[:, 2]) < 1e-12, 1e-12, cam[:, 2])
+    f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
+    px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
+    depth, _ = bilinear(maps.depth, view, px)
+    corrected = depth * (1.0 + np.einsum("mk,mk->m", correction_basis(px, image_size, degree), correction[view]))
+    centre = -np.einsum("mji,mj->mi", rot, trans)
+    y = centre + (p - centre) * (corrected / zs)[:, None]
+    r_px = np.einsum("mk,mk->m", lin.normals[vertex], p - y) * f / zs
+    a2 = scale * scale
+    return 0.5 * gamma * float(np.sum(a2 * np.log1p(r_px * r_px / a2)))

@@ -1,0 +1,142 @@
+"""The dense surface term and the tangential Laplacian of the refinement after the solve."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.geometry import to_camera
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
+from vggtface.plugins.solve.laplacian import laplacian_matrix, laplacian_target, laplacian_weight
+from vggtface.plugins.solve.problem import from_inputs
+from vggtface.plugins.solve.refine import RefineSettings, refine_points
+from vggtface.plugins.solve.surface import SurfaceMaps, linearise, vertex_normals
+from vggtface.plugins.solve.tangential import tangential_cost, tangential_weights
+from vggtface.synth.raster import rasterize
+from tests.doubles.solve_inputs import inputs_from_problem
+
+COMMON = dict(min_inliers=50)
+
+
+def depth_maps(case, errors: np.ndarray | None = None) -> np.ndarray:
+    """The true surface's camera depth in every view [V,h,w], times (1 + a + b x + c y) per view."""
+    p = case.problem
+    w, h = p.image_size
+    yy, xx = np.meshgrid((np.arange(h) + 0.5) / h * 2 - 1, (np.arange(w) + 0.5) / w * 2 - 1, indexing="ij")
+    out = np.zeros((p.num_views, h, w))
+    for i in range(p.num_views):
+        d = rasterize(to_camera(case.true_points, case.true_extrinsic[i]), p.faces, case.true_intrinsic[i], h, w).depth.astype(np.float64)
+        if errors is not None:
+            a, b, c = errors[i]
+            d = np.where(d > 0, d * (1.0 + a + b * xx + c * yy), 0.0)
+        out[i] = d
+    return out
+
+
+@pytest.fixture(scope="module")
+def shifted():
+    """Noisy tracks shifted by 1.5 px per view (an error reprojection half absorbs into the
+    cameras), and the true surface's depth with a per-view scale and tilt of 1 %."""
+    case = make_case(views=8, rows=30, cols=26, noise_px=1.0, seed=5, size=256)
+    rng = np.random.default_rng(0)
+    errors = rng.normal(0.0, 0.01, (case.problem.num_views, 3))
+    shift = rng.normal(0.0, 1.5, (case.problem.num_views, 1, 2))
+    problem = case.problem.with_(tracks=case.problem.tracks + shift, depth=depth_maps(case, errors))
+    return case, problem, errors
+
+
+def test_each_views_depth_scale_and_tilt_are_fitted_away(shifted):
+    case, problem, errors = shifted
+    used = problem.visible
+    lin = linearise(SurfaceMaps(problem.depth), case.true_points, problem.faces, case.true_extrinsic, case.true_intrinsic, used,
+                    problem.image_size, gamma=1.0, scale=1.0, degree=1)
+    # the correction undoes a scale and tilt of 1 % to first order (1 / (1 + e) - 1 is -e + e^2 ...)
+    np.testing.assert_allclose(lin.correction, -errors, atol=1.5e-3)
+    assert len(lin.vertex) > 0.8 * used.sum()
+    # scene units (m): the corrected depth surface is the true one (but at the silhouettes, where
+    # the bilinear depth mixes the surface with what is behind it)
+    assert np.percentile(np.abs(lin.residual), 95) < 2e-4
+
+
+def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
+    case, problem, _ = shifted
+    off = ceres_topba(problem, CeresTopBAParams(**COMMON))
+    on = ceres_topba(problem, CeresTopBAParams(surface=1.0, **COMMON))
+    e_off = aligned_error_mm(off.points, case.true_points).mean()
+    e_on = aligned_error_mm(on.points, case.true_points).mean()
+    assert e_on < 0.9 * e_off
+    refine = on.report["refine"]
+    assert refine["surface_pairs"] > 1000 and refine["costs_final"]["surface"] < refine["costs_initial"]["surface"]
+    assert not on.report.get("warnings")
+    np.testing.assert_array_equal(on.extrinsic, off.extrinsic)  # the refinement holds the cameras
+
+
+def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
+    case, problem, _ = shifted
+    off = ceres_topba(problem, CeresTopBAParams(**COMMON))
+    wrong = ceres_topba(problem.with_(depth=problem.depth * 1.5), CeresTopBAParams(surface=1.0, **COMMON))
+    np.testing.assert_array_equal(wrong.points, off.points)
+    assert any("refinement after the solve was undone" in w and "depth" in w for w in wrong.report["warnings"])
+    assert wrong.report["refine"]["kept_solve_points"]
+
+
+def test_without_depth_maps_the_surface_term_is_left_out_and_said_so(shifted):
+    case, problem, _ = shifted
+    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(surface=1.0, **COMMON))
+    assert "no depth maps" in sol.report["refine"]["note"] and sol.report["refine"]["surface_pairs"] == 0
+
+
+def test_the_plugin_reads_the_geometrys_depth_maps(shifted):
+    case, problem, _ = shifted
+    read = from_inputs(inputs_from_problem(problem))
+    np.testing.assert_array_equal(read.depth, problem.depth.astype(np.float32))
+
+
+def test_the_tangential_weight_stiffens_only_the_tangent_plane():
+    n = np.array([[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]])
+    w = tangential_weights(n, 9.0)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", w, n), n)  # the normal part is left as it is
+    tangent = np.array([[1.0, 0.0, 0.0], [0.8, -0.6, 0.0]])
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", w, tangent), 9.0 * tangent)
+    np.testing.assert_allclose(tangential_weights(n, 1.0), np.repeat(np.eye(3)[None], 2, 0))
+    lap = laplacian_matrix(np.array([[0, 1, 2]]), 3)
+    pts = np.zeros((3, 3))
+    pts[0] = [0.0, 0.0, 1.0]  # vertex 0 off its ring's plane along the normal
+    flat = np.zeros((3, 3))
+    normals = np.repeat(np.array([[0.0, 0.0, 1.0]]), 3, 0)
+    assert tangential_cost(pts, lap, flat, 1.0, tangential_weights(normals, 9.0)) == pytest.approx(tangential_cost(pts, lap, flat, 1.0, None))
+
+
+def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
+    case, problem, _ = shifted
+    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(tolerance=1e-12, **COMMON))
+    lap = laplacian_matrix(problem.faces, problem.num_points)
+    used = sol.inliers
+    target = laplacian_target(lap, "template-delta", problem.template, problem.points, used.any(0))
+    # the solve's own target: aligned at the start of its round (the start check leaves this start as it is)
+    mu = sol.report["rounds"][-1]["mu"]
+    pts, report = refine_points(sol.points, sol.extrinsic, sol.intrinsic, problem.tracks, used, problem.faces, problem.template,
+                                problem.image_size, lap, target, mu, "cauchy", 2.0, RefineSettings(iterations=3), None)
+    assert np.abs(pts - sol.points).max() * 1000 < 0.01  # mm
+    assert report["costs_final"]["reprojection"] <= report["costs_initial"]["reprojection"] * (1 + 1e-6)
+
+
+def test_a_large_tangential_weight_unfolds_noisy_triangles():
+    case = make_case(views=8, rows=40, cols=34, noise_px=3.0, seed=2, size=256)
+    p = case.problem
+
+    def flipped(points):
+        def normals(v):
+            f = p.faces
+            return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        return int((np.einsum("ij,ij->i", normals(points), normals(case.true_points)) < 0).sum())
+
+    plain = ceres_topba(p, CeresTopBAParams(**COMMON))
+    stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, **COMMON))
+    assert flipped(plain.points) > 0 and flipped(stiff.points) < 0.5 * flipped(plain.points)
+    e_plain = aligned_error_mm(plain.points, case.true_points)
+    e_stiff = aligned_error_mm(stiff.points, case.true_points)
+    assert e_stiff.mean() <= 1.05 * e_plain.mean()
+    normals = vertex_normals(case.true_points, p.faces)
+    assert np.isfinite(normals).all()
