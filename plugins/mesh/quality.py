@@ -6,12 +6,19 @@ degenerate faces, and the area and volume against the template.
 - self-intersecting faces: pymeshlab's per-face self-intersection selection (indices kept);
 - flipped faces: faces whose normal points against the same face of the template after a
   similarity alignment (a fold of the surface; the topology is the template's, so orientation is
-  always consistent and only folds flip);
+  always consistent and only folds flip), with the share of the mesh's area they cover and the
+  largest one's area over the median face's;
 - degenerate faces: area below 1e-6 of the median face area, or an angle below 1 degree;
 - area and volume ratios to the template similarity-aligned to the mesh (volume: signed volume
   of the surface closed by a fan to the centroid of its boundary, so it is defined for the open
   face mask; the ratios measure stretch and bulge, not the unknown scale).
 Units: ratios and counts; areas in the mesh's units squared.
+
+The fold warning (:func:`quality_warnings`) fires on a fold a user would see: flipped faces
+covering more than ``FOLD_AREA_PERCENT`` of the area, one flipped face larger than
+``FOLD_FACE_AREA`` median faces, or self-intersecting faces more than ``SELF_INTERSECTION_PERCENT``
+of the faces. A few scattered slivers turned over by the noise of the tracks are listed in the
+report but not warned about.
 """
 
 from __future__ import annotations
@@ -21,6 +28,13 @@ from typing import Any
 import numpy as np
 
 from vggtface.geometry import apply_similarity, umeyama
+
+FOLD_AREA_PERCENT = 0.2
+"""Flipped faces covering more than this share of the area (%) are a fold worth a warning."""
+FOLD_FACE_AREA = 1.5
+"""A flipped face larger than this many median faces is a fold worth a warning."""
+SELF_INTERSECTION_PERCENT = 1.0
+"""Self-intersecting faces more than this share of the faces (%) are worth a warning."""
 
 
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -82,6 +96,8 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
         "components": int(topo["connected_components_number"]),
         "self_intersecting_faces": int(len(selfx)),
         "flipped_faces": int(len(flipped)),
+        "flipped_area_percent": float(100.0 * area[flipped].sum() / max(float(area.sum()), 1e-300)),
+        "largest_flipped_face": float(area[flipped].max() / med) if len(flipped) and med > 0 else 0.0,
         "degenerate_faces": int(len(degenerate)),
         "area": float(area.sum()),
         "area_ratio": float(area.sum() / max(area_t.sum(), 1e-300)),
@@ -98,7 +114,10 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
 def quality_warnings(report: dict[str, Any]) -> list[str]:
     """One line per problem worth acting on, naming what to try."""
     out = []
-    if report["self_intersecting_faces"] or report["flipped_faces"]:
+    folds = (report.get("flipped_area_percent", 100.0 if report["flipped_faces"] else 0.0) > FOLD_AREA_PERCENT
+             or report.get("largest_flipped_face", 0.0) > FOLD_FACE_AREA
+             or 100.0 * report["self_intersecting_faces"] > SELF_INTERSECTION_PERCENT * max(report["faces"], 1))
+    if folds:
         out.append(
             f"The mesh folds: {report['flipped_faces']} faces flipped against the template, "
             f"{report['self_intersecting_faces']} self-intersecting (raise solve.lam or check the tracks there; `vggtface inspect WS mesh` lists them)."
