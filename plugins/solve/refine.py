@@ -37,6 +37,8 @@ from .tangential import apply_weights, tangential_cost, tangential_gradient, tan
 
 HALVINGS = 4
 REFINE_TOLERANCE = 1e-4
+CG_TOLERANCE = 1e-3
+"""Each step's conjugate gradients stop when the residual has fallen by this factor."""
 RMSE_LIMIT = 1.5
 SCALE_DRIFT = 0.05
 MAX_DEPTH_CORRECTION = 0.2
@@ -58,24 +60,30 @@ class RefineSettings:
         return self.surface > 0 or self.tangent_weight != 1.0
 
 
-def _reprojection(points, extrinsic, intrinsic, tracks, view, vertex, loss, scale, jacobians: bool = True):
-    """(cost, IRLS weights [M], Jacobians [M,2,3], residuals [M,2]) of the used pairs (cost alone
-    when not ``jacobians``)."""
-    rot, trans = extrinsic[view, :, :3], extrinsic[view, :, 3]
-    cam = np.einsum("mij,mj->mi", rot, points[vertex]) + trans
-    z = np.where(np.abs(cam[:, 2]) < 1e-12, 1e-12, cam[:, 2])
-    uv = cam[:, :2] / z[:, None]
-    f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
-    res = f[:, None] * uv + intrinsic[view, :2, 2] - tracks[view, vertex]
-    s = np.where(cam[:, 2] > 0, np.sum(res * res, axis=1), np.inf)
-    cost = 0.5 * float(np.sum(robust_rho(s, loss, scale)))
+def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacobians: bool = True):
+    """(cost, the used tracks' Gauss-Newton blocks sum_i w J^T J [N,3,3] and gradient sum_i w J^T r
+    [N,3]) over all views at once (w = rho'(||r||^2), J = d pi_i / d p_j); the cost alone when not
+    ``jacobians``."""
+    rot = extrinsic[:, :, :3]
+    cam = np.matmul(points[None], np.transpose(rot, (0, 2, 1))) + extrinsic[:, None, :, 3]  # [V,N,3]
+    z = np.where(np.abs(cam[..., 2]) < 1e-12, 1e-12, cam[..., 2])
+    uv = cam[..., :2] / z[..., None]
+    f = (0.5 * (intrinsic[:, 0, 0] + intrinsic[:, 1, 1]))[:, None]
+    res = f[..., None] * uv + intrinsic[:, None, :2, 2] - tracks
+    s = np.where(used, np.where(cam[..., 2] > 0, np.sum(res * res, axis=-1), np.inf), 0.0)
+    cost = 0.5 * float(np.sum(np.where(used, robust_rho(s, loss, scale), 0.0)))
     if not jacobians:
-        return cost, None, None, None
-    a = np.zeros((len(view), 2, 3))
-    a[:, 0, 0] = a[:, 1, 1] = f / z
-    a[:, 0, 2] = -f * uv[:, 0] / z
-    a[:, 1, 2] = -f * uv[:, 1] / z
-    return cost, robust_weight(np.where(np.isfinite(s), s, 0.0), loss, scale), a @ rot, res
+        return cost, None, None
+    w = np.where(used & np.isfinite(s), robust_weight(np.where(np.isfinite(s), s, 0.0), loss, scale), 0.0)
+    a = np.zeros(z.shape + (2, 3))
+    a[..., 0, 0] = a[..., 1, 1] = f / z
+    a[..., 0, 2] = -f * uv[..., 0] / z
+    a[..., 1, 2] = -f * uv[..., 1] / z
+    jac = np.matmul(a, rot[:, None])  # [V,N,2,3]
+    wjac = jac * w[..., None, None]
+    blocks = np.einsum("vnra,vnrb->nab", wjac, jac)
+    grad = np.einsum("vnra,vnr->na", wjac, res)
+    return cost, blocks, grad
 
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -89,31 +97,37 @@ class _CorrectionBlock:
     """The per-view depth corrections c [V,k] eliminated from one Gauss-Newton step.
 
     With J_p = n_j^T and J_c = dr_dc * basis for each surface pair, weights w: H_cc per view
-    (k x k), H_cp and the gradient g_c; the points' system is the Schur complement
-    H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
+    (k x k), H_cp (sparse [V k, 3N]) and the gradient g_c; the points' system is the Schur
+    complement H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
 
     def __init__(self, lin, views: int):
-        self.lin = lin
-        self.v = views
-        self.jc = lin.dr_dc[:, None] * lin.basis  # [M,k]
-        k = self.jc.shape[1]
-        wj = lin.weight[:, None] * self.jc
-        hcc = _sum_by(lin.view, wj[:, :, None] * self.jc[:, None, :], views)  # [V,k,k]
+        import scipy.sparse as sp
+
+        self.views = lin.views
+        jc = lin.dr_dc[:, None] * lin.basis  # [M,k]
+        k = jc.shape[1]
+        wj = lin.weight[:, None] * jc
+        hcc = _sum_by(lin.view, wj[:, :, None] * jc[:, None, :], views)  # [V,k,k]
         hcc += np.eye(k)[None] * (1e-9 * np.maximum(np.trace(hcc, axis1=1, axis2=2) / k, 1e-300))[:, None, None]
         hcc[~lin.views] = np.eye(k)
         self.hcc_inv = np.linalg.inv(hcc)
-        self.wj = wj
         self.gc = _sum_by(lin.view, wj * lin.residual[:, None], views)  # [V,k]
-        self.nv = lin.normals[lin.vertex]
-        self.n = len(lin.normals)
+        nv = lin.normals[lin.vertex]
+        n = len(lin.normals)
+        rows = (lin.view[:, None, None] * k + np.arange(k)[None, :, None]) + np.zeros((1, 1, 3), np.int64)
+        cols = (3 * lin.vertex[:, None, None] + np.arange(3)[None, None, :]) + np.zeros((1, k, 1), np.int64)
+        vals = wj[:, :, None] * nv[:, None, :]
+        self.hcp = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(views * k, 3 * n))
+        self.hpc = self.hcp.T.tocsr()
+        self.k = k
 
     def _hcp(self, x: np.ndarray) -> np.ndarray:
         """H_cp x [V,k] for point increments x [N,3]."""
-        return _sum_by(self.lin.view, self.wj * np.einsum("mk,mk->m", self.nv, x[self.lin.vertex])[:, None], self.v)
+        return (self.hcp @ x.reshape(-1)).reshape(-1, self.k)
 
     def _hpc(self, y: np.ndarray) -> np.ndarray:
         """H_pc y [N,3] for correction increments y [V,k]."""
-        return _sum_by(self.lin.vertex, np.einsum("mk,mk->m", self.wj, y[self.lin.view])[:, None] * self.nv, self.n)
+        return (self.hpc @ y.reshape(-1)).reshape(-1, 3)
 
     def schur(self, x: np.ndarray) -> np.ndarray:
         return self._hpc(np.einsum("vab,vb->va", self.hcc_inv, self._hcp(x)))
@@ -123,7 +137,7 @@ class _CorrectionBlock:
 
     def corrections(self, dx: np.ndarray) -> np.ndarray:
         dc = -np.einsum("vab,vb->va", self.hcc_inv, self.gc + self._hcp(dx))
-        dc[~self.lin.views] = 0.0
+        dc[~self.views] = 0.0
         return dc
 
 
@@ -162,7 +176,6 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     t0 = time.perf_counter()
     p = np.array(points, dtype=np.float64)
     n = len(p)
-    view, vertex = np.nonzero(used)
     lap = lap.tocsr()
     lap_t = lap.T.tocsr()
     t = float(settings.tangent_weight)
@@ -173,7 +186,7 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     lap_scalar = (lap_t @ lap).tocsc() * (mu * (1.0 + 2.0 * t) / 3.0)
 
     def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float]:
-        e_rep = _reprojection(q, extrinsic, intrinsic, tracks, view, vertex, loss, loss_scale, jacobians=False)[0]
+        e_rep = _reprojection(q, extrinsic, intrinsic, tracks, used, loss, loss_scale, jacobians=False)[0]
         e_lap = tangential_cost(q, lap, target, mu, w_tan)
         e_srf = surface_cost(maps, lin, q, extrinsic, intrinsic, image_size, settings.surface, settings.surface_scale,
                              settings.surface_degree, corr) if lin is not None else 0.0
@@ -187,9 +200,7 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     lu = None
     lin = None
     for it in range(settings.iterations):
-        e_rep, w, jac, res = _reprojection(p, extrinsic, intrinsic, tracks, view, vertex, loss, loss_scale)
-        blocks = _sum_by(vertex, w[:, None, None] * np.einsum("mra,mrb->mab", jac, jac), n)
-        grad = _sum_by(vertex, w[:, None] * np.einsum("mra,mr->ma", jac, res), n)
+        e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
         lin = None
         e_srf = 0.0
         if surface_on:
@@ -216,7 +227,7 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
             return out - corr_sys.schur(x) if lin is not None else out
 
         rhs = -grad + (corr_sys.schur_rhs() if lin is not None else 0.0)
-        dx, cg_steps = _pcg(matvec, lambda r: lu.solve(r), rhs)
+        dx, cg_steps = _pcg(matvec, lambda r: lu.solve(r), rhs, CG_TOLERANCE)
         dc = corr_sys.corrections(dx) if lin is not None else None
         step = 1.0
         for _ in range(HALVINGS + 1):

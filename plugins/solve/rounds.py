@@ -141,9 +141,9 @@ def _refined(problem: SolveProblem, params: BundleParams, obj: Objective, soluti
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points."""
     maps = None
     if settings.surface > 0 and problem.depth is not None:
-        depth = np.asarray(problem.depth, np.float64)
+        depth = np.asarray(problem.depth)
         if (depth > 0).any():
-            maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf, np.float64))
+            maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution

@@ -43,24 +43,26 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals [N,3] of a triangle mesh (zero for isolated vertices)."""
     f = np.asarray(faces, dtype=np.int64)
     cross = np.cross(points[f[:, 1]] - points[f[:, 0]], points[f[:, 2]] - points[f[:, 0]])
-    out = np.zeros_like(points, dtype=np.float64)
-    for k in range(3):
-        np.add.at(out, f[:, k], cross)
+    n = len(points)
+    idx = f.reshape(-1)
+    out = np.stack([np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return np.where(norm > 0, out / np.maximum(norm, 1e-300), 0.0)
 
 
 def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(values [M], all four neighbours positive [M]) of maps [V,h,w] at pixel positions px [M,2]
-    (+0.5 centres) in views ``view`` [M]; positions outside the image are clamped (callers mask them)."""
+    """(values [M] float64, all four neighbours positive [M]) of maps [V,h,w] at pixel positions
+    px [M,2] (+0.5 centres) in views ``view`` [M]; positions outside the image are clamped
+    (callers mask them)."""
     _, h, w = maps.shape
     x = np.clip(px[:, 0] - 0.5, 0.0, w - 1.001)
     y = np.clip(px[:, 1] - 0.5, 0.0, h - 1.001)
     x0, y0 = x.astype(np.int64), y.astype(np.int64)
     fx, fy = x - x0, y - y0
-    d00, d01 = maps[view, y0, x0], maps[view, y0, x0 + 1]
-    d10, d11 = maps[view, y0 + 1, x0], maps[view, y0 + 1, x0 + 1]
-    value = d00 * (1 - fx) * (1 - fy) + d01 * fx * (1 - fy) + d10 * (1 - fx) * fy + d11 * fx * fy
+    flat = maps.reshape(-1)
+    i00 = (view * h + y0) * w + x0
+    d00, d01, d10, d11 = (flat[i].astype(np.float64) for i in (i00, i00 + 1, i00 + w, i00 + w + 1))
+    value = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
     return value, (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
 
 
