@@ -88,6 +88,11 @@ class TopBAParams(BundleParams):
         "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 = off; needs the geometry's depth)",
     )
     surface_scale: float = Field(1.0, gt=0.0, description="Cauchy scale (px at the face) of the surface term's point-to-plane distances")
+    surface_adaptive: bool = Field(
+        True,
+        description="multiply the surface weight by (sigma_tracks / sigma_depth)^2, the robust scales of the tracks' and the depth's residuals "
+        "at the solve (each source weighed by its own noise); false: the weight as given",
+    )
     surface_degree: int = Field(
         1, ge=0, le=2, description="each view's depth correction fitted against the mesh: 0 a scale, 1 a scale and a tilt across the image, 2 also quadratic"
     )

@@ -3,12 +3,20 @@ dense surface term (surface.py) and the Laplacian's tangential weight (tangentia
 
     E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s
 
-over the vertices only: the cameras, the used tracks, the loss, mu and the Laplacian target b
-are the solve's last round's (objective.py), so with ``surface`` 0 and ``tangent_weight`` 1 it
-is the solve's own objective with the cameras held. Gauss-Newton with the losses' reweighting
+over the vertices and each view's depth correction (surface.py): the cameras, the used tracks,
+the loss, mu and the Laplacian target b are the solve's last round's (objective.py), so with
+``surface`` 0 and ``tangent_weight`` 1 it is the solve's own objective with the cameras held.
+The surface weight is gamma = surface * (sigma_t / sigma_d)^2 (``adaptive``; clipped to
+[1/RATIO_CLIP, RATIO_CLIP] times ``surface``): sigma_t and sigma_d are the robust per-coordinate
+scales (1.4826 x median) of the used tracks' reprojection errors and of the surface pairs'
+point-to-plane distances in pixels at the face, both at the solve's points and the first
+correction fit, so each source is weighed by the inverse of its own noise: depth maps that
+disagree with the tracks' reconstruction by more than the tracks disagree with themselves
+count for less. Gauss-Newton with the losses' reweighting
 (rho'): each step solves (B + mu L^T W L) dx = -g, B the 3 x 3 blocks of the reprojection and
 surface rows per vertex, by conjugate gradients preconditioned with one sparse LU of the scalar
-matrix diag(tr B_j / 3) + mu (1 + 2t)/3 L^T L applied to x, y and z. A step that raises E (the
+matrix diag(tr B_j / 3) + mu (1 + 2t)/3 L^T L applied to x, y and z, with the corrections
+eliminated (their Schur complement, a few numbers per view). A step that raises E (the
 surface pairs, normals and corrections of its linearisation held) is halved, up to
 ``HALVINGS`` times. It stops after ``refine_iterations`` steps or when E falls by less than
 ``REFINE_TOLERANCE`` (relative). Lengths in the backbone's units, residuals in pixels at the
@@ -37,7 +45,9 @@ from .tangential import apply_weights, tangential_cost, tangential_gradient, tan
 
 HALVINGS = 4
 REFINE_TOLERANCE = 1e-4
-CG_TOLERANCE = 1e-3
+RATIO_CLIP = 10.0
+"""The variance ratio of the adaptive surface weight is clipped to [1/RATIO_CLIP, RATIO_CLIP]."""
+CG_TOLERANCE = 3e-2
 """Each step's conjugate gradients stop when the residual has fallen by this factor."""
 RMSE_LIMIT = 1.5
 SCALE_DRIFT = 0.05
@@ -54,6 +64,7 @@ class RefineSettings:
     surface_degree: int = 1
     tangent_weight: float = 1.0
     iterations: int = 3
+    adaptive: bool = True
 
     @property
     def active(self) -> bool:
@@ -75,15 +86,32 @@ def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacob
     if not jacobians:
         return cost, None, None
     w = np.where(used & np.isfinite(s), robust_weight(np.where(np.isfinite(s), s, 0.0), loss, scale), 0.0)
-    a = np.zeros(z.shape + (2, 3))
-    a[..., 0, 0] = a[..., 1, 1] = f / z
-    a[..., 0, 2] = -f * uv[..., 0] / z
-    a[..., 1, 2] = -f * uv[..., 1] / z
-    jac = np.matmul(a, rot[:, None])  # [V,N,2,3]
-    wjac = jac * w[..., None, None]
-    blocks = np.einsum("vnra,vnrb->nab", wjac, jac)
-    grad = np.einsum("vnra,vnr->na", wjac, res)
+    # vertex-major [N,V,...] so that the blocks are one batched product over the 2V rows of a vertex
+    zt, uvt, ft = z.T, np.transpose(uv, (1, 0, 2)), f.T
+    a = np.zeros(zt.shape + (2, 3))
+    a[..., 0, 0] = a[..., 1, 1] = ft / zt
+    a[..., 0, 2] = -ft * uvt[..., 0] / zt
+    a[..., 1, 2] = -ft * uvt[..., 1] / zt
+    n, v = zt.shape
+    jac = np.matmul(a, rot[None]).reshape(n, 2 * v, 3)  # [N,2V,3]
+    wjac = jac * np.repeat(w.T, 2, axis=1)[..., None]
+    blocks = np.matmul(np.transpose(wjac, (0, 2, 1)), jac)
+    grad = np.matmul(np.transpose(wjac, (0, 2, 1)), np.transpose(res, (1, 0, 2)).reshape(n, 2 * v, 1))[..., 0]
     return cost, blocks, grad
+
+
+def _residual_scales(points, extrinsic, intrinsic, tracks, used, lin) -> tuple[float, float]:
+    """(sigma_t, sigma_d) px: robust per-coordinate scales (1.4826 x median) of the used tracks'
+    reprojection errors and of the surface pairs' point-to-plane distances in pixels at the face."""
+    px, z = project_views(points, intrinsic, extrinsic)
+    err = np.linalg.norm(px - tracks, axis=-1)[used & (z > 0)]
+    sigma_t = 1.4826 * float(np.median(err)) / np.sqrt(2.0) if err.size else 0.0
+    if not len(lin.residual):
+        return sigma_t, 0.0
+    f = 0.5 * (intrinsic[lin.view, 0, 0] + intrinsic[lin.view, 1, 1])
+    zs = np.einsum("mi,mi->m", extrinsic[lin.view, 2, :3], points[lin.vertex]) + extrinsic[lin.view, 2, 3]
+    sigma_d = 1.4826 * float(np.median(np.abs(lin.residual) * f / np.maximum(zs, 1e-12)))
+    return sigma_t, sigma_d
 
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
@@ -183,12 +211,14 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     if t != 1.0:
         w_tan = tangential_weights(vertex_normals(aligned_template(template, p, used.any(0)), faces), t)
     surface_on = settings.surface > 0 and maps is not None
+    gamma = None  # the surface term's weight, set at the first linearisation
+    sigma_t = sigma_d = None
     lap_scalar = (lap_t @ lap).tocsc() * (mu * (1.0 + 2.0 * t) / 3.0)
 
     def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float]:
         e_rep = _reprojection(q, extrinsic, intrinsic, tracks, used, loss, loss_scale, jacobians=False)[0]
         e_lap = tangential_cost(q, lap, target, mu, w_tan)
-        e_srf = surface_cost(maps, lin, q, extrinsic, intrinsic, image_size, settings.surface, settings.surface_scale,
+        e_srf = surface_cost(maps, lin, q, extrinsic, intrinsic, image_size, gamma, settings.surface_scale,
                              settings.surface_degree, corr) if lin is not None else 0.0
         return e_rep, e_lap, e_srf
 
@@ -204,8 +234,14 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         lin = None
         e_srf = 0.0
         if surface_on:
-            lin = linearise(maps, p, faces, extrinsic, intrinsic, used, image_size, settings.surface, settings.surface_scale,
-                            settings.surface_degree, correction, views)
+            lin = linearise(maps, p, faces, extrinsic, intrinsic, used, image_size, 1.0 if gamma is None else gamma,
+                            settings.surface_scale, settings.surface_degree, correction, views)
+            if gamma is None:  # the first linearisation sets the weight (module doc)
+                sigma_t, sigma_d = _residual_scales(p, extrinsic, intrinsic, tracks, used, lin)
+                ratio = float(np.clip((sigma_t / max(sigma_d, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP)) if settings.adaptive else 1.0
+                gamma = settings.surface * ratio
+                lin.weight *= gamma
+                lin.cost *= gamma
             nv = lin.normals[lin.vertex]
             blocks += _sum_by(lin.vertex, lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :], n)
             grad += _sum_by(lin.vertex, (lin.weight * lin.residual)[:, None] * nv, n)
@@ -251,6 +287,9 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     final = {"reprojection": e_rep, "laplacian": e_lap, **({"surface": e_srf} if surface_on else {})}
     report = {
         "surface": settings.surface if surface_on else 0.0,
+        "surface_weight": gamma if surface_on else 0.0,
+        "sigma_tracks_px": sigma_t,
+        "sigma_depth_px": sigma_d,
         "surface_scale": settings.surface_scale,
         "surface_degree": settings.surface_degree,
         "tangent_weight": t,

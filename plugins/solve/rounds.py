@@ -187,5 +187,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         laplacian=params.laplacian,
         weights=params.weights,
         extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
-        refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations),
+        refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations,
+                              params.surface_adaptive),
     )

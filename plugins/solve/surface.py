@@ -7,17 +7,18 @@ C_i), its camera depth z_ij = (R_i p_j + t_i)_z, its projection u_ij and the vie
     Y_ij = C_i + (p_j - C_i) D'_i(u_ij) / z_ij,    D'_i(u) = D_i(u) (1 + a_i + b_i x + c_i y)
 
 with (x, y) the pixel in [-1, 1] over the image. The correction (a_i, b_i, c_i) (``degree`` 1;
-0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy) is each view's own, fitted by
-iteratively reweighted least squares to z_ij / D_i(u_ij) - 1 over the view's pairs, against the
-current mesh: a depth map's scale and tilt relative to the tracks' reconstruction are its own
-errors, what the term keeps is its shape beyond them. The term is
+0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy) is each view's own: first fitted by
+iteratively reweighted least squares to z_ij / D_i(u_ij) - 1 over the view's pairs, then solved
+with the points (refine.py): a depth map's scale and tilt relative to the tracks' reconstruction
+are its own errors, what the term keeps is its shape beyond them. The term is
 
     E_s = 1/2 gamma sum_ij s_ij^2 rho_c(r_ij^2),   r_ij = n_j . (p_j - Y_ij)   (scene units)
 
 a point-to-plane distance along the mesh's vertex normal n_j (area-weighted, recomputed at each
 linearisation, Y_ij held: an ICP step), s_ij = f_i / z_ij the pixels per scene unit at the vertex,
 rho_c Cauchy of scale ``scale`` px. So ``gamma`` is dimensionless: a vertex d scene units off a
-depth map's surface costs like d s sqrt(gamma) px of reprojection error on one track. Pairs (i, j)
+depth map's surface costs like d s sqrt(gamma) px of reprojection error on one track (the
+refinement sets gamma from the two sources' residual scales, refine.py). Pairs (i, j)
 used: the solve's used tracks whose projection falls inside the image with a positive depth on all
 four bilinear neighbours, the vertex facing the view (|cos| of its normal against the ray above
 ``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
