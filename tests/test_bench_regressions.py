@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vggtface.bench.problems import make_case
+from tests.helpers import solve_case
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,7 +23,7 @@ def _git_checkout() -> bool:
 def test_time_check_runs_the_baseline_revision_from_its_exported_tree(tmp_path):
     from vggtface.bench.regressions import _run_timer, export_revision, save_problem, time_check
 
-    problem = make_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
+    problem = solve_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
     root = export_revision("HEAD", tmp_path)
     assert (root / "vggtface" / "__init__.py").is_file() and (root / "plugins" / "solve").is_dir()
     assert export_revision("HEAD", tmp_path) == root  # exported once
@@ -46,7 +46,7 @@ def test_baseline_overrides_reach_the_solver(tmp_path):
     its iteration count."""
     from vggtface.bench.regressions import _parse_sets, time_check
 
-    problem = make_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
+    problem = solve_case(views=8, rows=40, cols=34, noise_px=0.3, seed=1).problem
     sets = _parse_sets(["ceres-topba.max_iterations=1"])
     assert sets == {"ceres-topba": {"max_iterations": 1}}
     out = time_check(problem, tmp_path, None, sets, rounds=1, repeat=1)

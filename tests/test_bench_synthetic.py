@@ -81,9 +81,9 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 
     from vggtface.bench.synthetic import sparse_groups
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.bench.problems import make_case
+    from tests.helpers import solve_case
 
-    problem = make_case(views=8, rows=14, cols=12, seed=2).problem
+    problem = solve_case(views=8, rows=14, cols=12, seed=2).problem
     visible = problem.visible.copy()
     visible[1:, 40] = False  # vertex 40: one view left
     visible[:, 41] = False  # vertex 41: none
@@ -168,3 +168,23 @@ def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, m
     assert err.startswith("--set ceres-topba.lam=-1: Input should be greater than or equal to 0")
     assert "preparing" not in err
     assert not made.exists()  # refused before the temporary folder was made
+
+
+def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_path):
+    """A capture cached by an earlier version of a family must not be benched as the current one."""
+    import json
+
+    from vggtface.bench.synthetic import OWN_CAPTURES, _magnitudes, _stale
+
+    def cached(name, **info):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "capture.json").write_text(json.dumps(info))
+        return d
+
+    assert not _stale(cached("a", magnitudes=_magnitudes("blobs", "typical")), "blobs", "typical")
+    assert _stale(cached("b", magnitudes=_magnitudes("blobs", "hard")), "blobs", "typical")
+    assert _stale(tmp_path / "missing", "bend", "typical")
+    current = OWN_CAPTURES["selfie"][3]
+    assert not _stale(cached("c", magnitudes=_magnitudes("selfie", "typical"), generator=current), "selfie", "typical")
+    assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")

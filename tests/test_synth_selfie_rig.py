@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from vggtface.bench.family_rig import LENSES_518, RIG_LEVELS, rig_cameras, rig_detail, rig_uv, write_rig_layout
-from vggtface.bench.family_selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, selfie_uv, uv_per_mm, write_selfie_layout
+from vggtface.synth.rig import LENSES_518, RIG_LEVELS, rig_cameras, rig_detail, rig_uv, write_rig_layout
+from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, selfie_uv, uv_per_mm, write_selfie_layout
 from vggtface.plugins.template.procedural import face_surface
 from vggtface.synth.capture import make_capture
 

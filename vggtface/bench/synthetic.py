@@ -41,15 +41,16 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParam
 from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.none import no_solve
-from vggtface.plugins.solve.problem import from_inputs, reject_tracks
+from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-
-from .families import write_layout
-from .family_drift import write_drift_layout
-from .family_rig import rig_cameras, rig_detail, write_rig_layout
-from .family_selfie import selfie_cameras, selfie_detail, write_selfie_layout
-from .problems import make_case
+from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.families import write_layout
+from vggtface.synth.problems import make_case
+from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
+from vggtface.synth.rig import rig_cameras, rig_detail, write_rig_layout
+from vggtface.synth.selfie import GENERATOR as SELFIE_GENERATOR
+from vggtface.synth.selfie import selfie_cameras, selfie_detail, write_selfie_layout
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -281,20 +282,20 @@ HELD_OUT = "rig"
 """The family kept out of every choice of the defaults, to report them (``drift`` was kept out
 of the choices before ``selfie`` and ``rig`` were written)."""
 
-# family -> (capture geometry, person detail, writer) of the families with their own captures
+# family -> (capture geometry, person detail, writer, generator version) of the families with their own captures
 OWN_CAPTURES = {
-    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout),
-    "rig": (rig_cameras, rig_detail, write_rig_layout),
+    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout, SELFIE_GENERATOR),
+    "rig": (rig_cameras, rig_detail, write_rig_layout, RIG_GENERATOR),
 }
 
 
 def _magnitudes(family: str, level: str) -> dict:
     from dataclasses import asdict
 
-    from .families import FAMILIES as LAYOUT_LEVELS
-    from .family_drift import DRIFT_LEVELS
-    from .family_rig import RIG_LEVELS
-    from .family_selfie import SELFIE_LEVELS
+    from vggtface.synth.drift import DRIFT_LEVELS
+    from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
+    from vggtface.synth.rig import RIG_LEVELS
+    from vggtface.synth.selfie import SELFIE_LEVELS
 
     table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
     return json.loads(json.dumps(asdict(table[level])))
@@ -302,20 +303,18 @@ def _magnitudes(family: str, level: str) -> dict:
 
 def _stale(cap_dir: Path, family: str, level: str) -> bool:
     """Whether a cached capture was written with other magnitudes than the family's current ones
-    (or, for a family with person detail, without its record)."""
+    (or, for a family with its own capture generator, by another version of it)."""
     try:
         info = json.loads((cap_dir / "capture.json").read_text())
-        if family in OWN_CAPTURES:
-            with np.load(cap_dir / "truth.npz") as z:
-                if "detail_mm" not in z.files:
-                    return True
+        if family in OWN_CAPTURES and info.get("generator") != OWN_CAPTURES[family][3]:
+            return True
     except (OSError, ValueError):
         return True
     return info.get("magnitudes") != _magnitudes(family, level)
 
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
-    """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
+    """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs. Returns what :func:`build_case` returns."""
@@ -326,7 +325,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     if not (cap_dir / "truth.npz").is_file() or _stale(cap_dir, family, level):
         hooks = {}
         if family in OWN_CAPTURES:
-            cams, detail, _ = OWN_CAPTURES[family]
+            cams, detail = OWN_CAPTURES[family][:2]
             hooks = {"cameras": cams(level), "detail": detail(level)}
         cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
                            regions=regions, shape_scale=shape, **hooks)
@@ -366,8 +365,9 @@ def quick_cases():
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
-        keep = np.ones(case.problem.num_points, bool)
-        out[name] = (case.problem, case.true_points, case.problem.faces, keep, {})
+        problem = SolveProblem(**case.arrays)
+        keep = np.ones(problem.num_points, bool)
+        out[name] = (problem, case.true_points, problem.faces, keep, {})
     return out
 
 

@@ -20,11 +20,11 @@ from typing import Callable
 
 import numpy as np
 
-from vggtface.geometry import to_camera
+from vggtface.geometry import to_camera, vertex_normals
+from vggtface.raster import rasterize
 
 from .cameras import FOCAL_518, intrinsic_matrix, phone_cameras, rebase, scale_intrinsic
 from .face import FaceFrame, face_frame, hotspots, metric_scale, person_deformation
-from .raster import rasterize
 from .shade import albedo, feature_colours, shade
 
 LEVELS = ("none", "low", "typical", "hard", "stress")
@@ -93,14 +93,6 @@ class SyntheticCapture:
         return np.stack([scale_intrinsic(k, size / self.size) for k in self.intrinsic])
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], cr)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-
-
 def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, views: int = 16,
                  level: str = "typical", seed: int = 0, size: int = 518, uv_size: int = 512,
                  regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None,
@@ -149,7 +141,7 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
 
     cr = np.cross(gt_m[f[:, 1]] - gt_m[f[:, 0]], gt_m[f[:, 2]] - gt_m[f[:, 0]])
     winding = 1.0 if float(cr.sum(0) @ frame.front) >= 0 else -1.0
-    normals_w = winding * _vertex_normals(gt, f)
+    normals_w = winding * vertex_normals(gt, f)
     ks = np.stack([intrinsic_matrix(size, float(fo)) for fo in focal_518])
     hot, hot_mouth = hotspots(uv_v, f, regions)
     tint_v = feature_colours(uv_v, hot, hot_mouth)

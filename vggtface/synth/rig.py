@@ -21,7 +21,7 @@ What goes wrong, and how it differs from the other families:
   in the atlas) and a common scale of the atlas about the face's UV centre (``uv_scale``);
   per view a small rotation of the UV plane and a grazing-angle lag at the rim; an occluder
   (a hair strand across the forehead, random UVs) in ``occluders`` views; isolated random UVs.
-Written in the official layout (``vggtface.bench.families.write_official_layout``).
+Written in the official layout (``families.write_official_layout``).
 """
 
 from __future__ import annotations
@@ -31,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.geometry import look_at, pixel_centers, rotation_from_vector, unproject_pixels
-from vggtface.synth.face import FaceFrame, hotspots
+from vggtface.geometry import look_at, rotation_from_vector, vertex_normals
 
-from .family_selfie import uv_per_mm
+from .face import FaceFrame, hotspots
+from .families import face_uv_of_view, silhouette_distance, write_official_layout
+from .selfie import uv_per_mm
+from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 LENSES_518 = (700.0, 1000.0, 1420.0)
 """The rig's focal lengths (px at 518 px): wide, normal, tele."""
@@ -68,6 +70,10 @@ RIG_LEVELS = {
                      depth_offset=0.005, landmark_mm=4.5, uv_scale=0.02, uv_rot_deg=0.6, rim_lag_mm=2.5,
                      occluders=2, isolated=0.02, mask_erode=2.5),
 }
+
+
+GENERATOR = "rig/1"
+"""Recorded with every capture: a cached capture of another generator version is written again."""
 
 
 def _rng(level: str, seed: int, stream: int) -> np.random.Generator:
@@ -105,11 +111,7 @@ def rig_detail(level: str):
     lv = RIG_LEVELS[level]
 
     def detail(v: np.ndarray, f: np.ndarray, frame: FaceFrame, rng: np.random.Generator) -> np.ndarray:
-        cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        n = np.zeros_like(v)
-        for k in range(3):
-            np.add.at(n, f[:, k], cr)
-        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+        n = vertex_normals(v, f)
         if float(np.mean(n @ frame.front)) < 0:
             n = -n
         local = (v - frame.center) @ frame.axes.T
@@ -137,59 +139,44 @@ def rig_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
     lv = RIG_LEVELS[level]
     rng = _rng(level, seed, 1)
-    v, size = capture.views, capture.size
-    gt_depth = np.asarray(capture.depth, dtype=np.float64)
+    size = capture.size
     k_gt = np.asarray(capture.intrinsic, dtype=np.float64)
-    e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
     centre = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
-    f_true = 0.5 * (k_gt[:, 0, 0] + k_gt[:, 1, 1])
-    mean_log = float(np.mean(np.log(f_true)))
+    mean_log = float(np.mean(np.log(0.5 * (k_gt[:, 0, 0] + k_gt[:, 1, 1]))))
     yy, xx = np.meshgrid((np.arange(size) + 0.5) / size * 2 - 1, (np.arange(size) + 0.5) / size * 2 - 1, indexing="ij")
-    depth = np.zeros((v, size, size))
-    conf = np.ones((v, size, size))
-    intr, extr = k_gt.copy(), e_gt.copy()
-    for i in range(v):
-        valid = gt_depth[i] > 0
-        log_f = np.log(f_true[i]) + lv.pull * (mean_log - np.log(f_true[i])) + lv.focal_view * rng.normal()
-        fac = float(np.exp(log_f) / f_true[i])
-        k_i = k_gt[i].copy()
-        k_i[0, 0] *= fac
-        k_i[1, 1] *= fac
+
+    def observe(view: TrueView):
+        valid, e_gt = view.valid, view.extrinsic
+        f_true = 0.5 * (view.intrinsic[0, 0] + view.intrinsic[1, 1])
+        log_f = np.log(f_true) + lv.pull * (mean_log - np.log(f_true)) + lv.focal_view * rng.normal()
+        fac = float(np.exp(log_f) / f_true)
+        k_i = scaled_focal(view.intrinsic, fac)
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
         q = rotation_from_vector(axis * np.deg2rad(lv.orbit_deg * rng.normal()))
-        r_i = e_gt[i, :, :3] @ q.T
-        c_true = -e_gt[i, :, :3].T @ e_gt[i, :, 3]
+        r_i = e_gt[:, :3] @ q.T
+        c_true = -e_gt[:, :3].T @ e_gt[:, 3]
         c_new = centre + q @ (c_true - centre)
         e_i = np.concatenate([r_i, (-r_i @ c_new)[:, None]], axis=1)
-        med = float(np.median(gt_depth[i][valid])) if valid.any() else 1.0
+        med = float(np.median(view.depth[valid])) if valid.any() else 1.0
         # a longer focal sees the same image from farther: depth scaled with the focal error
         cx, cy = rng.normal(0, 0.25, 2)
         bowl = np.sign(rng.normal()) * ((xx - cx) ** 2 + (yy - cy) ** 2 - 0.5)
-        d_i = gt_depth[i] * fac * (1.0 + lv.bowl * bowl) + lv.depth_offset * med * rng.normal()
+        d_i = view.depth * fac * (1.0 + lv.bowl * bowl) + lv.depth_offset * med * rng.normal()
         far = 2.0 * med * fac
+        conf_i = np.ones(d_i.shape)
         if valid.any() and not valid.all():
             dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
             band = (~valid) & (dist <= 2.0)
             t = rng.random(d_i.shape) ** 2
             d_i = np.where(valid, d_i, np.where(band, d_i[iy, ix] + t * (far - d_i[iy, ix]), far))
-            conf[i] = np.where(valid, 5.0 + 5.0 * rng.random(d_i.shape), np.where(band, 1.4, 1.0))
+            conf_i = np.where(valid, 5.0 + 5.0 * rng.random(d_i.shape), np.where(band, 1.4, 1.0))
         else:
             d_i = np.where(valid, d_i, far)
-        depth[i], intr[i], extr[i] = d_i, k_i, e_i
-    r0, t0 = extr[0, :, :3].copy(), extr[0, :, 3].copy()
-    r = extr[:, :, :3] @ r0.T
-    t = extr[:, :, 3] - np.einsum("vij,j->vi", r, t0)
-    extr = np.concatenate([r, t[..., None]], axis=2)
-    extr[0] = np.eye(3, 4)
-    pix = pixel_centers(size, size)
-    surf = gt_depth > 0
-    norms = [np.linalg.norm(unproject_pixels(pix[surf[i]], depth[i][surf[i]], intr[i], extr[i]), axis=1) for i in range(v) if surf[i].any()]
-    scale = 1.0 / float(np.concatenate(norms).mean()) if norms else 1.0
-    extr[:, :, 3] *= scale
-    depth *= scale
-    return {"depth": depth.astype(np.float32), "depth_conf": conf.astype(np.float32),
-            "extrinsic": extr.astype(np.float32), "intrinsic": intr.astype(np.float32)}
+        return d_i, conf_i, k_i, e_i
+
+    depth, conf, intr, extr = observe_views(capture, observe)
+    return unit_scene(depth, conf, intr, extr, np.asarray(capture.depth) > 0)
 
 
 def _landmarks(capture) -> np.ndarray:
@@ -211,8 +198,6 @@ def _landmarks(capture) -> np.ndarray:
 def rig_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,hu,wu,2] (float32, [0,1]) and soft masks [V,h,w]."""
     from scipy.ndimage import distance_transform_edt
-
-    from vggtface.bench.families import face_uv_of_view, silhouette_distance
 
     lv = RIG_LEVELS[level]
     rng = _rng(level, seed, 2)
@@ -260,7 +245,5 @@ def rig_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_rig_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``rig`` observations in the official layout. Returns the folder."""
-    from vggtface.bench.families import write_official_layout
-
-    info = {"family": "rig", "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(RIG_LEVELS[level])}
+    info = {"family": "rig", "generator": GENERATOR, "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(RIG_LEVELS[level])}
     return write_official_layout(out_dir, capture, rig_geometry(capture, level, seed), rig_uv(capture, level, seed), info)
