@@ -123,6 +123,14 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
+    from vggtface.bench.synthetic import format_targets
+
+    lines = {line.split(" | ")[0].strip("| "): line for line in format_targets(list(summary.values()), "s1").splitlines()[2:]}
+    assert set(lines) == {"a", "b", "all"}
+    # s1 on a: 0.5x mean and worst case, no flipped face, no warning pass; per-vertex 1.0x does not
+    assert lines["a"].count(" ok") == 4 and lines["a"].count(" NO") == 1 and "1.000 NO" in lines["a"]
+    assert "1.200 NO" in lines["b"]
+
     assert choose(list(summary.values()), ["a"]) == "s1"
 
 

@@ -85,6 +85,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
     "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
+    "topba-shared": ("ceres-topba", {"shared_intrinsics": True}),
     "topba-perview-prior": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.01}),
     "topba-perview-prior3": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.003}),
     "topba-perview-free": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True}),
@@ -482,6 +483,24 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
     return out
 
 
+TARGETS = {"ratio_mean": 0.70, "ratio_worst": 0.85, "per_vertex_ratio": 0.85, "flipped_percent_worst": 0.5}
+"""Issue 25's targets per family: chamfer ratio to alternating (mean, worst case), per-vertex
+ratio (mean), flipped faces (worst case, %); and no solve warning."""
+
+
+def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
+    """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
+    lines = [f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
+             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) | flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+             "|---|---|---|---|---|---|"]
+    for r in summary:
+        if r["solver"] != solver:
+            continue
+        cells = [f"{r[k]:.3f} {'ok' if r[k] <= limit else 'NO'}" for k, limit in TARGETS.items()]
+        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {r['warned']} {'ok' if not r['warned'] else 'NO'} |")
+    return "\n".join(lines)
+
+
 def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
     """The solver/variant whose worst family (mean ratio to the reference) among ``families`` is lowest."""
     worst: dict[str, float] = {}
@@ -503,6 +522,21 @@ def format_summary(summary: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def print_tables(rows: list[dict[str, Any]], targets: str) -> list[dict[str, Any]]:
+    """Print the rows' table and, with the reference among them, the per-family summary and the
+    targets of ``targets``; returns the summary ([] without the reference)."""
+    print(format_table(rows))
+    if not any(r["solver"] == REFERENCE for r in rows):
+        return []
+    summary = family_summary(rows)
+    print()
+    print(format_summary(summary))
+    if any(r["solver"] == targets for r in summary):
+        print()
+        print(format_targets(summary, targets))
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print the table (mm, px, s) and the per-family summary; ``--json OUT`` writes the rows.
 
@@ -522,6 +556,9 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap.add_argument("--cases", nargs="*", default=None, help="cases (default all): " + "; ".join(
                     [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
+    ap.add_argument("--rows", nargs="+", default=None, metavar="JSON",
+                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work folders) instead of running")
+    ap.add_argument("--targets", default="ceres-topba", help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
     ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
@@ -543,6 +580,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         except json.JSONDecodeError:
             value = val
         overrides.setdefault(solver, {})[param] = value
+    if args.rows:
+        rows = [r for path in args.rows for r in json.loads(Path(path).read_text())]
+        print_tables(rows, args.targets)
+        return 0
     solvers = list(args.solvers or SOLVERS)
     unknown = [s for s in solvers if s not in (*SOLVERS, "topba-paper", *VARIANTS)]
     if unknown:
@@ -594,11 +635,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
             rows.append(row)
-    print(format_table(rows))
-    if any(r["solver"] == "alternating" for r in rows):
-        summary = family_summary(rows)
-        print()
-        print(format_summary(summary))
+    summary = print_tables(rows, args.targets)
+    if summary:
         if args.variants:
             chosen_on = [f for f in families if f != args.hold_out]
             best = choose(summary, chosen_on)
