@@ -81,9 +81,9 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 
     from vggtface.bench.synthetic import sparse_groups
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.bench.problems import make_case
+    from tests.helpers import solve_case
 
-    problem = make_case(views=8, rows=14, cols=12, seed=2).problem
+    problem = solve_case(views=8, rows=14, cols=12, seed=2).problem
     visible = problem.visible.copy()
     visible[1:, 40] = False  # vertex 40: one view left
     visible[:, 41] = False  # vertex 41: none
@@ -123,6 +123,14 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
+    from vggtface.bench.synthetic import format_targets
+
+    lines = {line.split(" | ")[0].strip("| "): line for line in format_targets(list(summary.values()), "s1").splitlines()[2:]}
+    assert set(lines) == {"a", "b", "all"}
+    # s1 on a: 0.5x mean and worst case, no flipped face, no warning pass; per-vertex 1.0x does not
+    assert lines["a"].count(" ok") == 4 and lines["a"].count(" NO") == 1 and "1.000 NO" in lines["a"]
+    assert "1.200 NO" in lines["b"]
+
     assert choose(list(summary.values()), ["a"]) == "s1"
 
 
@@ -168,3 +176,23 @@ def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, m
     assert err.startswith("--set ceres-topba.lam=-1: Input should be greater than or equal to 0")
     assert "preparing" not in err
     assert not made.exists()  # refused before the temporary folder was made
+
+
+def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_path):
+    """A capture cached by an earlier version of a family must not be benched as the current one."""
+    import json
+
+    from vggtface.bench.synthetic import OWN_CAPTURES, _magnitudes, _stale
+
+    def cached(name, **info):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "capture.json").write_text(json.dumps(info))
+        return d
+
+    assert not _stale(cached("a", magnitudes=_magnitudes("blobs", "typical")), "blobs", "typical")
+    assert _stale(cached("b", magnitudes=_magnitudes("blobs", "hard")), "blobs", "typical")
+    assert _stale(tmp_path / "missing", "bend", "typical")
+    current = OWN_CAPTURES["selfie"][3]
+    assert not _stale(cached("c", magnitudes=_magnitudes("selfie", "typical"), generator=current), "selfie", "typical")
+    assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")

@@ -36,11 +36,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.geometry import project_views
+from vggtface.geometry import project_views, vertex_normals
 
 from .laplacian import aligned_template
-from .report import robust_rho, robust_weight
-from .surface import SurfaceMaps, linearise, surface_cost, vertex_normals
+from .robust_loss import rho as robust_rho, rho_prime as robust_weight
+from .surface import SurfaceMaps, linearise, surface_cost
 from .tangential import apply_weights, tangential_cost, tangential_gradient, tangential_weights
 
 HALVINGS = 4

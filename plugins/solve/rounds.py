@@ -13,15 +13,16 @@ from typing import Callable
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, umeyama
+from vggtface.geometry import apply_similarity, reprojection_errors, umeyama
 from vggtface.progress import progress
 
 from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
-from .problem import Solution, SolveProblem, reprojection_errors
+from .problem import SolveProblem
 from .refine import RefineSettings, refine_points, refinement_problems
 from .report import make_report, reprojection_rmse
+from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
 
@@ -54,18 +55,13 @@ def solve_rounds(
     params: BundleParams,
     solver_name: str,
     backend: Backend,
-    lam: float = 0.0,
-    laplacian: str = "uniform",
-    weights: str = "uniform",
     extra_report: dict | None = None,
     refine: RefineSettings | None = None,
 ) -> Solution:
-    """Run ``params.rounds`` rounds of ``backend`` under the degeneracy guard (guard.py) and
-    build the Solution with its report; ``refine``: the points refinement after the last round
-    (refine.py), inside the guard."""
-    return guarded_solve(
-        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, lam, laplacian, weights, extra_report, refine)
-    )
+    """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
+    under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
+    ``refine``: the points refinement after the last round (refine.py), inside the guard."""
+    return guarded_solve(problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine))
 
 
 def _solve_rounds_once(
@@ -73,9 +69,6 @@ def _solve_rounds_once(
     params: BundleParams,
     solver_name: str,
     backend: Backend,
-    lam: float,
-    laplacian: str,
-    weights: str,
     extra_report: dict | None,
     refine: RefineSettings | None = None,
 ) -> Solution:
@@ -89,7 +82,7 @@ def _solve_rounds_once(
         gate = params.regate if (r > 0 and params.regate > 0) else params.max_reproj_error
         if r == 0 and params.adaptive_gate > 0 and params.max_reproj_error > 0:
             gate = adaptive_gate(problem, params.adaptive_gate, params.max_reproj_error)
-        obj = make_objective(problem, pts, ext, intr, params, lam, laplacian, weights, lap, gate)
+        obj = make_objective(problem, pts, ext, intr, params, lap, gate)
         lap = obj.lap
         c_init = obj.costs(pts, ext, intr)
         rmse0 = reprojection_rmse(pts, intr, ext, problem.tracks, obj.used)
@@ -131,12 +124,13 @@ def _solve_rounds_once(
         views_used=int(obj.active.sum()),
         **(extra_report or {}),
     )
+    solution = Solution(pts, ext, intr, obj.used.copy(), report, obj)
     if refine is not None and refine.active:
-        return _refined(problem, params, obj, Solution(pts, ext, intr, obj.used.copy(), report), refine, t0)
-    return Solution(pts, ext, intr, obj.used.copy(), report)
+        return _refined(problem, params, solution, refine, t0)
+    return solution
 
 
-def _refined(problem: SolveProblem, params: BundleParams, obj: Objective, solution: Solution, settings: RefineSettings, t0: float) -> Solution:
+def _refined(problem: SolveProblem, params: BundleParams, solution: Solution, settings: RefineSettings, t0: float) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points."""
     maps = None
@@ -144,13 +138,14 @@ def _refined(problem: SolveProblem, params: BundleParams, obj: Objective, soluti
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
+    obj = solution.objective
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution
     if maps is None and settings.tangent_weight == 1.0:  # nothing the solve did not already minimise
         report = {**solution.report, "refine": {"surface": 0.0, "note": "no depth maps in the geometry artifact: the surface term was left out",
                                                 "surface_pairs": 0}}
-        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     pts, entry = refine_points(solution.points, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, problem.faces,
                                problem.template, problem.image_size, lap, target, mu, obj.loss, obj.loss_scale, settings, maps)
     report = dict(solution.report)
@@ -164,17 +159,17 @@ def _refined(problem: SolveProblem, params: BundleParams, obj: Objective, soluti
                               f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or set solve.surface=0"]
         report["refine"] = entry
         report["seconds"] = time.perf_counter() - t0
-        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     report["refine"] = entry
     report["rmse_px"] = {**report["rmse_px"], "after": reprojection_rmse(pts, solution.intrinsic, solution.extrinsic, problem.tracks, solution.inliers)}
     report["seconds"] = time.perf_counter() - t0
-    return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report)
+    return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
 
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
-    """``solve_rounds`` on the TopBA objective of ``params`` (lam, laplacian, weights), which the
-    report records, from the checked start (start.py) when ``params.start_check``; shared by
-    every solver of that objective."""
+    """``solve_rounds`` on the TopBA objective of ``params`` (the report records lam, laplacian and
+    weights), from the checked start (start.py) when ``params.start_check``; shared by every
+    solver of that objective."""
     moved = 0
     if params.start_check:
         problem, moved = checked_start(problem)
@@ -183,9 +178,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params,
         solver_name,
         backend,
-        lam=params.lam,
-        laplacian=params.laplacian,
-        weights=params.weights,
         extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
         refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations,
                               params.surface_adaptive),

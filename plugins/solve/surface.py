@@ -32,23 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vggtface.geometry import vertex_normals
+
 MIN_FACING = 0.1
 """Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used."""
 GATE = 10.0
 """Pairs farther than this (px at the face) from the corrected depth surface are not used."""
 CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
-
-
-def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals [N,3] of a triangle mesh (zero for isolated vertices)."""
-    f = np.asarray(faces, dtype=np.int64)
-    cross = np.cross(points[f[:, 1]] - points[f[:, 0]], points[f[:, 2]] - points[f[:, 0]])
-    n = len(points)
-    idx = f.reshape(-1)
-    out = np.stack([np.bincount(idx, weights=np.repeat(cross[:, k], 3), minlength=n) for k in range(3)], axis=1)
-    norm = np.linalg.norm(out, axis=1, keepdims=True)
-    return np.where(norm > 0, out / np.maximum(norm, 1e-300), 0.0)
 
 
 def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

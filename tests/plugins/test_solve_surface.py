@@ -5,16 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vggtface.bench.problems import aligned_error_mm, make_case
+from vggtface.synth.problems import aligned_error_mm
 from vggtface.geometry import to_camera
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.laplacian import laplacian_matrix, laplacian_target, laplacian_weight
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
-from vggtface.plugins.solve.surface import SurfaceMaps, linearise, vertex_normals
+from vggtface.geometry import vertex_normals
+from vggtface.plugins.solve.surface import SurfaceMaps, linearise
 from vggtface.plugins.solve.tangential import tangential_cost, tangential_weights
-from vggtface.synth.raster import rasterize
+from vggtface.raster import rasterize
 from tests.doubles.solve_inputs import inputs_from_problem
+from tests.helpers import solve_case
 
 COMMON = dict(min_inliers=50)
 
@@ -38,7 +40,7 @@ def depth_maps(case, errors: np.ndarray | None = None) -> np.ndarray:
 def shifted():
     """Noisy tracks shifted by 1.5 px per view (an error reprojection half absorbs into the
     cameras), and the true surface's depth with a per-view scale and tilt of 1 %."""
-    case = make_case(views=8, rows=30, cols=26, noise_px=1.0, seed=5, size=256)
+    case = solve_case(views=8, rows=30, cols=26, noise_px=1.0, seed=5, size=256)
     rng = np.random.default_rng(0)
     errors = rng.normal(0.0, 0.01, (case.problem.num_views, 3))
     shift = rng.normal(0.0, 1.5, (case.problem.num_views, 1, 2))
@@ -123,7 +125,7 @@ def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
 
 
 def test_a_large_tangential_weight_unfolds_noisy_triangles():
-    case = make_case(views=8, rows=40, cols=34, noise_px=3.0, seed=2, size=256)
+    case = solve_case(views=8, rows=40, cols=34, noise_px=3.0, seed=2, size=256)
     p = case.problem
 
     def flipped(points):

@@ -41,15 +41,16 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParam
 from vggtface.plugins.solve.joint_lm import JointLMParams, joint_lm
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.none import no_solve
-from vggtface.plugins.solve.problem import from_inputs, reject_tracks
+from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-
-from .families import write_layout
-from .family_drift import write_drift_layout
-from .family_rig import rig_cameras, rig_detail, write_rig_layout
-from .family_selfie import selfie_cameras, selfie_detail, write_selfie_layout
-from .problems import make_case
+from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.families import write_layout
+from vggtface.synth.problems import make_case
+from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
+from vggtface.synth.rig import rig_cameras, rig_detail, write_rig_layout
+from vggtface.synth.selfie import GENERATOR as SELFIE_GENERATOR
+from vggtface.synth.selfie import selfie_cameras, selfie_detail, write_selfie_layout
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -84,6 +85,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
     "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
+    "topba-shared": ("ceres-topba", {"shared_intrinsics": True}),
     "topba-perview-prior": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.01}),
     "topba-perview-prior3": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.003}),
     "topba-perview-free": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True}),
@@ -281,20 +283,20 @@ HELD_OUT = "rig"
 """The family kept out of every choice of the defaults, to report them (``drift`` was kept out
 of the choices before ``selfie`` and ``rig`` were written)."""
 
-# family -> (capture geometry, person detail, writer) of the families with their own captures
+# family -> (capture geometry, person detail, writer, generator version) of the families with their own captures
 OWN_CAPTURES = {
-    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout),
-    "rig": (rig_cameras, rig_detail, write_rig_layout),
+    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout, SELFIE_GENERATOR),
+    "rig": (rig_cameras, rig_detail, write_rig_layout, RIG_GENERATOR),
 }
 
 
 def _magnitudes(family: str, level: str) -> dict:
     from dataclasses import asdict
 
-    from .families import FAMILIES as LAYOUT_LEVELS
-    from .family_drift import DRIFT_LEVELS
-    from .family_rig import RIG_LEVELS
-    from .family_selfie import SELFIE_LEVELS
+    from vggtface.synth.drift import DRIFT_LEVELS
+    from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
+    from vggtface.synth.rig import RIG_LEVELS
+    from vggtface.synth.selfie import SELFIE_LEVELS
 
     table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
     return json.loads(json.dumps(asdict(table[level])))
@@ -302,20 +304,18 @@ def _magnitudes(family: str, level: str) -> dict:
 
 def _stale(cap_dir: Path, family: str, level: str) -> bool:
     """Whether a cached capture was written with other magnitudes than the family's current ones
-    (or, for a family with person detail, without its record)."""
+    (or, for a family with its own capture generator, by another version of it)."""
     try:
         info = json.loads((cap_dir / "capture.json").read_text())
-        if family in OWN_CAPTURES:
-            with np.load(cap_dir / "truth.npz") as z:
-                if "detail_mm" not in z.files:
-                    return True
+        if family in OWN_CAPTURES and info.get("generator") != OWN_CAPTURES[family][3]:
+            return True
     except (OSError, ValueError):
         return True
     return info.get("magnitudes") != _magnitudes(family, level)
 
 
 def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
-    """A case of a layout family (vggtface.bench.families): the capture is rendered, written in
+    """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs. Returns what :func:`build_case` returns."""
@@ -326,7 +326,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     if not (cap_dir / "truth.npz").is_file() or _stale(cap_dir, family, level):
         hooks = {}
         if family in OWN_CAPTURES:
-            cams, detail, _ = OWN_CAPTURES[family]
+            cams, detail = OWN_CAPTURES[family][:2]
             hooks = {"cameras": cams(level), "detail": detail(level)}
         cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
                            regions=regions, shape_scale=shape, **hooks)
@@ -366,8 +366,9 @@ def quick_cases():
     out = {}
     for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
-        keep = np.ones(case.problem.num_points, bool)
-        out[name] = (case.problem, case.true_points, case.problem.faces, keep, {})
+        problem = SolveProblem(**case.arrays)
+        keep = np.ones(problem.num_points, bool)
+        out[name] = (problem, case.true_points, problem.faces, keep, {})
     return out
 
 
@@ -482,6 +483,24 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
     return out
 
 
+TARGETS = {"ratio_mean": 0.70, "ratio_worst": 0.85, "per_vertex_ratio": 0.85, "flipped_percent_worst": 0.5}
+"""Issue 25's targets per family: chamfer ratio to alternating (mean, worst case), per-vertex
+ratio (mean), flipped faces (worst case, %); and no solve warning."""
+
+
+def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
+    """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
+    lines = [f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
+             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) | flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+             "|---|---|---|---|---|---|"]
+    for r in summary:
+        if r["solver"] != solver:
+            continue
+        cells = [f"{r[k]:.3f} {'ok' if r[k] <= limit else 'NO'}" for k, limit in TARGETS.items()]
+        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {r['warned']} {'ok' if not r['warned'] else 'NO'} |")
+    return "\n".join(lines)
+
+
 def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
     """The solver/variant whose worst family (mean ratio to the reference) among ``families`` is lowest."""
     worst: dict[str, float] = {}
@@ -503,6 +522,21 @@ def format_summary(summary: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def print_tables(rows: list[dict[str, Any]], targets: str) -> list[dict[str, Any]]:
+    """Print the rows' table and, with the reference among them, the per-family summary and the
+    targets of ``targets``; returns the summary ([] without the reference)."""
+    print(format_table(rows))
+    if not any(r["solver"] == REFERENCE for r in rows):
+        return []
+    summary = family_summary(rows)
+    print()
+    print(format_summary(summary))
+    if any(r["solver"] == targets for r in summary):
+        print()
+        print(format_targets(summary, targets))
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print the table (mm, px, s) and the per-family summary; ``--json OUT`` writes the rows.
 
@@ -522,6 +556,9 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap.add_argument("--cases", nargs="*", default=None, help="cases (default all): " + "; ".join(
                     [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
+    ap.add_argument("--rows", nargs="+", default=None, metavar="JSON",
+                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work folders) instead of running")
+    ap.add_argument("--targets", default="ceres-topba", help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
     ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
@@ -543,6 +580,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         except json.JSONDecodeError:
             value = val
         overrides.setdefault(solver, {})[param] = value
+    if args.rows:
+        rows = [r for path in args.rows for r in json.loads(Path(path).read_text())]
+        print_tables(rows, args.targets)
+        return 0
     solvers = list(args.solvers or SOLVERS)
     unknown = [s for s in solvers if s not in (*SOLVERS, "topba-paper", *VARIANTS)]
     if unknown:
@@ -594,11 +635,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
             rows.append(row)
-    print(format_table(rows))
-    if any(r["solver"] == "alternating" for r in rows):
-        summary = family_summary(rows)
-        print()
-        print(format_summary(summary))
+    summary = print_tables(rows, args.targets)
+    if summary:
         if args.variants:
             chosen_on = [f for f in families if f != args.hold_out]
             best = choose(summary, chosen_on)

@@ -22,7 +22,7 @@ What it has that ``classic``, ``bend``, ``blobs`` and ``drift`` lack:
   (wavelength 0.25 UV, ``uv_bias_mm`` RMS length on the face) twice as strong in windows around the eyes, the
   nose and the mouth; a smaller smooth per-view warp (``uv_view_mm``), blurred per-pixel noise,
   a blob or two of shifted UVs and a few isolated random UVs; soft mask borders.
-Written in the official layout (``vggtface.bench.families.write_official_layout``).
+Written in the official layout (``families.write_official_layout``).
 """
 
 from __future__ import annotations
@@ -32,9 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.geometry import look_at, pixel_centers, rotation_from_vector, unproject_pixels
-from vggtface.synth.face import FaceFrame, hotspots
-from vggtface.synth.fields import fourier_field, uv_field_lookup
+from vggtface.geometry import look_at, pixel_centers, rotation_from_vector, unproject_pixels, vertex_normals
+
+from .face import FaceFrame, hotspots
+from .families import face_uv_of_view, fit_camera, flying_pixels, silhouette_distance, write_official_layout
+from .fields import fourier_field, uv_field_lookup
+from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 
 
@@ -83,6 +86,10 @@ SELFIE_LEVELS = {
 }
 
 
+GENERATOR = "selfie/1"
+"""Recorded with every capture: a cached capture of another generator version is written again."""
+
+
 def _rng(level: str, seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), stream, 0x5E1F1E, len(level)])
 
@@ -115,20 +122,12 @@ def selfie_cameras(level: str):
     return path
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    cr = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], cr)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-
-
 def selfie_detail(level: str):
     """Fine person-specific detail for ``make_capture(detail=...)``: grooves and a fine relief."""
     lv = SELFIE_LEVELS[level]
 
     def detail(v: np.ndarray, f: np.ndarray, frame: FaceFrame, rng: np.random.Generator) -> np.ndarray:
-        n = _vertex_normals(v, f)
+        n = vertex_normals(v, f)
         if float(np.mean(n @ frame.front)) < 0:
             n = -n
         local = (v - frame.center) @ frame.axes.T  # right, up, front (metres)
@@ -158,29 +157,12 @@ def selfie_detail(level: str):
     return detail
 
 
-def _fit_camera(k: np.ndarray, ext0: np.ndarray, world: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    import cv2
-
-    rvec, _ = cv2.Rodrigues(ext0[:, :3])
-    ok, rvec, tvec = cv2.solvePnP(world.astype(np.float64), pixels.astype(np.float64), k, None,
-                                  rvec.copy(), ext0[:, 3:].copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        return ext0.copy()
-    r, _ = cv2.Rodrigues(rvec)
-    return np.concatenate([r, tvec.reshape(3, 1)], axis=1)
-
-
 def selfie_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """VGGT-like npz arrays (depth, depth_conf [V,h,w], extrinsic [V,3,4], intrinsic [V,3,3];
     float32, pixel centres at +0.5, world = reported view 0, unit scale)."""
-    from vggtface.bench.families import _flying
-
     lv = SELFIE_LEVELS[level]
     rng = _rng(level, seed, 1)
-    v, size = capture.views, capture.size
-    gt_depth = np.asarray(capture.depth, dtype=np.float64)
-    k_gt = np.asarray(capture.intrinsic, dtype=np.float64)
-    e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
+    size = capture.size
     verts = np.asarray(capture.vertices_gt, dtype=np.float64)
     c = verts.mean(0)
     _, _, vt = np.linalg.svd(verts - c, full_matrices=False)
@@ -198,22 +180,17 @@ def selfie_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]
     common = 1.0 + lv.focal_common * rng.normal()
     pix = pixel_centers(size, size)
     yy, xx = np.meshgrid((np.arange(size) + 0.5) / size * 2 - 1, (np.arange(size) + 0.5) / size * 2 - 1, indexing="ij")
-    depth = np.zeros((v, size, size))
-    conf = np.ones((v, size, size))
-    intr, extr = k_gt.copy(), e_gt.copy()
-    for i in range(v):
-        valid = gt_depth[i] > 0
-        k_i = k_gt[i].copy()
-        fac = common * (1.0 + lv.focal_view * rng.normal())
-        k_i[0, 0] *= fac
-        k_i[1, 1] *= fac
-        d_i = gt_depth[i].copy()
-        e_i = e_gt[i].copy()
+
+    def observe(view: TrueView):
+        valid = view.valid
+        k_i = scaled_focal(view.intrinsic, common * (1.0 + lv.focal_view * rng.normal()))
+        d_i = view.depth.copy()
+        e_i = view.extrinsic.copy()
         if valid.any():
             px = pix[valid]
-            world = distort(unproject_pixels(px, gt_depth[i][valid], k_gt[i], e_gt[i]))
+            world = distort(unproject_pixels(px, view.depth[valid], view.intrinsic, view.extrinsic))
             sub = rng.choice(len(world), size=min(2000, len(world)), replace=False)
-            e_i = _fit_camera(k_i, e_gt[i], world[sub], px[sub])
+            e_i = fit_camera(k_i, view.extrinsic, world[sub], px[sub])
             d_i[valid] = world @ e_i[2, :3] + e_i[2, 3]
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
@@ -224,22 +201,13 @@ def selfie_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]
         d_i = d_i * (1.0 + lv.view_scale * rng.normal()) * (1.0 + lv.depth_tilt * tilt)
         med = float(np.median(d_i[valid])) if valid.any() else 1.0
         d_i = np.where(valid, d_i, 2.0 * med)
-        d_i, fly = _flying(rng, d_i, valid, lv.flying)
+        d_i, fly = flying_pixels(rng, d_i, valid, lv.flying)
         conf_i = np.where(valid, 6.0 + 6.0 * rng.random(d_i.shape), 1.0)
         conf_i[fly] = 1.3
-        depth[i], conf[i], intr[i], extr[i] = d_i, conf_i, k_i, e_i
-    r0, t0 = extr[0, :, :3].copy(), extr[0, :, 3].copy()
-    r = extr[:, :, :3] @ r0.T
-    t = extr[:, :, 3] - np.einsum("vij,j->vi", r, t0)
-    extr = np.concatenate([r, t[..., None]], axis=2)
-    extr[0] = np.eye(3, 4)
-    surf = gt_depth > 0
-    norms = [np.linalg.norm(unproject_pixels(pix[surf[i]], depth[i][surf[i]], intr[i], extr[i]), axis=1) for i in range(v) if surf[i].any()]
-    scale = 1.0 / float(np.concatenate(norms).mean()) if norms else 1.0
-    extr[:, :, 3] *= scale
-    depth *= scale
-    return {"depth": depth.astype(np.float32), "depth_conf": conf.astype(np.float32),
-            "extrinsic": extr.astype(np.float32), "intrinsic": intr.astype(np.float32)}
+        return d_i, conf_i, k_i, e_i
+
+    depth, conf, intr, extr = observe_views(capture, observe)
+    return unit_scene(depth, conf, intr, extr, np.asarray(capture.depth) > 0)
 
 
 def _windows(capture) -> tuple[np.ndarray, np.ndarray]:
@@ -261,8 +229,6 @@ def _windows(capture) -> tuple[np.ndarray, np.ndarray]:
 def selfie_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,hu,wu,2] (float32, [0,1]) and soft masks [V,h,w]."""
     from scipy.ndimage import gaussian_filter
-
-    from vggtface.bench.families import face_uv_of_view, silhouette_distance
 
     lv = SELFIE_LEVELS[level]
     rng = _rng(level, seed, 2)
@@ -306,8 +272,6 @@ def selfie_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_selfie_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``selfie`` observations in the official layout. Returns the folder."""
-    from vggtface.bench.families import write_official_layout
-
-    info = {"family": "selfie", "level": level, "seed": int(seed), "shape_scale": shape_scale,
+    info = {"family": "selfie", "generator": GENERATOR, "level": level, "seed": int(seed), "shape_scale": shape_scale,
             "magnitudes": asdict(SELFIE_LEVELS[level])}
     return write_official_layout(out_dir, capture, selfie_geometry(capture, level, seed), selfie_uv(capture, level, seed), info)
