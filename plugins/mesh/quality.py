@@ -87,18 +87,18 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
     degenerate = np.flatnonzero((area < 1e-6 * med) | (_min_angle_deg(v, f) < 1.0))
     vol, vol_t = closed_volume(v, f), closed_volume(ta, f)
     report = {
-        "vertices": int(len(v)),
-        "faces": int(len(f)),
+        "vertices": len(v),
+        "faces": len(f),
         "non_manifold_edges": int(topo["non_two_manifold_edges"]),
         "non_manifold_vertices": int(topo["non_two_manifold_vertices"]),
         "boundary_edges": int(topo["boundary_edges"]),
         "holes": int(topo["number_holes"]),
         "components": int(topo["connected_components_number"]),
-        "self_intersecting_faces": int(len(selfx)),
-        "flipped_faces": int(len(flipped)),
+        "self_intersecting_faces": len(selfx),
+        "flipped_faces": len(flipped),
         "flipped_area_percent": float(100.0 * area[flipped].sum() / max(float(area.sum()), 1e-300)),
         "largest_flipped_face": float(area[flipped].max() / med) if len(flipped) and med > 0 else 0.0,
-        "degenerate_faces": int(len(degenerate)),
+        "degenerate_faces": len(degenerate),
         "area": float(area.sum()),
         "area_ratio": float(area.sum() / max(area_t.sum(), 1e-300)),
         "volume_ratio": float(vol / vol_t) if abs(vol_t) > 1e-300 else None,

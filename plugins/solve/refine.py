@@ -39,9 +39,15 @@ import numpy as np
 from vggtface.geometry import project_views, vertex_normals
 
 from .laplacian import aligned_template
-from .robust_loss import rho as robust_rho, rho_prime as robust_weight
+from .robust_loss import rho as robust_rho
+from .robust_loss import rho_prime as robust_weight
 from .surface import SurfaceMaps, linearise, surface_cost
-from .tangential import apply_weights, tangential_cost, tangential_gradient, tangential_weights
+from .tangential import (
+    apply_weights,
+    tangential_cost,
+    tangential_gradient,
+    tangential_weights,
+)
 
 HALVINGS = 4
 REFINE_TOLERANCE = 1e-4
@@ -231,7 +237,7 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     lin = None
     for it in range(settings.iterations):
         e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
-        lin = None
+        lin = corr_sys = None
         e_srf = 0.0
         if surface_on:
             lin = linearise(maps, p, faces, extrinsic, intrinsic, used, image_size, 1.0 if gamma is None else gamma,
@@ -258,13 +264,13 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
             lu = splu((lap_scalar + sp.diags(diag + ridge)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
 
-        def matvec(x: np.ndarray) -> np.ndarray:
+        def matvec(x: np.ndarray, blocks=blocks, ridge=ridge, corr_sys=corr_sys) -> np.ndarray:
             out = np.einsum("nab,nb->na", blocks, x) + ridge * x + mu * (lap_t @ apply_weights(w_tan, lap @ x))
-            return out - corr_sys.schur(x) if lin is not None else out
+            return out - corr_sys.schur(x) if corr_sys is not None else out
 
-        rhs = -grad + (corr_sys.schur_rhs() if lin is not None else 0.0)
-        dx, cg_steps = _pcg(matvec, lambda r: lu.solve(r), rhs, CG_TOLERANCE)
-        dc = corr_sys.corrections(dx) if lin is not None else None
+        rhs = -grad + (corr_sys.schur_rhs() if corr_sys is not None else 0.0)
+        dx, cg_steps = _pcg(matvec, lu.solve, rhs, CG_TOLERANCE)
+        dc = corr_sys.corrections(dx) if corr_sys is not None else None
         step = 1.0
         for _ in range(HALVINGS + 1):
             cand = p + step * dx

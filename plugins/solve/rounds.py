@@ -9,7 +9,7 @@ reference's ``n_iters_topBA``), and for ``template-delta`` re-aligns the templat
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -4,21 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from vggtface.synth.problems import aligned_error_mm
-from vggtface.geometry import to_camera
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
-from vggtface.plugins.solve.laplacian import laplacian_matrix, laplacian_target, laplacian_weight
+from vggtface.plugins.solve.laplacian import (
+    laplacian_matrix,
+    laplacian_target,
+)
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
-from vggtface.geometry import vertex_normals
 from vggtface.plugins.solve.surface import SurfaceMaps, linearise
 from vggtface.plugins.solve.tangential import tangential_cost, tangential_weights
-from vggtface.raster import rasterize
+
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
+from vggtface.geometry import to_camera, vertex_normals
+from vggtface.raster import rasterize
+from vggtface.synth.problems import aligned_error_mm
 
-COMMON = dict(min_inliers=50)
+COMMON = {"min_inliers": 50}
 
 
 def depth_maps(case, errors: np.ndarray | None = None) -> np.ndarray:
@@ -75,7 +77,7 @@ def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
 
 
 def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
-    case, problem, _ = shifted
+    _case, problem, _ = shifted
     off = ceres_topba(problem, CeresTopBAParams(**COMMON))
     wrong = ceres_topba(problem.with_(depth=problem.depth * 1.5), CeresTopBAParams(surface=1.0, **COMMON))
     np.testing.assert_array_equal(wrong.points, off.points)
@@ -84,13 +86,13 @@ def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
 
 
 def test_without_depth_maps_the_surface_term_is_left_out_and_said_so(shifted):
-    case, problem, _ = shifted
+    _case, problem, _ = shifted
     sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(surface=1.0, **COMMON))
     assert "no depth maps" in sol.report["refine"]["note"] and sol.report["refine"]["surface_pairs"] == 0
 
 
 def test_the_plugin_reads_the_geometrys_depth_maps(shifted):
-    case, problem, _ = shifted
+    _case, problem, _ = shifted
     read = from_inputs(inputs_from_problem(problem))
     np.testing.assert_array_equal(read.depth, problem.depth.astype(np.float32))
 
@@ -111,7 +113,7 @@ def test_the_tangential_weight_stiffens_only_the_tangent_plane():
 
 
 def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
-    case, problem, _ = shifted
+    _case, problem, _ = shifted
     sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(tolerance=1e-12, **COMMON))
     lap = laplacian_matrix(problem.faces, problem.num_points)
     used = sol.inliers
