@@ -103,6 +103,11 @@ class TopBAParams(BundleParams):
         "keeps triangles unfolded without smoothing the shape)",
     )
     refine_iterations: int = Field(3, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)")
+    unfold: bool = Field(
+        False,
+        description="after the solve, untangle the faces folded against the aligned template: their vertices slide in the tangent plane "
+        "back among their neighbours (the surface's shape stays)",
+    )
 
 
 def preset(base: type[Params], name: str, doc: str, **defaults: Any) -> type[Params]:

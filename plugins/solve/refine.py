@@ -1,5 +1,6 @@
 """The refinement after a TopBA solve: the points solved again with the cameras held, under the
-dense surface term (surface.py) and the Laplacian's tangential weight (tangential.py).
+dense surface term (surface.py) and the Laplacian's tangential weight (tangential.py), then
+the folds left untangled in the tangent plane (unfold.py, ``unfold``).
 
     E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s
 
@@ -48,6 +49,7 @@ from .tangential import (
     tangential_gradient,
     tangential_weights,
 )
+from .unfold import unfold
 
 HALVINGS = 4
 REFINE_TOLERANCE = 1e-4
@@ -71,10 +73,11 @@ class RefineSettings:
     tangent_weight: float = 1.0
     iterations: int = 3
     adaptive: bool = True
+    unfold: bool = False
 
     @property
     def active(self) -> bool:
-        return self.surface > 0 or self.tangent_weight != 1.0
+        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold
 
 
 def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacobians: bool = True):
@@ -235,7 +238,8 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     first = None
     lu = None
     lin = None
-    for it in range(settings.iterations):
+    steps = settings.iterations if (surface_on or t != 1.0) else 0  # nothing but the unfold: the solve's optimum stands
+    for it in range(steps):
         e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
         lin = corr_sys = None
         e_srf = 0.0
@@ -290,6 +294,11 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
             termination = "converged"
             break
     e_rep, e_lap, e_srf = energy(p, lin, correction)
+    if first is None:
+        first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
+    untangled = None
+    if settings.unfold:
+        p, untangled = unfold(p, faces, template, used.any(0))
     final = {"reprojection": e_rep, "laplacian": e_lap, **({"surface": e_srf} if surface_on else {})}
     report = {
         "surface": settings.surface if surface_on else 0.0,
@@ -306,6 +315,7 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         "surface_pairs": int(pairs),
         "depth_correction_max": float(np.max(np.abs(correction[:, 0]))) if correction is not None and len(correction) else 0.0,
         "steps": history,
+        "unfold": untangled,
         "seconds": time.perf_counter() - t0,
     }
     return p, report

@@ -142,7 +142,7 @@ def _refined(problem: SolveProblem, params: BundleParams, solution: Solution, se
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution
-    if maps is None and settings.tangent_weight == 1.0:  # nothing the solve did not already minimise
+    if maps is None and settings.tangent_weight == 1.0 and not settings.unfold:  # nothing the solve did not already minimise
         report = {**solution.report, "refine": {"surface": 0.0, "note": "no depth maps in the geometry artifact: the surface term was left out",
                                                 "surface_pairs": 0}}
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
@@ -180,5 +180,5 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         backend,
         extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
         refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations,
-                              params.surface_adaptive),
+                              params.surface_adaptive, params.unfold),
     )

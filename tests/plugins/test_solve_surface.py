@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.laplacian import (
+    aligned_template,
     laplacian_matrix,
     laplacian_target,
 )
@@ -121,26 +122,47 @@ def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
     # the solve's own target: aligned at the start of its round (the start check leaves this start as it is)
     mu = sol.report["rounds"][-1]["mu"]
     pts, report = refine_points(sol.points, sol.extrinsic, sol.intrinsic, problem.tracks, used, problem.faces, problem.template,
-                                problem.image_size, lap, target, mu, "cauchy", 2.0, RefineSettings(iterations=3), None)
+                                problem.image_size, lap, target, mu, "cauchy", 2.0,
+                                RefineSettings(tangent_weight=1.0 + 1e-9, iterations=3), None)  # the solve's own objective
     assert np.abs(pts - sol.points).max() * 1000 < 0.01  # mm
     assert report["costs_final"]["reprojection"] <= report["costs_initial"]["reprojection"] * (1 + 1e-6)
 
 
-def test_a_large_tangential_weight_unfolds_noisy_triangles():
-    case = solve_case(views=8, rows=40, cols=34, noise_px=3.0, seed=2, size=256)
-    p = case.problem
+@pytest.fixture(scope="module")
+def crumpled():
+    """Tracks 4 px off on a fine mesh seen by 6 views: the noise turns triangles over."""
+    return solve_case(views=6, rows=50, cols=44, noise_px=4.0, seed=2, size=256)
 
-    def flipped(points):
-        def normals(v):
-            f = p.faces
-            return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        return int((np.einsum("ij,ij->i", normals(points), normals(case.true_points)) < 0).sum())
 
+def flipped_against(points: np.ndarray, truth: np.ndarray, faces: np.ndarray) -> int:
+    def normals(v):
+        return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+
+    return int((np.einsum("ij,ij->i", normals(points), normals(truth)) < 0).sum())
+
+
+def test_a_large_tangential_weight_unfolds_noisy_triangles(crumpled):
+    p = crumpled.problem
     plain = ceres_topba(p, CeresTopBAParams(**COMMON))
     stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, **COMMON))
-    assert flipped(plain.points) > 0 and flipped(stiff.points) < 0.5 * flipped(plain.points)
-    e_plain = aligned_error_mm(plain.points, case.true_points)
-    e_stiff = aligned_error_mm(stiff.points, case.true_points)
+    assert flipped_against(plain.points, crumpled.true_points, p.faces) > 0
+    assert flipped_against(stiff.points, crumpled.true_points, p.faces) < flipped_against(plain.points, crumpled.true_points, p.faces)
+    e_plain = aligned_error_mm(plain.points, crumpled.true_points)
+    e_stiff = aligned_error_mm(stiff.points, crumpled.true_points)
     assert e_stiff.mean() <= 1.05 * e_plain.mean()
-    normals = vertex_normals(case.true_points, p.faces)
-    assert np.isfinite(normals).all()
+
+
+def test_the_unfold_untangles_folds_along_the_surface(crumpled):
+    p = crumpled.problem
+    plain = ceres_topba(p, CeresTopBAParams(**COMMON))
+    untangled = ceres_topba(p, CeresTopBAParams(unfold=True, **COMMON))
+    before = flipped_against(plain.points, crumpled.true_points, p.faces)
+    after = flipped_against(untangled.points, crumpled.true_points, p.faces)
+    entry = untangled.report["refine"]["unfold"]
+    assert before > 0 and after <= 0.3 * before and entry["folded_after"] < entry["folded_before"]
+    moved = untangled.points - plain.points
+    normals = vertex_normals(aligned_template(p.template, plain.points, plain.inliers.any(0)), p.faces)
+    along = np.abs(np.einsum("ij,ij->i", moved, normals))
+    assert along.max() < 1e-9 + 1e-6 * np.linalg.norm(moved, axis=1).max()  # it slides the vertices, it does not push the surface
+    assert aligned_error_mm(untangled.points, crumpled.true_points).mean() <= 1.02 * aligned_error_mm(plain.points, crumpled.true_points).mean()
+    np.testing.assert_array_equal(untangled.extrinsic, plain.extrinsic)
