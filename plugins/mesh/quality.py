@@ -120,7 +120,7 @@ def quality_warnings(report: dict[str, Any]) -> list[str]:
     if folds:
         out.append(
             f"The mesh folds: {report['flipped_faces']} faces flipped against the template, "
-            f"{report['self_intersecting_faces']} self-intersecting (raise solve.lam or check the tracks there; `vggtface inspect WS mesh` lists them)."
+            f"{report['self_intersecting_faces']} self-intersecting (check the tracks there: a fold this large is not a few slivers, which solve.unfold untangles; `vggtface inspect WS mesh` lists them)."
         )
     if report["non_manifold_edges"] or report["non_manifold_vertices"]:
         out.append(f"The mesh has {report['non_manifold_edges']} non-manifold edges and {report['non_manifold_vertices']} vertices (check mesh.remove_regions).")

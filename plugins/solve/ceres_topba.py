@@ -173,7 +173,7 @@ class CeresTopBA(Plugin):
 
     stage = "solve"
     name = "ceres-topba"
-    version = "5"
+    version = "6"  # 6: the refinement after the solve (surface term, unfold), lam 1.5
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -192,7 +192,8 @@ PaperTopBAParams = preset(
     "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families (README): "
     "a Laplacian of the positions penalises the face's own curvature, so lam 0.1; per-view focals are barely determined by a face's "
     "depth range, so a soft prior holds them (focal_prior 0.01); a Huber loss of 1 px and a second round, since a redescending loss "
-    "lets the positions-Laplacian shrink the scene away from views it then stops paying for.",
+    "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the solve "
+    "(surface 0, no unfold): the paper's objective alone.",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
@@ -202,6 +203,8 @@ PaperTopBAParams = preset(
     loss="huber",
     loss_scale=1.0,
     rounds=2,
+    surface=0.0,
+    unfold=False,
 )
 
 

@@ -510,7 +510,7 @@ class JointLM(Plugin):
 
     stage = "solve"
     name = "joint-lm"
-    version = "4"
+    version = "5"  # 5: the refinement after the solve (surface term, unfold), lam 1.5
     Params = JointLMParams
     summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
 

@@ -72,7 +72,7 @@ class TopBAParams(BundleParams):
     )
     weights: Literal["uniform", "cotangent"] = Field("uniform", description="ring weights of the Laplacian (cotangent computed on the template)")
     lam: float = Field(
-        2.0,
+        1.5,
         ge=0.0,
         description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
     )
@@ -82,7 +82,7 @@ class TopBAParams(BundleParams):
         "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after fusion=min-reprojection)",
     )
     surface: float = Field(
-        0.0,
+        0.4,
         ge=0.0,
         description="weight of the dense surface term in a refinement of the points after the solve, cameras held (dimensionless: a vertex "
         "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 = off; needs the geometry's depth)",
@@ -102,9 +102,9 @@ class TopBAParams(BundleParams):
         description="weight of the Laplacian's tangential components relative to its normal one in the refinement (1 = isotropic; larger "
         "keeps triangles unfolded without smoothing the shape)",
     )
-    refine_iterations: int = Field(3, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)")
+    refine_iterations: int = Field(2, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)")
     unfold: bool = Field(
-        False,
+        True,
         description="after the solve, untangle the faces folded against the aligned template: their vertices slide in the tangent plane "
         "back among their neighbours (the surface's shape stays)",
     )

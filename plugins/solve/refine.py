@@ -134,37 +134,31 @@ class _CorrectionBlock:
     """The per-view depth corrections c [V,k] eliminated from one Gauss-Newton step.
 
     With J_p = n_j^T and J_c = dr_dc * basis for each surface pair, weights w: H_cc per view
-    (k x k), H_cp (sparse [V k, 3N]) and the gradient g_c; the points' system is the Schur
-    complement H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
+    (k x k), H_cp and the gradient g_c; the points' system is the Schur complement
+    H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
 
     def __init__(self, lin, views: int):
-        import scipy.sparse as sp
-
-        self.views = lin.views
+        self.lin = lin
+        self.v = views
+        self.n = len(lin.normals)
         jc = lin.dr_dc[:, None] * lin.basis  # [M,k]
         k = jc.shape[1]
-        wj = lin.weight[:, None] * jc
-        hcc = _sum_by(lin.view, wj[:, :, None] * jc[:, None, :], views)  # [V,k,k]
+        self.wj = lin.weight[:, None] * jc
+        hcc = _sum_by(lin.view, self.wj[:, :, None] * jc[:, None, :], views)  # [V,k,k]
         hcc += np.eye(k)[None] * (1e-9 * np.maximum(np.trace(hcc, axis1=1, axis2=2) / k, 1e-300))[:, None, None]
         hcc[~lin.views] = np.eye(k)
         self.hcc_inv = np.linalg.inv(hcc)
-        self.gc = _sum_by(lin.view, wj * lin.residual[:, None], views)  # [V,k]
-        nv = lin.normals[lin.vertex]
-        n = len(lin.normals)
-        rows = (lin.view[:, None, None] * k + np.arange(k)[None, :, None]) + np.zeros((1, 1, 3), np.int64)
-        cols = (3 * lin.vertex[:, None, None] + np.arange(3)[None, None, :]) + np.zeros((1, k, 1), np.int64)
-        vals = wj[:, :, None] * nv[:, None, :]
-        self.hcp = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))), shape=(views * k, 3 * n))
-        self.hpc = self.hcp.T.tocsr()
-        self.k = k
+        self.gc = _sum_by(lin.view, self.wj * lin.residual[:, None], views)  # [V,k]
+        self.nv = lin.normals[lin.vertex]
 
     def _hcp(self, x: np.ndarray) -> np.ndarray:
         """H_cp x [V,k] for point increments x [N,3]."""
-        return (self.hcp @ x.reshape(-1)).reshape(-1, self.k)
+        along = np.einsum("mk,mk->m", self.nv, x[self.lin.vertex])
+        return _sum_by(self.lin.view, self.wj * along[:, None], self.v)
 
     def _hpc(self, y: np.ndarray) -> np.ndarray:
         """H_pc y [N,3] for correction increments y [V,k]."""
-        return (self.hpc @ y.reshape(-1)).reshape(-1, 3)
+        return _sum_by(self.lin.vertex, np.einsum("mk,mk->m", self.wj, y[self.lin.view])[:, None] * self.nv, self.n)
 
     def schur(self, x: np.ndarray) -> np.ndarray:
         return self._hpc(np.einsum("vab,vb->va", self.hcc_inv, self._hcp(x)))
@@ -174,7 +168,7 @@ class _CorrectionBlock:
 
     def corrections(self, dx: np.ndarray) -> np.ndarray:
         dc = -np.einsum("vab,vb->va", self.hcc_inv, self.gc + self._hcp(dx))
-        dc[~self.views] = 0.0
+        dc[~self.lin.views] = 0.0
         return dc
 
 
@@ -279,7 +273,8 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         for _ in range(HALVINGS + 1):
             cand = p + step * dx
             cand_corr = correction + step * dc if dc is not None else None
-            new = sum(energy(cand, lin, cand_corr))
+            last = energy(cand, lin, cand_corr)
+            new = sum(last)
             if np.isfinite(new) and new <= total:
                 break
             step *= 0.5
@@ -293,7 +288,10 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         if (total - new) <= REFINE_TOLERANCE * max(total, 1e-300):
             termination = "converged"
             break
-    e_rep, e_lap, e_srf = energy(p, lin, correction)
+    if history:  # the last accepted step's energies
+        e_rep, e_lap, e_srf = last
+    else:
+        e_rep, e_lap, e_srf = energy(p, lin, correction)
     if first is None:
         first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
     untangled = None

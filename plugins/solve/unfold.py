@@ -21,6 +21,9 @@ from vggtface.geometry import vertex_normals
 
 from .laplacian import adjacency, aligned_template
 
+DISPLACEMENT = False
+WORST_ONLY = False
+
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalised face normals [F,3] (the cross product of two edges, by the faces' winding)."""
@@ -50,20 +53,33 @@ def unfold(points: np.ndarray, faces: np.ndarray, template: np.ndarray, mask: np
     n = len(p)
     aligned = aligned_template(np.asarray(template, dtype=np.float64), p, mask)
     reference = face_normals(aligned, f)
+    folded = np.einsum("ij,ij->i", face_normals(p, f), reference) < 0
+    before = int(folded.sum())
+    if not before:
+        return p, {"folded_before": 0, "folded_after": 0, "passes": 0, "vertices_moved": 0}
     normals = vertex_normals(aligned, f)
     ring = adjacency(f, n)
     degree = np.asarray(ring.sum(1)).ravel()
     rim, on_rim = boundary_adjacency(f, n)
     rim_degree = np.asarray(rim.sum(1)).ravel()
-    folded = np.einsum("ij,ij->i", face_normals(p, f), reference) < 0
-    before = int(folded.sum())
     moved = np.zeros(n, bool)
     done = 0
     while folded.any() and done < passes:
+        if DISPLACEMENT:
+            d = p - aligned
+            centre = aligned + (ring @ d) / np.maximum(degree, 1)[:, None]
+        else:
+            centre = (ring @ p) / np.maximum(degree, 1)[:, None]
+            centre[on_rim] = ((rim @ p) / np.maximum(rim_degree, 1)[:, None])[on_rim]
         sel = np.zeros(n, bool)
-        sel[f[folded].ravel()] = True
-        centre = (ring @ p) / np.maximum(degree, 1)[:, None]
-        centre[on_rim] = ((rim @ p) / np.maximum(rim_degree, 1)[:, None])[on_rim]
+        if WORST_ONLY:
+            off = centre - p
+            off -= np.einsum("ij,ij->i", off, normals)[:, None] * normals
+            far = np.linalg.norm(off, axis=1)
+            bad = f[folded]
+            sel[bad[np.arange(len(bad)), np.argmax(far[bad], axis=1)]] = True
+        else:
+            sel[f[folded].ravel()] = True
         step = centre[sel] - p[sel]
         step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
         p[sel] += step

@@ -66,8 +66,8 @@ def test_each_views_depth_scale_and_tilt_are_fitted_away(shifted):
 
 def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
     case, problem, _ = shifted
-    off = ceres_topba(problem, CeresTopBAParams(**COMMON))
-    on = ceres_topba(problem, CeresTopBAParams(surface=1.0, **COMMON))
+    off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
+    on = ceres_topba(problem, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
     e_off = aligned_error_mm(off.points, case.true_points).mean()
     e_on = aligned_error_mm(on.points, case.true_points).mean()
     assert e_on < 0.9 * e_off
@@ -79,8 +79,8 @@ def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
 
 def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
     _case, problem, _ = shifted
-    off = ceres_topba(problem, CeresTopBAParams(**COMMON))
-    wrong = ceres_topba(problem.with_(depth=problem.depth * 1.5), CeresTopBAParams(surface=1.0, **COMMON))
+    off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
+    wrong = ceres_topba(problem.with_(depth=problem.depth * 1.5), CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
     np.testing.assert_array_equal(wrong.points, off.points)
     assert any("refinement after the solve was undone" in w and "depth" in w for w in wrong.report["warnings"])
     assert wrong.report["refine"]["kept_solve_points"]
@@ -88,7 +88,7 @@ def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
 
 def test_without_depth_maps_the_surface_term_is_left_out_and_said_so(shifted):
     _case, problem, _ = shifted
-    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(surface=1.0, **COMMON))
+    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
     assert "no depth maps" in sol.report["refine"]["note"] and sol.report["refine"]["surface_pairs"] == 0
 
 
@@ -115,7 +115,7 @@ def test_the_tangential_weight_stiffens_only_the_tangent_plane():
 
 def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
     _case, problem, _ = shifted
-    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(tolerance=1e-12, **COMMON))
+    sol = ceres_topba(problem.with_(depth=None), CeresTopBAParams(tolerance=1e-12, unfold=False, **COMMON))
     lap = laplacian_matrix(problem.faces, problem.num_points)
     used = sol.inliers
     target = laplacian_target(lap, "template-delta", problem.template, problem.points, used.any(0))
@@ -143,8 +143,8 @@ def flipped_against(points: np.ndarray, truth: np.ndarray, faces: np.ndarray) ->
 
 def test_a_large_tangential_weight_unfolds_noisy_triangles(crumpled):
     p = crumpled.problem
-    plain = ceres_topba(p, CeresTopBAParams(**COMMON))
-    stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, **COMMON))
+    plain = ceres_topba(p, CeresTopBAParams(unfold=False, **COMMON))
+    stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, unfold=False, **COMMON))
     assert flipped_against(plain.points, crumpled.true_points, p.faces) > 0
     assert flipped_against(stiff.points, crumpled.true_points, p.faces) < flipped_against(plain.points, crumpled.true_points, p.faces)
     e_plain = aligned_error_mm(plain.points, crumpled.true_points)
@@ -154,7 +154,7 @@ def test_a_large_tangential_weight_unfolds_noisy_triangles(crumpled):
 
 def test_the_unfold_untangles_folds_along_the_surface(crumpled):
     p = crumpled.problem
-    plain = ceres_topba(p, CeresTopBAParams(**COMMON))
+    plain = ceres_topba(p, CeresTopBAParams(unfold=False, **COMMON))
     untangled = ceres_topba(p, CeresTopBAParams(unfold=True, **COMMON))
     before = flipped_against(plain.points, crumpled.true_points, p.faces)
     after = flipped_against(untangled.points, crumpled.true_points, p.faces)
