@@ -25,6 +25,7 @@ from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
+from .threads import blas_threads
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
 
@@ -146,8 +147,10 @@ def _refined(problem: SolveProblem, params: BundleParams, solution: Solution, se
         report = {**solution.report, "refine": {"surface": 0.0, "note": "no depth maps in the geometry artifact: the surface term was left out",
                                                 "surface_pairs": 0}}
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
-    pts, entry = refine_points(solution.points, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, problem.faces,
-                               problem.template, problem.image_size, lap, target, mu, obj.loss, obj.loss_scale, settings, maps)
+    with blas_threads(1):  # small products: OpenBLAS threads only wait for each other (threads.py)
+        pts, entry = refine_points(solution.points, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers,
+                                   problem.faces, problem.template, problem.image_size, lap, target, mu, obj.loss, obj.loss_scale,
+                                   settings, maps)
     report = dict(solution.report)
     problems = refinement_problems(solution.points, pts, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, entry) \
         if params.guard else []
