@@ -70,8 +70,8 @@ CASES = {
 }
 
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
-# template-delta, uniform weights, lam 2, Cauchy loss (2 px), shared intrinsics, 1 round,
-# adaptive gate 2 (plugins/solve/params.py)
+# template-delta, uniform weights, lam 1.5, Cauchy loss (2 px), a focal per view held, 1 round,
+# adaptive gate 2, then the refinement (surface 0.4 adaptive, 2 steps, unfold) (plugins/solve/params.py)
 VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-paper": ("topba-paper", {}),
     "topba-uniform": ("ceres-topba", {"laplacian": "uniform"}),
@@ -100,6 +100,17 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-perview-gate8": ("ceres-topba", {"adaptive_gate": 0.0, "shared_intrinsics": False}),
     "ba-squared": ("ceres-ba", {"loss": "none"}),
     "lm-2rounds": ("joint-lm", {"rounds": 2}),
+    # the evidence beyond reprojection and the unfolded triangles (plugins/solve/refine.py)
+    "topba-before": ("ceres-topba", {"lam": 2.0, "surface": 0.0, "unfold": False}),
+    "topba-surface-lam2": ("ceres-topba", {"lam": 2.0, "unfold": False}),
+    "topba-unfold-lam2": ("ceres-topba", {"lam": 2.0}),
+    "topba-no-surface": ("ceres-topba", {"surface": 0.0}),
+    "topba-surface-fixed0.3": ("ceres-topba", {"surface": 0.3, "surface_adaptive": False}),
+    "topba-surface-fixed1": ("ceres-topba", {"surface": 1.0, "surface_adaptive": False}),
+    "topba-surface0.6": ("ceres-topba", {"surface": 0.6}),
+    "topba-surface-deg2": ("ceres-topba", {"surface_degree": 2}),
+    "topba-tangent3": ("ceres-topba", {"tangent_weight": 3.0}),
+    "topba-refine3": ("ceres-topba", {"refine_iterations": 3}),
 }
 
 
