@@ -16,7 +16,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _git_checkout() -> bool:
-    return shutil.which("git") is not None and subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode == 0
+    return (
+        shutil.which("git") is not None
+        and subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode == 0
+    )
 
 
 @pytest.mark.skipif(not _git_checkout(), reason="needs git and a git checkout of the project")

@@ -104,8 +104,8 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     from vggtface.bench.synthetic import choose, family_summary
 
     def row(fam, case, solver, ch, pv=1.0, flipped=0.0):
-        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv, "seconds": 1.0,
-                "flipped_percent": flipped}
+        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv,
+                "seconds": 1.0, "flipped_percent": flipped}
 
     rows = [
         row("a", "x", "alternating", 1.0), row("a", "y", "alternating", 2.0),
@@ -118,14 +118,17 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     assert summary[("b", "s1")]["ratio_worst"] == pytest.approx(1.2)
     assert summary[("all", "s2")]["ratio_mean"] == pytest.approx((0.8 + 0.8 + 0.9) / 3)
     # per-vertex and flipped faces beside the chamfer: mean and worst case
-    assert summary[("a", "s2")]["per_vertex_ratio"] == pytest.approx(1.0) and summary[("a", "s2")]["per_vertex_ratio_worst"] == pytest.approx(1.5)
-    assert summary[("a", "s2")]["flipped_percent"] == pytest.approx(2.0) and summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
+    a2 = summary[("a", "s2")]
+    assert a2["per_vertex_ratio"] == pytest.approx(1.0) and a2["per_vertex_ratio_worst"] == pytest.approx(1.5)
+    assert a2["flipped_percent"] == pytest.approx(2.0)
+    assert summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
     from vggtface.bench.synthetic import format_targets
 
-    lines = {line.split(" | ")[0].strip("| "): line for line in format_targets(list(summary.values()), "s1").splitlines()[2:]}
+    table = format_targets(list(summary.values()), "s1").splitlines()[2:]
+    lines = {line.split(" | ")[0].strip("| "): line for line in table}
     assert set(lines) == {"a", "b", "all"}
     # s1 on a: 0.5x mean and worst case, no flipped face, no warning pass; per-vertex 1.0x does not
     assert lines["a"].count(" ok") == 4 and lines["a"].count(" NO") == 1 and "1.000 NO" in lines["a"]

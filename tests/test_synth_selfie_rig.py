@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from vggtface.synth.rig import LENSES_518, RIG_LEVELS, rig_cameras, rig_detail, rig_uv, write_rig_layout
-from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, selfie_uv, uv_per_mm, write_selfie_layout
+from vggtface.synth.selfie import (
+    SELFIE_LEVELS,
+    selfie_cameras,
+    selfie_detail,
+    selfie_uv,
+    uv_per_mm,
+    write_selfie_layout,
+)
 from vggtface.plugins.template.procedural import face_surface
 from vggtface.synth.capture import make_capture
 
@@ -27,8 +34,17 @@ def surface():
 def _capture(surface, family, views=4, detail=True, seed=3):
     cams, det, _, _ = FAMILIES[family]
     verts, faces, uvs = surface
-    return make_capture(verts, faces, uvs, views=views, size=160, uv_size=128, seed=seed, cameras=cams("typical"),
-                        detail=det("typical") if detail else None)
+    return make_capture(
+        verts,
+        faces,
+        uvs,
+        views=views,
+        size=160,
+        uv_size=128,
+        seed=seed,
+        cameras=cams("typical"),
+        detail=det("typical") if detail else None,
+    )
 
 
 def test_a_capture_without_hooks_is_the_phone_sweep_with_one_focal(surface):

@@ -498,7 +498,8 @@ def evaluate(
 
     Returns a flat, JSON-serialisable dict: ``correspondence``, vertex counts, ``scale`` (of
     the alignment), ``per_vertex_{mean,median,std,rmse,max}_mm`` and ``flipped_faces_percent``
-    (faces whose normal points against the ground truth's; with correspondences) or ``icp_rms_mm``, and ``chamfer_*_mm`` (see :func:`chamfer_mm`). ``return_errors`` adds
+    (faces whose normal points against the ground truth's; with correspondences) or
+    ``icp_rms_mm``, and ``chamfer_*_mm`` (see :func:`chamfer_mm`). ``return_errors`` adds
     ``per_vertex_errors_mm`` (array [N'], None for icp).
     """
     pred = load_mesh(mesh_path)

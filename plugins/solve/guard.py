@@ -97,8 +97,10 @@ def shared_focal_warning(problem: SolveProblem, params: BundleParams) -> str | N
     f = f[np.isfinite(f) & (f > 0)]
     if len(f) < 2 or float(np.max(np.abs(f / np.median(f) - 1.0))) <= SHARED_SPREAD:
         return None
-    return (f"solve.shared_intrinsics=true holds one focal for views whose backbone focals range from {f.min():.0f} to {f.max():.0f} px "
-            "(separate cameras or a zoom); set solve.shared_intrinsics=false to keep each view's")
+    return (
+        f"solve.shared_intrinsics=true holds one focal for views whose backbone focals range from {f.min():.0f} to "
+        f"{f.max():.0f} px (separate cameras or a zoom); set solve.shared_intrinsics=false to keep each view's"
+    )
 
 
 def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
@@ -109,7 +111,8 @@ def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[
     if warning is None:
         return solution
     report = {**solution.report, "warnings": [*solution.report.get("warnings", []), warning]}
-    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective)
+    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report,
+                    solution.objective)
 
 
 def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
@@ -119,7 +122,10 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
         if not params.guard or not params.refine_focal:
             raise
         first, failure = None, exc
-    reasons = degeneracy(problem, first, params.focal_bound, params.shared_intrinsics) if first is not None else [f"a round failed ({failure})"]
+    if first is not None:
+        reasons = degeneracy(problem, first, params.focal_bound, params.shared_intrinsics)
+    else:
+        reasons = [f"a round failed ({failure})"]
     if not reasons:
         return first
     if not params.guard or not params.refine_focal:

@@ -36,7 +36,9 @@ class BundleParams(RejectionParams):
     loss: Literal["none", "huber", "cauchy"] = Field("cauchy", description="robust loss on the reprojection error")
     loss_scale: float = Field(2.0, gt=0.0, description="robust loss scale (px): residuals beyond it are down-weighted")
     shared_intrinsics: bool = Field(
-        False, description="one focal length for all views (the median of the backbone's); false: each view keeps its own (separate cameras, zoom, face crops)"
+        False,
+        description="one focal length for all views (the median of the backbone's); "
+        "false: each view keeps its own (separate cameras, zoom, face crops)",
     )
     refine_focal: bool = Field(
         False, description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed either way)"

@@ -142,7 +142,8 @@ def test_views_with_different_focals_solve_without_a_warning_and_keep_their_foca
     assert [w for w in shared.report["warnings"] if "solve.shared_intrinsics=true" in w]
     assert not any("degenerate" in w for w in shared.report["warnings"])
     assert aligned_error_mm(shared.points, noisy.true_points).mean() > 2.0 * err
-    assert shared_focal_warning(noisy.problem, CeresTopBAParams(shared_intrinsics=True)) is None  # one camera: shared is fine
+    # one camera: sharing its focal is fine
+    assert shared_focal_warning(noisy.problem, CeresTopBAParams(shared_intrinsics=True)) is None
     # a focal per view refined under the paper's prior: no warning either
     paper = ceres_topba(p, PaperTopBAParams(min_inliers=50))
     assert paper.report.get("warnings", []) == []
@@ -157,4 +158,5 @@ def test_a_shared_focal_that_runs_to_its_bound_is_still_degenerate(noisy):
     k = start_intrinsics(p.intrinsic, np.ones(p.num_views, bool), True)
     assert degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True) == []
     k[:, :2, :2] *= 1.4
-    assert any("focal moved 40 % from the backbone's median" in r for r in degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True))
+    reasons = degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True)
+    assert any("focal moved 40 % from the backbone's median" in r for r in reasons)

@@ -46,7 +46,9 @@ if root:
     import vggtface
     assert vggtface.__file__.startswith(root), vggtface.__file__
     for name, sub in (("vggtface.stages", "stages"), ("vggtface.plugins", "plugins")):
-        spec = importlib.util.spec_from_file_location(name, f"{root}/{sub}/__init__.py", submodule_search_locations=[f"{root}/{sub}"])
+        spec = importlib.util.spec_from_file_location(
+            name, f"{root}/{sub}/__init__.py", submodule_search_locations=[f"{root}/{sub}"]
+        )
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
         spec.loader.exec_module(module)
@@ -69,7 +71,8 @@ runs = []
 for _ in range(repeat):
     t0, c0 = time.perf_counter(), time.process_time()
     sol = fn(problem, params)
-    runs.append({"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0, "iterations": sol.report.get("iterations")})
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    runs.append({"wall": wall, "cpu": cpu, "iterations": sol.report.get("iterations")})
 print(json.dumps({"solver": name, "runs": runs, "warnings": list(sol.report.get("warnings", []))}))
 """
 
@@ -88,14 +91,20 @@ def save_problem(problem, path: Path) -> Path:
 def export_revision(rev: str, workdir: Path) -> Path:
     """The tree of git revision ``rev`` of this checkout, exported once into ``workdir``."""
     repo = Path(__file__).resolve().parents[2]
-    sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "--verify", f"{rev}^{{commit}}"], capture_output=True, text=True)
+    sha = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "--verify", f"{rev}^{{commit}}"], capture_output=True, text=True
+    )
     if sha.returncode != 0:
-        raise SystemExit(f"--baseline-rev {rev}: not a revision of the git checkout at {repo} ({sha.stderr.strip()}); "
-                         "give another revision, or --baseline-rev none with --baseline-set SOLVER.PARAM=VALUE.")
+        raise SystemExit(
+            f"--baseline-rev {rev}: not a revision of the git checkout at {repo} ({sha.stderr.strip()}); "
+            "give another revision, or --baseline-rev none with --baseline-set SOLVER.PARAM=VALUE."
+        )
     out = workdir / f"baseline-{sha.stdout.strip()[:12]}"
     if not (out / "vggtface" / "__init__.py").is_file():
         out.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", sha.stdout.strip()], capture_output=True, check=True)
+        archive = subprocess.run(
+            ["git", "-C", str(repo), "archive", "--format=tar", sha.stdout.strip()], capture_output=True, check=True
+        )
         tar_path = workdir / "baseline.tar"
         tar_path.write_bytes(archive.stdout)
         with tarfile.open(tar_path) as tar:
@@ -106,14 +115,22 @@ def export_revision(rev: str, workdir: Path) -> Path:
 
 def _run_timer(root: str, problem_path: Path, repeat: int, sets: dict) -> dict[str, Any]:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    proc = subprocess.run([sys.executable, "-c", _RUNNER, root, str(problem_path), str(repeat), json.dumps(sets)],
-                          capture_output=True, text=True, env=env)
+    proc = subprocess.run(
+        [sys.executable, "-c", _RUNNER, root, str(problem_path), str(repeat), json.dumps(sets)],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     if proc.returncode != 0:
-        raise RuntimeError(f"the solve timer failed ({'baseline ' + root if root else 'this code'}):\n{proc.stderr[-2000:]}")
+        raise RuntimeError(
+            f"the solve timer failed ({'baseline ' + root if root else 'this code'}):\n{proc.stderr[-2000:]}"
+        )
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def time_check(problem, workdir: Path, rev: str | None, baseline_sets: dict, rounds: int, repeat: int) -> dict[str, Any]:
+def time_check(
+    problem, workdir: Path, rev: str | None, baseline_sets: dict, rounds: int, repeat: int
+) -> dict[str, Any]:
     """Median solve seconds of this code's default and of the baseline, interleaved (see the module doc)."""
     path = save_problem(problem, workdir / "time-problem.npz")
     root = str(export_revision(rev, workdir)) if rev else ""
@@ -125,9 +142,15 @@ def time_check(problem, workdir: Path, rev: str | None, baseline_sets: dict, rou
             runs[label] += out["runs"]
             warnings[label] = out["warnings"]
     med = {label: {k: statistics.median(r[k] for r in rs) for k in ("wall", "cpu")} for label, rs in runs.items()}
-    return {"baseline": rev or "this code with --baseline-set", "baseline_sets": baseline_sets, "seconds": med,
-            "ratio_wall": med["default"]["wall"] / med["baseline"]["wall"], "ratio_cpu": med["default"]["cpu"] / med["baseline"]["cpu"],
-            "iterations": {label: [r["iterations"] for r in rs] for label, rs in runs.items()}, "warnings": warnings}
+    return {
+        "baseline": rev or "this code with --baseline-set",
+        "baseline_sets": baseline_sets,
+        "seconds": med,
+        "ratio_wall": med["default"]["wall"] / med["baseline"]["wall"],
+        "ratio_cpu": med["default"]["cpu"] / med["baseline"]["cpu"],
+        "iterations": {label: [r["iterations"] for r in rs] for label, rs in runs.items()},
+        "warnings": warnings,
+    }
 
 
 def _parse_sets(items: list[str]) -> dict[str, dict]:
@@ -152,13 +175,34 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench regressions", description=__doc__.split("\n\n")[0])
     ap.add_argument("--template", default=None, help="FLAME template path (PLY or its folder)")
     ap.add_argument("--workdir", required=True, help="where captures, workspaces and the baseline's code are cached")
-    ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES, help="families of checks 2-3 (default: all)")
-    ap.add_argument("--checks", nargs="*", default=["time", "fusion", "paper", "none"], choices=["time", "fusion", "paper", "none"])
-    ap.add_argument("--baseline-rev", default=BASELINE_REV, help=f"git revision of the time baseline (default {BASELINE_REV}); 'none': this code with --baseline-set")
-    ap.add_argument("--baseline-set", dest="baseline_sets", action="append", default=[], help="SOLVER.PARAM=VALUE of the baseline's default solver")
+    ap.add_argument(
+        "--family",
+        dest="families",
+        action="append",
+        default=None,
+        choices=FAMILIES,
+        help="families of checks 2-3 (default: all)",
+    )
+    ap.add_argument(
+        "--checks", nargs="*", default=["time", "fusion", "paper", "none"], choices=["time", "fusion", "paper", "none"]
+    )
+    ap.add_argument(
+        "--baseline-rev",
+        default=BASELINE_REV,
+        help=f"git revision of the time baseline (default {BASELINE_REV}); 'none': this code with --baseline-set",
+    )
+    ap.add_argument(
+        "--baseline-set",
+        dest="baseline_sets",
+        action="append",
+        default=[],
+        help="SOLVER.PARAM=VALUE of the baseline's default solver",
+    )
     ap.add_argument("--rounds", type=int, default=3, help="alternations of baseline and default in the time check")
     ap.add_argument("--repeat", type=int, default=3, help="solves per subprocess in the time check")
-    ap.add_argument("--time-budget", type=float, default=1.2, help="allowed ratio of the default's solve time to the baseline's")
+    ap.add_argument(
+        "--time-budget", type=float, default=1.2, help="allowed ratio of the default's solve time to the baseline's"
+    )
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--json", dest="json_out", default=None, help="write the figures as JSON")
     args = ap.parse_args(argv)
@@ -189,25 +233,38 @@ def main(argv: list[str] | None = None) -> int:
         for label in ("baseline", "default"):
             name = f"baseline ({t['baseline']})" if label == "baseline" else f"default ({default})"
             print(f"| {name} | {t['seconds'][label]['wall']:.3f} | {t['seconds'][label]['cpu']:.3f} |")
-        print(f"| ratio (target at most {args.time_budget:.2f}) | {t['ratio_wall']:.3f} | {t['ratio_cpu']:.3f} {'ok' if passed else 'OVER'} |\n")
+        verdict = "ok" if passed else "OVER"
+        ratios = f"{t['ratio_wall']:.3f} | {t['ratio_cpu']:.3f} {verdict}"
+        print(f"| ratio (target at most {args.time_budget:.2f}) | {ratios} |\n")
     if "fusion" in args.checks:
-        lines = ["| family | cases | from fusion=mean / default fusion, mean | worst case | within 5 % |", "|---|---|---|---|---|"]
+        lines = [
+            "| family | cases | from fusion=mean / default fusion, mean | worst case | within 5 % |",
+            "|---|---|---|---|---|",
+        ]
         result["fusion"] = {}
         for fam in families:
             ratios = []
             for name in names(fam):
                 print(f"[regressions] fusion: {fam}/{name}", file=sys.stderr, flush=True)
                 problem, gt, faces, keep, _ = case(fam, name)
-                rows = [run_solver(default, p, gt, faces, keep, args.samples, {}) for p in (case(fam, name, "mean")[0], problem)]
+                rows = [
+                    run_solver(default, p, gt, faces, keep, args.samples, {})
+                    for p in (case(fam, name, "mean")[0], problem)
+                ]
                 ratios.append(rows[0]["chamfer_mean_mm"] / rows[1]["chamfer_mean_mm"])
             worst = max(ratios, key=lambda r: abs(r - 1.0))
             passed = abs(worst - 1.0) <= 0.05
             ok &= passed
             result["fusion"][fam] = {"ratios": ratios, "mean": float(np.mean(ratios)), "worst": worst}
-            lines.append(f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {worst:.3f} | {'ok' if passed else 'NO'} |")
+            lines.append(
+                f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {worst:.3f} | {'ok' if passed else 'NO'} |"
+            )
         print("\n".join(lines) + "\n")
     if "paper" in args.checks:
-        lines = ["| family | cases | topba-paper / alternating, mean | worst case | guard warnings | degenerate |", "|---|---|---|---|---|---|"]
+        lines = [
+            "| family | cases | topba-paper / alternating, mean | worst case | guard warnings | degenerate |",
+            "|---|---|---|---|---|---|",
+        ]
         result["paper"] = {}
         for fam in families:
             ratios, warned, degenerate = [], 0, 0
@@ -215,14 +272,18 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[regressions] topba-paper: {fam}/{name}", file=sys.stderr, flush=True)
                 problem, gt, faces, keep, _ = case(fam, name)
                 paper = run_solver("topba-paper", problem, gt, faces, keep, args.samples, {})
-                ref = run_solver("alternating", case(fam, name, tracks=REFERENCE_TRACKS)[0], gt, faces, keep, args.samples, {})
+                ref = run_solver(
+                    "alternating", case(fam, name, tracks=REFERENCE_TRACKS)[0], gt, faces, keep, args.samples, {}
+                )
                 ratios.append(paper["chamfer_mean_mm"] / ref["chamfer_mean_mm"])
                 warned += bool(paper["warnings"])
                 degenerate += bool((paper.get("guard") or {}).get("fallback_problems"))
             passed = max(ratios) <= 1.10 and not warned
             ok &= passed
             result["paper"][fam] = {"ratios": ratios, "warned": warned, "degenerate": degenerate}
-            lines.append(f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {max(ratios):.3f} | {warned} | {degenerate} |")
+            lines.append(
+                f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {max(ratios):.3f} | {warned} | {degenerate} |"
+            )
         print("\n".join(lines) + "\n")
     if "none" in args.checks:
         print(f"[regressions] level none: {'/'.join(NONE_CASE)}", file=sys.stderr, flush=True)
@@ -231,8 +292,10 @@ def main(argv: list[str] | None = None) -> int:
         passed = row["per_vertex_mm"] <= 0.3
         ok &= passed
         result["none"] = {"per_vertex_mm": row["per_vertex_mm"], "chamfer_mean_mm": row["chamfer_mean_mm"]}
-        print(f"| level none ({'/'.join(NONE_CASE)}) | per-vertex mm | chamfer mm |\n|---|---|---|\n"
-              f"| {default} (target per-vertex at most 0.3) | {row['per_vertex_mm']:.3f} {'ok' if passed else 'OVER'} | {row['chamfer_mean_mm']:.3f} |\n")
+        verdict = "ok" if passed else "OVER"
+        print(f"| level none ({'/'.join(NONE_CASE)}) | per-vertex mm | chamfer mm |\n|---|---|---|")
+        figures = f"{row['per_vertex_mm']:.3f} {verdict} | {row['chamfer_mean_mm']:.3f}"
+        print(f"| {default} (target per-vertex at most 0.3) | {figures} |\n")
     print(f"all checks {'passed' if ok else 'did NOT pass'}")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result, indent=1, default=float) + "\n")

@@ -405,7 +405,8 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
     return None
 
 
-def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict, groups: dict | None = None) -> dict[str, Any]:
+def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict,
+               groups: dict | None = None) -> dict[str, Any]:
     """One solver (or variant) on a case, evaluated (:func:`evaluate_points`); ``groups``: vertex
     groups of the case (bool [N]) reported beside the sparse ones."""
     solver, params = VARIANTS.get(label, (label, {}))
@@ -417,7 +418,8 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, {**sparse_groups(problem, keep), **(groups or {})}, samples))
+    groups = {**sparse_groups(problem, keep), **(groups or {})}
+    row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
@@ -491,13 +493,15 @@ ratio (mean), flipped faces (worst case, %); and no solve warning."""
 def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
     """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
     lines = [f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
-             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) | flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) "
+             f"| flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
              "|---|---|---|---|---|---|"]
     for r in summary:
         if r["solver"] != solver:
             continue
         cells = [f"{r[k]:.3f} {'ok' if r[k] <= limit else 'NO'}" for k, limit in TARGETS.items()]
-        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {r['warned']} {'ok' if not r['warned'] else 'NO'} |")
+        warned = f"{r['warned']} {'ok' if not r['warned'] else 'NO'}"
+        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {warned} |")
     return "\n".join(lines)
 
 
@@ -512,13 +516,14 @@ def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
 
 def format_summary(summary: list[dict[str, Any]]) -> str:
     """The per-family table of :func:`family_summary` (markdown)."""
-    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm | per-vertex ratio (mean) "
-             "| worst case | flipped % (mean) | worst case | warned | s |",
+    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
+             "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
-        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} "
-                     f"| {r['per_vertex_mm']:.3f} | {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} "
-                     f"| {r['flipped_percent']:.2f} | {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
+        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
+                     f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
+                     f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
+                     f"| {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
     return "\n".join(lines)
 
 
@@ -557,8 +562,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                     [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
     ap.add_argument("--rows", nargs="+", default=None, metavar="JSON",
-                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work folders) instead of running")
-    ap.add_argument("--targets", default="ceres-topba", help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
+                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work "
+                    "folders) instead of running")
+    ap.add_argument("--targets", default="ceres-topba",
+                    help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
     ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
@@ -630,7 +637,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
             on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
-            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
+            row = {"family": fam, "case": name,
+                   **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
             if not args.quick:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})

@@ -133,7 +133,8 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
         ext_t, _ = phone_cameras(frame_m, views, rng)
         focal_518 = np.full(views, FOCAL_518)
     else:
-        ext_t, focal_518 = (np.asarray(a, dtype=np.float64) for a in cameras(frame_m, views, np.random.default_rng([int(seed), 7102])))
+        made = cameras(frame_m, views, np.random.default_rng([int(seed), 7102]))
+        ext_t, focal_518 = (np.asarray(a, dtype=np.float64) for a in made)
         if ext_t.shape != (views, 3, 4) or focal_518.shape != (views,):
             raise ValueError(f"cameras must give {views} extrinsics [V,3,4] and focals [V]")
     extrinsic, gt = rebase(ext_t, gt_m)

@@ -63,12 +63,38 @@ class RigLevel:
 
 
 RIG_LEVELS = {
-    "typical": RigLevel(yaw_deg=30.0, feature_mm=1.2, pull=0.06, focal_view=0.012, orbit_deg=0.25, bowl=0.006,
-                        depth_offset=0.003, landmark_mm=3.0, uv_scale=0.012, uv_rot_deg=0.3, rim_lag_mm=1.5,
-                        occluders=1, isolated=0.01, mask_erode=1.5),
-    "hard": RigLevel(yaw_deg=24.0, feature_mm=1.8, pull=0.1, focal_view=0.02, orbit_deg=0.45, bowl=0.01,
-                     depth_offset=0.005, landmark_mm=4.5, uv_scale=0.02, uv_rot_deg=0.6, rim_lag_mm=2.5,
-                     occluders=2, isolated=0.02, mask_erode=2.5),
+    "typical": RigLevel(
+        yaw_deg=30.0,
+        feature_mm=1.2,
+        pull=0.06,
+        focal_view=0.012,
+        orbit_deg=0.25,
+        bowl=0.006,
+        depth_offset=0.003,
+        landmark_mm=3.0,
+        uv_scale=0.012,
+        uv_rot_deg=0.3,
+        rim_lag_mm=1.5,
+        occluders=1,
+        isolated=0.01,
+        mask_erode=1.5,
+    ),
+    "hard": RigLevel(
+        yaw_deg=24.0,
+        feature_mm=1.8,
+        pull=0.1,
+        focal_view=0.02,
+        orbit_deg=0.45,
+        bowl=0.01,
+        depth_offset=0.005,
+        landmark_mm=4.5,
+        uv_scale=0.02,
+        uv_rot_deg=0.6,
+        rim_lag_mm=2.5,
+        occluders=2,
+        isolated=0.02,
+        mask_erode=2.5,
+    ),
 }
 
 
@@ -118,9 +144,16 @@ def rig_detail(level: str):
         w, h = frame.width, frame.height
         # (right, up) in face widths/heights, radius m, sign: nose hump, cheekbones, chin cleft,
         # brow ridges, eye bags
-        features = [((0.0, 0.08), 0.008, 1.0), ((-0.28, 0.02), 0.012, 0.8), ((0.28, 0.02), 0.012, 0.8),
-                    ((0.0, -0.4), 0.004, -0.7), ((-0.17, 0.3), 0.009, 0.6), ((0.17, 0.3), 0.009, 0.6),
-                    ((-0.17, 0.08), 0.006, 0.5), ((0.17, 0.08), 0.006, 0.5)]
+        features = [
+            ((0.0, 0.08), 0.008, 1.0),
+            ((-0.28, 0.02), 0.012, 0.8),
+            ((0.28, 0.02), 0.012, 0.8),
+            ((0.0, -0.4), 0.004, -0.7),
+            ((-0.17, 0.3), 0.009, 0.6),
+            ((0.17, 0.3), 0.009, 0.6),
+            ((-0.17, 0.08), 0.006, 0.5),
+            ((0.17, 0.08), 0.006, 0.5),
+        ]
         disp = np.zeros(len(v))
         for (cx, cy), rad, sign in features:
             c = np.array([cx * w, cy * h]) + rng.normal(0, 0.003, 2)
@@ -191,8 +224,18 @@ def _landmarks(capture) -> np.ndarray:
     m_y = float(np.median(mouth[:, 1]))
     mid = 0.5 * (e_lo + e_hi)
     gap = 0.5 * (e_hi - e_lo)
-    return np.array([[e_lo, e_y], [mid - 0.35 * gap, e_y], [mid + 0.35 * gap, e_y], [e_hi, e_y],
-                     [m_lo, m_y], [m_hi, m_y], [mid, 0.45 * e_y + 0.55 * m_y], [mid, m_y + 0.4 * (m_y - e_y)]])
+    return np.array(
+        [
+            [e_lo, e_y],
+            [mid - 0.35 * gap, e_y],
+            [mid + 0.35 * gap, e_y],
+            [e_hi, e_y],
+            [m_lo, m_y],
+            [m_hi, m_y],
+            [mid, 0.45 * e_y + 0.55 * m_y],
+            [mid, m_y + 0.4 * (m_y - e_y)],
+        ]
+    )
 
 
 def rig_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
@@ -245,5 +288,14 @@ def rig_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_rig_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``rig`` observations in the official layout. Returns the folder."""
-    info = {"family": "rig", "generator": GENERATOR, "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(RIG_LEVELS[level])}
-    return write_official_layout(out_dir, capture, rig_geometry(capture, level, seed), rig_uv(capture, level, seed), info)
+    info = {
+        "family": "rig",
+        "generator": GENERATOR,
+        "level": level,
+        "seed": int(seed),
+        "shape_scale": shape_scale,
+        "magnitudes": asdict(RIG_LEVELS[level]),
+    }
+    return write_official_layout(
+        out_dir, capture, rig_geometry(capture, level, seed), rig_uv(capture, level, seed), info
+    )

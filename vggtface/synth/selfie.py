@@ -40,7 +40,6 @@ from .fields import fourier_field, uv_field_lookup
 from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 
-
 def uv_per_mm(capture) -> float:
     """UV units per millimetre on the capture's ground-truth face (the median over its edges)."""
     v = np.asarray(capture.vertices_gt, dtype=np.float64)
@@ -77,12 +76,48 @@ class SelfieLevel:
 
 
 SELFIE_LEVELS = {
-    "typical": SelfieLevel(yaw_deg=30.0, distance=(0.28, 0.5), fill=(0.55, 0.8), detail_mm=0.8, keystone=0.02, strain=0.008,
-                           focal_common=0.03, focal_view=0.02, view_scale=0.005, depth_tilt=0.006, rot_deg=0.2, flying=0.5,
-                           uv_bias_mm=2.0, uv_view_mm=0.8, uv_noise_mm=0.3, hot=2.0, blobs=1, isolated=0.01, mask_shift=2.0),
-    "hard": SelfieLevel(yaw_deg=22.0, distance=(0.25, 0.45), fill=(0.5, 0.85), detail_mm=1.2, keystone=0.035, strain=0.015,
-                        focal_common=0.05, focal_view=0.03, view_scale=0.008, depth_tilt=0.01, rot_deg=0.35, flying=0.7,
-                        uv_bias_mm=3.0, uv_view_mm=1.2, uv_noise_mm=0.5, hot=2.5, blobs=2, isolated=0.02, mask_shift=3.0),
+    "typical": SelfieLevel(
+        yaw_deg=30.0,
+        distance=(0.28, 0.5),
+        fill=(0.55, 0.8),
+        detail_mm=0.8,
+        keystone=0.02,
+        strain=0.008,
+        focal_common=0.03,
+        focal_view=0.02,
+        view_scale=0.005,
+        depth_tilt=0.006,
+        rot_deg=0.2,
+        flying=0.5,
+        uv_bias_mm=2.0,
+        uv_view_mm=0.8,
+        uv_noise_mm=0.3,
+        hot=2.0,
+        blobs=1,
+        isolated=0.01,
+        mask_shift=2.0,
+    ),
+    "hard": SelfieLevel(
+        yaw_deg=22.0,
+        distance=(0.25, 0.45),
+        fill=(0.5, 0.85),
+        detail_mm=1.2,
+        keystone=0.035,
+        strain=0.015,
+        focal_common=0.05,
+        focal_view=0.03,
+        view_scale=0.008,
+        depth_tilt=0.01,
+        rot_deg=0.35,
+        flying=0.7,
+        uv_bias_mm=3.0,
+        uv_view_mm=1.2,
+        uv_noise_mm=0.5,
+        hot=2.5,
+        blobs=2,
+        isolated=0.02,
+        mask_shift=3.0,
+    ),
 }
 
 
@@ -135,8 +170,18 @@ def selfie_detail(level: str):
         disp = np.zeros(len(v))
         # (centre right, centre up, angle deg) in units of the face width/height: forehead lines,
         # nasolabial folds, crow's feet, a chin line
-        sites = [(0.0, 0.33, 0.0), (0.0, 0.27, 0.0), (0.0, 0.39, 0.0), (-0.13, -0.08, 60.0), (0.13, -0.08, -60.0),
-                 (-0.3, 0.12, 30.0), (0.3, 0.12, -30.0), (0.0, -0.33, 0.0), (-0.08, 0.2, 80.0), (0.08, 0.2, -80.0)]
+        sites = [
+            (0.0, 0.33, 0.0),
+            (0.0, 0.27, 0.0),
+            (0.0, 0.39, 0.0),
+            (-0.13, -0.08, 60.0),
+            (0.13, -0.08, -60.0),
+            (-0.3, 0.12, 30.0),
+            (0.3, 0.12, -30.0),
+            (0.0, -0.33, 0.0),
+            (-0.08, 0.2, 80.0),
+            (0.08, 0.2, -80.0),
+        ]
         count = int(rng.integers(6, len(sites) + 1))
         for k in rng.choice(len(sites), size=count, replace=False):
             cx, cy, ang = sites[k]
@@ -272,6 +317,14 @@ def selfie_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
 
 def write_selfie_layout(out_dir: str | Path, capture, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's ``selfie`` observations in the official layout. Returns the folder."""
-    info = {"family": "selfie", "generator": GENERATOR, "level": level, "seed": int(seed), "shape_scale": shape_scale,
-            "magnitudes": asdict(SELFIE_LEVELS[level])}
-    return write_official_layout(out_dir, capture, selfie_geometry(capture, level, seed), selfie_uv(capture, level, seed), info)
+    info = {
+        "family": "selfie",
+        "generator": GENERATOR,
+        "level": level,
+        "seed": int(seed),
+        "shape_scale": shape_scale,
+        "magnitudes": asdict(SELFIE_LEVELS[level]),
+    }
+    return write_official_layout(
+        out_dir, capture, selfie_geometry(capture, level, seed), selfie_uv(capture, level, seed), info
+    )
