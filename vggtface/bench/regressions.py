@@ -32,6 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from vggtface.stages import DEFAULT_PLUGINS
+
+from .synthetic import CASES, FAMILIES, FAMILY_CASES, REFERENCE_TRACKS, build_case, build_family_case, run_solver
+
 BASELINE_REV = "0027015"
 """The revision whose default solve the time budget is measured against (main before issue 25)."""
 
@@ -168,10 +172,6 @@ def _parse_sets(items: list[str]) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the checks (module doc) and print one table each; ``--json OUT`` writes the figures."""
-    from vggtface.stages import DEFAULT_PLUGINS
-
-    from .synthetic import CASES, FAMILIES, FAMILY_CASES, REFERENCE_TRACKS, build_case, build_family_case, run_solver
-
     ap = argparse.ArgumentParser(prog="vggtface bench regressions", description=__doc__.split("\n\n")[0])
     ap.add_argument("--template", default=None, help="FLAME template path (PLY or its folder)")
     ap.add_argument("--workdir", required=True, help="where captures, workspaces and the baseline's code are cached")

@@ -25,6 +25,7 @@ import shutil
 import os
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -44,13 +45,14 @@ from vggtface.plugins.solve.none import no_solve
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
+from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
 from vggtface.synth.families import write_layout
 from vggtface.synth.problems import make_case
 from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
-from vggtface.synth.rig import rig_cameras, rig_detail, write_rig_layout
+from vggtface.synth.rig import RIG_LEVELS, rig_cameras, rig_detail, write_rig_layout
 from vggtface.synth.selfie import GENERATOR as SELFIE_GENERATOR
-from vggtface.synth.selfie import selfie_cameras, selfie_detail, write_selfie_layout
+from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, write_selfie_layout
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -291,13 +293,7 @@ OWN_CAPTURES = {
 
 
 def _magnitudes(family: str, level: str) -> dict:
-    from dataclasses import asdict
-
-    from vggtface.synth.drift import DRIFT_LEVELS
-    from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
-    from vggtface.synth.rig import RIG_LEVELS
-    from vggtface.synth.selfie import SELFIE_LEVELS
-
+    """The magnitudes of a layout family's level as its capture.json records them."""
     table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
     return json.loads(json.dumps(asdict(table[level])))
 
