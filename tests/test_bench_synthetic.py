@@ -199,3 +199,13 @@ def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_p
     current = OWN_CAPTURES["selfie"][3]
     assert not _stale(cached("c", magnitudes=_magnitudes("selfie", "typical"), generator=current), "selfie", "typical")
     assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")
+
+
+def test_bench_uv_overrides_reach_the_layout_families_only():
+    """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
+    assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
+    why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    assert "the classic family's UV comes from the oracle" in why
