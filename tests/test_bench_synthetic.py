@@ -104,8 +104,8 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     from vggtface.bench.synthetic import choose, family_summary
 
     def row(fam, case, solver, ch, pv=1.0, flipped=0.0):
-        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv, "seconds": 1.0,
-                "flipped_percent": flipped}
+        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv,
+                "seconds": 1.0, "flipped_percent": flipped}
 
     rows = [
         row("a", "x", "alternating", 1.0), row("a", "y", "alternating", 2.0),
@@ -118,14 +118,17 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     assert summary[("b", "s1")]["ratio_worst"] == pytest.approx(1.2)
     assert summary[("all", "s2")]["ratio_mean"] == pytest.approx((0.8 + 0.8 + 0.9) / 3)
     # per-vertex and flipped faces beside the chamfer: mean and worst case
-    assert summary[("a", "s2")]["per_vertex_ratio"] == pytest.approx(1.0) and summary[("a", "s2")]["per_vertex_ratio_worst"] == pytest.approx(1.5)
-    assert summary[("a", "s2")]["flipped_percent"] == pytest.approx(2.0) and summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
+    a2 = summary[("a", "s2")]
+    assert a2["per_vertex_ratio"] == pytest.approx(1.0) and a2["per_vertex_ratio_worst"] == pytest.approx(1.5)
+    assert a2["flipped_percent"] == pytest.approx(2.0)
+    assert summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
     from vggtface.bench.synthetic import format_targets
 
-    lines = {line.split(" | ")[0].strip("| "): line for line in format_targets(list(summary.values()), "s1").splitlines()[2:]}
+    table = format_targets(list(summary.values()), "s1").splitlines()[2:]
+    lines = {line.split(" | ")[0].strip("| "): line for line in table}
     assert set(lines) == {"a", "b", "all"}
     # s1 on a: 0.5x mean and worst case, no flipped face, no warning pass; per-vertex 1.0x does not
     assert lines["a"].count(" ok") == 4 and lines["a"].count(" NO") == 1 and "1.000 NO" in lines["a"]
@@ -196,3 +199,13 @@ def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_p
     current = OWN_CAPTURES["selfie"][3]
     assert not _stale(cached("c", magnitudes=_magnitudes("selfie", "typical"), generator=current), "selfie", "typical")
     assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")
+
+
+def test_bench_uv_overrides_reach_the_layout_families_only():
+    """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("bend", "drift")) is None
+    assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
+    why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
+    assert "the classic family's UV comes from the oracle" in why

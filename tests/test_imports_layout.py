@@ -22,7 +22,11 @@ HEAVY = ("torch", "pycolmap", "pyceres", "cv2", "av", "scipy", "trimesh", "pymes
 
 ALLOWED: dict[tuple[str, str], str] = {
     ("plugins/vggt/runtime.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("plugins/pixel3dmm/loader.py", "vggtface.plugins.pixel3dmm.network"): "pulls torch",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("vggtface/bench/models.py", "vggtface.plugins.vggt.model"): "pulls torch",
+    ("vggtface/bench/models.py", "vggtface.plugins.pixel3dmm.network"): "pulls torch",
+    ("vggtface/bench/uv_precision.py", "vggtface.plugins.pixel3dmm.network"): "pulls torch",
     ("vggtface/bench/batch.py", "vggtface.plugins.vggt.model"): "pulls torch",
     ("vggtface/cli.py", "vggtface.batch.command"): "start-up: vggtface batch",
     ("vggtface/cli.py", "vggtface.evaluation"): "start-up: vggtface eval, --gt",

@@ -299,14 +299,15 @@ def test_every_missing_piece_is_reported_before_any_stage_runs(capsys, capture, 
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.startswith("Error: 2 problems, found before any stage ran:")
     assert f"Stage 'geometry' cannot run with plugin 'vggt': VGGT weights file {tmp_path / 'no.safetensors'} does not exist" in err
-    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `pip install -e .`" in err
+    assert "Stage 'uv' cannot run with plugin 'pixel3dmm': " in err and "\n    To fix: `vggtface models download pixel3dmm`" in err
     assert len(err.strip().splitlines()) == 4  # the header, the geometry sentence, the uv sentence and its one line of what to do
     assert not ws.exists() or not (ws / "template").exists()  # nothing ran first
 
 
 def _cli(args, **env):
     full = dict(os.environ, VGGTFACE_QUIET="1", PYTHONPATH=str(PROJECT_ROOT), **env)
-    full.pop("HF_HUB_OFFLINE", None) if "HF_HUB_OFFLINE" not in env else None
+    for var in ("HF_HUB_OFFLINE", "VGGTFACE_OFFLINE"):  # these tests are about the network: only what they set
+        full.pop(var, None) if var not in env else None
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "vggtface", *args], env=full, capture_output=True, text=True, timeout=120)
     return proc, time.perf_counter() - t0
@@ -321,9 +322,12 @@ def test_no_network_and_no_cached_weights_fail_in_a_second(capture, tmp_path, of
     proc, seconds = _cli(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "uv=oracle"], **env)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
-    assert "not in the Hugging Face cache" in lines[0] and ("HF_HUB_OFFLINE" in lines[0] or "cannot be reached" in lines[0])
-    assert lines[1].startswith("To fix: `huggingface-cli download facebook/VGGT-1B")
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr  # one sentence: what, why, command, path
+    rev = "860abec7937da0a4c03c41d3c269c366e82abdf9"
+    snap = tmp_path / "hf" / "hub" / "models--facebook--VGGT-1B" / "snapshots" / rev
+    assert f"is not at {snap / 'model.safetensors'} and cannot be downloaded" in lines[0]
+    assert "(HF_HUB_OFFLINE is set)" in lines[0] or "(127.0.0.1 cannot be reached: no network?)" in lines[0]
+    assert "`huggingface-cli download facebook/VGGT-1B model.safetensors --revision 860abec" in lines[0]
     assert seconds < 15, seconds  # the interpreter's start-up; huggingface_hub's retries took 28 s
     assert not (tmp_path / "ws" / "template").exists()
 
@@ -391,7 +395,7 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     monkeypatch.delenv("VGGTFACE_QUIET")
 
     capsys.readouterr()
-    uv = predict_uv(lambda batch: {"uv_map": torch.zeros(batch["tar_rgb"].shape[0], 1, 2, 8, 8)}, np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
+    uv = predict_uv(lambda x: torch.zeros(x.shape[0], 1, 2, 8, 8), np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
     err = capsys.readouterr().err
     assert uv.shape == (5, 8, 8, 2) and "uv: Pixel3DMM (images)" in err and "4/5" in err and "5/5" in err
     assert main(["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "solve"]) == 0
@@ -399,16 +403,17 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     assert "frames: reading photos" in err and "3/3" in err and "solve: rounds" in err
 
 
-def test_pixel3dmm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tmp_path, monkeypatch):
+def test_timm_and_facer_missing_is_one_sentence_and_one_line(capsys, capture, tmp_path, monkeypatch):
     import importlib.util
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("pixel3dmm", "facer") else real(n, *a))
-    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle"],
-                "needs the Pixel3DMM package")
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n in ("timm", "facer") else real(n, *a))
+    (tmp_path / "uv.ckpt").write_bytes(b"a checkpoint stand-in")  # the weights are there; the packages are not
+    err = clean(capsys, ["run", str(capture), "-w", str(tmp_path / "ws"), "--set", "template=procedural", "--set", "geometry=oracle",
+                         "--set", f"uv.checkpoint={tmp_path / 'uv.ckpt'}"], "uv=pixel3dmm needs the timm package")
     first, fix = err.splitlines()
-    assert "mask=facer needs the pyfacer package" in first and first.count(". ") == 0 and first.endswith(".")
-    assert fix.startswith("To fix: ") and len(err) < 450, len(err)  # was one paragraph of about 900 characters
+    assert "pyfacer" not in err and first.count(". ") == 0 and first.endswith(".")  # without pyfacer: the fallback mask
+    assert fix.startswith("To fix: `pip install 'vggtface[models]'`") and len(err) < 450, len(err)
 
 
 # the Python API --------------------------------------------------------------------------------
@@ -454,8 +459,14 @@ def test_stage_run_of_an_oracle_checks_the_template_too(capsys, capture, tmp_pat
     ws = tmp_path / "ws"
     assert main(["run", str(capture), "-w", str(ws), "--set", "geometry=oracle", "--set", "uv=oracle", "--until", "uv"]) == 0
     before = Workspace(ws).current("geometry").fingerprint
-    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face", "--set", "level=low"], "made with the template 'procedural'")
-    clean(capsys, ["stage", "run", "tracks", "-w", str(ws), "--set", "template=flame-face"], "this run uses the template 'flame-face'")
+    # a --set for another stage is refused by `stage run` (it would be ignored) ...
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "template=flame-face"],
+          "runs only the geometry stage")
+    # ... so the template changes through its own stage, and the oracle stages then refuse it
+    assert main(["stage", "run", "template", "-w", str(ws), "--set", "template=flame-face"]) == 0
+    clean(capsys, ["stage", "run", "geometry", "-w", str(ws), "--set", "level=low"],
+          "made with the template 'procedural'")
+    clean(capsys, ["stage", "run", "tracks", "-w", str(ws)], "this run uses the template 'flame-face'")
     assert Workspace(ws).current("geometry").fingerprint == before and Workspace(ws).current("tracks") is None
 
 

@@ -14,14 +14,15 @@ from typing import List, Optional
 
 import typer
 
-from vggtface import api, registry
+from vggtface import api, downloads, registry, signals
 from vggtface.artifacts import Workspace
-from vggtface.config import to_toml
+from vggtface.config import defaults, merge, parse_overrides, to_toml
 from vggtface.demo import make_synthetic_capture, run_demo
-from vggtface.errors import UserError
+from vggtface.errors import UserError, environment_fault
 from vggtface.pipeline import CONFIG_FILE, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
+from vggtface.user_cache import user_cache_dir
 
 app = typer.Typer(
     add_completion=False,
@@ -29,10 +30,33 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Photos or a phone video of a face -> a mesh with the FLAME face topology (VGGTFace).",
 )
-stage_app = typer.Typer(no_args_is_help=True, help="Run or list single stages of a workspace.")
+stage_app = typer.Typer(invoke_without_command=True, help="Run or list single stages of a workspace.")
 app.add_typer(stage_app, name="stage")
+models_app = typer.Typer(
+    no_args_is_help=False,
+    help="The model files the default plugins need (where, size, licence, state); `models download` fetches them.",
+)
+app.add_typer(models_app, name="models")
+
+
+@stage_app.callback()
+def _stage_needs_a_command(ctx: typer.Context) -> None:
+    if ctx.invoked_subcommand is None:  # (no_args_is_help would print the whole help, then fail)
+        raise UserError("`vggtface stage` needs a command, run or list; see `vggtface stage --help`.")
+
 
 SET_HELP = "Override: stage=plugin or stage.param=value (repeatable)."
+OFFLINE_HELP = "Never download model files: a missing one stops the run with how to get it (also VGGTFACE_OFFLINE=1)."
+
+
+def _go_offline(offline: bool) -> None:
+    """--offline: no download in this process or the workers it starts (VGGTFACE_OFFLINE, and
+    HF_HUB_OFFLINE so that huggingface_hub does not ask the hub either)."""
+    if offline:
+        import os
+
+        os.environ["VGGTFACE_OFFLINE"] = "1"
+        os.environ["HF_HUB_OFFLINE"] = "1"
 
 
 def _echo(text: str = "") -> None:
@@ -49,6 +73,9 @@ def _printer(verbose: bool = True, workspace: str | None = None):
     def on_event(stage: str, outcome, message: str) -> None:
         if outcome is None and message.startswith("warning:"):
             typer.echo(f"Warning: {message[len('warning:'):].strip()}", err=True)
+            return
+        if outcome is None and message.startswith("info:"):  # e.g. what is downloaded before the first stage
+            typer.echo(message[len("info:"):].strip(), err=True)
             return
         if outcome is None:
             _PROGRESS["running"] = stage
@@ -96,11 +123,13 @@ def run(
     until: Optional[str] = typer.Option(None, help="Stop after this stage."),
     force: List[str] = typer.Option([], help="Re-run this stage and the stages after it, even if cached (repeatable)."),
     fresh: bool = typer.Option(False, "--fresh", help="Start from the built-in defaults, not the workspace's config.json."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
-    """Run the whole pipeline on INPUT; cached stages are reused.
+    """Run the whole pipeline on INPUT; cached stages are reused; missing model files are fetched first (not --offline).
 
     On an existing workspace the configuration starts from its config.json (the last
     successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
+    _go_offline(offline)
     _check_stages(force, "--force")
     if until is not None:
         _stage_index(until)
@@ -123,8 +152,10 @@ def stage_run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="TOML configuration file."),
     set_: List[str] = typer.Option([], "--set", "-s", help=SET_HELP + " Bare param=value applies to STAGE."),
     force: bool = typer.Option(False, "--force", help="Re-run even if cached."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Run one STAGE on the workspace's current upstream artifacts."""
+    _go_offline(offline)
     _stage_index(stage)
     ws = Workspace(workspace)
     if not ws.exists():
@@ -167,7 +198,7 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
     ws = Workspace(workspace)
     if not ws.exists():
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
-    checked, damaged = 0, []
+    checked, damaged, unmarked = 0, [], []
     for stage in ORDER:
         for fp in ws.runs(stage):
             art = ws.open(stage, fp)
@@ -177,8 +208,19 @@ def verify(workspace: str = typer.Argument(..., help="Workspace directory or fss
             _echo(f"  {stage:<9} {fp}  {'damaged: ' + '; '.join(problems) if problems else 'ok'}{unchecked}")
             if problems:
                 damaged.append(f"{stage}/{fp}")
+                try:  # so the next run recomputes it rather than serving it as cached
+                    art.mark_damaged(problems)
+                except OSError:
+                    unmarked.append(stage)
+    if unmarked:
+        raise UserError(
+            f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}) and the workspace is not writable, "
+            f"so they could not be marked: make it writable and run verify again, or re-run with "
+            f"{' '.join('--force ' + s for s in dict.fromkeys(unmarked))}."
+        )
     if damaged:
-        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); the next run recomputes them.")
+        raise UserError(f"{len(damaged)} of {checked} stores are damaged ({', '.join(damaged)}); they are marked so, "
+                        f"and the next run that uses them recomputes them.")
     _echo(f"{checked} stores ok")
 
 
@@ -204,16 +246,19 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
         _echo(f"[{name}]")
         for info in registry.describe(name):
             if info.cls is None:
-                _echo(f"  {info.name:<18} BROKEN  {info.error} ({info.target}); reinstall the package that provides it")
+                why = info.error if info.error.endswith(".") else (
+                    f"{info.error} ({info.target}); reinstall the package that provides it")
+                _echo(f"  {info.name:<18} BROKEN  {why}")
                 continue
             cls = info.cls
             plugin = cls()
+            why, note = _weights_status(plugin, cls.Params())
             try:
-                why = plugin.availability(cls.Params())
+                why = why or plugin.availability(cls.Params())
             except Exception as exc:  # availability must never break the listing
                 why = f"{type(exc).__name__}: {exc}"
             try:
-                note = None if why else plugin.notice(cls.Params())
+                note = None if why else note or plugin.notice(cls.Params())
             except Exception:  # like availability: never break the listing
                 note = None
             status = note or "ok" if not why else "unavailable: " + why.replace("\n", "\n              ")
@@ -226,6 +271,148 @@ def plugins(stage: Optional[str] = typer.Argument(None, help="Only this stage.")
                 default = spec.get_default(call_default_factory=True)
                 ann = _type_name(spec.annotation)
                 _echo(f"      {field} ({ann}) = {default!r}  {spec.description or ''}")
+
+
+def _weights_status(plugin, params) -> tuple[str | None, str | None]:
+    """(why it cannot run, what it will download) from the plugin's declared model files, as a
+    run would decide: a missing required file that cannot be downloaded now, or the download notice."""
+    try:
+        files = [wf for wf in plugin.weights(params) if not wf.unused]
+    except Exception:  # like availability: never break the listing
+        return None, None
+    missing = [wf for wf in files if not downloads.check(wf).usable]
+    reasons = {wf.name: downloads.blocked_reason(wf) for wf in missing}
+    for wf in missing:
+        if reasons[wf.name] and not wf.optional:
+            return downloads.refusal(wf, reasons[wf.name]), None
+    fetchable = [wf for wf in missing if not reasons[wf.name]]
+    return None, downloads.notice(fetchable) if fetchable else None
+
+
+MODEL_SETS_HELP = "Another plugin or params, as for `run` (geometry.hub_repo=facebook/VGGT-1B-Commercial); repeatable."
+VERIFY_HELP = "Hash every present file and compare it with its pinned, recorded or hub sha256."
+
+
+def _declared_weights(sets: List[str]):
+    """(stage, plugin name, WeightFile) for every file the default plugins (with ``sets``) declare."""
+    cfg = merge(defaults(), parse_overrides(list(sets)))
+    out = []
+    for name in ORDER:
+        entry = dict(cfg[name])
+        plugin = registry.load(name, entry.pop("plugin"))
+        entry.pop("input", None)  # frames: where the photos are does not change what it needs
+        params = registry.make_params(name, plugin, entry)
+        out += [(name, plugin.name, wf) for wf in plugin.weights(params)]
+    return out
+
+
+def _state_text(state) -> str:
+    wf, sha = state.file, (state.actual_sha256 or state.expected_sha256)[:16]
+    if state.status == "partial":
+        done = downloads.about(state.size).removeprefix("about ")
+        return f"partial ({done} so far; `vggtface models download {wf.group}` resumes it)"
+    if state.status == "recorded":
+        return f"present, sha256 {sha}... recorded at download (size and time unchanged; --verify hashes it)"
+    if state.status == "present" and wf.source == "hub":
+        return f"present (the hub's sha256 {sha or '?'}...; --verify compares the file with it)"
+    if state.status == "present":
+        return "present (sha256 not recorded yet: recorded at first use, or now with --verify)"
+    if state.status == "checksum ok":
+        return f"checksum ok (sha256 {sha}...)"
+    if state.status == "checksum mismatch":
+        return f"CHECKSUM MISMATCH (expected {state.expected_sha256[:16]}..., is {state.actual_sha256[:16]}...)"
+    if state.status == "too small":
+        return f"TOO SMALL ({state.size} bytes: truncated or another file)"
+    return state.status
+
+
+def _models_list(sets: List[str], verify: bool) -> None:
+
+    rows = _declared_weights(sets)
+    offline = downloads.offline_reason(rows[0][2]) if rows else None
+    _echo(f"Model files of the default plugins (user cache {user_cache_dir()}{'; ' + offline if offline else ''}):")
+    missing = []
+    for stage, plugin, wf in rows:
+        state = downloads.check(wf, verify=verify)
+        _echo(f"[{wf.group}] {wf.purpose} ({stage}={plugin}{', optional' if wf.optional else ''})")
+        _echo(f"  file:    {wf.filename}, {downloads.about(wf.size)}")
+        _echo(f"  state:   {_state_text(state)}")
+        _echo(f"  path:    {state.path}")
+        _echo(f"  source:  {downloads.describe_source(wf)}")
+        _echo(f"  licence: {wf.licence}")
+        if wf.unused:
+            _echo(f"  note:    not used now: {wf.unused}")
+        if not state.usable and not wf.unused:
+            missing.append(wf)
+    if not rows:
+        _echo("  none: the chosen plugins need no model files")
+    elif missing:
+        groups = sorted({wf.group for wf in missing})
+        total = downloads.about(sum(wf.size or 0 for wf in missing))
+        which = groups[0] if len(groups) == 1 else "all"
+        _echo(f"{len(missing)} file(s) to fetch ({total}): `vggtface models download {which}` "
+              "(`vggtface run` also fetches them before its first stage, unless --offline).")
+    else:
+        _echo("Every file a run would read is present.")
+
+
+@models_app.callback(invoke_without_command=True)
+def models(
+    ctx: typer.Context,
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
+) -> None:
+    """The model files each default plugin needs: where they are kept, size, licence, state (as `models list`)."""
+    if ctx.invoked_subcommand is None:
+        _models_list(set_, verify)
+
+
+@models_app.command("list")
+def models_list(
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+    verify: bool = typer.Option(False, "--verify", help=VERIFY_HELP),
+) -> None:
+    """The model files each default plugin needs: where they are cached, size, licence and state."""
+    _models_list(set_, verify)
+
+
+@models_app.command("download")
+def models_download(
+    names: List[str] = typer.Argument(None, help="vggt, pixel3dmm, facer or all (default: all)."),
+    set_: List[str] = typer.Option([], "--set", "-s", help=MODEL_SETS_HELP),
+) -> None:
+    """Fetch model files into their caches (progress bar on a terminal); a partial download is resumed,
+    a file failing its checksum is fetched again."""
+    rows = _declared_weights(set_)
+    groups = sorted({wf.group for _, _, wf in rows})
+    wanted = list(names or ["all"])
+    bad = [n for n in wanted if n != "all" and n not in groups]
+    if bad:
+        raise UserError(f"Unknown model group '{bad[0]}'; choose from {', '.join(groups + ['all'])}.")
+    chosen, skipped = [], []
+    for _, _, wf in rows:
+        if "all" not in wanted and wf.group not in wanted:
+            continue
+        if wf.unused and wf.group not in wanted:
+            skipped.append(wf)
+        elif wf.name not in {c.name for c in chosen}:
+            chosen.append(wf)
+    for wf in skipped:
+        _echo(f"skipped {wf.filename}: {wf.unused}; `vggtface models download {wf.group}` fetches it anyway")
+    failures = []
+    for wf in chosen:
+        try:
+            path = downloads.download(wf, echo=lambda line: typer.echo(line, err=True), replace=True)
+        except UserError as exc:
+            failures.append(str(exc))
+            continue
+        state = downloads.check(wf)
+        sha = (state.actual_sha256 or state.expected_sha256)[:16]
+        _echo(f"  {wf.filename}: {path}{f'  sha256 {sha}...' if sha else ''}")
+    if len(failures) == 1:
+        raise UserError(failures[0])
+    if failures:
+        raise UserError(f"{len(failures)} of {len(chosen)} downloads failed:\n" + "\n".join("  " + f for f in failures))
 
 
 @app.command()
@@ -339,6 +526,28 @@ def eval_(
         json_out.write_text(json.dumps(metrics, indent=1))
 
 
+@models_app.command("convert")
+def models_convert(
+    src: Path = typer.Argument(..., help="Pixel3DMM Lightning checkpoint (uv.ckpt)."),
+    out: Path = typer.Argument(..., help="safetensors file to write (weights + config as JSON metadata)."),
+    plugin: str = typer.Option("pixel3dmm", "--plugin", "-p", help="uv plugin whose checkpoint format SRC is in."),
+    trust_checkpoint: bool = typer.Option(
+        False, "--trust-checkpoint", help="Read SRC with full unpickling (may run code from the file); default: an allow-list."
+    ),
+) -> None:
+    """Convert a UV network checkpoint to safetensors, so that only a file that cannot run code is kept."""
+    uv = registry.load("uv", plugin)
+    convert = getattr(type(uv), "convert_checkpoint", None)
+    if convert is None:
+        raise UserError(f"The uv plugin '{plugin}' has no checkpoint conversion: use --plugin pixel3dmm.")
+    summary = convert(str(src), str(out), trust=trust_checkpoint)
+    _echo(f"wrote {out}: {summary['tensors']} tensors, {summary['values']:,} values, {summary['bytes'] / 2**20:.1f} MB")
+    if "backbone" in summary:
+        _echo(f"checked: it loads as uv={plugin} (backbone {summary['backbone']}; "
+              f"{len(summary['skipped'])} tensor(s) not on the UV path kept but unused)")
+    _echo(f"use it with --set uv.checkpoint={out}")
+
+
 def _bench_summary(ep) -> str:
     """The first line of a benchmark module's docstring, without its ```vggtface bench NAME``:` prefix."""
     main = ep.load()
@@ -378,8 +587,10 @@ def batch(
     retries: int = typer.Option(2, help="Times a capture whose worker died is run again."),
     strict: bool = typer.Option(False, "--strict", help="Exit 1 when any capture failed (default: report and exit 0)."),
     status: Optional[str] = typer.Option(None, "--status", metavar="ROOT", help="Print ROOT/batch.csv of an earlier batch and exit."),
+    offline: bool = typer.Option(False, "--offline", help=OFFLINE_HELP),
 ) -> None:
     """Many captures, one workspace each (ROOT/NAME); model stages in long-lived workers; a summary in ROOT/batch.csv."""
+    _go_offline(offline)
     from vggtface.batch.command import batch_command
     code = batch_command(
         list(inputs or []), workspace, executor=executor, address=address, config=None if config is None else str(config),
@@ -389,58 +600,163 @@ def batch(
     raise typer.Exit(code)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Console entry point: user mistakes print one sentence and exit 2, no traceback."""
-    import click
-    import signal
-    import threading
+ISSUES_PLACEHOLDER = "<the project's issue tracker>"
 
-    previous = None
-    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        previous = signal.signal(signal.SIGINT, _on_sigint)  # typer would turn KeyboardInterrupt into a silent Exit(130)
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point, the one error path of every command.
+
+    Exit status 0: done (``vggtface`` alone and ``--help`` print the help). 2: a usage error, a
+    user error or a fault of the environment (disk full, permission denied, read-only file
+    system, a name too long, out of memory), told in one sentence on stderr. 130 / 143: Ctrl-C /
+    SIGTERM, one line. 1: a bug of vggtface: its traceback and a line asking to report it.
+    """
+    previous = signals.install()
     try:
         code = app(args=argv, prog_name="vggtface", standalone_mode=False)
         return code if isinstance(code, int) else 0
-    except _Interrupted:
-        typer.echo(_interrupt_line(), err=True)
+    except signals.Interrupted as sig:
+        typer.echo(_interrupt_line(sig.name), err=True)
+        return sig.exit_code
+    except KeyboardInterrupt:
+        typer.echo(_interrupt_line("Ctrl-C"), err=True)
         return 130
     except UserError as err:
-        typer.echo(f"Error: {err}", err=True)
-        return 2
-    except click.exceptions.Exit as ex:
-        return int(ex.exit_code or 0)
-    except click.ClickException as err:
-        err.show()
-        return err.exit_code
-    except click.exceptions.Abort:
-        typer.echo("Aborted.", err=True)
-        return 130
-    except KeyboardInterrupt:
-        typer.echo(_interrupt_line(), err=True)
-        return 130
+        return _fail(str(err))
+    except BrokenPipeError:  # `vggtface plugins | head`: the reader has gone, nothing to tell
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except SystemExit:
+        raise
+    except BaseException as exc:  # click's and typer's exceptions (either copy), the environment's, ours
+        kind = _click_kind(exc)
+        if kind == "exit":
+            return int(getattr(exc, "exit_code", 0) or 0)
+        if kind == "abort":
+            typer.echo(_interrupt_line("Ctrl-C"), err=True)
+            return 130
+        if kind == "help":
+            ctx = getattr(exc, "ctx", None)
+            if ctx is None or ctx.parent is None:  # `vggtface` alone: the help, as --help
+                text = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+                if text.strip():  # (typer's rich help has already printed itself)
+                    typer.echo(text)
+                return 0
+            subs = sorted(getattr(ctx.command, "commands", {}) or {})
+            return _fail(f"`{ctx.command_path}` needs a command ({', '.join(subs) or 'see its help'}); "
+                         f"see `{ctx.command_path} --help`.")
+        if kind in ("usage", "click"):
+            return _fail(_usage_sentence(exc, argv))
+        ws, running = _PROGRESS.get("workspace"), _PROGRESS.get("running")
+        fault = environment_fault(exc, f"the {running} store in {ws}" if ws and running else ws)
+        if fault is not None:
+            return _fail(fault)
+        import traceback
+
+        traceback.print_exception(exc)
+        owner = registry.third_party_owner(exc.__traceback__)
+        if owner is not None:
+            typer.echo(f"This is a bug in the plugin package {owner}, not something you did; please report it to its "
+                       f"authors with the command you ran and the traceback above.", err=True)
+        else:
+            typer.echo(f"This is a bug in vggtface, not something you did; please report it at {_issues_url()} "
+                       f"with the command you ran and the traceback above.", err=True)
+        return 1
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        signals.restore(previous)
 
 
-class _Interrupted(BaseException):
-    """Ctrl-C, raised by our SIGINT handler (not a KeyboardInterrupt, which typer swallows)."""
+def _fail(sentence: str) -> int:
+    """Print the error of the command (one sentence on one line; a list of problems found
+    before any stage ran keeps its lines); exit status 2."""
+    text = sentence.strip()
+    typer.echo(f"Error: {text if chr(10) in text else ' '.join(text.split())}", err=True)
+    return 2
 
 
-def _on_sigint(signum, frame) -> None:
-    import signal
+def _click_kind(exc: BaseException) -> str | None:
+    """What a click exception (click's own or the copy typer vendors) is, by its class names:
+    "exit", "abort", "help" (no arguments where some are needed), "usage" or "click"."""
+    names = {cls.__name__ for cls in type(exc).__mro__}
+    module = type(exc).__module__ or ""
+    if not (module.startswith(("click", "typer")) or "click" in module):
+        return None
+    if "NoArgsIsHelpError" in names:
+        return "help"
+    if "Exit" in names:
+        return "exit"
+    if "Abort" in names:
+        return "abort"
+    if "UsageError" in names:
+        return "usage"
+    if "ClickException" in names:
+        return "click"
+    return None
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the clean-up
-    raise _Interrupted()
+
+def _usage_sentence(exc: BaseException, argv: list[str] | None) -> str:
+    """One sentence for a usage error: click's message, a hint, and the --help to read."""
+    message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+    message = " ".join(str(message).split()).rstrip(".")
+    ctx = getattr(exc, "ctx", None)
+    args = list(sys.argv[1:] if argv is None else argv)
+    path = getattr(ctx, "command_path", None) or _command_path(args)
+    hint = ""
+    option = getattr(exc, "option_name", None)
+    if type(exc).__name__ == "NoSuchOption" and option and not option.startswith("--"):
+        dashed = next((a for a in args if a.startswith(option) and len(a) > 2 and not a.startswith("--")), None)
+        if dashed is not None:
+            hint = f" (to give the path {dashed}, write it as ./{dashed} or after `--`)"
+    return f"{message}{hint}; see `{path} --help`."
 
 
-def _interrupt_line() -> str:
-    """One line: what was interrupted and what was kept."""
+def _command_path(args: list[str]) -> str:
+    """``vggtface`` and the (sub)command named at the start of ``args`` (an error raised before
+    click made a context for it)."""
+    words = ["vggtface"]
+    commands = _commands(app)
+    if args and args[0] in commands:
+        words.append(args[0])
+        group = commands[args[0]]
+        if group is not None and len(args) > 1 and args[1] in _commands(group):
+            words.append(args[1])
+    return " ".join(words)
+
+
+def _commands(typer_app: typer.Typer) -> dict[str, typer.Typer | None]:
+    """Command name -> its sub-app (a group such as ``stage``) or None."""
+    out: dict[str, typer.Typer | None] = {
+        c.name or c.callback.__name__.replace("_", "-"): None for c in typer_app.registered_commands
+    }
+    out.update({g.name: g.typer_instance for g in typer_app.registered_groups if g.name})
+    return out
+
+
+def _issues_url() -> str:
+    """The issue tracker from the installed package's metadata (a ``Project-URL`` named like
+    issues, bugs or tracker), else a placeholder."""
+    try:
+        from importlib.metadata import metadata
+
+        for entry in metadata("vggtface").get_all("Project-URL") or []:
+            label, _, url = entry.partition(",")
+            if any(w in label.lower() for w in ("issue", "bug", "tracker")) and url.strip():
+                return url.strip()
+    except Exception:  # no metadata (a source checkout): the placeholder
+        pass
+    return ISSUES_PLACEHOLDER
+
+
+def _interrupt_line(what: str = "Ctrl-C") -> str:
+    """One line: what was interrupted, by what, and what was kept."""
     done, running, ws = _PROGRESS["done"], _PROGRESS["running"], _PROGRESS["workspace"]
     kept = f"kept the complete stages {', '.join(done)}" if done else "no stage had completed"
     where = f" in {ws}" if ws else ""
     during = f" during stage {running} (its partial store was removed)" if running else ""
-    return f"Interrupted{during}; {kept}{where}; re-run to resume."
+    by = "" if what == "Ctrl-C" else f" by {what}"
+    return f"Interrupted{by}{during}; {kept}{where}; re-run to resume."
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,12 +15,12 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
-from vggtface import __version__
+from vggtface import __version__, downloads
 from vggtface.artifacts import Artifact, ArtifactDamaged, Workspace, to_jsonable
 from vggtface.config import Config, defaults, merge
 from vggtface.errors import UserError
 from vggtface.plugin import Params, Plugin
-from vggtface.registry import load, make_params
+from vggtface.registry import ParamsError, load, make_params
 from vggtface.stages import ORDER, STAGES, downstream_of, upstream_closure
 
 CONFIG_FILE = "config.json"
@@ -102,6 +102,25 @@ def relocate(art: Artifact, resolved: ResolvedStage) -> None:
 EventHook = Callable[[str, StageOutcome | None, str], None]
 
 
+def resolve_stage(config: Mapping[str, Mapping[str, Any]], stage: str) -> ResolvedStage:
+    """``stage``'s plugin loaded and its params validated from ``config`` (stage -> {"plugin":
+    name, **params}); a :class:`UserError` names the plugin or parameter at fault."""
+    entry = dict(config.get(stage, {}))
+    name = entry.pop("plugin")
+    plugin = load(stage, name)
+    if plugin.stage and plugin.stage != stage:
+        raise UserError(f"The plugin '{name}' is a {plugin.stage} plugin, not a {stage} plugin.")
+    return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
+
+
+def validate_config(config: Mapping[str, Mapping[str, Any]]) -> dict[str, ResolvedStage]:
+    """Every stage of ``config`` over the defaults, resolved and validated as a run does before
+    its first stage (whatever ``--until``): for callers that plan several runs (a batch
+    manifest's rows) and want every bad value refused before anything is computed."""
+    merged = merge(defaults(), config)
+    return {stage: resolve_stage(merged, stage) for stage in ORDER}
+
+
 class Pipeline:
     """Runs stages of one workspace with one configuration.
 
@@ -114,22 +133,57 @@ class Pipeline:
         self.workspace = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
         self.config: Config = merge(defaults(), config or {})
         self.on_event = on_event
+        self._saved: Config | None = None  # the workspace's config.json the configuration started from
+        self._overrides: Config = dict(config or {})
 
     @classmethod
     def from_workspace(cls, workspace: str | Workspace, overrides: Mapping[str, Mapping[str, Any]] | None = None, on_event: EventHook | None = None) -> "Pipeline":
         """A pipeline with the configuration last used in ``workspace`` plus ``overrides``."""
         ws = workspace if isinstance(workspace, Workspace) else Workspace(workspace)
-        saved = ws.read_json(CONFIG_FILE) or {}
-        return cls(ws, merge(saved, overrides or {}), on_event)
+        saved = ws.read_json(CONFIG_FILE)
+        saved = saved if isinstance(saved, dict) else {}
+        pipe = cls(ws, merge(saved, overrides or {}), on_event)
+        pipe._saved, pipe._overrides = saved, dict(overrides or {})
+        return pipe
+
+    # validation ----------------------------------------------------------------------------
+    def validate(self) -> dict[str, ResolvedStage]:
+        """Every stage of the configuration with its plugin loaded and its params validated,
+        whichever stages a run will reach (``--until``): a bad value is refused before the
+        first stage runs and never saved to config.json. A value the workspace's config.json
+        holds (an earlier version's, a file edited by hand) is refused with a sentence naming
+        that file and the command that resets it."""
+        out: dict[str, ResolvedStage] = {}
+        for stage in ORDER:
+            try:
+                out[stage] = self.resolve(stage)
+            except UserError as exc:
+                raise self._blame_saved(stage, exc) from None
+        return out
+
+    def _blame_saved(self, stage: str, exc: UserError) -> UserError:
+        """``exc`` reworded when the saved config.json, not this run's options, holds the bad value."""
+        if not self._saved or stage not in self._saved:
+            return exc
+        try:
+            Pipeline(self.workspace, self._overrides).resolve(stage)
+        except UserError:
+            return exc  # the options of this run are at fault too
+        ws = self.workspace
+        where = ws.display(f"{ws.root}/{CONFIG_FILE}")
+        given = self.config.get("frames", {}).get("input")
+        source = given if isinstance(given, str) and given else "INPUT"
+        param = getattr(exc, "param", None) if isinstance(exc, ParamsError) else None
+        fix = f"--set {param}=VALUE" if param else f"--set {stage}=PLUGIN"
+        return UserError(
+            f"{str(exc).rstrip('.')}; that value is saved in {where} (the configuration the next run starts from): "
+            f"reset it with `vggtface run {source} -w {ws.url} {fix}`, or start from the defaults with "
+            f"`vggtface run {source} -w {ws.url} --fresh`."
+        )
 
     # resolution ----------------------------------------------------------------------------
     def resolve(self, stage: str) -> ResolvedStage:
-        entry = dict(self.config.get(stage, {}))
-        name = entry.pop("plugin")
-        plugin = load(stage, name)
-        if plugin.stage and plugin.stage != stage:
-            raise UserError(f"The plugin '{name}' is a {plugin.stage} plugin, not a {stage} plugin.")
-        return ResolvedStage(stage, plugin, make_params(stage, plugin, entry))
+        return resolve_stage(self.config, stage)
 
     def _others(self, resolved: Mapping[str, ResolvedStage]) -> dict[str, tuple[Plugin, Any]]:
         """stage -> (plugin, params) of every stage of this configuration, for ``resources_in``
@@ -155,8 +209,10 @@ class Pipeline:
         wanted = stages or ORDER
         needed = [s for s in ORDER if any(s in upstream_closure(w) for w in wanted)]
         force = {s for s in needed if any(f in upstream_closure(s) for f in force)}
-        resolved = {s: self.resolve(s) for s in needed}
-        self.preflight(needed, resolved, force)
+        every = self.validate()
+        resolved = {s: every[s] for s in needed}
+        fetch = self.preflight(needed, resolved, force)
+        self._download(fetch)
         cached = None if force else self._all_cached(needed, resolved)
         if cached is not None:  # nothing to run and nothing to record: read only (no lock, no writes)
             for outcome in cached:
@@ -179,15 +235,19 @@ class Pipeline:
             self.workspace.write_json(CONFIG_FILE, self.config)  # only once every stage succeeded
         return [outcomes[s] for s in needed]
 
-    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage], force: set[str] | frozenset[str] = frozenset()) -> None:
+    def preflight(self, needed: list[str], resolved: Mapping[str, ResolvedStage],
+                  force: set[str] | frozenset[str] = frozenset()) -> list[tuple[str, "downloads.WeightFile"]]:
         """Before the first stage runs: every needed stage that is not stored (or is forced) must
-        be able to run here (``availability``) and every plugin's choice must fit the others'
-        (``consistency``). All problems are reported at once, one sentence each (and at most one
-        line of what to do), in one :class:`UserError`."""
+        have its model files (``Plugin.weights``: present with a good checksum, or downloadable
+        now) and be able to run here (``availability``), and every plugin's choice must fit the
+        others' (``consistency``). All problems are reported at once, one sentence each (and at
+        most one line of what to do), in one :class:`UserError`. Returns the (stage, file) pairs
+        to download before the first stage."""
         ws = self.workspace
         others = {s: (rs.plugin, rs.params) for s, rs in resolved.items()}
         fps: dict[str, str] = {}
         problems: list[str] = []
+        fetch: list[tuple[str, downloads.WeightFile]] = []
         for stage in needed:
             rs = resolved[stage]
             why = rs.plugin.consistency(rs.params, others)
@@ -207,14 +267,42 @@ class Pipeline:
                 except UserError:
                     stored = False
             if not stored:
+                planned = downloads.plan(rs.plugin.weights(rs.params))  # availability() leaves these to the runner
+                problems += [self._cannot(rs, sentence) for sentence in planned.problems]
+                fetch += [(stage, wf) for wf in planned.fetch]
                 reason = rs.plugin.availability(rs.params)
                 if reason:
-                    problems.append(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")
+                    problems.append(self._cannot(rs, reason))
         if len(problems) == 1:
             raise UserError(problems[0])
         if problems:
             raise UserError(f"{len(problems)} problems, found before any stage ran:\n" + "\n".join(
                 ("  " if i == 0 else "    ") + line for p in problems for i, line in enumerate(p.splitlines())))
+        return fetch
+
+    @staticmethod
+    def _cannot(rs: ResolvedStage, reason: str) -> str:
+        return f"Stage '{rs.stage}' cannot run with plugin '{rs.plugin.name}': {reason[:1].lower()}{reason[1:]}"
+
+    def _download(self, fetch: list[tuple[str, "downloads.WeightFile"]]) -> None:
+        """Download the files :meth:`preflight` found missing, saying first what and how big
+        (``info:`` events, which the CLI prints)."""
+        if not fetch:
+            return
+        stage = fetch[0][0]
+        downloads.fetch_all([wf for _, wf in fetch], echo=lambda line: self._emit(stage, None, f"info: {line}"))
+
+    def _weights_for(self, rs: ResolvedStage) -> bool:
+        """The model files of one stage about to run, downloaded when missing (a UserError when
+        they cannot be); whether anything was downloaded."""
+        planned = downloads.plan(rs.plugin.weights(rs.params))
+        if len(planned.problems) == 1:
+            raise UserError(self._cannot(rs, planned.problems[0]))
+        if planned.problems:
+            raise UserError(f"{len(planned.problems)} problems with the model files of stage '{rs.stage}':\n"
+                            + "\n".join("  " + self._cannot(rs, p) for p in planned.problems))
+        self._download([(rs.stage, wf) for wf in planned.fetch])
+        return bool(planned.fetch)
 
     def _all_cached(self, needed: list[str], resolved: Mapping[str, ResolvedStage]) -> list[StageOutcome] | None:
         """The outcomes when every needed stage is stored, current and intact and the saved
@@ -259,14 +347,12 @@ class Pipeline:
         rebuilt first with this configuration, so the stage never mixes results of two
         configurations.
         """
-        resolved = self.resolve(stage)
+        every = self.validate()
+        resolved = every[stage]
         chain = upstream_closure(stage)[:-1]
-        chosen = {s: (resolved if s == stage else self.resolve(s)) for s in [*chain, stage]}
+        chosen = {s: every[s] for s in [*chain, stage]}
         if "template" not in chosen:  # e.g. an oracle geometry: its capture must fit the template in use
-            try:
-                chosen["template"] = self.resolve("template")
-            except UserError:
-                pass
+            chosen["template"] = every["template"]
         others = {s: (r.plugin, r.params) for s, r in chosen.items()}
         for name in [*chain, stage]:
             why = chosen[name].plugin.consistency(chosen[name].params, others)
@@ -278,16 +364,26 @@ class Pipeline:
                 f"run `vggtface stage run {name} -w {self.workspace.url}` or `vggtface run INPUT -w {self.workspace.url}` first."
             )
 
+        present = {name: self.workspace.current(name) for name in [*chain, stage]}
+        deleted = self._missing_to_rebuild(stage, chain, present)
         for name in STAGES[stage].inputs:
-            if self.workspace.current(name) is None:
+            if present[name] is None and name not in deleted:
                 raise missing(name)
         with self.workspace.lock():
             self.workspace.clean_temporaries()
             for _ in range(len(chain) + 2):
                 try:
                     upstream: dict[str, StageOutcome] = {}
+                    current = {name: self.workspace.current(name) for name in [*chain, stage]}
+                    rebuild = self._missing_to_rebuild(stage, chain, current)
                     for name in chain:
-                        art = self.workspace.current(name)
+                        art = current[name]
+                        if art is None and name in rebuild:  # deleted, but a stage below was built from it
+                            for i in STAGES[name].inputs:
+                                if i not in upstream:
+                                    raise missing(i)
+                            upstream[name] = self._run_one(self.resolve(name), upstream, force=False)
+                            continue
                         if art is None:  # not needed unless a stale stage below must be rebuilt
                             continue
                         recorded = art.attrs.get("inputs")
@@ -315,26 +411,49 @@ class Pipeline:
             self.workspace.write_json(CONFIG_FILE, saved)
             return outcome
 
+    @staticmethod
+    def _missing_to_rebuild(stage: str, chain: list[str], current: Mapping[str, Artifact | None]) -> set[str]:
+        """The upstream stages of ``stage run STAGE`` that have no current store but must be
+        rebuilt: a current stage at or below it in the chain (STAGE's own current store too)
+        records it as an input, i.e. its store was deleted (``stage list`` then calls the
+        stages below stale), or another stage to rebuild needs it. ``current``: stage -> its
+        current artifact (None when it has none), for the chain and STAGE."""
+        rebuild: set[str] = set()
+        for name in reversed(chain):
+            if current.get(name) is not None:
+                continue
+            for s in [*chain, stage]:
+                if name not in STAGES[s].inputs:
+                    continue
+                art = current.get(s)
+                recorded = art.attrs.get("inputs") if art is not None else None
+                if s in rebuild or (isinstance(recorded, dict) and name in recorded):
+                    rebuild.add(name)
+        return rebuild
+
     def _run_one(self, rs: ResolvedStage, upstream: Mapping[str, StageOutcome], force: bool) -> StageOutcome:
         stage = rs.stage
         contract = STAGES[stage]
         inputs = {name: upstream[name].artifact for name in contract.inputs}
         input_fps = {name: art.fingerprint for name, art in inputs.items()}
-        resources = dict(rs.plugin.resources_in(rs.params, self._others({stage: rs})))
-        fp = fingerprint(stage, rs, input_fps, resources)
         ws = self.workspace
-        if not force and ws.is_complete(stage, fp):
-            art = ws.open(stage, fp)
-            damage = art.quick_check()
-            if damage is not None:
-                self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
-        if not force and ws.is_complete(stage, fp):
-            ws.set_current(stage, fp, rs.plugin.name)
-            relocate(art, rs)
-            outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
-            self._emit(stage, outcome, "cached")
-            self._emit_warnings(stage, art)
-            return outcome
+        for attempt in range(2):
+            resources = dict(rs.plugin.resources_in(rs.params, self._others({stage: rs})))  # a download changes them
+            fp = fingerprint(stage, rs, input_fps, resources)
+            if not force and ws.is_complete(stage, fp):
+                art = ws.open(stage, fp)
+                damage = art.quick_check()
+                if damage is not None:
+                    self._discard(ArtifactDamaged(stage, fp, ws.display(art.path), damage))
+            if not force and ws.is_complete(stage, fp):
+                ws.set_current(stage, fp, rs.plugin.name)
+                relocate(art, rs)
+                outcome = StageOutcome(stage, rs.plugin.name, fp, "cached", float(art.attrs.get("seconds", 0.0)), art)
+                self._emit(stage, outcome, "cached")
+                self._emit_warnings(stage, art)
+                return outcome
+            if attempt or not self._weights_for(rs):
+                break
         reason = rs.plugin.availability(rs.params)
         if reason:
             raise UserError(f"Stage '{stage}' cannot run with plugin '{rs.plugin.name}': {reason}")

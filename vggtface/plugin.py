@@ -15,23 +15,63 @@ against ``from vggtface.plugin import UserError``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, model_validator
+from pydantic_core import PydanticCustomError
 
 from vggtface.errors import UserError
 
-__all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError"]
+__all__ = ["ArtifactView", "Inputs", "Params", "Plugin", "Result", "UserError", "WeightFile"]
+
+
+def _scalar_kind(annotation: Any) -> str | None:
+    """``"bool"`` for a bool field, ``"number"`` for an int or float field (``Optional`` and
+    ``Annotated`` included), else None: the kinds whose values :class:`Params` checks strictly."""
+    import typing
+
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _scalar_kind(typing.get_args(annotation)[0])
+    if origin is typing.Union or type(annotation).__name__ == "UnionType":
+        kinds = {_scalar_kind(a) for a in typing.get_args(annotation) if a is not type(None)}
+        return kinds.pop() if len(kinds) == 1 else None
+    if annotation is bool:
+        return "bool"
+    if annotation in (int, float):
+        return "number"
+    return None
 
 
 class Params(BaseModel):
     """Base of every plugin's params model: unknown keys are rejected, values validated.
 
     Give every field a default and a one-line ``description`` (shown by ``vggtface plugins``).
+    Float fields refuse inf and NaN (a field that means "no limit" by ``inf`` says so with
+    ``Field(allow_inf_nan=True)``); a bool field takes only true/false (not 1, not "yes") and
+    an int or float field never takes true/false, whether the value comes from TOML or ``--set``.
     """
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_bools_and_numbers(cls, values: Any) -> Any:
+        if not isinstance(values, Mapping):
+            return values
+        for name, value in values.items():
+            spec = cls.model_fields.get(name)
+            if spec is None or value is None:
+                continue
+            kind = _scalar_kind(spec.annotation)
+            if kind == "bool" and not isinstance(value, (bool, np.bool_)):
+                raise PydanticCustomError("vggtface_bool", "give true or false", {"field": name, "value": value})
+            if kind == "number" and isinstance(value, (bool, np.bool_)):
+                raise PydanticCustomError("vggtface_number", "give a number, not true or false",
+                                          {"field": name, "value": value})
+        return values
 
 
 @runtime_checkable
@@ -79,6 +119,59 @@ class Result:
     derived: tuple[str, ...] = ()
 
 
+@dataclass(frozen=True)
+class WeightFile:
+    """A model file a plugin needs, where it comes from and where it lives (``vggtface models``).
+
+    Exactly one source: ``url`` (HTTP(S)), ``gdrive_id`` (a Google Drive file id, fetched with
+    gdown) or ``hub_repo`` + ``hub_revision`` + ``hub_filename`` (the Hugging Face hub, kept in
+    huggingface_hub's own cache, so ``path`` stays None). ``size`` is approximate, in bytes.
+    ``sha256``: a pinned checksum where one is known; otherwise the checksum is recorded at the
+    first complete download and checked against afterwards (trust on first use).
+    """
+
+    name: str
+    """Unique id, lower case with dashes (``pixel3dmm-uv``); ``VGGTFACE_MODELS_URL_<NAME>`` overrides its URL."""
+    group: str
+    """What ``vggtface models download GROUP`` calls it (``vggt``, ``pixel3dmm``, ``facer``)."""
+    purpose: str
+    """What it is for, a few words (``Pixel3DMM UV network``)."""
+    licence: str
+    path: Path | None = None
+    """Where the file lives (absolute); None for a hub file."""
+    url: str = ""
+    gdrive_id: str = ""
+    hub_repo: str = ""
+    hub_revision: str = ""
+    hub_filename: str = ""
+    size: int | None = None
+    sha256: str = ""
+    optional: bool = False
+    """The plugin still runs without it, with a warning (e.g. a mask made another way): offline,
+    a missing optional file is not an error."""
+    local_param: str = ""
+    """The parameter that names a local copy instead (``geometry.weights``), for the messages."""
+    unused: str = ""
+    """Why the plugin, as installed, would not read it (``pyfacer is not installed``): listed and
+    downloadable with ``vggtface models``, never fetched by a run."""
+
+    def __post_init__(self) -> None:
+        sources = [bool(self.url), bool(self.gdrive_id), bool(self.hub_repo and self.hub_filename)]
+        if sum(sources) != 1:
+            raise ValueError(f"weight file {self.name}: give exactly one of url, gdrive_id or hub_repo+hub_filename")
+        if self.path is None and not self.hub_repo:
+            raise ValueError(f"weight file {self.name}: a url or gdrive_id file needs its path")
+
+    @property
+    def source(self) -> str:
+        """``url``, ``gdrive`` or ``hub``."""
+        return "url" if self.url else "gdrive" if self.gdrive_id else "hub"
+
+    @property
+    def filename(self) -> str:
+        return self.hub_filename if self.hub_repo else Path(str(self.path)).name
+
+
 class Plugin:
     """Base class of all plugins. Subclasses set the class attributes and implement ``run``."""
 
@@ -111,6 +204,14 @@ class Plugin:
         (``others``: stage -> (plugin, params) of every stage the run needs), or ``None``.
         Checked before the first stage runs; must be cheap (read a small file at most)."""
         return None
+
+    def weights(self, params: Params) -> list[WeightFile]:
+        """The downloadable model files this plugin needs with ``params`` (none by default): the
+        runner fetches the missing ones before the first stage runs (unless offline) and
+        ``vggtface models`` lists them. A file the user named by a parameter is not declared.
+        Cheap, like :meth:`availability`; when a declared file is missing, :meth:`availability`
+        leaves it to the runner."""
+        return []
 
     def resources(self, params: Params) -> dict[str, str]:
         """Identities of external resources (weights, template files, input files) that enter

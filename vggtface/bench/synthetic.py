@@ -25,6 +25,7 @@ import shutil
 import os
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,6 +36,7 @@ from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Params
 from vggtface.plugins.fusion.fusion import min_reprojection_fusion
+from vggtface.plugins.imports.uv_folder import FolderUVParams
 from vggtface.plugins.solve.alternating import AlternatingParams, alternating
 from vggtface.plugins.solve.ceres_ba import CeresBAParams, ceres_ba
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
@@ -44,13 +46,14 @@ from vggtface.plugins.solve.none import no_solve
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
+from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
 from vggtface.synth.families import write_layout
 from vggtface.synth.problems import make_case
 from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
-from vggtface.synth.rig import rig_cameras, rig_detail, write_rig_layout
+from vggtface.synth.rig import RIG_LEVELS, rig_cameras, rig_detail, write_rig_layout
 from vggtface.synth.selfie import GENERATOR as SELFIE_GENERATOR
-from vggtface.synth.selfie import selfie_cameras, selfie_detail, write_selfie_layout
+from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, write_selfie_layout
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -302,13 +305,7 @@ OWN_CAPTURES = {
 
 
 def _magnitudes(family: str, level: str) -> dict:
-    from dataclasses import asdict
-
-    from vggtface.synth.drift import DRIFT_LEVELS
-    from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
-    from vggtface.synth.rig import RIG_LEVELS
-    from vggtface.synth.selfie import SELFIE_LEVELS
-
+    """The magnitudes of a layout family's level as its capture.json records them."""
     table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
     return json.loads(json.dumps(asdict(table[level])))
 
@@ -325,11 +322,13 @@ def _stale(cap_dir: Path, family: str, level: str) -> bool:
     return info.get("magnitudes") != _magnitudes(family, level)
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "min-reprojection", tracks: dict | None = None):
+def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0,
+                      fusion: str = "min-reprojection", tracks: dict | None = None, uv: dict | None = None):
     """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
-    outputs. Returns what :func:`build_case` returns."""
+    outputs; ``uv``: params of that uv=folder (the bench's ``--set uv.NAME=VALUE``, e.g. the mask
+    method instead of the layout's masks). Returns what :func:`build_case` returns."""
     level, views, shape = FAMILY_CASES[family][name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -351,7 +350,7 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
         "template": tpl_cfg,
         "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
         "geometry": {"plugin": "npz", "path": str(cap_dir / "vggt_pred.npz"), "pixel_centers": "half"},
-        "uv": {"plugin": "folder", "path": str(cap_dir)},
+        "uv": {"plugin": "folder", "path": str(cap_dir), **(uv or {})},
         "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
@@ -384,18 +383,24 @@ def quick_cases():
 
 
 # ------------------------------------------------------------------------------- running
-def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | None:
+def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tuple[str, ...] = ()) -> str | None:
     """Why ``--set`` overrides cannot apply to the solvers run (one sentence), or None: each key
-    names ``tracks`` or a solver plugin the run uses (directly or through a variant), and each
-    parameter one of its fields; a silently dropped override would bench the default as the change."""
+    names ``tracks``, ``uv`` (the layout families' uv=folder; not the classic family's oracle)
+    or a solver plugin the run uses (directly or through a variant), and each parameter one of
+    its fields; a silently dropped override would bench the default as the change."""
     from vggtface.plugins.tracks.knn_uv import KnnUVParams
 
     from pydantic import ValidationError
 
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
+        if solver == "uv" and "classic" in families:
+            return ("--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
+                    "add --family bend, blobs or drift.")
         if solver == "tracks":
             model = KnnUVParams
+        elif solver == "uv":
+            model = FolderUVParams
         elif solver in used:
             model = _solver(solver)[1]
         else:
@@ -416,7 +421,8 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str]) -> str | Non
     return None
 
 
-def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict, groups: dict | None = None) -> dict[str, Any]:
+def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict,
+               groups: dict | None = None) -> dict[str, Any]:
     """One solver (or variant) on a case, evaluated (:func:`evaluate_points`); ``groups``: vertex
     groups of the case (bool [N]) reported beside the sparse ones."""
     solver, params = VARIANTS.get(label, (label, {}))
@@ -428,7 +434,8 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
     row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, {**sparse_groups(problem, keep), **(groups or {})}, samples))
+    groups = {**sparse_groups(problem, keep), **(groups or {})}
+    row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
@@ -502,13 +509,15 @@ ratio (mean), flipped faces (worst case, %); and no solve warning."""
 def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
     """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
     lines = [f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
-             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) | flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) "
+             f"| flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
              "|---|---|---|---|---|---|"]
     for r in summary:
         if r["solver"] != solver:
             continue
         cells = [f"{r[k]:.3f} {'ok' if r[k] <= limit else 'NO'}" for k, limit in TARGETS.items()]
-        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {r['warned']} {'ok' if not r['warned'] else 'NO'} |")
+        warned = f"{r['warned']} {'ok' if not r['warned'] else 'NO'}"
+        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {warned} |")
     return "\n".join(lines)
 
 
@@ -523,13 +532,14 @@ def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
 
 def format_summary(summary: list[dict[str, Any]]) -> str:
     """The per-family table of :func:`family_summary` (markdown)."""
-    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm | per-vertex ratio (mean) "
-             "| worst case | flipped % (mean) | worst case | warned | s |",
+    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
+             "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary:
-        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} "
-                     f"| {r['per_vertex_mm']:.3f} | {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} "
-                     f"| {r['flipped_percent']:.2f} | {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
+        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
+                     f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
+                     f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
+                     f"| {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
     return "\n".join(lines)
 
 
@@ -568,8 +578,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                     [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
     ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
     ap.add_argument("--rows", nargs="+", default=None, metavar="JSON",
-                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work folders) instead of running")
-    ap.add_argument("--targets", default="ceres-topba", help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
+                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work "
+                    "folders) instead of running")
+    ap.add_argument("--targets", default="ceres-topba",
+                    help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
     ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
     ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
@@ -579,7 +591,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
     ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[], help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv params (tracks.fit=affine)")
+    ap.add_argument("--set", dest="sets", action="append", default=[],
+                    help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
+                    "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
+                    "instead of the layout's masks)")
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -602,11 +617,11 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
-    problem_with_sets = check_overrides(overrides, solvers)
+    families = list(args.families or FAMILIES)
+    problem_with_sets = check_overrides(overrides, solvers, tuple(families) if not args.quick else ())
     if problem_with_sets:
         print(problem_with_sets, file=sys.stderr)
         return 2
-    families = list(args.families or FAMILIES)
     reference_cases: dict[tuple[str, str], tuple] = {}
     if args.quick:
         solvers = list(args.solvers or ("none", "ceres-ba", "ceres-topba", "joint-lm"))
@@ -630,7 +645,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for fam in families:
             names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
             build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
-                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr))
+                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr,
+                                                         overrides.get("uv")))
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
@@ -641,7 +657,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
             on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
-            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
+            row = {"family": fam, "case": name,
+                   **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
             if not args.quick:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
