@@ -201,6 +201,33 @@ def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_p
     assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")
 
 
+def test_the_bench_finds_solvers_through_the_registry(monkeypatch):
+    """Any registered solve plugin with ``solve(problem, params)`` is benched by its name; one
+    without it is refused, naming it."""
+    from vggtface import registry
+    from vggtface.bench.synthetic import quick_cases, run_solver
+    from vggtface.plugin import Plugin
+    from vggtface.plugins.solve.none import NoSolve
+
+    class Renamed(NoSolve):
+        name = "none-again"
+
+    class RunOnly(Plugin):
+        stage, name = "solve", "run-only"
+
+    monkeypatch.setitem(registry._LOCAL, ("solve", "none-again"), Renamed)
+    monkeypatch.setitem(registry._LOCAL, ("solve", "run-only"), RunOnly)
+    problem, truth, faces, keep, _ = quick_cases()["quick-noisy"]
+    timing = {"solver", "seconds", "cpu_seconds"}
+    want = {k: v for k, v in run_solver("none", problem, truth, faces, keep, 2000, {}).items() if k not in timing}
+    got = {k: v for k, v in run_solver("none-again", problem, truth, faces, keep, 2000, {}).items() if k not in timing}
+    assert got == want and want["per_vertex_mm"] > 0
+    with pytest.raises(SystemExit, match="'run-only' has no solve"):
+        run_solver("run-only", problem, truth, faces, keep, 2000, {})
+    with pytest.raises(SystemExit, match="unknown solver 'nope'; choose from .*ceres-topba"):
+        run_solver("nope", problem, truth, faces, keep, 2000, {})
+
+
 def test_bench_uv_overrides_reach_the_layout_families_only():
     """--set uv.mask=... benches a mask method on the families read through uv=folder (the fallback mask's cost)."""
     from vggtface.bench.synthetic import check_overrides
