@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -12,13 +13,19 @@ def test_bench_quick_writes_rows_and_orders_the_solvers(tmp_path, capsys):
     from vggtface.bench.synthetic import main
 
     out = tmp_path / "rows.json"
-    assert main(["--quick", "--solvers", "none", "ceres-ba", "ceres-topba", "--json", str(out), "--samples", "3000"]) == 0
+    assert (
+        main(["--quick", "--solvers", "none", "ceres-ba", "ceres-topba", "--json", str(out), "--samples", "3000"]) == 0
+    )
     table = capsys.readouterr().out
     assert "| case" in table and "ceres-topba" in table
     rows = json.loads(out.read_text())
     assert {r["solver"] for r in rows} == {"none", "ceres-ba", "ceres-topba"}
     noisy = {r["solver"]: r for r in rows if r["case"] == "quick-noisy"}
-    assert noisy["ceres-topba"]["chamfer_mean_mm"] < noisy["ceres-ba"]["chamfer_mean_mm"] < noisy["none"]["chamfer_mean_mm"]
+    assert (
+        noisy["ceres-topba"]["chamfer_mean_mm"]
+        < noisy["ceres-ba"]["chamfer_mean_mm"]
+        < noisy["none"]["chamfer_mean_mm"]
+    )
     for r in rows:
         assert r["seconds"] >= 0 and r["per_vertex_mm"] >= 0 and "rmse_px" in r
 
@@ -104,14 +111,26 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     from vggtface.bench.synthetic import choose, family_summary
 
     def row(fam, case, solver, ch, pv=1.0, flipped=0.0):
-        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv,
-                "seconds": 1.0, "flipped_percent": flipped}
+        return {
+            "family": fam,
+            "case": case,
+            "solver": solver,
+            "chamfer_mean_mm": ch,
+            "per_vertex_mm": pv,
+            "seconds": 1.0,
+            "flipped_percent": flipped,
+        }
 
     rows = [
-        row("a", "x", "alternating", 1.0), row("a", "y", "alternating", 2.0),
+        row("a", "x", "alternating", 1.0),
+        row("a", "y", "alternating", 2.0),
         row("b", "x", "alternating", 1.0),
-        row("a", "x", "s1", 0.5), row("a", "y", "s1", 1.0), row("b", "x", "s1", 1.2),  # great on a, bad on b
-        row("a", "x", "s2", 0.8, 0.5, 1.0), row("a", "y", "s2", 1.6, 1.5, 3.0), row("b", "x", "s2", 0.9),  # even
+        row("a", "x", "s1", 0.5),
+        row("a", "y", "s1", 1.0),
+        row("b", "x", "s1", 1.2),  # great on a, bad on b
+        row("a", "x", "s2", 0.8, 0.5, 1.0),
+        row("a", "y", "s2", 1.6, 1.5, 3.0),
+        row("b", "x", "s2", 0.9),  # even
     ]
     summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
     assert summary[("a", "s1")]["ratio_mean"] == pytest.approx(0.5)
@@ -236,3 +255,38 @@ def test_bench_uv_overrides_reach_the_layout_families_only():
     assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
     why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
     assert "the classic family's UV comes from the oracle" in why
+
+
+def test_the_bench_counts_the_mesh_stages_fold_warning_on_the_evaluated_faces():
+    """A fold inside the evaluated vertices is the mesh stage's warning; the same fold among vertices left out
+    of the evaluation (the mouth interior) is not counted; the template itself has none."""
+    from vggtface.bench.synthetic import family_summary, fold_warning
+    from vggtface.demo import load_template_arrays
+
+    a = load_template_arrays({"plugin": "procedural", "spacing": 0.01})
+    v, f = a["vertices"].astype(np.float64), a["faces"].astype(np.int64)
+    centre = int(np.argmin(np.linalg.norm(v - v.mean(0), axis=1)))
+    ring = f[(f == centre).any(1)]
+    bad = v.copy()
+    bad[centre] = v[centre] + 4.0 * (v[[x for x in ring.ravel() if x != centre][0]] - v[centre])
+    keep = np.ones(len(v), bool)
+    assert not fold_warning(v * 1.5, f, keep, v)
+    assert fold_warning(bad, f, keep, v)
+    keep[np.unique(ring)] = False
+    assert not fold_warning(bad, f, keep, v)
+    rows = [
+        {
+            "family": "a",
+            "case": c,
+            "solver": s,
+            "chamfer_mean_mm": 1.0,
+            "per_vertex_mm": 1.0,
+            "seconds": 1.0,
+            "flipped_percent": 0.0,
+            "fold_warning": s == "s" and c == "x",
+        }
+        for c in "xy"
+        for s in ("alternating", "s")
+    ]
+    summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
+    assert summary[("a", "s")]["fold_warned"] == 1 and summary[("a", "alternating")]["fold_warned"] == 0

@@ -113,7 +113,9 @@ def test_evaluate_files_index_uv_and_icp(face, tmp_path):
     kept, kf = remove_vertices(f, len(v), face["regions/mouth_interior"])
     (tmp_path / "full.obj").write_bytes(obj_bytes(pred, f, uv))
     (tmp_path / "cut.obj").write_bytes(obj_bytes(pred[kept], kf, uv[kept]))
-    np.savez(tmp_path / "nouv.npz", vertices=subdivide(_similar(v, 2, 0.5), f, (), 1)[0], faces=subdivide(v, f, (), 1)[1])
+    np.savez(
+        tmp_path / "nouv.npz", vertices=subdivide(_similar(v, 2, 0.5), f, (), 1)[0], faces=subdivide(v, f, (), 1)[1]
+    )
 
     full = evaluate(tmp_path / "full.obj", tmp_path / "gt.ply", samples=4000)
     json.dumps(full)  # flat and serialisable, as `vggtface eval --json` writes it
@@ -128,7 +130,9 @@ def test_evaluate_files_index_uv_and_icp(face, tmp_path):
 
     cut = evaluate(tmp_path / "cut.obj", tmp_path / "gt.ply", samples=4000, return_errors=True)
     assert cut["correspondence"] == "uv" and cut["n_matched"] == len(kept)
-    np.testing.assert_allclose(cut["per_vertex_errors_mm"], per_vertex_error_mm(v[kept] + noise[kept], v[kept]), atol=2e-3)
+    np.testing.assert_allclose(
+        cut["per_vertex_errors_mm"], per_vertex_error_mm(v[kept] + noise[kept], v[kept]), atol=2e-3
+    )
     assert cut["chamfer_gt_to_pred_max_mm"] < 5.0  # the removed mouth is not counted as missing
 
     given = evaluate(tmp_path / "cut.obj", tmp_path / "gt.ply", pred_indices=kept, samples=4000)

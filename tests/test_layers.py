@@ -64,6 +64,10 @@ BENCH_INTERNALS: dict[tuple[str, str], str] = {
         "vggtface/bench/synthetic.py",
         "vggtface.plugins.solve.laplacian",
     ): "the template's vertex adjacency, for the 1-ring groups",
+    (
+        "vggtface/bench/synthetic.py",
+        "vggtface.plugins.mesh.quality",
+    ): "the mesh stage's fold warning, counted on every benched solve's points",
     ("vggtface/bench/vggt.py", "vggtface.plugins.vggt.config"): "the network's presets, measured one by one",
     (
         "vggtface/bench/vggt.py",

@@ -111,7 +111,9 @@ class SurfaceQuery:
         first = order[np.searchsorted(owner[order], np.arange(len(p)))]
         return q[first], d2[first], cand[first]
 
-    def closest(self, points: np.ndarray, chunk: int = 8192, exact: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def closest(
+        self, points: np.ndarray, chunk: int = 8192, exact: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(closest points [M,3], distances [M], triangle index [M]) for points [M,3]; float64.
 
         ``exact=False`` skips the proof (the best of the k nearest centroids per group: exact
@@ -140,7 +142,9 @@ class SurfaceQuery:
                     lists = tree.query_ball_point(pu, du + r)
                     counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
                     owners.append(np.repeat(np.arange(len(pu)), counts))
-                    cands.append(ids[np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))])
+                    cands.append(
+                        ids[np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(counts.sum()))]
+                    )
                 owners.append(np.arange(len(pu)))  # keep the current best as a candidate
                 cands.append(tri[unproven])
                 q2, d22, tri2 = self._pairs(pu, np.concatenate(owners), np.concatenate(cands))
@@ -309,7 +313,9 @@ def icp_align(
             x = moved - c
             # point-to-plane Gauss-Newton step: rotation (3), [scale about the centroid (1)], shift (3)
             cols = [np.cross(x, n)] + ([np.einsum("ij,ij->i", x, n)[:, None]] if joint else []) + [n]
-            step = np.linalg.lstsq(np.concatenate(cols, axis=1), -np.einsum("ij,ij->i", moved - target, n), rcond=None)[0]
+            step = np.linalg.lstsq(np.concatenate(cols, axis=1), -np.einsum("ij,ij->i", moved - target, n), rcond=None)[
+                0
+            ]
             ds = 1.0 + step[3] if joint else 1.0
             r_inc = rotation_from_vector(step[:3])
             s, r, t = ds * s, r_inc @ r, ds * r_inc @ (t - c) + c + step[-3:]
@@ -433,7 +439,7 @@ def faces_agree(pred_faces: np.ndarray, match: np.ndarray, gt_faces: np.ndarray)
     rows = np.sort(np.concatenate([mapped, np.asarray(gt_faces, dtype=np.int64)]), axis=1)  # corner order free
     _, label = np.unique(rows, axis=0, return_inverse=True)
     label = label.reshape(-1)
-    return bool(np.isin(label[: len(mapped)], label[len(mapped):]).all())
+    return bool(np.isin(label[: len(mapped)], label[len(mapped) :]).all())
 
 
 def _same_faces(pred_faces: np.ndarray, gt_faces: np.ndarray, n: int) -> bool:
@@ -441,8 +447,14 @@ def _same_faces(pred_faces: np.ndarray, gt_faces: np.ndarray, n: int) -> bool:
     return len(pred_faces) == len(gt_faces) and faces_agree(pred_faces, np.arange(n), gt_faces)
 
 
-def _kept_match(pred_info: dict[str, Any] | None, gt_info: dict[str, Any] | None, pf: np.ndarray,
-                gf: np.ndarray, n_pred: int, n_gt: int) -> np.ndarray | None:
+def _kept_match(
+    pred_info: dict[str, Any] | None,
+    gt_info: dict[str, Any] | None,
+    pf: np.ndarray,
+    gf: np.ndarray,
+    n_pred: int,
+    n_gt: int,
+) -> np.ndarray | None:
     """Ground-truth vertex of each predicted vertex through the mesh artifacts' ``kept`` arrays,
     or None unless the meshes are known to share the template: a ground truth of the template's
     vertex count (when the store records it) whose faces hold the predicted faces, or a ground
@@ -493,7 +505,8 @@ def evaluate(
     faces, e.g. our mesh with the mouth removed against a full-topology ground truth with
     UVs), ``icp`` (none: a scan or another topology), or ``auto`` (the first of these that
     applies). ``pred_indices`` [N'] (e.g. the mesh artifact's ``kept``) gives the ground-truth
-    vertex of each predicted vertex directly (correspondence "given"). With correspondences the chamfer compares against the ground-truth faces over
+    vertex of each predicted vertex directly (correspondence "given"). With correspondences the chamfer compares against
+    the ground-truth faces over
     the matched vertices only (so removed regions do not count as missing surface).
 
     Returns a flat, JSON-serialisable dict: ``correspondence``, vertex counts, ``scale`` (of
@@ -513,7 +526,8 @@ def evaluate(
         match = np.asarray(pred_indices, dtype=np.int64).reshape(-1)
         if len(match) != len(pv) or (len(match) and (match.min() < 0 or match.max() >= len(gv))):
             raise UserError(
-                f"The vertex indices given for {mesh_path} must be {len(pv)} indices into the {len(gv)} vertices of {gt_path}."
+                f"The vertex indices given for {mesh_path} must be {len(pv)} indices into the {len(gv)} vertices of "
+                f"{gt_path}."
             )
         mode = "given"
     elif mode == "index":

@@ -35,6 +35,8 @@ FOLD_FACE_AREA = 1.5
 """A flipped face larger than this many median faces is a fold worth a warning."""
 SELF_INTERSECTION_PERCENT = 1.0
 """Self-intersecting faces more than this share of the faces (%) are worth a warning."""
+FOLD_WARNING = "The mesh folds:"
+"""How the fold warning begins."""
 
 
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -46,7 +48,9 @@ def _min_angle_deg(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     for k in range(3):
         a, b, c = v[f[:, k]], v[f[:, (k + 1) % 3]], v[f[:, (k + 2) % 3]]
         e1, e2 = b - a, c - a
-        cosang = np.einsum("ij,ij->i", e1, e2) / np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        cosang = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300
+        )
         out = np.minimum(out, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))))
     return out
 
@@ -62,7 +66,9 @@ def closed_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
 
 
-def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, max_listed: int = 50) -> dict[str, Any]:
+def quality_report(
+    vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, max_listed: int = 50
+) -> dict[str, Any]:
     """The report (JSON-serialisable) of a mesh against its template (same vertices and faces).
 
     vertices and template [N,3], faces [F,3]. Lists at most ``max_listed`` face indices per kind."""
@@ -114,16 +120,22 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
 def quality_warnings(report: dict[str, Any]) -> list[str]:
     """One line per problem worth acting on, naming what to try."""
     out = []
-    folds = (report.get("flipped_area_percent", 100.0 if report["flipped_faces"] else 0.0) > FOLD_AREA_PERCENT
-             or report.get("largest_flipped_face", 0.0) > FOLD_FACE_AREA
-             or 100.0 * report["self_intersecting_faces"] > SELF_INTERSECTION_PERCENT * max(report["faces"], 1))
+    folds = (
+        report.get("flipped_area_percent", 100.0 if report["flipped_faces"] else 0.0) > FOLD_AREA_PERCENT
+        or report.get("largest_flipped_face", 0.0) > FOLD_FACE_AREA
+        or 100.0 * report["self_intersecting_faces"] > SELF_INTERSECTION_PERCENT * max(report["faces"], 1)
+    )
     if folds:
         out.append(
-            f"The mesh folds: {report['flipped_faces']} faces flipped against the template, "
-            f"{report['self_intersecting_faces']} self-intersecting (check the tracks there: a fold this large is not a few slivers, which solve.unfold untangles; `vggtface inspect WS mesh` lists them)."
+            f"{FOLD_WARNING} {report['flipped_faces']} faces flipped against the template, "
+            f"{report['self_intersecting_faces']} self-intersecting (check the tracks there: a fold this large is not "
+            "a few slivers, which solve.unfold untangles; `vggtface inspect WS mesh` lists them)."
         )
     if report["non_manifold_edges"] or report["non_manifold_vertices"]:
-        out.append(f"The mesh has {report['non_manifold_edges']} non-manifold edges and {report['non_manifold_vertices']} vertices (check mesh.remove_regions).")
+        out.append(
+            f"The mesh has {report['non_manifold_edges']} non-manifold edges and {report['non_manifold_vertices']} "
+            "vertices (check mesh.remove_regions)."
+        )
     if report["degenerate_faces"]:
         out.append(f"{report['degenerate_faces']} faces are degenerate (near-zero area or a sliver).")
     ratio = report.get("area_ratio")

@@ -14,7 +14,8 @@ the store's ``files/`` folder as it is.
 solved shape similarity-aligned (Umeyama over the kept vertices) to the template, so the mesh is
 in the template's metres and orientation, comparable across captures; the cameras are moved with
 it (R' = R_c R^T, t' = s t_c - R' t for x' = s R x + t, intrinsics unchanged). ``camera`` keeps
-the solve's frame: view 0's camera coordinates at the backbone's arbitrary scale. ``quality`` adds attrs['quality'] (quality.py: self-intersections and
+the solve's frame: view 0's camera coordinates at the backbone's arbitrary scale. ``quality`` adds attrs['quality']
+(quality.py: self-intersections and
 non-manifold edges by pymeshlab, folds, degenerate faces, area and volume against the template)
 and a warning per problem found.
 """
@@ -43,13 +44,19 @@ class TemplateMeshParams(Params):
     )
     colmap: bool = Field(default=True, description="write the cameras as a COLMAP text model (cameras/)")
     colmap_points: bool = Field(
-        default=True, description="add the kept vertices to the COLMAP model as points3D, observed where the solve kept their tracks"
+        default=True,
+        description="add the kept vertices to the COLMAP model as points3D, observed where the solve kept their tracks",
     )
     frame: Literal["template", "camera"] = Field(
         default="template",
-        description="coordinates of the mesh and cameras: template (similarity-aligned to the template, its metres) or camera (view 0's camera frame, the backbone's scale)",
+        description="coordinates of the mesh and cameras: template (similarity-aligned to the template, its metres) "
+        "or camera (view 0's camera frame, the backbone's scale)",
     )
-    quality: bool = Field(default=True, description="a quality report (pymeshlab: self-intersections, non-manifold edges; folds, degenerate faces, area and volume against the template)")
+    quality: bool = Field(
+        default=True,
+        description="a quality report (pymeshlab: self-intersections, non-manifold edges; folds, degenerate faces, "
+        "area and volume against the template)",
+    )
 
 
 def remove_vertices(faces: np.ndarray, n_vertices: int, remove: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +84,7 @@ def image_size(attrs: Mapping[str, Any], intrinsic: np.ndarray) -> tuple[int, in
 class TemplateMesh(Plugin):
     stage = "mesh"
     name = "template"
-    version = "4"
+    version = "5"  # 5: the fold warning only on a visible fold; the flipped area and largest flipped face
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 
@@ -88,7 +95,8 @@ class TemplateMesh(Plugin):
         uvs = np.asarray(template["uvs"], dtype=np.float32)
         if len(points) != len(uvs):
             raise UserError(
-                f"The solve has {len(points)} points but the template has {len(uvs)} vertices; re-run the stages after the template changed."
+                f"The solve has {len(points)} points but the template has {len(uvs)} vertices; re-run the stages after "
+                "the template changed."
             )
         removed: list[np.ndarray] = []
         for name in params.remove_regions:
@@ -140,14 +148,22 @@ class TemplateMesh(Plugin):
             attrs["image_size"] = list(size)
             frames = inputs.get("frames") if hasattr(inputs, "get") else None
             if frames is not None:
-                names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [f"view_{i:03d}.jpg" for i in range(len(ext))]
+                names = (getattr(solve, "attrs", {}) or {}).get("image_names") or [
+                    f"view_{i:03d}.jpg" for i in range(len(ext))
+                ]
                 files.update(frame_files(np.asarray(frames["images"]), size, names))
         if params.quality:
             tmpl_v = np.asarray(template["vertices"], dtype=np.float64)[kept]
             attrs["quality"] = quality_report(verts, new_faces, tmpl_v)
             attrs["warnings"] = quality_warnings(attrs["quality"])
         return Result(
-            arrays={"vertices": verts, "faces": new_faces, "uvs": kuvs, "kept": kept, "extrinsic": ext.astype(np.float32)},
+            arrays={
+                "vertices": verts,
+                "faces": new_faces,
+                "uvs": kuvs,
+                "kept": kept,
+                "extrinsic": ext.astype(np.float32),
+            },
             attrs=attrs,
             files=files,
         )

@@ -58,7 +58,9 @@ def ceres_backend(
 
 def ceres_ba(problem: SolveProblem, params: CeresBAParams) -> Solution:
     """The w/o-Laplacian bundle adjustment (see the module doc)."""
-    backend = ceres_backend(problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance, params.trust_region)
+    backend = ceres_backend(
+        problem.image_size, "SPARSE_SCHUR", params.threads, params.max_iterations, params.tolerance, params.trust_region
+    )
     return solve_rounds(problem, params, "ceres-ba", backend)
 
 
@@ -66,7 +68,7 @@ class CeresBA(SolverPlugin):
     """pycolmap BA of cameras and seen vertices (w/o Laplacian ablation)."""
 
     name = "ceres-ba"
-    version = "4"
+    version = "5"  # 5: each view keeps its backbone focal by default (shared_intrinsics false)
     Params = CeresBAParams
     summary = "pycolmap bundle adjustment of cameras and seen vertices (w/o Laplacian ablation)"
 

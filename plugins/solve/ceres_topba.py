@@ -4,7 +4,8 @@ Minimises the TopBA objective (objective.py) over the cameras and all template v
 colmap's C++ reprojection costs (pycolmap's bundle adjuster problem) plus the Laplacian term as
 *batched* Python cost functions: the rows of L are grouped into compact patches of about
 ``block_size`` vertices (speed only: one block per vertex is dominated by Python calls,
-large patches couple more vertices and slow the Cholesky: ``vggtface bench synthetic`` times them); one residual block per patch
+large patches couple more vertices and slow the Cholesky: ``vggtface bench synthetic`` times them); one residual block
+per patch
 holds the 3 x |patch| residuals
 sqrt(mu) ((L p)_j - b_j) over the patch's 1-ring union, with a constant Jacobian
 sqrt(mu) L[patch, k] (x) I3 per vertex k that is copied, not recomputed. This is exactly the
@@ -48,14 +49,20 @@ class CeresTopBAParams(TopBAParams, TrustRegionParams):
         "(SPARSE_NORMAL_CHOLESKY); ITERATIVE_SCHUR and CGNR need a levenberg-marquardt trust region",
     )
     forcing: float = Field(
-        0.1, gt=0.0, lt=1.0,
-        description="iterative linear solvers: each step's linear solve stops when its residual has fallen by this factor (Ceres eta)",
+        0.1,
+        gt=0.0,
+        lt=1.0,
+        description="iterative linear solvers: each step's linear solve stops when its residual has fallen by this "
+        "factor (Ceres eta)",
     )
 
     @model_validator(mode="after")
     def _iterative_needs_lm(self) -> "CeresTopBAParams":
         if self.linear_solver in ITERATIVE_SOLVERS and self.trust_region == "dogleg":
-            raise ValueError(f"solve.linear_solver={self.linear_solver} needs solve.trust_region=levenberg-marquardt; dogleg needs a factorising solver")
+            raise ValueError(
+                f"solve.linear_solver={self.linear_solver} needs solve.trust_region=levenberg-marquardt; dogleg needs "
+                "a factorising solver"
+            )
         return self
 
 
@@ -147,11 +154,14 @@ class LaplacianBlocks:
 
 def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
     """A rounds backend: reprojection (C++) + batched Laplacian (Python) + focal prior, pyceres."""
+
     def solve(obj: Objective, pts, ext, intr):
         bundle = build_bundle(obj, pts, ext, intr, image_size)
         terms = LaplacianBlocks(bundle, obj, pts, params.block_size) if obj.lap is not None else None
         with blas_threads(1):
-            options = solver_options(params.max_iterations, params.tolerance, params.linear_solver, 1, params.trust_region, params.forcing)
+            options = solver_options(
+                params.max_iterations, params.tolerance, params.linear_solver, 1, params.trust_region, params.forcing
+            )
             info = run_solver(bundle, options)
         out = bundle.points(pts)
         if terms is not None:
@@ -185,11 +195,16 @@ class CeresTopBA(SolverPlugin):
 PaperTopBAParams = preset(
     CeresTopBAParams,
     "PaperTopBAParams",
-    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a focal per view refined "
-    "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families (`vggtface bench synthetic --variants`): "
-    "a Laplacian of the positions penalises the face's own curvature, so lam 0.1; per-view focals are barely determined by a face's "
-    "depth range, so a soft prior holds them (focal_prior 0.01); a Huber loss of 1 px and a second round, since a redescending loss "
-    "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the solve "
+    "ceres-topba's parameters with the paper's formulation as defaults: the uniform Laplacian of the positions, a "
+    "focal per view refined "
+    "(exact sparse-Cholesky steps: that objective is stiff), and settings of its own, chosen on the benchmark families "
+    "(`vggtface bench synthetic --variants`): "
+    "a Laplacian of the positions penalises the face's own curvature, so lam 0.1; per-view focals are barely "
+    "determined by a face's "
+    "depth range, so a soft prior holds them (focal_prior 0.01); a Huber loss of 1 px and a second round, since a "
+    "redescending loss "
+    "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the "
+    "solve "
     "(surface 0, no unfold): the paper's objective alone.",
     laplacian="uniform",
     shared_intrinsics=False,

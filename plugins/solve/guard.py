@@ -73,16 +73,22 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, sh
     after = size_ratio(solution.points, solution.extrinsic, active)
     change = after / max(before, 1e-300)
     if not (1.0 / SIZE_RATIO_LIMIT <= change <= SIZE_RATIO_LIMIT):
-        reasons.append(f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras")
+        reasons.append(
+            f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras"
+        )
     scale = rms_radius(solution.points) / max(rms_radius(problem.points), 1e-300)
     if not (1.0 / SCALE_LIMIT <= scale <= SCALE_LIMIT):
-        reasons.append(f"the scene {'shrank' if scale < 1 else 'grew'} to {scale:.2g}x its start size, cameras and mesh together")
+        reasons.append(
+            f"the scene {'shrank' if scale < 1 else 'grew'} to {scale:.2g}x its start size, cameras and mesh together"
+        )
     f0 = focal_of(start_intrinsics(problem.intrinsic, active, shared))[active]
     drift = float(np.max(np.abs(focal_of(solution.intrinsic)[active] / f0 - 1.0)))
     if focal_bound > 0 and drift > 0.98 * focal_bound:
         start = "the backbone's median" if shared else "the backbone's"
         reasons.append(f"the focal moved {100 * drift:.0f} % from {start} (bound {100 * focal_bound:.0f} %)")
-    stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [str(solution.report.get("termination", ""))]
+    stops = [str(r.get("termination", "")) for r in solution.report.get("rounds", [])] or [
+        str(solution.report.get("termination", ""))
+    ]
     if any(t.startswith("NO_CONVERGENCE") for t in stops):
         reasons.append(f"the minimiser stopped without converging after {solution.report.get('iterations')} iterations")
     return reasons
@@ -111,8 +117,9 @@ def guarded_solve(problem: SolveProblem, params: BundleParams, solve: Callable[[
     if warning is None:
         return solution
     report = {**solution.report, "warnings": [*solution.report.get("warnings", []), warning]}
-    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report,
-                    solution.objective)
+    return Solution(
+        solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective
+    )
 
 
 def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[BundleParams], Solution]) -> Solution:
@@ -129,30 +136,51 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
     if not reasons:
         return first
     if not params.guard or not params.refine_focal:
-        return _with_guard(first, reasons, None, f"the solve is degenerate ({'; '.join(reasons)}); see the solve report's 'guard' entry")
+        return _with_guard(
+            first,
+            reasons,
+            None,
+            f"the solve is degenerate ({'; '.join(reasons)}); see the solve report's 'guard' entry",
+        )
     reasons2: list[str] = reasons
     keep = first
-    for change, how in (({"refine_focal": False}, "with the focal held at the backbone's"),
-                        ({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss")):
+    for change, how in (
+        ({"refine_focal": False}, "with the focal held at the backbone's"),
+        ({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss"),
+    ):
         try:
             second = solve(params.model_copy(update=change))
         except (UserError, RuntimeError):
             continue
         reasons2 = degeneracy(problem, second, params.focal_bound, params.shared_intrinsics)
         if not reasons2:
-            return _with_guard(second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}")
+            return _with_guard(
+                second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}"
+            )
         keep = second if keep is None or len(reasons2) <= len(reasons) else keep
     if keep is None:
         if isinstance(failure, UserError):
             raise failure
-        raise UserError(f"The solve failed even with the focal held ({failure}); the geometry stage's cameras are not usable (check its focal lengths).") from failure
+        raise UserError(
+            f"The solve failed even with the focal held ({failure}); the geometry stage's cameras are not usable "
+            "(check its focal lengths)."
+        ) from failure
     return _with_guard(
-        keep, reasons, reasons2, f"the solve is degenerate ({'; '.join(reasons2)}) even with the focal held; check the geometry and uv inputs"
+        keep,
+        reasons,
+        reasons2,
+        f"the solve is degenerate ({'; '.join(reasons2)}) even with the focal held; check the geometry and uv inputs",
     )
 
 
 def _with_guard(solution: Solution, first: list[str], fallback: list[str] | None, warning: str) -> Solution:
     report = dict(solution.report)
-    report["guard"] = {"first_attempt": first, "fallback": "focal held" if fallback is not None else None, "fallback_problems": fallback}
+    report["guard"] = {
+        "first_attempt": first,
+        "fallback": "focal held" if fallback is not None else None,
+        "fallback_problems": fallback,
+    }
     report["warnings"] = [*report.get("warnings", []), warning]
-    return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective)
+    return Solution(
+        solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective
+    )

@@ -1,4 +1,5 @@
-"""solve=joint-lm: an independent numpy/scipy trust-region (dogleg or Levenberg-Marquardt) solver of the TopBA objective.
+"""solve=joint-lm: an independent numpy/scipy trust-region (dogleg or Levenberg-Marquardt) solver of the TopBA
+objective.
 
 Same objective, gate, gauge and camera model as ceres-topba (objective.py), different code: the
 Jacobian is assembled analytically and vectorised (pinhole projection, left-multiplied
@@ -9,7 +10,8 @@ preconditioned with a sparse LU (SuperLU through scipy) of the Laplacian block a
 camera Schur complement of the block diagonal, and the Cauchy step; a dogleg trust region in
 the D-scaled norm blends them (radius: half the step on a rejected or poor step, up to 3x
 the step on a good one), so a rejected step costs no new solve (``trust_region=
-levenberg-marquardt``: damped steps (H + D / radius) dx = -g instead). Robust losses use iteratively reweighted residuals (the weights
+levenberg-marquardt``: damped steps (H + D / radius) dx = -g instead). Robust losses use iteratively reweighted
+residuals (the weights
 rho'(s)), which has the same stationary points. It is a user-selectable solver and the test
 oracle of ceres-topba.
 """
@@ -426,7 +428,12 @@ class JointLMSolver:
         return cand, new_cost, (rho if np.isfinite(new_cost) else -1.0)
 
     def _info(self, iterations: int, successful: int, termination: str) -> dict:
-        return {"iterations": iterations, "successful_steps": successful, "linear_iterations": self.linear_iterations, "termination": termination}
+        return {
+            "iterations": iterations,
+            "successful_steps": successful,
+            "linear_iterations": self.linear_iterations,
+            "termination": termination,
+        }
 
     def _steps(self, c, b, d, gc, gpf) -> dict:
         """The Gauss-Newton and Cauchy steps of one linearisation, their H-products and norms."""
@@ -455,9 +462,15 @@ class JointLMSolver:
             return float(np.sqrt(np.sum(dc * xc * xc) + np.sum(dp * xp * xp)))
 
         return {
-            "dc": dc, "dp": dp, "gpf": gpf,
-            "gn": (gn_c, gn_p), "h_gn": h_gn, "gn_norm": norm(gn_c, gn_p),
-            "cauchy": cauchy, "h_cauchy": h_cauchy, "cauchy_norm": norm(*cauchy),
+            "dc": dc,
+            "dp": dp,
+            "gpf": gpf,
+            "gn": (gn_c, gn_p),
+            "h_gn": h_gn,
+            "gn_norm": norm(gn_c, gn_p),
+            "cauchy": cauchy,
+            "h_cauchy": h_cauchy,
+            "cauchy_norm": norm(*cauchy),
         }
 
     @staticmethod
@@ -485,7 +498,9 @@ def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "auto"
 
     def solve(obj: Objective, pts, ext, intr):
         k0 = start_intrinsics(intr, obj.active, obj.shared_intrinsics)
-        st = _State(pts.astype(np.float64).copy(), ext[:, :, :3].copy(), ext[:, :, 3].copy(), focal_of(k0), k0[:, :2, 2].copy())
+        st = _State(
+            pts.astype(np.float64).copy(), ext[:, :, :3].copy(), ext[:, :, 3].copy(), focal_of(k0), k0[:, :2, 2].copy()
+        )
         solver = JointLMSolver(obj, max_iterations, tolerance, trust_region)
         with blas_threads(1):
             st, info = solver.solve(st)
@@ -501,7 +516,9 @@ def lm_backend(max_iterations: int, tolerance: float, trust_region: str = "auto"
 
 def joint_lm(problem: SolveProblem, params: JointLMParams) -> Solution:
     """Minimise the TopBA objective with the numpy/scipy trust-region solver (see the module doc)."""
-    return solve_topba_rounds(problem, params, "joint-lm", lm_backend(params.max_iterations, params.tolerance, params.trust_region))
+    return solve_topba_rounds(
+        problem, params, "joint-lm", lm_backend(params.max_iterations, params.tolerance, params.trust_region)
+    )
 
 
 class JointLM(SolverPlugin):
@@ -510,7 +527,10 @@ class JointLM(SolverPlugin):
     name = "joint-lm"
     version = "5"  # 5: the refinement after the solve (surface term, unfold), lam 1.5
     Params = JointLMParams
-    summary = "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt (independent of Ceres)"
+    summary = (
+        "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt "
+        "(independent of Ceres)"
+    )
 
     def solve(self, problem: SolveProblem, params: JointLMParams) -> Solution:
         return joint_lm(problem, params)

@@ -18,16 +18,28 @@ class RejectionParams(Params):
     """The track gate: the reference's fixed gate, or an adaptive first gate, and later rounds."""
 
     max_reproj_error: float = Field(
-        8.0, ge=0.0, description="reject tracks farther than this from the start's projection (px, at the geometry resolution); 0 disables"
+        8.0,
+        ge=0.0,
+        description="reject tracks farther than this from the start's projection (px, at the geometry resolution); 0 "
+        "disables",
     )
-    min_inliers: int = Field(256, ge=0, description="drop views with fewer inlier tracks than this (the reference's min_inlier_per_frame)")
-    rounds: int = Field(1, ge=1, le=10, description="solve rounds; each later round re-rejects the tracks against the previous solution")
+    min_inliers: int = Field(
+        256, ge=0, description="drop views with fewer inlier tracks than this (the reference's min_inlier_per_frame)"
+    )
+    rounds: int = Field(
+        1, ge=1, le=10, description="solve rounds; each later round re-rejects the tracks against the previous solution"
+    )
     adaptive_gate: float = Field(
         2.0,
         ge=0.0,
-        description="if > 0, the first gate is this times the median start error of the visible tracks, clipped to [2 px, max_reproj_error] (0 = the reference's fixed gate)",
+        description="if > 0, the first gate is this times the median start error of the visible tracks, clipped to [2 "
+        "px, max_reproj_error] (0 = the reference's fixed gate)",
     )
-    regate: float = Field(3.0, ge=0.0, description="gate (px) of the rounds after the first, against the previous solution (0 = max_reproj_error)")
+    regate: float = Field(
+        3.0,
+        ge=0.0,
+        description="gate (px) of the rounds after the first, against the previous solution (0 = max_reproj_error)",
+    )
 
 
 class BundleParams(RejectionParams):
@@ -41,18 +53,29 @@ class BundleParams(RejectionParams):
         "false: each view keeps its own (separate cameras, zoom, face crops)",
     )
     refine_focal: bool = Field(
-        False, description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed either way)"
+        False,
+        description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed "
+        "either way)",
     )
     focal_prior: float = Field(
         0.0,
         ge=0.0,
-        description="soft prior of the focal length towards the backbone's: a relative change of this size costs as much as 1 px on every track of the view (smaller = stronger; 0 = no prior)",
+        description="soft prior of the focal length towards the backbone's: a relative change of this size costs as "
+        "much as 1 px on every track of the view (smaller = stronger; 0 = no prior)",
     )
     max_iterations: int = Field(100, ge=1, le=10000, description="maximum solver iterations per round")
     tolerance: float = Field(3e-4, gt=0.0, description="relative cost change of a step at which the solver stops")
-    guard: bool = Field(True, description="detect a degenerate solution (collapsed scale, focal drift, non-finite values, no convergence) and solve again with the focal held")
+    guard: bool = Field(
+        True,
+        description="detect a degenerate solution (collapsed scale, focal drift, non-finite values, no convergence) "
+        "and solve again with the focal held",
+    )
     focal_bound: float = Field(
-        0.25, ge=0.0, le=0.9, description="the focal stays within this relative change from the backbone's (a hard bound in the Ceres solvers; the guard's test; 0 = unbounded, untested)"
+        0.25,
+        ge=0.0,
+        le=0.9,
+        description="the focal stays within this relative change from the backbone's (a hard bound in the Ceres "
+        "solvers; the guard's test; 0 = unbounded, untested)",
     )
 
 
@@ -70,44 +93,64 @@ class TopBAParams(BundleParams):
     """The TopBA objective's Laplacian term (shared by ceres-topba and joint-lm)."""
 
     laplacian: Literal["uniform", "template-delta"] = Field(
-        "template-delta", description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement from the aligned template"
+        "template-delta",
+        description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement "
+        "from the aligned template",
     )
-    weights: Literal["uniform", "cotangent"] = Field("uniform", description="ring weights of the Laplacian (cotangent computed on the template)")
+    weights: Literal["uniform", "cotangent"] = Field(
+        "uniform", description="ring weights of the Laplacian (cotangent computed on the template)"
+    )
     lam: float = Field(
         1.5,
         ge=0.0,
-        description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) pixels-at-the-face on every track of the vertex)",
+        description="Laplacian weight lambda (dimensionless: a residual of d world units costs like d*sqrt(lambda) "
+        "pixels-at-the-face on every track of the vertex)",
     )
     start_check: bool = Field(
         True,
-        description="before the first gate, a seen vertex whose per-view candidate reprojects into the views that see it with less total error "
-        "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after fusion=min-reprojection)",
+        description="before the first gate, a seen vertex whose per-view candidate reprojects into the views that see "
+        "it with less total error "
+        "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after "
+        "fusion=min-reprojection)",
     )
     surface: float = Field(
         0.4,
         ge=0.0,
-        description="weight of the dense surface term in a refinement of the points after the solve, cameras held (dimensionless: a vertex "
-        "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 = off; needs the geometry's depth)",
+        description="weight of the dense surface term in a refinement of the points after the solve, cameras held "
+        "(dimensionless: a vertex "
+        "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 "
+        "= off; needs the geometry's depth)",
     )
-    surface_scale: float = Field(1.0, gt=0.0, description="Cauchy scale (px at the face) of the surface term's point-to-plane distances")
+    surface_scale: float = Field(
+        1.0, gt=0.0, description="Cauchy scale (px at the face) of the surface term's point-to-plane distances"
+    )
     surface_adaptive: bool = Field(
         True,
-        description="multiply the surface weight by (sigma_tracks / sigma_depth)^2, the robust scales of the tracks' and the depth's residuals "
+        description="multiply the surface weight by (sigma_tracks / sigma_depth)^2, the robust scales of the tracks' "
+        "and the depth's residuals "
         "at the solve (each source weighed by its own noise); false: the weight as given",
     )
     surface_degree: int = Field(
-        1, ge=0, le=2, description="each view's depth correction fitted against the mesh: 0 a scale, 1 a scale and a tilt across the image, 2 also quadratic"
+        1,
+        ge=0,
+        le=2,
+        description="each view's depth correction fitted against the mesh: 0 a scale, 1 a scale and a tilt across the "
+        "image, 2 also quadratic",
     )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,
-        description="weight of the Laplacian's tangential components relative to its normal one in the refinement (1 = isotropic; larger "
+        description="weight of the Laplacian's tangential components relative to its normal one in the refinement (1 = "
+        "isotropic; larger "
         "keeps triangles unfolded without smoothing the shape)",
     )
-    refine_iterations: int = Field(2, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)")
+    refine_iterations: int = Field(
+        2, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)"
+    )
     unfold: bool = Field(
         True,
-        description="after the solve, untangle the faces folded against the aligned template: their vertices slide in the tangent plane "
+        description="after the solve, untangle the faces folded against the aligned template: their vertices slide in "
+        "the tangent plane "
         "back among their neighbours (the surface's shape stays)",
     )
 

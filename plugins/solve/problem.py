@@ -56,7 +56,12 @@ class SolveProblem:
             self.candidates = np.asarray(self.candidates, dtype=np.float64)
         v, n = self.visible.shape
         bad_candidates = self.candidates is not None and self.candidates.shape != (v, n, 3)
-        if self.tracks.shape != (v, n, 2) or self.points.shape != (n, 3) or self.extrinsic.shape != (v, 3, 4) or bad_candidates:
+        if (
+            self.tracks.shape != (v, n, 2)
+            or self.points.shape != (n, 3)
+            or self.extrinsic.shape != (v, 3, 4)
+            or bad_candidates
+        ):
             raise UserError(
                 f"The solve inputs disagree in shape (tracks {list(self.tracks.shape)}, visible [{v},{n}], "
                 f"points {list(self.points.shape)}, extrinsic {list(self.extrinsic.shape)}"

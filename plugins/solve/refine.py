@@ -197,9 +197,23 @@ def _pcg(matvec, precondition, b: np.ndarray, rtol: float = 1e-3, max_iter: int 
     return x, max_iter
 
 
-def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, tracks: np.ndarray, used: np.ndarray,
-                  faces: np.ndarray, template: np.ndarray, image_size: tuple[int, int], lap, target: np.ndarray, mu: float,
-                  loss: str, loss_scale: float, settings: RefineSettings, maps: SurfaceMaps | None) -> tuple[np.ndarray, dict]:
+def refine_points(
+    points: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    tracks: np.ndarray,
+    used: np.ndarray,
+    faces: np.ndarray,
+    template: np.ndarray,
+    image_size: tuple[int, int],
+    lap,
+    target: np.ndarray,
+    mu: float,
+    loss: str,
+    loss_scale: float,
+    settings: RefineSettings,
+    maps: SurfaceMaps | None,
+) -> tuple[np.ndarray, dict]:
     """The refined points [N,3] and the refinement's report entry (module doc)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import splu
@@ -221,8 +235,22 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float]:
         e_rep = _reprojection(q, extrinsic, intrinsic, tracks, used, loss, loss_scale, jacobians=False)[0]
         e_lap = tangential_cost(q, lap, target, mu, w_tan)
-        e_srf = surface_cost(maps, lin, q, extrinsic, intrinsic, image_size, gamma, settings.surface_scale,
-                             settings.surface_degree, corr) if lin is not None else 0.0
+        e_srf = (
+            surface_cost(
+                maps,
+                lin,
+                q,
+                extrinsic,
+                intrinsic,
+                image_size,
+                gamma,
+                settings.surface_scale,
+                settings.surface_degree,
+                corr,
+            )
+            if lin is not None
+            else 0.0
+        )
         return e_rep, e_lap, e_srf
 
     history = []
@@ -238,11 +266,27 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         lin = corr_sys = None
         e_srf = 0.0
         if surface_on:
-            lin = linearise(maps, p, faces, extrinsic, intrinsic, used, image_size, 1.0 if gamma is None else gamma,
-                            settings.surface_scale, settings.surface_degree, correction, views)
+            lin = linearise(
+                maps,
+                p,
+                faces,
+                extrinsic,
+                intrinsic,
+                used,
+                image_size,
+                1.0 if gamma is None else gamma,
+                settings.surface_scale,
+                settings.surface_degree,
+                correction,
+                views,
+            )
             if gamma is None:  # the first linearisation sets the weight (module doc)
                 sigma_t, sigma_d = _residual_scales(p, extrinsic, intrinsic, tracks, used, lin)
-                ratio = float(np.clip((sigma_t / max(sigma_d, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP)) if settings.adaptive else 1.0
+                ratio = (
+                    float(np.clip((sigma_t / max(sigma_d, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP))
+                    if settings.adaptive
+                    else 1.0
+                )
                 gamma = settings.surface * ratio
                 lin.weight *= gamma
                 lin.cost *= gamma
@@ -259,8 +303,12 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         diag = np.trace(blocks, axis1=1, axis2=2) / 3.0
         if lu is None:  # the first step's scalar matrix preconditions every step (B changes little)
             ridge = 1e-9 * max(float(np.mean(diag)), mu)
-            lu = splu((lap_scalar + sp.diags(diag + ridge)).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
+            lu = splu(
+                (lap_scalar + sp.diags(diag + ridge)).tocsc(),
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
 
         def matvec(x: np.ndarray, blocks=blocks, ridge=ridge, corr_sys=corr_sys) -> np.ndarray:
             out = np.einsum("nab,nb->na", blocks, x) + ridge * x + mu * (lap_t @ apply_weights(w_tan, lap @ x))
@@ -311,7 +359,9 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
         "costs_initial": first or {},
         "costs_final": final,
         "surface_pairs": int(pairs),
-        "depth_correction_max": float(np.max(np.abs(correction[:, 0]))) if correction is not None and len(correction) else 0.0,
+        "depth_correction_max": float(np.max(np.abs(correction[:, 0])))
+        if correction is not None and len(correction)
+        else 0.0,
         "steps": history,
         "unfold": untangled,
         "seconds": time.perf_counter() - t0,
@@ -319,8 +369,15 @@ def refine_points(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarr
     return p, report
 
 
-def refinement_problems(before: np.ndarray, after: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, tracks: np.ndarray,
-                        used: np.ndarray, report: dict) -> list[str]:
+def refinement_problems(
+    before: np.ndarray,
+    after: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    tracks: np.ndarray,
+    used: np.ndarray,
+    report: dict,
+) -> list[str]:
     """Why the refined points must not be kept (one clause each), or [] (module doc)."""
     if not np.isfinite(after).all():
         return ["non-finite refined points"]

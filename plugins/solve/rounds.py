@@ -62,7 +62,9 @@ def solve_rounds(
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
     ``refine``: the points refinement after the last round (refine.py), inside the guard."""
-    return guarded_solve(problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine))
+    return guarded_solve(
+        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine)
+    )
 
 
 def _solve_rounds_once(
@@ -131,7 +133,9 @@ def _solve_rounds_once(
     return solution
 
 
-def _refined(problem: SolveProblem, params: BundleParams, solution: Solution, settings: RefineSettings, t0: float) -> Solution:
+def _refined(
+    problem: SolveProblem, params: BundleParams, solution: Solution, settings: RefineSettings, t0: float
+) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points."""
     maps = None
@@ -143,28 +147,61 @@ def _refined(problem: SolveProblem, params: BundleParams, solution: Solution, se
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution
-    if maps is None and settings.tangent_weight == 1.0 and not settings.unfold:  # nothing the solve did not already minimise
-        report = {**solution.report, "refine": {"surface": 0.0, "note": "no depth maps in the geometry artifact: the surface term was left out",
-                                                "surface_pairs": 0}}
+    if (
+        maps is None and settings.tangent_weight == 1.0 and not settings.unfold
+    ):  # nothing the solve did not already minimise
+        report = {
+            **solution.report,
+            "refine": {
+                "surface": 0.0,
+                "note": "no depth maps in the geometry artifact: the surface term was left out",
+                "surface_pairs": 0,
+            },
+        }
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     with blas_threads(1):  # small products: OpenBLAS threads only wait for each other (threads.py)
-        pts, entry = refine_points(solution.points, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers,
-                                   problem.faces, problem.template, problem.image_size, lap, target, mu, obj.loss, obj.loss_scale,
-                                   settings, maps)
+        pts, entry = refine_points(
+            solution.points,
+            solution.extrinsic,
+            solution.intrinsic,
+            problem.tracks,
+            solution.inliers,
+            problem.faces,
+            problem.template,
+            problem.image_size,
+            lap,
+            target,
+            mu,
+            obj.loss,
+            obj.loss_scale,
+            settings,
+            maps,
+        )
     report = dict(solution.report)
-    problems = refinement_problems(solution.points, pts, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, entry) \
-        if params.guard else []
+    problems = (
+        refinement_problems(
+            solution.points, pts, solution.extrinsic, solution.intrinsic, problem.tracks, solution.inliers, entry
+        )
+        if params.guard
+        else []
+    )
     if settings.surface > 0 and maps is None:
         entry["note"] = "no depth maps in the geometry artifact: the surface term was left out"
     if problems:
         entry["kept_solve_points"] = problems
-        report["warnings"] = [*report.get("warnings", []),
-                              f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or set solve.surface=0"]
+        report["warnings"] = [
+            *report.get("warnings", []),
+            f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or "
+            "set solve.surface=0",
+        ]
         report["refine"] = entry
         report["seconds"] = time.perf_counter() - t0
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     report["refine"] = entry
-    report["rmse_px"] = {**report["rmse_px"], "after": reprojection_rmse(pts, solution.intrinsic, solution.extrinsic, problem.tracks, solution.inliers)}
+    report["rmse_px"] = {
+        **report["rmse_px"],
+        "after": reprojection_rmse(pts, solution.intrinsic, solution.extrinsic, problem.tracks, solution.inliers),
+    }
     report["seconds"] = time.perf_counter() - t0
     return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
 
@@ -181,7 +218,19 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params,
         solver_name,
         backend,
-        extra_report={"lam": params.lam, "laplacian": params.laplacian, "weights": params.weights, "start_moved_to_candidate": moved},
-        refine=RefineSettings(params.surface, params.surface_scale, params.surface_degree, params.tangent_weight, params.refine_iterations,
-                              params.surface_adaptive, params.unfold),
+        extra_report={
+            "lam": params.lam,
+            "laplacian": params.laplacian,
+            "weights": params.weights,
+            "start_moved_to_candidate": moved,
+        },
+        refine=RefineSettings(
+            params.surface,
+            params.surface_scale,
+            params.surface_degree,
+            params.tangent_weight,
+            params.refine_iterations,
+            params.surface_adaptive,
+            params.unfold,
+        ),
     )

@@ -110,9 +110,20 @@ class SurfaceLinearisation:
     cost: float
 
 
-def linearise(maps: SurfaceMaps, points: np.ndarray, faces: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray,
-              used: np.ndarray, image_size: tuple[int, int], gamma: float, scale: float, degree: int,
-              correction: np.ndarray | None = None, views: np.ndarray | None = None) -> SurfaceLinearisation:
+def linearise(
+    maps: SurfaceMaps,
+    points: np.ndarray,
+    faces: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    used: np.ndarray,
+    image_size: tuple[int, int],
+    gamma: float,
+    scale: float,
+    degree: int,
+    correction: np.ndarray | None = None,
+    views: np.ndarray | None = None,
+) -> SurfaceLinearisation:
     """The surface term's pairs, residuals, IRLS weights and corrections at ``points`` (module doc);
     ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them."""
     view, vertex = np.nonzero(used)
@@ -159,11 +170,23 @@ def linearise(maps: SurfaceMaps, points: np.ndarray, faces: np.ndarray, extrinsi
     a2 = scale * scale
     weight = np.where(keep, gamma * s * s / (1.0 + r_px2 / a2), 0.0)
     cost = 0.5 * gamma * float(np.sum(np.where(keep, a2 * np.log1p(r_px2 / a2), 0.0)))
-    return SurfaceLinearisation(view[keep], vertex[keep], r[keep], weight[keep], normals, coef, taking_part, basis[keep], dr_dc[keep], cost)
+    return SurfaceLinearisation(
+        view[keep], vertex[keep], r[keep], weight[keep], normals, coef, taking_part, basis[keep], dr_dc[keep], cost
+    )
 
 
-def surface_cost(maps: SurfaceMaps, lin: SurfaceLinearisation, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray,
-                 image_size: tuple[int, int], gamma: float, scale: float, degree: int, correction: np.ndarray | None = None) -> float:
+def surface_cost(
+    maps: SurfaceMaps,
+    lin: SurfaceLinearisation,
+    points: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    image_size: tuple[int, int],
+    gamma: float,
+    scale: float,
+    degree: int,
+    correction: np.ndarray | None = None,
+) -> float:
     """E_s at ``points`` with the pairs and normals of ``lin`` held and its corrections (or
     ``correction`` [V,k]) (the step test)."""
     correction = lin.correction if correction is None else correction

@@ -40,12 +40,15 @@ def boundary_adjacency(faces: np.ndarray, n: int):
     rim = uniq[counts == 1]
     on = np.zeros(n, bool)
     on[rim.ravel()] = True
-    adj = sp.coo_matrix((np.ones(2 * len(rim)), (np.r_[rim[:, 0], rim[:, 1]], np.r_[rim[:, 1], rim[:, 0]])), shape=(n, n)).tocsr()
+    adj = sp.coo_matrix(
+        (np.ones(2 * len(rim)), (np.r_[rim[:, 0], rim[:, 1]], np.r_[rim[:, 1], rim[:, 0]])), shape=(n, n)
+    ).tocsr()
     return adj, on
 
 
-def unfold(points: np.ndarray, faces: np.ndarray, template: np.ndarray, mask: np.ndarray | None = None,
-           passes: int = 10) -> tuple[np.ndarray, dict]:
+def unfold(
+    points: np.ndarray, faces: np.ndarray, template: np.ndarray, mask: np.ndarray | None = None, passes: int = 10
+) -> tuple[np.ndarray, dict]:
     """(points [N,3] with their folds untangled, {"folded_before", "folded_after", "passes",
     "vertices_moved"}) (module doc)."""
     p = np.array(points, dtype=np.float64)
@@ -86,4 +89,9 @@ def unfold(points: np.ndarray, faces: np.ndarray, template: np.ndarray, mask: np
         moved |= sel
         done += 1
         folded = np.einsum("ij,ij->i", face_normals(p, f), reference) < 0
-    return p, {"folded_before": before, "folded_after": int(folded.sum()), "passes": done, "vertices_moved": int(moved.sum())}
+    return p, {
+        "folded_before": before,
+        "folded_after": int(folded.sum()),
+        "passes": done,
+        "vertices_moved": int(moved.sum()),
+    }

@@ -30,6 +30,10 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
         }
     )
     template = ArtifactDouble(
-        {"vertices": problem.template.astype(np.float32), "faces": problem.faces.astype(np.int32), "uvs": uvs.astype(np.float32)}
+        {
+            "vertices": problem.template.astype(np.float32),
+            "faces": problem.faces.astype(np.int32),
+            "uvs": uvs.astype(np.float32),
+        }
     )
     return {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}

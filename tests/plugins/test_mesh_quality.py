@@ -48,7 +48,9 @@ def test_a_few_slivers_turned_over_are_listed_but_not_warned_about(template):
     inner = np.argsort(np.linalg.norm(v[f].mean(1) - v.mean(0), axis=1))[:600]
     for k in inner[::200][:3]:  # three faces far apart, each vertex i pushed just across its opposite edge
         i, j, m = f[k]
-        foot = bad[j] + np.dot(bad[i] - bad[j], bad[m] - bad[j]) / np.dot(bad[m] - bad[j], bad[m] - bad[j]) * (bad[m] - bad[j])
+        foot = bad[j] + np.dot(bad[i] - bad[j], bad[m] - bad[j]) / np.dot(bad[m] - bad[j], bad[m] - bad[j]) * (
+            bad[m] - bad[j]
+        )
         bad[i] = foot - 0.1 * (bad[i] - foot)
     q = quality_report(bad, f, v)
     assert q["flipped_faces"] >= 3 and q["flipped_area_percent"] < 0.1 and q["largest_flipped_face"] < 0.5

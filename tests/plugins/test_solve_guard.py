@@ -18,8 +18,13 @@ def noisy():
 
 
 def _like(problem, **changes) -> Solution:
-    base = dict(points=problem.points.copy(), extrinsic=problem.extrinsic.copy(), intrinsic=problem.intrinsic.copy(),
-                inliers=problem.visible.copy(), report={"costs": {"total": {"final": 1.0}}, "termination": "CONVERGENCE", "iterations": 3})
+    base = dict(
+        points=problem.points.copy(),
+        extrinsic=problem.extrinsic.copy(),
+        intrinsic=problem.intrinsic.copy(),
+        inliers=problem.visible.copy(),
+        report={"costs": {"total": {"final": 1.0}}, "termination": "CONVERGENCE", "iterations": 3},
+    )
     base.update(changes)
     return Solution(**base)
 
@@ -35,10 +40,19 @@ def test_degeneracy_names_each_failure(noisy):
     nan = p.points.copy()
     nan[3] = np.nan
     assert degeneracy(p, _like(p, points=nan), 0.25) == ["non-finite points or cameras"]
-    stuck = _like(p, report={"costs": {"total": {"final": None}}, "rounds": [{"termination": "NO_CONVERGENCE: Maximum number of iterations"}], "iterations": 100})
+    stuck = _like(
+        p,
+        report={
+            "costs": {"total": {"final": None}},
+            "rounds": [{"termination": "NO_CONVERGENCE: Maximum number of iterations"}],
+            "iterations": 100,
+        },
+    )
     reasons = degeneracy(p, stuck, 0.25)
     assert "a non-finite final cost" in reasons and any("without converging after 100" in r for r in reasons)
-    assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05)
+    assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(
+        0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05
+    )
 
 
 def test_a_scene_shrunk_with_its_cameras_is_degenerate_though_its_size_ratio_holds(noisy):
@@ -49,10 +63,14 @@ def test_a_scene_shrunk_with_its_cameras_is_degenerate_though_its_size_ratio_hol
     ext[:, :, 3] *= 0.004  # world scaled by 0.004 about the origin: X' = s X, t' = s t
     collapsed = _like(p, points=0.004 * p.points, extrinsic=ext)
     active = np.ones(p.num_views, bool)
-    assert size_ratio(collapsed.points, ext, active) == pytest.approx(size_ratio(p.points, p.extrinsic, active), rel=1e-9)
+    assert size_ratio(collapsed.points, ext, active) == pytest.approx(
+        size_ratio(p.points, p.extrinsic, active), rel=1e-9
+    )
     assert degeneracy(p, collapsed, 0.25) == ["the scene shrank to 0.004x its start size, cameras and mesh together"]
     ext[:, :, 3] *= 0.25 / 0.004
-    assert degeneracy(p, _like(p, points=0.25 * p.points, extrinsic=ext), 0.25) == []  # a gauge drift of 4x is not a collapse
+    assert (
+        degeneracy(p, _like(p, points=0.25 * p.points, extrinsic=ext), 0.25) == []
+    )  # a gauge drift of 4x is not a collapse
 
 
 def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy):
@@ -69,7 +87,9 @@ def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy
     assert "solved again" in fixed.report["warnings"][0]
     attrs = fixed.to_result(p).attrs
     assert attrs["warnings"] == fixed.report["warnings"]
-    ratio = size_ratio(fixed.points, fixed.extrinsic, fixed.inliers.any(1)) / size_ratio(p.points, p.extrinsic, fixed.inliers.any(1))
+    ratio = size_ratio(fixed.points, fixed.extrinsic, fixed.inliers.any(1)) / size_ratio(
+        p.points, p.extrinsic, fixed.inliers.any(1)
+    )
     assert 0.8 < ratio < 1.25
 
 

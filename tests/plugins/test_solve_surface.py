@@ -31,7 +31,9 @@ def depth_maps(case, errors: np.ndarray | None = None) -> np.ndarray:
     yy, xx = np.meshgrid((np.arange(h) + 0.5) / h * 2 - 1, (np.arange(w) + 0.5) / w * 2 - 1, indexing="ij")
     out = np.zeros((p.num_views, h, w))
     for i in range(p.num_views):
-        d = rasterize(to_camera(case.true_points, case.true_extrinsic[i]), p.faces, case.true_intrinsic[i], h, w).depth.astype(np.float64)
+        d = rasterize(
+            to_camera(case.true_points, case.true_extrinsic[i]), p.faces, case.true_intrinsic[i], h, w
+        ).depth.astype(np.float64)
         if errors is not None:
             a, b, c = errors[i]
             d = np.where(d > 0, d * (1.0 + a + b * xx + c * yy), 0.0)
@@ -54,8 +56,18 @@ def shifted():
 def test_each_views_depth_scale_and_tilt_are_fitted_away(shifted):
     case, problem, errors = shifted
     used = problem.visible
-    lin = linearise(SurfaceMaps(problem.depth), case.true_points, problem.faces, case.true_extrinsic, case.true_intrinsic, used,
-                    problem.image_size, gamma=1.0, scale=1.0, degree=1)
+    lin = linearise(
+        SurfaceMaps(problem.depth),
+        case.true_points,
+        problem.faces,
+        case.true_extrinsic,
+        case.true_intrinsic,
+        used,
+        problem.image_size,
+        gamma=1.0,
+        scale=1.0,
+        degree=1,
+    )
     # the correction undoes a scale and tilt of 1 % to first order (1 / (1 + e) - 1 is -e + e^2 ...)
     np.testing.assert_allclose(lin.correction, -errors, atol=1.5e-3)
     assert len(lin.vertex) > 0.8 * used.sum()
@@ -110,7 +122,9 @@ def test_the_tangential_weight_stiffens_only_the_tangent_plane():
     pts[0] = [0.0, 0.0, 1.0]  # vertex 0 off its ring's plane along the normal
     flat = np.zeros((3, 3))
     normals = np.repeat(np.array([[0.0, 0.0, 1.0]]), 3, 0)
-    assert tangential_cost(pts, lap, flat, 1.0, tangential_weights(normals, 9.0)) == pytest.approx(tangential_cost(pts, lap, flat, 1.0, None))
+    assert tangential_cost(pts, lap, flat, 1.0, tangential_weights(normals, 9.0)) == pytest.approx(
+        tangential_cost(pts, lap, flat, 1.0, None)
+    )
 
 
 def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
@@ -121,9 +135,23 @@ def test_the_refinement_without_its_terms_keeps_the_solves_optimum(shifted):
     target = laplacian_target(lap, "template-delta", problem.template, problem.points, used.any(0))
     # the solve's own target: aligned at the start of its round (the start check leaves this start as it is)
     mu = sol.report["rounds"][-1]["mu"]
-    pts, report = refine_points(sol.points, sol.extrinsic, sol.intrinsic, problem.tracks, used, problem.faces, problem.template,
-                                problem.image_size, lap, target, mu, "cauchy", 2.0,
-                                RefineSettings(tangent_weight=1.0 + 1e-9, iterations=3), None)  # the solve's own objective
+    pts, report = refine_points(
+        sol.points,
+        sol.extrinsic,
+        sol.intrinsic,
+        problem.tracks,
+        used,
+        problem.faces,
+        problem.template,
+        problem.image_size,
+        lap,
+        target,
+        mu,
+        "cauchy",
+        2.0,
+        RefineSettings(tangent_weight=1.0 + 1e-9, iterations=3),
+        None,
+    )  # the solve's own objective
     assert np.abs(pts - sol.points).max() * 1000 < 0.01  # mm
     assert report["costs_final"]["reprojection"] <= report["costs_initial"]["reprojection"] * (1 + 1e-6)
 
@@ -146,7 +174,9 @@ def test_a_large_tangential_weight_unfolds_noisy_triangles(crumpled):
     plain = ceres_topba(p, CeresTopBAParams(unfold=False, **COMMON))
     stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, unfold=False, **COMMON))
     assert flipped_against(plain.points, crumpled.true_points, p.faces) > 0
-    assert flipped_against(stiff.points, crumpled.true_points, p.faces) < flipped_against(plain.points, crumpled.true_points, p.faces)
+    assert flipped_against(stiff.points, crumpled.true_points, p.faces) < flipped_against(
+        plain.points, crumpled.true_points, p.faces
+    )
     e_plain = aligned_error_mm(plain.points, crumpled.true_points)
     e_stiff = aligned_error_mm(stiff.points, crumpled.true_points)
     assert e_stiff.mean() <= 1.05 * e_plain.mean()
@@ -163,6 +193,11 @@ def test_the_unfold_untangles_folds_along_the_surface(crumpled):
     moved = untangled.points - plain.points
     normals = vertex_normals(aligned_template(p.template, plain.points, plain.inliers.any(0)), p.faces)
     along = np.abs(np.einsum("ij,ij->i", moved, normals))
-    assert along.max() < 1e-9 + 1e-6 * np.linalg.norm(moved, axis=1).max()  # it slides the vertices, it does not push the surface
-    assert aligned_error_mm(untangled.points, crumpled.true_points).mean() <= 1.02 * aligned_error_mm(plain.points, crumpled.true_points).mean()
+    assert (
+        along.max() < 1e-9 + 1e-6 * np.linalg.norm(moved, axis=1).max()
+    )  # it slides the vertices, it does not push the surface
+    assert (
+        aligned_error_mm(untangled.points, crumpled.true_points).mean()
+        <= 1.02 * aligned_error_mm(plain.points, crumpled.true_points).mean()
+    )
     np.testing.assert_array_equal(untangled.extrinsic, plain.extrinsic)

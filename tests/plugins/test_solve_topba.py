@@ -33,7 +33,15 @@ def exact():
     "extra",
     [
         dict(laplacian="template-delta", lam=0.1, loss="huber", loss_scale=2.0, tolerance=1e-10),
-        dict(laplacian="uniform", lam=1.0, loss="none", shared_intrinsics=False, focal_prior=0.05, rounds=2, tolerance=1e-10),
+        dict(
+            laplacian="uniform",
+            lam=1.0,
+            loss="none",
+            shared_intrinsics=False,
+            focal_prior=0.05,
+            rounds=2,
+            tolerance=1e-10,
+        ),
     ],
 )
 def test_ceres_topba_and_joint_lm_reach_the_same_optimum(noisy, extra):
@@ -49,7 +57,8 @@ def test_ceres_topba_and_joint_lm_reach_the_same_optimum(noisy, extra):
 
 
 def test_default_tolerance_agrees_on_the_cost(noisy):
-    # one refined focal: free per-view focals would leave the focal/distance valley flatter still (lam 2: lam 1.5 leaves it
+    # one refined focal: free per-view focals would leave the focal/distance valley flatter still (lam 2: lam 1.5 leaves
+    # it
     # flatter too, 0.55 mm)
     a = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
     b = joint_lm(noisy.problem, JointLMParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
@@ -82,7 +91,9 @@ def test_lambda_zero_is_the_ceres_ba_ablation(exact):
 def test_lambda_is_free_of_scene_scale_and_image_size():
     case = solve_case(views=8, rows=20, cols=16, noise_px=0.5, seed=5)
     p = case.problem
-    params = JointLMParams(refine_focal=True, **COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1)
+    params = JointLMParams(
+        refine_focal=True, **COMMON, lam=0.5, laplacian="uniform", loss="none", max_reproj_error=0.0, rounds=1
+    )
     base = joint_lm(p, params)
     k = 7.0  # scene scale
     ext = p.extrinsic.copy()
@@ -115,7 +126,10 @@ def test_row_clusters_partition_every_row_once():
 
 def test_plugins_run_validate_and_reject_bad_params(exact):
     inputs = inputs_from_problem(exact.problem)
-    for plugin, params in ((CeresTopBA(), CeresTopBAParams(refine_focal=True, **COMMON)), (JointLM(), JointLMParams(refine_focal=True, **COMMON))):
+    for plugin, params in (
+        (CeresTopBA(), CeresTopBAParams(refine_focal=True, **COMMON)),
+        (JointLM(), JointLMParams(refine_focal=True, **COMMON)),
+    ):
         res = plugin.run(inputs, params)
         CONTRACT.validate(res, inputs, plugin.name)
         rep = res.attrs["report"]
@@ -193,12 +207,29 @@ def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
     plugin = load("solve", "topba-paper")
     assert plugin.Params is PaperTopBAParams
     p = PaperTopBAParams(min_inliers=50)
-    assert (p.laplacian, p.shared_intrinsics, p.linear_solver, p.lam) == ("uniform", False, "SPARSE_NORMAL_CHOLESKY", 0.1)
+    assert (p.laplacian, p.shared_intrinsics, p.linear_solver, p.lam) == (
+        "uniform",
+        False,
+        "SPARSE_NORMAL_CHOLESKY",
+        0.1,
+    )
     assert (p.focal_prior, p.loss, p.loss_scale, p.rounds) == (0.01, "huber", 1.0, 2)
     a = ceres_topba(noisy.problem, p)
-    b = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, min_inliers=50, laplacian="uniform", shared_intrinsics=False,
-                                                    linear_solver="SPARSE_NORMAL_CHOLESKY", lam=0.1,
-                                                    focal_prior=0.01, loss="huber", loss_scale=1.0, rounds=2))
+    b = ceres_topba(
+        noisy.problem,
+        CeresTopBAParams(
+            refine_focal=True,
+            min_inliers=50,
+            laplacian="uniform",
+            shared_intrinsics=False,
+            linear_solver="SPARSE_NORMAL_CHOLESKY",
+            lam=0.1,
+            focal_prior=0.01,
+            loss="huber",
+            loss_scale=1.0,
+            rounds=2,
+        ),
+    )
     np.testing.assert_array_equal(a.points, b.points)
 
 

@@ -37,6 +37,7 @@ from vggtface.min_reprojection import min_reprojection_fusion
 from vggtface.errors import UserError
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Plugin
+from vggtface.plugins.mesh.quality import FOLD_WARNING, quality_report, quality_warnings
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.registry import load, names
@@ -119,9 +120,13 @@ def _solver(name: str) -> Plugin:
     try:
         plugin = load("solve", name)
     except UserError:
-        raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}") from None
+        raise SystemExit(
+            f"unknown solver {name!r}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}"
+        ) from None
     if not callable(getattr(plugin, "solve", None)):
-        raise SystemExit(f"the solve plugin {name!r} has no solve(problem, params) method, so it cannot be benched on a SolveProblem")
+        raise SystemExit(
+            f"the solve plugin {name!r} has no solve(problem, params) method, so it cannot be benched on a SolveProblem"
+        )
     return plugin
 
 
@@ -131,7 +136,9 @@ def _known() -> list[str]:
 
 
 # ------------------------------------------------------------------------------- evaluation
-def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int) -> dict[str, float]:
+def evaluate_points(
+    points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int
+) -> dict[str, float]:
     """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m), and
     the percentage of the evaluated faces flipped against the ground truth's
     (``flipped_percent``); for each named vertex group (bool [N]), its size and the mean
@@ -222,7 +229,9 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
     return problem.with_(visible=visible, points=points, seen=seen_all), int(patch.sum())
 
 
-def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None):
+def build_case(
+    name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None
+):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case;
     ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``)."""
     level, views, change = CASES[name]
@@ -230,7 +239,9 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
     cap_dir = workdir / f"capture-{level}-{views}-{seed}"
     if not (cap_dir / "synthetic.npz").is_file():
-        cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level=level, seed=seed, regions=regions)
+        cap = make_capture(
+            tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level=level, seed=seed, regions=regions
+        )
         write_capture(cap, cap_dir)
     cap = load_capture(cap_dir, images=False)
     cfg = {
@@ -319,8 +330,16 @@ def _stale(cap_dir: Path, family: str, level: str) -> bool:
     return info.get("magnitudes") != _magnitudes(family, level)
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0,
-                      fusion: str = "min-reprojection", tracks: dict | None = None, uv: dict | None = None):
+def build_family_case(
+    family: str,
+    name: str,
+    workdir: Path,
+    template_path: str | None,
+    seed: int = 0,
+    fusion: str = "min-reprojection",
+    tracks: dict | None = None,
+    uv: dict | None = None,
+):
     """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
@@ -335,8 +354,17 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
         if family in OWN_CAPTURES:
             cams, detail = OWN_CAPTURES[family][:2]
             hooks = {"cameras": cams(level), "detail": detail(level)}
-        cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
-                           regions=regions, shape_scale=shape, **hooks)
+        cap = make_capture(
+            tpl["vertices"],
+            tpl["faces"],
+            tpl["uvs"],
+            views=views,
+            level="typical",
+            seed=seed + 1000 * views,
+            regions=regions,
+            shape_scale=shape,
+            **hooks,
+        )
         if family in OWN_CAPTURES:
             OWN_CAPTURES[family][2](cap_dir, cap, level, seed, shape)
         elif family == "drift":
@@ -371,7 +399,10 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
 def quick_cases():
     """Self-made problems (no template, no pipeline): for --quick."""
     out = {}
-    for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
+    for name, kw in {
+        "quick-exact": dict(noise_px=0.0),
+        "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03),
+    }.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
         problem = SolveProblem(**case.arrays)
         keep = np.ones(problem.num_points, bool)
@@ -390,8 +421,10 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
         if solver == "uv" and "classic" in families:
-            return ("--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
-                    "add --family bend, blobs or drift.")
+            return (
+                "--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
+                "add --family bend, blobs or drift."
+            )
         if solver == "tracks":
             model = load("tracks", "knn-uv").Params
         elif solver == "uv":
@@ -399,12 +432,16 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
         elif solver in used:
             model = _solver(solver).Params
         else:
-            return (f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
-                    "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE.")
+            return (
+                f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
+                "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE."
+            )
         fields = model.model_fields
         bad = [k for k in params if k not in fields]
         if bad:
-            return f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+            return (
+                f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+            )
         try:  # the values as the run will build them, before the cases are prepared
             model(**params)
         except ValidationError as exc:
@@ -416,8 +453,9 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     return None
 
 
-def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict,
-               groups: dict | None = None) -> dict[str, Any]:
+def run_solver(
+    label: str, problem, gt, faces, keep, samples: int, overrides: dict, groups: dict | None = None
+) -> dict[str, Any]:
     """One solver (or variant) on a case, evaluated (:func:`evaluate_points`); ``groups``: vertex
     groups of the case (bool [N]) reported beside the sparse ones."""
     solver, params = VARIANTS.get(label, (label, {}))
@@ -429,14 +467,28 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     sol = plugin.solve(problem, p)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
+    row = {
+        "solver": label,
+        "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu, 3),
+        "rmse_px": sol.report["rmse_px"]["after"],
+    }
     groups = {**sparse_groups(problem, keep), **(groups or {})}
     row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
     row["guard"] = sol.report.get("guard")
+    row["fold_warning"] = fold_warning(sol.points, faces, keep, problem.template)
     return row
+
+
+def fold_warning(points: np.ndarray, faces: np.ndarray, keep: np.ndarray, template: np.ndarray) -> bool:
+    """Whether the mesh stage would warn of folds on these points (its quality report on the faces
+    of the evaluated vertices, against the template)."""
+    kept = faces[keep[faces].all(1)]
+    warnings = quality_warnings(quality_report(points, kept, template, max_listed=0))
+    return any(w.startswith(FOLD_WARNING) for w in warnings)
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -462,10 +514,36 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "flipped %", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "detail", "RMSE px", "s", "cpu s"]
+    head = [
+        "family",
+        "case",
+        "solver",
+        "per-vertex",
+        "chamfer mean",
+        "median",
+        "std",
+        "flipped %",
+        "n <2 views",
+        "<2 views",
+        "1-ring",
+        ">=2 views",
+        "n <2 inl.",
+        "<2 inl.",
+        "1-ring",
+        ">=2 inl.",
+        "detail",
+        "RMSE px",
+        "s",
+        "cpu s",
+    ]
     cells = [head]
     for r in rows:
-        cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])
+        cells.append(
+            [
+                (fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-")
+                for k, fmt in cols
+            ]
+        )
     widths = [max(len(c[i]) for c in cells) for i in range(len(head))]
     lines = ["| " + " | ".join(c[i].ljust(widths[i]) for i in range(len(head))) + " |" for c in cells]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
@@ -480,20 +558,35 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
     out = []
     fams = sorted({r.get("family", "classic") for r in rows})
     for fam in [*fams, "all"]:
-        sel = [r for r in rows if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref]
+        sel = [
+            r
+            for r in rows
+            if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref
+        ]
         for solver in dict.fromkeys(r["solver"] for r in sel):
             rs = [r for r in sel if r["solver"] == solver]
             refs = [ref[(r.get("family", "classic"), r["case"])] for r in rs]
             ratio = [r["chamfer_mean_mm"] / q["chamfer_mean_mm"] for r, q in zip(rs, refs)]
             pv = [r["per_vertex_mm"] / q["per_vertex_mm"] for r, q in zip(rs, refs)]
             flipped = [r.get("flipped_percent", float("nan")) for r in rs]
-            out.append({"family": fam, "solver": solver, "cases": len(rs), "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
-                        "ratio_mean": float(np.mean(ratio)), "ratio_worst": float(np.max(ratio)),
-                        "per_vertex_mm": float(np.mean([r["per_vertex_mm"] for r in rs])),
-                        "per_vertex_ratio": float(np.mean(pv)), "per_vertex_ratio_worst": float(np.max(pv)),
-                        "flipped_percent": float(np.mean(flipped)), "flipped_percent_worst": float(np.max(flipped)),
-                        "warned": sum(bool(r.get("warnings")) for r in rs),
-                        "seconds": float(np.mean([r["seconds"] for r in rs]))})
+            out.append(
+                {
+                    "family": fam,
+                    "solver": solver,
+                    "cases": len(rs),
+                    "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
+                    "ratio_mean": float(np.mean(ratio)),
+                    "ratio_worst": float(np.max(ratio)),
+                    "per_vertex_mm": float(np.mean([r["per_vertex_mm"] for r in rs])),
+                    "per_vertex_ratio": float(np.mean(pv)),
+                    "per_vertex_ratio_worst": float(np.max(pv)),
+                    "flipped_percent": float(np.mean(flipped)),
+                    "flipped_percent_worst": float(np.max(flipped)),
+                    "warned": sum(bool(r.get("warnings")) for r in rs),
+                    "fold_warned": sum(bool(r.get("fold_warning")) for r in rs),
+                    "seconds": float(np.mean([r["seconds"] for r in rs])),
+                }
+            )
     return out
 
 
@@ -504,10 +597,12 @@ ratio (mean), flipped faces (worst case, %); and no solve warning."""
 
 def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
     """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
-    lines = [f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
-             f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) "
-             f"| flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
+        f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) "
+        f"| flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in summary:
         if r["solver"] != solver:
             continue
@@ -528,14 +623,19 @@ def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
 
 def format_summary(summary: list[dict[str, Any]]) -> str:
     """The per-family table of :func:`family_summary` (markdown)."""
-    lines = ["| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
-             "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
+        "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | fold warned | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in summary:
-        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
-                     f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
-                     f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
-                     f"| {r['flipped_percent_worst']:.2f} | {r['warned']} | {r['seconds']:.2f} |")
+        lines.append(
+            f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
+            f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
+            f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
+            f"| {r['flipped_percent_worst']:.2f} | {r['warned']} | {r.get('fold_warned', '-')} "
+            f"| {r['seconds']:.2f} |"
+        )
     return "\n".join(lines)
 
 
@@ -568,29 +668,74 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
-                    help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
-    ap.add_argument("--cases", nargs="*", default=None, help="cases (default all): " + "; ".join(
-                    [f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]))
-    ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
-    ap.add_argument("--rows", nargs="+", default=None, metavar="JSON",
-                    help="print the tables of rows saved with --json (one or more files, e.g. runs in other work "
-                    "folders) instead of running")
-    ap.add_argument("--targets", default="ceres-topba",
-                    help="the solver whose figures are checked against the issue's targets (default ceres-topba)")
-    ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
-    ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
+    ap.add_argument(
+        "--family",
+        dest="families",
+        action="append",
+        default=None,
+        choices=FAMILIES,
+        help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})",
+    )
+    ap.add_argument(
+        "--cases",
+        nargs="*",
+        default=None,
+        help="cases (default all): "
+        + "; ".join([f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]),
+    )
+    ap.add_argument(
+        "--solvers",
+        nargs="*",
+        default=None,
+        help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}",
+    )
+    ap.add_argument(
+        "--rows",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="print the tables of rows saved with --json (one or more files, e.g. runs in other work "
+        "folders) instead of running",
+    )
+    ap.add_argument(
+        "--targets",
+        default="ceres-topba",
+        help="the solver whose figures are checked against the issue's targets (default ceres-topba)",
+    )
+    ap.add_argument(
+        "--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice"
+    )
+    ap.add_argument(
+        "--hold-out",
+        default=HELD_OUT,
+        help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})",
+    )
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
     ap.add_argument("--json", dest="json_out", default=None, help="write the rows as JSON to this file")
-    ap.add_argument("--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)")
-    ap.add_argument("--template", default=None, help="FLAME template path (PLY or its folder; default: the flame-face plugin's resolution)")
+    ap.add_argument(
+        "--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)"
+    )
+    ap.add_argument(
+        "--template",
+        default=None,
+        help="FLAME template path (PLY or its folder; default: the flame-face plugin's resolution)",
+    )
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
-    ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[],
-                    help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
-                    "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
-                    "instead of the layout's masks)")
+    ap.add_argument(
+        "--fusion",
+        default=DEFAULT_PLUGINS["fusion"],
+        help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
+        "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
+        "instead of the layout's masks)",
+    )
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -609,7 +754,11 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
     solvers = list(args.solvers or SOLVERS)
     unknown = [s for s in solvers if s not in (*_known(), *VARIANTS)]
     if unknown:
-        print(f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}", file=sys.stderr)
+        print(
+            f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(_known())} or a variant: "
+            f"{', '.join(VARIANTS)}",
+            file=sys.stderr,
+        )
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
@@ -639,10 +788,20 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
             return 2
         cases = {}
         for fam in families:
-            names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
-            build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
-                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr,
-                                                         overrides.get("uv")))
+            names = [
+                c
+                for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam]))
+                if c in (CASES if fam == "classic" else FAMILY_CASES[fam])
+            ]
+            build = (
+                (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr))
+                if fam == "classic"
+                else (
+                    lambda n, tr, fam=fam: build_family_case(
+                        fam, n, workdir, template, args.seed, args.fusion, tr, overrides.get("uv")
+                    )
+                )
+            )
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
@@ -653,8 +812,11 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
             on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
-            row = {"family": fam, "case": name,
-                   **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups"))}
+            row = {
+                "family": fam,
+                "case": name,
+                **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups")),
+            }
             if not args.quick:
                 row["fusion"] = args.fusion
             row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
@@ -667,7 +829,10 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
             held = [r for r in summary if r["family"] == args.hold_out and r["solver"] == best]
             print(f"\nchoice (lowest worst-family ratio on {', '.join(chosen_on)}): {best}")
             if held:
-                print(f"held-out family {args.hold_out}: {best} at {held[0]['ratio_mean']:.3f}x alternating (worst case {held[0]['ratio_worst']:.3f}x)")
+                print(
+                    f"held-out family {args.hold_out}: {best} at {held[0]['ratio_mean']:.3f}x alternating (worst case "
+                    f"{held[0]['ratio_worst']:.3f}x)"
+                )
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(rows, indent=1, default=float) + "\n")
     return 0

@@ -93,18 +93,30 @@ class SyntheticCapture:
         return np.stack([scale_intrinsic(k, size / self.size) for k in self.intrinsic])
 
 
-def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, views: int = 16,
-                 level: str = "typical", seed: int = 0, size: int = 518, uv_size: int = 512,
-                 regions: dict[str, np.ndarray] | None = None, up: np.ndarray | None = None,
-                 shape_scale: float = 1.0, cameras: CameraPath | None = None,
-                 detail: Detail | None = None) -> SyntheticCapture:
+def make_capture(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    uvs: np.ndarray,
+    *,
+    views: int = 16,
+    level: str = "typical",
+    seed: int = 0,
+    size: int = 518,
+    uv_size: int = 512,
+    regions: dict[str, np.ndarray] | None = None,
+    up: np.ndarray | None = None,
+    shape_scale: float = 1.0,
+    cameras: CameraPath | None = None,
+    detail: Detail | None = None,
+) -> SyntheticCapture:
     """Deform a template into a ground-truth face, place ``views`` phone cameras and render.
 
     vertices [N,3] (any unit: rescaled to a 15 cm wide face unless already 11-21 cm wide),
     faces [F,3], uvs [N,2] (template UV layout, v growing downwards), regions: optional named
     vertex index arrays (eye/mouth ones mark where UV errors grow), up: optional template up
     direction, shape_scale: how far the person departs from the template (1 = the usual 3 %
-    stretch and 2 mm RMS of smooth change; 2 = twice as far). ``level`` is recorded as the capture's default noise level; ``seed`` fixes the
+    stretch and 2 mm RMS of smooth change; 2 = twice as far). ``level`` is recorded as the capture's default noise
+    level; ``seed`` fixes the
     face change, the cameras and the background. ``cameras`` replaces the phone sweep (each view
     then has its own focal length), ``detail`` adds fine person-specific detail; both draw from
     a generator of their own, so a capture without them is unchanged.
@@ -175,15 +187,41 @@ def make_capture(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray, *, vi
 
     regs = {str(n): np.asarray(ix, dtype=np.int64) for n, ix in (regions or {}).items()}
     return SyntheticCapture(
-        vertices_gt=gt, template_vertices=template_w, faces=f, uvs=uv_v, extrinsic=extrinsic,
-        intrinsic=ks, images=images, depth=depth, mask=mask, tri_id=tri_id,
-        uv=uv_maps, coverage=coverage, hotspots_uv=hot, level=level, seed=int(seed), template_scale=float(s),
-        regions=regs, detail=moved,
+        vertices_gt=gt,
+        template_vertices=template_w,
+        faces=f,
+        uvs=uv_v,
+        extrinsic=extrinsic,
+        intrinsic=ks,
+        images=images,
+        depth=depth,
+        mask=mask,
+        tri_id=tri_id,
+        uv=uv_maps,
+        coverage=coverage,
+        hotspots_uv=hot,
+        level=level,
+        seed=int(seed),
+        template_scale=float(s),
+        regions=regs,
+        detail=moved,
     )
 
 
-_ARRAYS = ("vertices_gt", "template_vertices", "faces", "uvs", "extrinsic", "intrinsic", "depth", "mask",
-           "tri_id", "uv", "coverage", "hotspots_uv")
+_ARRAYS = (
+    "vertices_gt",
+    "template_vertices",
+    "faces",
+    "uvs",
+    "extrinsic",
+    "intrinsic",
+    "depth",
+    "mask",
+    "tri_id",
+    "uv",
+    "coverage",
+    "hotspots_uv",
+)
 
 
 def write_capture(capture: SyntheticCapture, out_dir: str | Path) -> Path:
@@ -201,16 +239,31 @@ def write_capture(capture: SyntheticCapture, out_dir: str | Path) -> Path:
         arrays["detail"] = capture.detail
     for name, idx in capture.regions.items():
         arrays[f"region__{name}"] = idx
-    arrays["meta"] = np.array(json.dumps({"level": capture.level, "seed": capture.seed,
-                                          "template_scale": capture.template_scale, "format": FORMAT_VERSION,
-                                          "template": capture.template}))
+    arrays["meta"] = np.array(
+        json.dumps(
+            {
+                "level": capture.level,
+                "seed": capture.seed,
+                "template_scale": capture.template_scale,
+                "format": FORMAT_VERSION,
+                "template": capture.template,
+            }
+        )
+    )
     np.savez_compressed(out / "synthetic.npz", **arrays)
     info = {
-        "format": FORMAT_VERSION, "level": capture.level, "seed": capture.seed, "views": capture.views,
-        "size": capture.size, "uv_size": capture.uv_size, "units": "metres",
+        "format": FORMAT_VERSION,
+        "level": capture.level,
+        "seed": capture.seed,
+        "views": capture.views,
+        "size": capture.size,
+        "uv_size": capture.uv_size,
+        "units": "metres",
         "world": "view 0 camera frame (extrinsic [I|0]); OpenCV camera-from-world; pixel centres at +0.5",
-        "vertices": int(len(capture.vertices_gt)), "faces": int(len(capture.faces)),
-        "template_scale": capture.template_scale, "template": capture.template,
+        "vertices": int(len(capture.vertices_gt)),
+        "faces": int(len(capture.faces)),
+        "template_scale": capture.template_scale,
+        "template": capture.template,
     }
     (out / "capture.json").write_text(json.dumps(info, indent=2) + "\n")
     mesh = trimesh.Trimesh(capture.vertices_gt, capture.faces, process=False)
@@ -227,7 +280,7 @@ def load_capture(path: str | Path, images: bool = True) -> SyntheticCapture:
     with np.load(npz_path, allow_pickle=False) as z:
         data = {name: z[name] for name in _ARRAYS}
         data["detail"] = z["detail"] if "detail" in z.files else None
-        regions = {n[len("region__"):]: z[n] for n in z.files if n.startswith("region__")}
+        regions = {n[len("region__") :]: z[n] for n in z.files if n.startswith("region__")}
         meta = json.loads(str(z["meta"]))
     v = data["extrinsic"].shape[0]
     if images:
@@ -236,6 +289,12 @@ def load_capture(path: str | Path, images: bool = True) -> SyntheticCapture:
         imgs = np.stack([np.asarray(Image.open(folder / f"view_{i:02d}.png").convert("RGB")) for i in range(v)])
     else:
         imgs = np.zeros((v, 0, 0, 3), np.uint8)
-    return SyntheticCapture(images=imgs, level=meta["level"], seed=int(meta["seed"]),
-                            template_scale=float(meta["template_scale"]), regions=regions,
-                            template=dict(meta.get("template") or {}), **data)
+    return SyntheticCapture(
+        images=imgs,
+        level=meta["level"],
+        seed=int(meta["seed"]),
+        template_scale=float(meta["template_scale"]),
+        regions=regions,
+        template=dict(meta.get("template") or {}),
+        **data,
+    )

@@ -2,10 +2,12 @@
 Pixel3DMM-like UV network report, written in the official VGGTFace input layout.
 
 ``vggtface.synth.noise`` (family ``classic``) is the model the defaults were first tuned on;
-``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with other error structures, so that a
+``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with
+other error structures, so that a
 default chosen on some families can be reported on one that took no part in the choice. Both
 start from the same ground-truth render (``vggtface.synth.capture``: depth, UV, coverage and
-shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop: ``vggtface.synth.views``):
+shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop:
+``vggtface.synth.views``):
 
 ``bend`` (a distorted but self-consistent backbone; smooth, view-dependent UV bias)
   - scene: the whole scene bent (quadratic in the face's right/up coordinates, along its
@@ -83,20 +85,76 @@ class FamilyLevel:
 
 FAMILIES: dict[str, dict[str, FamilyLevel]] = {
     "bend": {
-        "typical": FamilyLevel(strain=0.012, bend=0.03, focal=0.03, view_scale=0.004, depth_lowfreq=0.006,
-                               rot_deg=0.12, trans_mm=0.0, flying=0.5, uv_warp=1.6, uv_common=0.5,
-                               window_bias=2.5, blobs=1, blob_shift=(0.01, 0.03), isolated=0.005, mask_shift=1.5),
-        "hard": FamilyLevel(strain=0.02, bend=0.05, focal=0.05, view_scale=0.008, depth_lowfreq=0.01,
-                            rot_deg=0.25, trans_mm=0.0, flying=0.7, uv_warp=2.6, uv_common=0.5,
-                            window_bias=3.0, blobs=2, blob_shift=(0.01, 0.04), isolated=0.01, mask_shift=3.0),
+        "typical": FamilyLevel(
+            strain=0.012,
+            bend=0.03,
+            focal=0.03,
+            view_scale=0.004,
+            depth_lowfreq=0.006,
+            rot_deg=0.12,
+            trans_mm=0.0,
+            flying=0.5,
+            uv_warp=1.6,
+            uv_common=0.5,
+            window_bias=2.5,
+            blobs=1,
+            blob_shift=(0.01, 0.03),
+            isolated=0.005,
+            mask_shift=1.5,
+        ),
+        "hard": FamilyLevel(
+            strain=0.02,
+            bend=0.05,
+            focal=0.05,
+            view_scale=0.008,
+            depth_lowfreq=0.01,
+            rot_deg=0.25,
+            trans_mm=0.0,
+            flying=0.7,
+            uv_warp=2.6,
+            uv_common=0.5,
+            window_bias=3.0,
+            blobs=2,
+            blob_shift=(0.01, 0.04),
+            isolated=0.01,
+            mask_shift=3.0,
+        ),
     },
     "blobs": {
-        "typical": FamilyLevel(strain=0.008, bend=0.0, focal=0.02, view_scale=0.003, depth_lowfreq=0.005,
-                               rot_deg=0.2, trans_mm=0.4, flying=0.4, uv_warp=1.2, uv_common=0.6,
-                               window_bias=2.0, blobs=4, blob_shift=(0.02, 0.05), isolated=0.03, mask_shift=2.5),
-        "hard": FamilyLevel(strain=0.015, bend=0.0, focal=0.04, view_scale=0.006, depth_lowfreq=0.01,
-                            rot_deg=0.35, trans_mm=0.8, flying=0.6, uv_warp=2.0, uv_common=0.6,
-                            window_bias=2.5, blobs=6, blob_shift=(0.02, 0.06), isolated=0.05, mask_shift=3.5),
+        "typical": FamilyLevel(
+            strain=0.008,
+            bend=0.0,
+            focal=0.02,
+            view_scale=0.003,
+            depth_lowfreq=0.005,
+            rot_deg=0.2,
+            trans_mm=0.4,
+            flying=0.4,
+            uv_warp=1.2,
+            uv_common=0.6,
+            window_bias=2.0,
+            blobs=4,
+            blob_shift=(0.02, 0.05),
+            isolated=0.03,
+            mask_shift=2.5,
+        ),
+        "hard": FamilyLevel(
+            strain=0.015,
+            bend=0.0,
+            focal=0.04,
+            view_scale=0.006,
+            depth_lowfreq=0.01,
+            rot_deg=0.35,
+            trans_mm=0.8,
+            flying=0.6,
+            uv_warp=2.0,
+            uv_common=0.6,
+            window_bias=2.5,
+            blobs=6,
+            blob_shift=(0.02, 0.06),
+            isolated=0.05,
+            mask_shift=3.5,
+        ),
     },
 }
 
@@ -141,15 +199,25 @@ def fit_camera(k: np.ndarray, ext0: np.ndarray, world: np.ndarray, pixels: np.nd
     import cv2
 
     rvec, _ = cv2.Rodrigues(ext0[:, :3])
-    ok, rvec, tvec = cv2.solvePnP(world.astype(np.float64), pixels.astype(np.float64), k, None,
-                                  rvec.copy(), ext0[:, 3:].copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    ok, rvec, tvec = cv2.solvePnP(
+        world.astype(np.float64),
+        pixels.astype(np.float64),
+        k,
+        None,
+        rvec.copy(),
+        ext0[:, 3:].copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
     if not ok:
         return ext0.copy()
     r, _ = cv2.Rodrigues(rvec)
     return np.concatenate([r, tvec.reshape(3, 1)], axis=1)
 
 
-def flying_pixels(rng: np.random.Generator, depth: np.ndarray, valid: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+def flying_pixels(
+    rng: np.random.Generator, depth: np.ndarray, valid: np.ndarray, fraction: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Flying pixels: in a band of 1-3 px (varying smoothly along the edge) outside and inside
     every surface/background edge, a ``fraction`` of the pixels takes a depth between the near
     and the far side. Returns (depth, bool mask of the flying pixels)."""
@@ -346,12 +414,26 @@ def write_official_layout(out_dir: str | Path, capture, geometry: dict, observat
     if capture.detail is not None:
         truth["detail_mm"] = 1000.0 * np.asarray(capture.detail)
     np.savez(out / "truth.npz", **truth)
-    (out / "capture.json").write_text(json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n")
+    (out / "capture.json").write_text(
+        json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n"
+    )
     return out
 
 
 def write_layout(out_dir: str | Path, capture, family: str, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's observations of ``family``/``level`` in the official layout (see the
     module doc). Returns the folder."""
-    info = {"family": family, "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(FAMILIES[family][level])}
-    return write_official_layout(out_dir, capture, geometry_observation(capture, family, level, seed), uv_observation(capture, family, level, seed), info)
+    info = {
+        "family": family,
+        "level": level,
+        "seed": int(seed),
+        "shape_scale": shape_scale,
+        "magnitudes": asdict(FAMILIES[family][level]),
+    }
+    return write_official_layout(
+        out_dir,
+        capture,
+        geometry_observation(capture, family, level, seed),
+        uv_observation(capture, family, level, seed),
+        info,
+    )
