@@ -161,7 +161,7 @@ def test_flipped_faces_are_the_faces_a_fold_turns_over(face, tmp_path):
     folded[j] = v[j] + 2.5 * (v[k] - v[j])
     got = flipped_faces(folded, v, f)
     assert 1 <= got.sum() < len(fan) and set(np.flatnonzero(got)) <= set(fan)
-    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uv))
+    (tmp_path / "gt.ply").write_bytes(ply_bytes(v, f, uvs=uv))
     (tmp_path / "folded.obj").write_bytes(obj_bytes(_similar(folded), f, uv))
     row = evaluate(tmp_path / "folded.obj", tmp_path / "gt.ply", samples=2000)
     assert row["flipped_faces_percent"] == pytest.approx(100.0 * got.sum() / len(f))

@@ -68,7 +68,8 @@ if "start_is_min_reprojection" in kw:
     kw["start_is_min_reprojection"] = bool(kw["start_is_min_reprojection"])
 problem = SolveProblem(**kw)
 name = DEFAULT_PLUGINS["solve"]
-fn, pcls = _solver(name)
+found = _solver(name)  # (function, Params) before the solvers were plugins with solve(problem, params)
+fn, pcls = found if isinstance(found, tuple) else (found.solve, found.Params)
 params = pcls(**sets.get(name, {}))
 fn(problem, params)
 runs = []
