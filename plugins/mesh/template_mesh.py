@@ -49,8 +49,8 @@ class TemplateMeshParams(Params):
     )
     frame: Literal["template", "camera"] = Field(
         default="template",
-        description="coordinates of the mesh and cameras: template (similarity-aligned to the template, its metres) "
-        "or camera (view 0's camera frame, the backbone's scale)",
+        description="coordinates of the mesh and cameras: template (similarity-aligned to the template, its metres) or "
+        "camera (view 0's camera frame, the backbone's scale)",
     )
     quality: bool = Field(
         default=True,

@@ -49,13 +49,13 @@ class BundleParams(RejectionParams):
     loss_scale: float = Field(2.0, gt=0.0, description="robust loss scale (px): residuals beyond it are down-weighted")
     shared_intrinsics: bool = Field(
         False,
-        description="one focal length for all views (the median of the backbone's); "
-        "false: each view keeps its own (separate cameras, zoom, face crops)",
+        description="one focal length for all views (the median of the backbone's); false: each view keeps its own "
+        "(separate cameras, zoom, face crops)",
     )
     refine_focal: bool = Field(
         False,
-        description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed "
-        "either way)",
+        description="refine the focal length (false: hold it at the backbone's; the principal point stays fixed either "
+        "way)",
     )
     focal_prior: float = Field(
         0.0,
@@ -94,8 +94,8 @@ class TopBAParams(BundleParams):
 
     laplacian: Literal["uniform", "template-delta"] = Field(
         "template-delta",
-        description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement "
-        "from the aligned template",
+        description="uniform: p_j minus its 1-ring mean (the paper); template-delta: the same on the displacement from "
+        "the aligned template",
     )
     weights: Literal["uniform", "cotangent"] = Field(
         "uniform", description="ring weights of the Laplacian (cotangent computed on the template)"
@@ -109,17 +109,15 @@ class TopBAParams(BundleParams):
     start_check: bool = Field(
         True,
         description="before the first gate, a seen vertex whose per-view candidate reprojects into the views that see "
-        "it with less total error "
-        "than its fused start starts from that candidate (the solve does not hinge on the fusion; a no-op after "
-        "fusion=min-reprojection)",
+        "it with less total error than its fused start starts from that candidate (the solve does not hinge on the "
+        "fusion; a no-op after fusion=min-reprojection)",
     )
     surface: float = Field(
         0.4,
         ge=0.0,
         description="weight of the dense surface term in a refinement of the points after the solve, cameras held "
-        "(dimensionless: a vertex "
-        "d scene units off the backbone's depth surface costs like d*sqrt(surface) pixels-at-the-face on one track; 0 "
-        "= off; needs the geometry's depth)",
+        "(dimensionless: a vertex d scene units off the backbone's depth surface costs like d*sqrt(surface) "
+        "pixels-at-the-face on one track; 0 = off; needs the geometry's depth)",
     )
     surface_scale: float = Field(
         1.0, gt=0.0, description="Cauchy scale (px at the face) of the surface term's point-to-plane distances"
@@ -127,8 +125,7 @@ class TopBAParams(BundleParams):
     surface_adaptive: bool = Field(
         True,
         description="multiply the surface weight by (sigma_tracks / sigma_depth)^2, the robust scales of the tracks' "
-        "and the depth's residuals "
-        "at the solve (each source weighed by its own noise); false: the weight as given",
+        "and the depth's residuals at the solve (each source weighed by its own noise); false: the weight as given",
     )
     surface_degree: int = Field(
         1,
@@ -141,8 +138,7 @@ class TopBAParams(BundleParams):
         1.0,
         ge=1.0,
         description="weight of the Laplacian's tangential components relative to its normal one in the refinement (1 = "
-        "isotropic; larger "
-        "keeps triangles unfolded without smoothing the shape)",
+        "isotropic; larger keeps triangles unfolded without smoothing the shape)",
     )
     refine_iterations: int = Field(
         2, ge=1, le=50, description="Gauss-Newton steps of the refinement (when surface > 0 or tangent_weight > 1)"
@@ -150,8 +146,7 @@ class TopBAParams(BundleParams):
     unfold: bool = Field(
         True,
         description="after the solve, untangle the faces folded against the aligned template: their vertices slide in "
-        "the tangent plane "
-        "back among their neighbours (the surface's shape stays)",
+        "the tangent plane back among their neighbours (the surface's shape stays)",
     )
 
 

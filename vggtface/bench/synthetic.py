@@ -583,7 +583,9 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
                     "flipped_percent": float(np.mean(flipped)),
                     "flipped_percent_worst": float(np.max(flipped)),
                     "warned": sum(bool(r.get("warnings")) for r in rs),
-                    "fold_warned": sum(bool(r.get("fold_warning")) for r in rs),
+                    "fold_warned": sum(bool(r.get("fold_warning")) for r in rs)
+                    if any("fold_warning" in r for r in rs)
+                    else None,
                     "seconds": float(np.mean([r["seconds"] for r in rs])),
                 }
             )
@@ -633,7 +635,8 @@ def format_summary(summary: list[dict[str, Any]]) -> str:
             f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
             f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
             f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
-            f"| {r['flipped_percent_worst']:.2f} | {r['warned']} | {r.get('fold_warned', '-')} "
+            f"| {r['flipped_percent_worst']:.2f} | {r['warned']} "
+            f"| {'-' if r.get('fold_warned') is None else r['fold_warned']} "
             f"| {r['seconds']:.2f} |"
         )
     return "\n".join(lines)
