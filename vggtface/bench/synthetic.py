@@ -111,6 +111,8 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-surface-deg2": ("ceres-topba", {"surface_degree": 2}),
     "topba-tangent3": ("ceres-topba", {"tangent_weight": 3.0}),
     "topba-refine3": ("ceres-topba", {"refine_iterations": 3}),
+    "topba-surface0.3": ("ceres-topba", {"surface": 0.3}),
+    "topba-surface0.5-tangent2": ("ceres-topba", {"surface": 0.5, "tangent_weight": 2.0}),
 }
 
 
