@@ -180,7 +180,7 @@ def _with_guard(solution: Solution, first: list[str], fallback: list[str] | None
         "fallback": "focal held" if fallback is not None else None,
         "fallback_problems": fallback,
     }
-    report["warnings"] = [*report.get("warnings", []), warning]
+    report["warnings"] = [warning, *report.get("warnings", [])]  # the degenerate solve first: it is the headline
     return Solution(
         solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, solution.objective
     )
