@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 
@@ -12,13 +13,19 @@ def test_bench_quick_writes_rows_and_orders_the_solvers(tmp_path, capsys):
     from vggtface.bench.synthetic import main
 
     out = tmp_path / "rows.json"
-    assert main(["--quick", "--solvers", "none", "ceres-ba", "ceres-topba", "--json", str(out), "--samples", "3000"]) == 0
+    assert (
+        main(["--quick", "--solvers", "none", "ceres-ba", "ceres-topba", "--json", str(out), "--samples", "3000"]) == 0
+    )
     table = capsys.readouterr().out
     assert "| case" in table and "ceres-topba" in table
     rows = json.loads(out.read_text())
     assert {r["solver"] for r in rows} == {"none", "ceres-ba", "ceres-topba"}
     noisy = {r["solver"]: r for r in rows if r["case"] == "quick-noisy"}
-    assert noisy["ceres-topba"]["chamfer_mean_mm"] < noisy["ceres-ba"]["chamfer_mean_mm"] < noisy["none"]["chamfer_mean_mm"]
+    assert (
+        noisy["ceres-topba"]["chamfer_mean_mm"]
+        < noisy["ceres-ba"]["chamfer_mean_mm"]
+        < noisy["none"]["chamfer_mean_mm"]
+    )
     for r in rows:
         assert r["seconds"] >= 0 and r["per_vertex_mm"] >= 0 and "rmse_px" in r
 
@@ -103,22 +110,49 @@ def test_sparse_groups_and_their_rings_stay_inside_the_evaluated_vertices():
 def test_family_summary_ratios_and_the_worst_family_choice():
     from vggtface.bench.synthetic import choose, family_summary
 
-    def row(fam, case, solver, ch, pv=1.0):
-        return {"family": fam, "case": case, "solver": solver, "chamfer_mean_mm": ch, "per_vertex_mm": pv, "seconds": 1.0}
+    def row(fam, case, solver, ch, pv=1.0, flipped=0.0):
+        return {
+            "family": fam,
+            "case": case,
+            "solver": solver,
+            "chamfer_mean_mm": ch,
+            "per_vertex_mm": pv,
+            "seconds": 1.0,
+            "flipped_percent": flipped,
+        }
 
     rows = [
-        row("a", "x", "alternating", 1.0), row("a", "y", "alternating", 2.0),
+        row("a", "x", "alternating", 1.0),
+        row("a", "y", "alternating", 2.0),
         row("b", "x", "alternating", 1.0),
-        row("a", "x", "s1", 0.5), row("a", "y", "s1", 1.0), row("b", "x", "s1", 1.2),  # great on a, bad on b
-        row("a", "x", "s2", 0.8), row("a", "y", "s2", 1.6), row("b", "x", "s2", 0.9),  # even
+        row("a", "x", "s1", 0.5),
+        row("a", "y", "s1", 1.0),
+        row("b", "x", "s1", 1.2),  # great on a, bad on b
+        row("a", "x", "s2", 0.8, 0.5, 1.0),
+        row("a", "y", "s2", 1.6, 1.5, 3.0),
+        row("b", "x", "s2", 0.9),  # even
     ]
     summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
     assert summary[("a", "s1")]["ratio_mean"] == pytest.approx(0.5)
     assert summary[("b", "s1")]["ratio_worst"] == pytest.approx(1.2)
     assert summary[("all", "s2")]["ratio_mean"] == pytest.approx((0.8 + 0.8 + 0.9) / 3)
+    # per-vertex and flipped faces beside the chamfer: mean and worst case
+    a2 = summary[("a", "s2")]
+    assert a2["per_vertex_ratio"] == pytest.approx(1.0) and a2["per_vertex_ratio_worst"] == pytest.approx(1.5)
+    assert a2["flipped_percent"] == pytest.approx(2.0)
+    assert summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
+    from vggtface.bench.synthetic import format_targets
+
+    table = format_targets(list(summary.values()), "s1").splitlines()[2:]
+    lines = {line.split(" | ")[0].strip("| "): line for line in table}
+    assert set(lines) == {"a", "b", "all"}
+    # s1 on a: 0.5x mean and worst case, no flipped face, no warning pass; per-vertex 1.0x does not
+    assert lines["a"].count(" ok") == 4 and lines["a"].count(" NO") == 1 and "1.000 NO" in lines["a"]
+    assert "1.200 NO" in lines["b"]
+
     assert choose(list(summary.values()), ["a"]) == "s1"
 
 
@@ -166,6 +200,26 @@ def test_bench_removes_its_temporary_workdir_and_checks_values_first(tmp_path, m
     assert not made.exists()  # refused before the temporary folder was made
 
 
+def test_a_cached_family_capture_of_other_magnitudes_or_generator_is_stale(tmp_path):
+    """A capture cached by an earlier version of a family must not be benched as the current one."""
+    import json
+
+    from vggtface.bench.synthetic import OWN_CAPTURES, _magnitudes, _stale
+
+    def cached(name, **info):
+        d = tmp_path / name
+        d.mkdir()
+        (d / "capture.json").write_text(json.dumps(info))
+        return d
+
+    assert not _stale(cached("a", magnitudes=_magnitudes("blobs", "typical")), "blobs", "typical")
+    assert _stale(cached("b", magnitudes=_magnitudes("blobs", "hard")), "blobs", "typical")
+    assert _stale(tmp_path / "missing", "bend", "typical")
+    current = OWN_CAPTURES["selfie"][3]
+    assert not _stale(cached("c", magnitudes=_magnitudes("selfie", "typical"), generator=current), "selfie", "typical")
+    assert _stale(cached("d", magnitudes=_magnitudes("selfie", "typical"), generator="selfie/0"), "selfie", "typical")
+
+
 def test_the_bench_finds_solvers_through_the_registry(monkeypatch):
     """Any registered solve plugin with ``solve(problem, params)`` is benched by its name; one
     without it is refused, naming it."""
@@ -201,3 +255,38 @@ def test_bench_uv_overrides_reach_the_layout_families_only():
     assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
     why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
     assert "the classic family's UV comes from the oracle" in why
+
+
+def test_the_bench_counts_the_mesh_stages_fold_warning_on_the_evaluated_faces():
+    """A fold inside the evaluated vertices is the mesh stage's warning; the same fold among vertices left out
+    of the evaluation (the mouth interior) is not counted; the template itself has none."""
+    from vggtface.bench.synthetic import family_summary, fold_warning
+    from vggtface.demo import load_template_arrays
+
+    a = load_template_arrays({"plugin": "procedural", "spacing": 0.01})
+    v, f = a["vertices"].astype(np.float64), a["faces"].astype(np.int64)
+    centre = int(np.argmin(np.linalg.norm(v - v.mean(0), axis=1)))
+    ring = f[(f == centre).any(1)]
+    bad = v.copy()
+    bad[centre] = v[centre] + 4.0 * (v[[x for x in ring.ravel() if x != centre][0]] - v[centre])
+    keep = np.ones(len(v), bool)
+    assert not fold_warning(v * 1.5, f, keep, v)
+    assert fold_warning(bad, f, keep, v)
+    keep[np.unique(ring)] = False
+    assert not fold_warning(bad, f, keep, v)
+    rows = [
+        {
+            "family": "a",
+            "case": c,
+            "solver": s,
+            "chamfer_mean_mm": 1.0,
+            "per_vertex_mm": 1.0,
+            "seconds": 1.0,
+            "flipped_percent": 0.0,
+            "fold_warning": s == "s" and c == "x",
+        }
+        for c in "xy"
+        for s in ("alternating", "s")
+    ]
+    summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
+    assert summary[("a", "s")]["fold_warned"] == 1 and summary[("a", "alternating")]["fold_warned"] == 0

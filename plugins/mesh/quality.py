@@ -6,12 +6,19 @@ degenerate faces, and the area and volume against the template.
 - self-intersecting faces: pymeshlab's per-face self-intersection selection (indices kept);
 - flipped faces: faces whose normal points against the same face of the template after a
   similarity alignment (a fold of the surface; the topology is the template's, so orientation is
-  always consistent and only folds flip);
+  always consistent and only folds flip), with the share of the mesh's area they cover and the
+  largest one's area over the median face's;
 - degenerate faces: area below 1e-6 of the median face area, or an angle below 1 degree;
 - area and volume ratios to the template similarity-aligned to the mesh (volume: signed volume
   of the surface closed by a fan to the centroid of its boundary, so it is defined for the open
   face mask; the ratios measure stretch and bulge, not the unknown scale).
 Units: ratios and counts; areas in the mesh's units squared.
+
+The fold warning (:func:`quality_warnings`) fires on a fold a user would see: flipped faces
+covering more than ``FOLD_AREA_PERCENT`` of the area, one flipped face larger than
+``FOLD_FACE_AREA`` median faces, or self-intersecting faces more than ``SELF_INTERSECTION_PERCENT``
+of the faces. A few scattered slivers turned over by the noise of the tracks are listed in the
+report but not warned about.
 """
 
 from __future__ import annotations
@@ -21,6 +28,15 @@ from typing import Any
 import numpy as np
 
 from vggtface.geometry import apply_similarity, umeyama
+
+FOLD_AREA_PERCENT = 0.2
+"""Flipped faces covering more than this share of the area (%) are a fold worth a warning."""
+FOLD_FACE_AREA = 1.5
+"""A flipped face larger than this many median faces is a fold worth a warning."""
+SELF_INTERSECTION_PERCENT = 1.0
+"""Self-intersecting faces more than this share of the faces (%) are worth a warning."""
+FOLD_WARNING = "The mesh folds:"
+"""How the fold warning begins."""
 
 
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -32,7 +48,9 @@ def _min_angle_deg(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     for k in range(3):
         a, b, c = v[f[:, k]], v[f[:, (k + 1) % 3]], v[f[:, (k + 2) % 3]]
         e1, e2 = b - a, c - a
-        cosang = np.einsum("ij,ij->i", e1, e2) / np.maximum(np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        cosang = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300
+        )
         out = np.minimum(out, np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))))
     return out
 
@@ -48,7 +66,9 @@ def closed_volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
 
 
-def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, max_listed: int = 50) -> dict[str, Any]:
+def quality_report(
+    vertices: np.ndarray, faces: np.ndarray, template: np.ndarray, max_listed: int = 50
+) -> dict[str, Any]:
     """The report (JSON-serialisable) of a mesh against its template (same vertices and faces).
 
     vertices and template [N,3], faces [F,3]. Lists at most ``max_listed`` face indices per kind."""
@@ -73,16 +93,18 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
     degenerate = np.flatnonzero((area < 1e-6 * med) | (_min_angle_deg(v, f) < 1.0))
     vol, vol_t = closed_volume(v, f), closed_volume(ta, f)
     report = {
-        "vertices": int(len(v)),
-        "faces": int(len(f)),
+        "vertices": len(v),
+        "faces": len(f),
         "non_manifold_edges": int(topo["non_two_manifold_edges"]),
         "non_manifold_vertices": int(topo["non_two_manifold_vertices"]),
         "boundary_edges": int(topo["boundary_edges"]),
         "holes": int(topo["number_holes"]),
         "components": int(topo["connected_components_number"]),
-        "self_intersecting_faces": int(len(selfx)),
-        "flipped_faces": int(len(flipped)),
-        "degenerate_faces": int(len(degenerate)),
+        "self_intersecting_faces": len(selfx),
+        "flipped_faces": len(flipped),
+        "flipped_area_percent": float(100.0 * area[flipped].sum() / max(float(area.sum()), 1e-300)),
+        "largest_flipped_face": float(area[flipped].max() / med) if len(flipped) and med > 0 else 0.0,
+        "degenerate_faces": len(degenerate),
         "area": float(area.sum()),
         "area_ratio": float(area.sum() / max(area_t.sum(), 1e-300)),
         "volume_ratio": float(vol / vol_t) if abs(vol_t) > 1e-300 else None,
@@ -98,13 +120,22 @@ def quality_report(vertices: np.ndarray, faces: np.ndarray, template: np.ndarray
 def quality_warnings(report: dict[str, Any]) -> list[str]:
     """One line per problem worth acting on, naming what to try."""
     out = []
-    if report["self_intersecting_faces"] or report["flipped_faces"]:
+    folds = (
+        report.get("flipped_area_percent", 100.0 if report["flipped_faces"] else 0.0) > FOLD_AREA_PERCENT
+        or report.get("largest_flipped_face", 0.0) > FOLD_FACE_AREA
+        or 100.0 * report["self_intersecting_faces"] > SELF_INTERSECTION_PERCENT * max(report["faces"], 1)
+    )
+    if folds:
         out.append(
-            f"The mesh folds: {report['flipped_faces']} faces flipped against the template, "
-            f"{report['self_intersecting_faces']} self-intersecting (raise solve.lam or check the tracks there; `vggtface inspect WS mesh` lists them)."
+            f"{FOLD_WARNING} {report['flipped_faces']} faces flipped against the template, "
+            f"{report['self_intersecting_faces']} self-intersecting (check the tracks there: a fold this large is not "
+            "a few slivers, which solve.unfold untangles; `vggtface inspect WS mesh` lists them)."
         )
     if report["non_manifold_edges"] or report["non_manifold_vertices"]:
-        out.append(f"The mesh has {report['non_manifold_edges']} non-manifold edges and {report['non_manifold_vertices']} vertices (check mesh.remove_regions).")
+        out.append(
+            f"The mesh has {report['non_manifold_edges']} non-manifold edges and {report['non_manifold_vertices']} "
+            "vertices (check mesh.remove_regions)."
+        )
     if report["degenerate_faces"]:
         out.append(f"{report['degenerate_faces']} faces are degenerate (near-zero area or a sliver).")
     ratio = report.get("area_ratio")

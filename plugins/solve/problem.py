@@ -39,6 +39,8 @@ class SolveProblem:
     image_size: tuple[int, int]
     candidates: np.ndarray | None = None
     start_is_min_reprojection: bool = False
+    depth: np.ndarray | None = None
+    depth_conf: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -54,7 +56,12 @@ class SolveProblem:
             self.candidates = np.asarray(self.candidates, dtype=np.float64)
         v, n = self.visible.shape
         bad_candidates = self.candidates is not None and self.candidates.shape != (v, n, 3)
-        if self.tracks.shape != (v, n, 2) or self.points.shape != (n, 3) or self.extrinsic.shape != (v, 3, 4) or bad_candidates:
+        if (
+            self.tracks.shape != (v, n, 2)
+            or self.points.shape != (n, 3)
+            or self.extrinsic.shape != (v, 3, 4)
+            or bad_candidates
+        ):
             raise UserError(
                 f"The solve inputs disagree in shape (tracks {list(self.tracks.shape)}, visible [{v},{n}], "
                 f"points {list(self.points.shape)}, extrinsic {list(self.extrinsic.shape)}"
@@ -94,6 +101,8 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         image_size=(w, h),
         candidates=tr["points"] if "points" in tr else None,
         start_is_min_reprojection=_fused_by_min_reprojection(fu),
+        depth=ge["depth"],
+        depth_conf=ge["depth_conf"] if "depth_conf" in ge else None,
     )
 
 

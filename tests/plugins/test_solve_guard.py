@@ -18,8 +18,13 @@ def noisy():
 
 
 def _like(problem, **changes) -> Solution:
-    base = dict(points=problem.points.copy(), extrinsic=problem.extrinsic.copy(), intrinsic=problem.intrinsic.copy(),
-                inliers=problem.visible.copy(), report={"costs": {"total": {"final": 1.0}}, "termination": "CONVERGENCE", "iterations": 3})
+    base = dict(
+        points=problem.points.copy(),
+        extrinsic=problem.extrinsic.copy(),
+        intrinsic=problem.intrinsic.copy(),
+        inliers=problem.visible.copy(),
+        report={"costs": {"total": {"final": 1.0}}, "termination": "CONVERGENCE", "iterations": 3},
+    )
     base.update(changes)
     return Solution(**base)
 
@@ -35,10 +40,19 @@ def test_degeneracy_names_each_failure(noisy):
     nan = p.points.copy()
     nan[3] = np.nan
     assert degeneracy(p, _like(p, points=nan), 0.25) == ["non-finite points or cameras"]
-    stuck = _like(p, report={"costs": {"total": {"final": None}}, "rounds": [{"termination": "NO_CONVERGENCE: Maximum number of iterations"}], "iterations": 100})
+    stuck = _like(
+        p,
+        report={
+            "costs": {"total": {"final": None}},
+            "rounds": [{"termination": "NO_CONVERGENCE: Maximum number of iterations"}],
+            "iterations": 100,
+        },
+    )
     reasons = degeneracy(p, stuck, 0.25)
     assert "a non-finite final cost" in reasons and any("without converging after 100" in r for r in reasons)
-    assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05)
+    assert size_ratio(shrunk, p.extrinsic, np.ones(p.num_views, bool)) == pytest.approx(
+        0.1 * size_ratio(p.points, p.extrinsic, np.ones(p.num_views, bool)), rel=0.05
+    )
 
 
 def test_a_scene_shrunk_with_its_cameras_is_degenerate_though_its_size_ratio_holds(noisy):
@@ -49,10 +63,14 @@ def test_a_scene_shrunk_with_its_cameras_is_degenerate_though_its_size_ratio_hol
     ext[:, :, 3] *= 0.004  # world scaled by 0.004 about the origin: X' = s X, t' = s t
     collapsed = _like(p, points=0.004 * p.points, extrinsic=ext)
     active = np.ones(p.num_views, bool)
-    assert size_ratio(collapsed.points, ext, active) == pytest.approx(size_ratio(p.points, p.extrinsic, active), rel=1e-9)
+    assert size_ratio(collapsed.points, ext, active) == pytest.approx(
+        size_ratio(p.points, p.extrinsic, active), rel=1e-9
+    )
     assert degeneracy(p, collapsed, 0.25) == ["the scene shrank to 0.004x its start size, cameras and mesh together"]
     ext[:, :, 3] *= 0.25 / 0.004
-    assert degeneracy(p, _like(p, points=0.25 * p.points, extrinsic=ext), 0.25) == []  # a gauge drift of 4x is not a collapse
+    assert (
+        degeneracy(p, _like(p, points=0.25 * p.points, extrinsic=ext), 0.25) == []
+    )  # a gauge drift of 4x is not a collapse
 
 
 def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy):
@@ -69,7 +87,9 @@ def test_paper_formulation_with_a_redescending_loss_is_caught_and_repaired(noisy
     assert "solved again" in fixed.report["warnings"][0]
     attrs = fixed.to_result(p).attrs
     assert attrs["warnings"] == fixed.report["warnings"]
-    ratio = size_ratio(fixed.points, fixed.extrinsic, fixed.inliers.any(1)) / size_ratio(p.points, p.extrinsic, fixed.inliers.any(1))
+    ratio = size_ratio(fixed.points, fixed.extrinsic, fixed.inliers.any(1)) / size_ratio(
+        p.points, p.extrinsic, fixed.inliers.any(1)
+    )
     assert 0.8 < ratio < 1.25
 
 
@@ -104,3 +124,59 @@ def test_a_negative_backbone_focal_is_one_sentence_not_a_ceres_traceback(noisy):
         assert "\n" not in str(exc)
     else:
         assert sol.report["warnings"], "a solve from negative focals must not pass silently"
+
+
+def _mixed_focals(case, factors):
+    """The case seen by cameras whose focal lengths differ (separate cameras or a zoom): the
+    tracks re-projected with each view's own focal (the case's noise and outliers kept), and the
+    backbone's focals (3 % off) scaled alike."""
+    from vggtface.geometry import project_views
+
+    p = case.problem
+    k_true = case.true_intrinsic.copy()
+    k_true[:, 0, 0] *= factors
+    k_true[:, 1, 1] *= factors
+    noise = p.tracks - project_views(case.true_points, case.true_intrinsic, case.true_extrinsic)[0]
+    tracks = project_views(case.true_points, k_true, case.true_extrinsic)[0] + noise
+    k0 = p.intrinsic.copy()
+    k0[:, 0, 0] *= factors
+    k0[:, 1, 1] *= factors
+    return p.with_(tracks=tracks, intrinsic=k0)
+
+
+def test_views_with_different_focals_solve_without_a_warning_and_keep_their_focals(noisy):
+    """Backbone focals from 0.7x to 1.4x on one capture: the default keeps each view's (no
+    warning: nothing is wrong); one shared focal forced on them is named in a warning, not
+    called degenerate, and costs accuracy."""
+    from vggtface.synth.problems import aligned_error_mm
+    from vggtface.plugins.solve.cameras import focal_of
+    from vggtface.plugins.solve.guard import shared_focal_warning
+
+    factors = np.linspace(0.7, 1.4, noisy.problem.num_views)
+    p = _mixed_focals(noisy, factors)
+    sol = ceres_topba(p, CeresTopBAParams(min_inliers=50))
+    assert "guard" not in sol.report and sol.report.get("warnings", []) == []
+    np.testing.assert_allclose(focal_of(sol.intrinsic), focal_of(p.intrinsic), rtol=1e-9)
+    err = aligned_error_mm(sol.points, noisy.true_points).mean()
+    shared = ceres_topba(p, CeresTopBAParams(min_inliers=50, shared_intrinsics=True))
+    assert [w for w in shared.report["warnings"] if "solve.shared_intrinsics=true" in w]
+    assert not any("degenerate" in w for w in shared.report["warnings"])
+    assert aligned_error_mm(shared.points, noisy.true_points).mean() > 2.0 * err
+    # one camera: sharing its focal is fine
+    assert shared_focal_warning(noisy.problem, CeresTopBAParams(shared_intrinsics=True)) is None
+    # a focal per view refined under the paper's prior: no warning either
+    paper = ceres_topba(p, PaperTopBAParams(min_inliers=50))
+    assert paper.report.get("warnings", []) == []
+
+
+def test_a_shared_focal_that_runs_to_its_bound_is_still_degenerate(noisy):
+    """The focal check of a shared focal starts from the backbone's median, so sharing alone is no
+    drift, and a shared focal that moved 40 % from it still is."""
+    p = noisy.problem
+    from vggtface.plugins.solve.cameras import start_intrinsics
+
+    k = start_intrinsics(p.intrinsic, np.ones(p.num_views, bool), True)
+    assert degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True) == []
+    k[:, :2, :2] *= 1.4
+    reasons = degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True)
+    assert any("focal moved 40 % from the backbone's median" in r for r in reasons)

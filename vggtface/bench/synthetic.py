@@ -25,25 +25,32 @@ import shutil
 import os
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vggtface.evaluation import chamfer_mm, similarity_transform
+from vggtface.evaluation import chamfer_mm, flipped_faces, similarity_transform
 from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.min_reprojection import min_reprojection_fusion
 from vggtface.errors import UserError
 from vggtface.pipeline import Pipeline
 from vggtface.plugin import Plugin
+from vggtface.plugins.mesh.quality import FOLD_WARNING, quality_report, quality_warnings
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.registry import load, names
 from vggtface.stages import DEFAULT_PLUGINS
 from vggtface.synth.capture import load_capture, make_capture, write_capture
-from vggtface.synth.drift import write_drift_layout
+from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
+from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
 from vggtface.synth.families import write_layout
 from vggtface.synth.problems import make_case
+from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
+from vggtface.synth.rig import RIG_LEVELS, rig_cameras, rig_detail, write_rig_layout
+from vggtface.synth.selfie import GENERATOR as SELFIE_GENERATOR
+from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, write_selfie_layout
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
@@ -63,8 +70,8 @@ CASES = {
 }
 
 # ablation / default-choosing variants: name -> (solver, params); defaults of ceres-topba:
-# template-delta, uniform weights, lam 2, Cauchy loss (2 px), shared intrinsics, 1 round,
-# adaptive gate 2 (plugins/solve/params.py)
+# template-delta, uniform weights, lam 1.5, Cauchy loss (2 px), a focal per view held, 1 round,
+# adaptive gate 2, then the refinement (surface 0.4 adaptive, 2 steps, unfold) (plugins/solve/params.py)
 VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-paper": ("topba-paper", {}),
     "topba-uniform": ("ceres-topba", {"laplacian": "uniform"}),
@@ -78,6 +85,10 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-cauchy3px": ("ceres-topba", {"loss_scale": 3.0}),
     "topba-cauchy1px": ("ceres-topba", {"loss_scale": 1.0}),
     "topba-perview": ("ceres-topba", {"shared_intrinsics": False}),
+    "topba-shared": ("ceres-topba", {"shared_intrinsics": True}),
+    "topba-perview-prior": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.01}),
+    "topba-perview-prior3": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True, "focal_prior": 0.003}),
+    "topba-perview-free": ("ceres-topba", {"shared_intrinsics": False, "refine_focal": True}),
     "topba-focal-held": ("ceres-topba", {"refine_focal": False}),
     "topba-2rounds": ("ceres-topba", {"rounds": 2}),
     "topba-gate8": ("ceres-topba", {"adaptive_gate": 0.0}),
@@ -89,6 +100,19 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-perview-gate8": ("ceres-topba", {"adaptive_gate": 0.0, "shared_intrinsics": False}),
     "ba-squared": ("ceres-ba", {"loss": "none"}),
     "lm-2rounds": ("joint-lm", {"rounds": 2}),
+    # the evidence beyond reprojection and the unfolded triangles (plugins/solve/refine.py)
+    "topba-before": ("ceres-topba", {"lam": 2.0, "surface": 0.0, "unfold": False}),
+    "topba-surface-lam2": ("ceres-topba", {"lam": 2.0, "unfold": False}),
+    "topba-unfold-lam2": ("ceres-topba", {"lam": 2.0}),
+    "topba-no-surface": ("ceres-topba", {"surface": 0.0}),
+    "topba-surface-fixed0.3": ("ceres-topba", {"surface": 0.3, "surface_adaptive": False}),
+    "topba-surface-fixed1": ("ceres-topba", {"surface": 1.0, "surface_adaptive": False}),
+    "topba-surface0.6": ("ceres-topba", {"surface": 0.6}),
+    "topba-surface-deg2": ("ceres-topba", {"surface_degree": 2}),
+    "topba-tangent3": ("ceres-topba", {"tangent_weight": 3.0}),
+    "topba-refine3": ("ceres-topba", {"refine_iterations": 3}),
+    "topba-surface0.3": ("ceres-topba", {"surface": 0.3}),
+    "topba-surface0.5-tangent2": ("ceres-topba", {"surface": 0.5, "tangent_weight": 2.0}),
 }
 
 
@@ -98,9 +122,13 @@ def _solver(name: str) -> Plugin:
     try:
         plugin = load("solve", name)
     except UserError:
-        raise SystemExit(f"unknown solver {name!r}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}") from None
+        raise SystemExit(
+            f"unknown solver {name!r}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}"
+        ) from None
     if not callable(getattr(plugin, "solve", None)):
-        raise SystemExit(f"the solve plugin {name!r} has no solve(problem, params) method, so it cannot be benched on a SolveProblem")
+        raise SystemExit(
+            f"the solve plugin {name!r} has no solve(problem, params) method, so it cannot be benched on a SolveProblem"
+        )
     return plugin
 
 
@@ -110,10 +138,13 @@ def _known() -> list[str]:
 
 
 # ------------------------------------------------------------------------------- evaluation
-def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int) -> dict[str, float]:
-    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m);
-    for each named vertex group (bool [N]), its size and the mean per-vertex error inside
-    (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
+def evaluate_points(
+    points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int
+) -> dict[str, float]:
+    """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m), and
+    the percentage of the evaluated faces flipped against the ground truth's
+    (``flipped_percent``); for each named vertex group (bool [N]), its size and the mean
+    per-vertex error inside (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
     sim = similarity_transform(points[keep], gt[keep])
     aligned = apply_similarity(points, *sim)
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
@@ -124,6 +155,7 @@ def evaluate_points(points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep:
         "chamfer_mean_mm": float(ch["mean"]),
         "chamfer_median_mm": float(ch["median"]),
         "chamfer_std_mm": float(ch["std"]),
+        "flipped_percent": float(100.0 * flipped_faces(aligned, gt, fk).mean()) if len(fk) else float("nan"),
     }
     for name, mask in groups.items():
         inside, outside = mask & keep, ~mask & keep
@@ -199,7 +231,9 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
     return problem.with_(visible=visible, points=points, seen=seen_all), int(patch.sum())
 
 
-def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None):
+def build_case(
+    name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None
+):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case;
     ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``)."""
     level, views, change = CASES[name]
@@ -207,7 +241,9 @@ def build_case(name: str, workdir: Path, template_path: str | None, seed: int = 
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
     cap_dir = workdir / f"capture-{level}-{views}-{seed}"
     if not (cap_dir / "synthetic.npz").is_file():
-        cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level=level, seed=seed, regions=regions)
+        cap = make_capture(
+            tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level=level, seed=seed, regions=regions
+        )
         write_capture(cap, cap_dir)
     cap = load_capture(cap_dir, images=False)
     cfg = {
@@ -252,13 +288,60 @@ FAMILY_CASES["drift"] = {
     "typical-12": ("typical", 12, 1.0),
     "typical-20-shape1.5": ("typical", 20, 1.5),
 }
+FAMILY_CASES["selfie"] = {
+    "typical-6": ("typical", 6, 1.0),
+    "typical-4": ("typical", 4, 1.0),
+    "hard-6": ("hard", 6, 1.0),
+    "typical-10-shape2": ("typical", 10, 2.0),
+}
+FAMILY_CASES["rig"] = {
+    "typical-6": ("typical", 6, 1.0),
+    "typical-4": ("typical", 4, 1.0),
+    "hard-9": ("hard", 9, 1.0),
+    "typical-14-shape1.5": ("typical", 14, 1.5),
+}
 FAMILIES = ("classic", *FAMILY_CASES)
-HELD_OUT = "drift"
-"""The family kept out of the choice of the defaults (written last, to report them)."""
+DETAIL_MM = 0.3
+"""A vertex the person-specific detail moved farther than this (mm) is in the ``detail`` group."""
+HELD_OUT = "rig"
+"""The family kept out of every choice of the defaults, to report them (``drift`` was kept out
+of the choices before ``selfie`` and ``rig`` were written)."""
+
+# family -> (capture geometry, person detail, writer, generator version) of the families with their own captures
+OWN_CAPTURES = {
+    "selfie": (selfie_cameras, selfie_detail, write_selfie_layout, SELFIE_GENERATOR),
+    "rig": (rig_cameras, rig_detail, write_rig_layout, RIG_GENERATOR),
+}
 
 
-def build_family_case(family: str, name: str, workdir: Path, template_path: str | None, seed: int = 0,
-                      fusion: str = "min-reprojection", tracks: dict | None = None, uv: dict | None = None):
+def _magnitudes(family: str, level: str) -> dict:
+    """The magnitudes of a layout family's level as its capture.json records them."""
+    table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
+    return json.loads(json.dumps(asdict(table[level])))
+
+
+def _stale(cap_dir: Path, family: str, level: str) -> bool:
+    """Whether a cached capture was written with other magnitudes than the family's current ones
+    (or, for a family with its own capture generator, by another version of it)."""
+    try:
+        info = json.loads((cap_dir / "capture.json").read_text())
+        if family in OWN_CAPTURES and info.get("generator") != OWN_CAPTURES[family][3]:
+            return True
+    except (OSError, ValueError):
+        return True
+    return info.get("magnitudes") != _magnitudes(family, level)
+
+
+def build_family_case(
+    family: str,
+    name: str,
+    workdir: Path,
+    template_path: str | None,
+    seed: int = 0,
+    fusion: str = "min-reprojection",
+    tracks: dict | None = None,
+    uv: dict | None = None,
+):
     """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
@@ -268,10 +351,25 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
     cap_dir = workdir / f"{family}-{name}-{seed}"
-    if not (cap_dir / "truth.npz").is_file():
-        cap = make_capture(tpl["vertices"], tpl["faces"], tpl["uvs"], views=views, level="typical", seed=seed + 1000 * views,
-                           regions=regions, shape_scale=shape)
-        if family == "drift":
+    if not (cap_dir / "truth.npz").is_file() or _stale(cap_dir, family, level):
+        hooks = {}
+        if family in OWN_CAPTURES:
+            cams, detail = OWN_CAPTURES[family][:2]
+            hooks = {"cameras": cams(level), "detail": detail(level)}
+        cap = make_capture(
+            tpl["vertices"],
+            tpl["faces"],
+            tpl["uvs"],
+            views=views,
+            level="typical",
+            seed=seed + 1000 * views,
+            regions=regions,
+            shape_scale=shape,
+            **hooks,
+        )
+        if family in OWN_CAPTURES:
+            OWN_CAPTURES[family][2](cap_dir, cap, level, seed, shape)
+        elif family == "drift":
             write_drift_layout(cap_dir, cap, level, seed, shape)
         else:
             write_layout(cap_dir, cap, family, level, seed, shape)
@@ -290,17 +388,23 @@ def build_family_case(family: str, name: str, workdir: Path, template_path: str 
     problem = from_inputs(inputs)
     with np.load(cap_dir / "truth.npz") as z:
         gt = np.asarray(z["vertices_gt"], dtype=np.float64)
+        detail = np.asarray(z["detail_mm"]) if "detail_mm" in z.files else None
     keep = np.ones(problem.num_points, bool)
     if "mouth_interior" in regions:
         keep[regions["mouth_interior"]] = False
-    info = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
+    info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
+    if detail is not None:
+        info["groups"] = {"detail": detail > DETAIL_MM}
     return problem, gt, np.asarray(tpl["faces"]), keep, info
 
 
 def quick_cases():
     """Self-made problems (no template, no pipeline): for --quick."""
     out = {}
-    for name, kw in {"quick-exact": dict(noise_px=0.0), "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03)}.items():
+    for name, kw in {
+        "quick-exact": dict(noise_px=0.0),
+        "quick-noisy": dict(noise_px=0.7, outlier_fraction=0.03),
+    }.items():
         case = make_case(views=12, rows=40, cols=34, seed=3, **kw)
         problem = SolveProblem(**case.arrays)
         keep = np.ones(problem.num_points, bool)
@@ -319,8 +423,10 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     used = sorted({VARIANTS.get(s, (s, {}))[0] for s in solvers})
     for solver, params in overrides.items():
         if solver == "uv" and "classic" in families:
-            return ("--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
-                    "add --family bend, blobs or drift.")
+            return (
+                "--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
+                "add --family bend, blobs or drift."
+            )
         if solver == "tracks":
             model = load("tracks", "knn-uv").Params
         elif solver == "uv":
@@ -328,12 +434,16 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
         elif solver in used:
             model = _solver(solver).Params
         else:
-            return (f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
-                    "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE.")
+            return (
+                f"--set {solver}.{next(iter(params), '')}: '{solver}' is not a solver of this run ({', '.join(used)}); "
+                "write --set SOLVER.PARAM=VALUE with one of them, or tracks.PARAM=VALUE."
+            )
         fields = model.model_fields
         bad = [k for k in params if k not in fields]
         if bad:
-            return f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+            return (
+                f"--set {solver}.{bad[0]}: {solver} has no parameter '{bad[0]}'; it has: {', '.join(sorted(fields))}."
+            )
         try:  # the values as the run will build them, before the cases are prepared
             model(**params)
         except ValidationError as exc:
@@ -345,7 +455,11 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
     return None
 
 
-def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: dict) -> dict[str, Any]:
+def run_solver(
+    label: str, problem, gt, faces, keep, samples: int, overrides: dict, groups: dict | None = None
+) -> dict[str, Any]:
+    """One solver (or variant) on a case, evaluated (:func:`evaluate_points`); ``groups``: vertex
+    groups of the case (bool [N]) reported beside the sparse ones."""
     solver, params = VARIANTS.get(label, (label, {}))
     plugin = _solver(solver)
     pcls = plugin.Params
@@ -355,13 +469,28 @@ def run_solver(label: str, problem, gt, faces, keep, samples: int, overrides: di
     sol = plugin.solve(problem, p)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    row = {"solver": label, "seconds": round(seconds, 3), "cpu_seconds": round(cpu, 3), "rmse_px": sol.report["rmse_px"]["after"]}
-    row.update(evaluate_points(sol.points, gt, faces, keep, sparse_groups(problem, keep), samples))
+    row = {
+        "solver": label,
+        "seconds": round(seconds, 3),
+        "cpu_seconds": round(cpu, 3),
+        "rmse_px": sol.report["rmse_px"]["after"],
+    }
+    groups = {**sparse_groups(problem, keep), **(groups or {})}
+    row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
     row["guard"] = sol.report.get("guard")
+    row["fold_warning"] = fold_warning(sol.points, faces, keep, problem.template)
     return row
+
+
+def fold_warning(points: np.ndarray, faces: np.ndarray, keep: np.ndarray, template: np.ndarray) -> bool:
+    """Whether the mesh stage would warn of folds on these points (its quality report on the faces
+    of the evaluated vertices, against the template)."""
+    kept = faces[keep[faces].all(1)]
+    warnings = quality_warnings(quality_report(points, kept, template, max_listed=0))
+    return any(w.startswith(FOLD_WARNING) for w in warnings)
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -373,6 +502,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_mean_mm", "{:.3f}"),
         ("chamfer_median_mm", "{:.3f}"),
         ("chamfer_std_mm", "{:.3f}"),
+        ("flipped_percent", "{:.2f}"),
         ("unseen2_vertices", "{}"),
         ("unseen2_per_vertex_mm", "{:.3f}"),
         ("unseen2_ring_per_vertex_mm", "{:.3f}"),
@@ -381,14 +511,41 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("gated2_per_vertex_mm", "{:.3f}"),
         ("gated2_ring_per_vertex_mm", "{:.3f}"),
         ("gated2_rest_per_vertex_mm", "{:.3f}"),
+        ("detail_per_vertex_mm", "{:.3f}"),
         ("rmse_px", "{:.3f}"),
         ("seconds", "{:.2f}"),
         ("cpu_seconds", "{:.2f}"),
     ]
-    head = ["family", "case", "solver", "per-vertex", "chamfer mean", "median", "std", "n <2 views", "<2 views", "1-ring", ">=2 views", "n <2 inl.", "<2 inl.", "1-ring", ">=2 inl.", "RMSE px", "s", "cpu s"]
+    head = [
+        "family",
+        "case",
+        "solver",
+        "per-vertex",
+        "chamfer mean",
+        "median",
+        "std",
+        "flipped %",
+        "n <2 views",
+        "<2 views",
+        "1-ring",
+        ">=2 views",
+        "n <2 inl.",
+        "<2 inl.",
+        "1-ring",
+        ">=2 inl.",
+        "detail",
+        "RMSE px",
+        "s",
+        "cpu s",
+    ]
     cells = [head]
     for r in rows:
-        cells.append([(fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-") for k, fmt in cols])
+        cells.append(
+            [
+                (fmt.format(r[k]) if r.get(k) is not None and not (isinstance(r[k], float) and np.isnan(r[k])) else "-")
+                for k, fmt in cols
+            ]
+        )
     widths = [max(len(c[i]) for c in cells) for i in range(len(head))]
     lines = ["| " + " | ".join(c[i].ljust(widths[i]) for i in range(len(head))) + " |" for c in cells]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
@@ -396,21 +553,67 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -> list[dict[str, Any]]:
-    """Per family and solver (and ``all``): mean chamfer, the mean and worst per-case ratio of
-    the chamfer to ``reference``'s on the same case, and the per-vertex ratio."""
+    """Per family and solver (and ``all``): mean chamfer and per-vertex error (mm), the mean and
+    worst per-case ratio of each to ``reference``'s on the same case, and the mean and worst
+    percentage of faces flipped against the ground truth."""
     ref = {(r.get("family", "classic"), r["case"]): r for r in rows if r["solver"] == reference}
     out = []
     fams = sorted({r.get("family", "classic") for r in rows})
     for fam in [*fams, "all"]:
-        sel = [r for r in rows if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref]
+        sel = [
+            r
+            for r in rows
+            if fam in ("all", r.get("family", "classic")) and (r.get("family", "classic"), r["case"]) in ref
+        ]
         for solver in dict.fromkeys(r["solver"] for r in sel):
             rs = [r for r in sel if r["solver"] == solver]
-            ratio = [r["chamfer_mean_mm"] / ref[(r.get("family", "classic"), r["case"])]["chamfer_mean_mm"] for r in rs]
-            pv = [r["per_vertex_mm"] / ref[(r.get("family", "classic"), r["case"])]["per_vertex_mm"] for r in rs]
-            out.append({"family": fam, "solver": solver, "cases": len(rs), "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
-                        "ratio_mean": float(np.mean(ratio)), "ratio_worst": float(np.max(ratio)), "per_vertex_ratio": float(np.mean(pv)),
-                        "seconds": float(np.mean([r["seconds"] for r in rs]))})
+            refs = [ref[(r.get("family", "classic"), r["case"])] for r in rs]
+            ratio = [r["chamfer_mean_mm"] / q["chamfer_mean_mm"] for r, q in zip(rs, refs)]
+            pv = [r["per_vertex_mm"] / q["per_vertex_mm"] for r, q in zip(rs, refs)]
+            flipped = [r.get("flipped_percent", float("nan")) for r in rs]
+            out.append(
+                {
+                    "family": fam,
+                    "solver": solver,
+                    "cases": len(rs),
+                    "chamfer_mean_mm": float(np.mean([r["chamfer_mean_mm"] for r in rs])),
+                    "ratio_mean": float(np.mean(ratio)),
+                    "ratio_worst": float(np.max(ratio)),
+                    "per_vertex_mm": float(np.mean([r["per_vertex_mm"] for r in rs])),
+                    "per_vertex_ratio": float(np.mean(pv)),
+                    "per_vertex_ratio_worst": float(np.max(pv)),
+                    "flipped_percent": float(np.mean(flipped)),
+                    "flipped_percent_worst": float(np.max(flipped)),
+                    "warned": sum(bool(r.get("warnings")) for r in rs),
+                    "fold_warned": sum(bool(r.get("fold_warning")) for r in rs)
+                    if any("fold_warning" in r for r in rs)
+                    else None,
+                    "seconds": float(np.mean([r["seconds"] for r in rs])),
+                }
+            )
     return out
+
+
+TARGETS = {"ratio_mean": 0.70, "ratio_worst": 0.85, "per_vertex_ratio": 0.85, "flipped_percent_worst": 0.5}
+"""Issue 25's targets per family: chamfer ratio to alternating (mean, worst case), per-vertex
+ratio (mean), flipped faces (worst case, %); and no solve warning."""
+
+
+def format_targets(summary: list[dict[str, Any]], solver: str) -> str:
+    """One line per family: ``solver``'s figures against TARGETS (markdown; ok / NO per figure)."""
+    lines = [
+        f"| family | {solver}: ratio (<= {TARGETS['ratio_mean']}) | worst case (<= {TARGETS['ratio_worst']}) "
+        f"| per-vertex ratio (<= {TARGETS['per_vertex_ratio']}) "
+        f"| flipped % worst (<= {TARGETS['flipped_percent_worst']}) | warned (0) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in summary:
+        if r["solver"] != solver:
+            continue
+        cells = [f"{r[k]:.3f} {'ok' if r[k] <= limit else 'NO'}" for k, limit in TARGETS.items()]
+        warned = f"{r['warned']} {'ok' if not r['warned'] else 'NO'}"
+        lines.append(f"| {r['family']} | " + " | ".join(cells) + f" | {warned} |")
+    return "\n".join(lines)
 
 
 def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
@@ -423,10 +626,37 @@ def choose(summary: list[dict[str, Any]], families: list[str]) -> str | None:
 
 
 def format_summary(summary: list[dict[str, Any]]) -> str:
-    lines = ["| family | solver | cases | chamfer mean mm | ratio to alternating (mean) | worst case | per-vertex ratio | s |", "|---|---|---|---|---|---|---|---|"]
+    """The per-family table of :func:`family_summary` (markdown)."""
+    lines = [
+        "| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
+        "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | fold warned | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in summary:
-        lines.append(f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} | {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_ratio']:.3f} | {r['seconds']:.2f} |")
+        lines.append(
+            f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
+            f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
+            f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
+            f"| {r['flipped_percent_worst']:.2f} | {r['warned']} "
+            f"| {'-' if r.get('fold_warned') is None else r['fold_warned']} "
+            f"| {r['seconds']:.2f} |"
+        )
     return "\n".join(lines)
+
+
+def print_tables(rows: list[dict[str, Any]], targets: str) -> list[dict[str, Any]]:
+    """Print the rows' table and, with the reference among them, the per-family summary and the
+    targets of ``targets``; returns the summary ([] without the reference)."""
+    print(format_table(rows))
+    if not any(r["solver"] == REFERENCE for r in rows):
+        return []
+    summary = family_summary(rows)
+    print()
+    print(format_summary(summary))
+    if any(r["solver"] == targets for r in summary):
+        print()
+        print(format_targets(summary, targets))
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -443,23 +673,74 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None, made: list[Path]) -> int:
     ap = argparse.ArgumentParser(prog="vggtface bench synthetic", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--family", dest="families", action="append", default=None, choices=FAMILIES,
-                    help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})")
-    ap.add_argument("--cases", nargs="*", default=None, help=f"cases (default all): classic {', '.join(CASES)}; bend/blobs {', '.join(FAMILY_CASES['bend'])}; drift {', '.join(FAMILY_CASES['drift'])}")
-    ap.add_argument("--solvers", nargs="*", default=None, help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}")
-    ap.add_argument("--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice")
-    ap.add_argument("--hold-out", default=HELD_OUT, help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})")
+    ap.add_argument(
+        "--family",
+        dest="families",
+        action="append",
+        default=None,
+        choices=FAMILIES,
+        help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})",
+    )
+    ap.add_argument(
+        "--cases",
+        nargs="*",
+        default=None,
+        help="cases (default all): "
+        + "; ".join([f"classic {', '.join(CASES)}", *(f"{fam} {', '.join(cs)}" for fam, cs in FAMILY_CASES.items())]),
+    )
+    ap.add_argument(
+        "--solvers",
+        nargs="*",
+        default=None,
+        help=f"solvers or variants (default: {', '.join(SOLVERS)}); variants: {', '.join(VARIANTS)}",
+    )
+    ap.add_argument(
+        "--rows",
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="print the tables of rows saved with --json (one or more files, e.g. runs in other work "
+        "folders) instead of running",
+    )
+    ap.add_argument(
+        "--targets",
+        default="ceres-topba",
+        help="the solver whose figures are checked against the issue's targets (default ceres-topba)",
+    )
+    ap.add_argument(
+        "--variants", action="store_true", help="also run the ablation/default-choosing variants and print the choice"
+    )
+    ap.add_argument(
+        "--hold-out",
+        default=HELD_OUT,
+        help=f"with --variants: the family kept out of the choice and reported on its own (default {HELD_OUT})",
+    )
     ap.add_argument("--quick", action="store_true", help="small offline smoke subset on self-made problems")
     ap.add_argument("--json", dest="json_out", default=None, help="write the rows as JSON to this file")
-    ap.add_argument("--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)")
-    ap.add_argument("--template", default=None, help="FLAME template path (PLY or its folder; default: the flame-face plugin's resolution)")
+    ap.add_argument(
+        "--workdir", default=None, help="where captures and workspaces are cached (default: a temporary folder)"
+    )
+    ap.add_argument(
+        "--template",
+        default=None,
+        help="FLAME template path (PLY or its folder; default: the flame-face plugin's resolution)",
+    )
     ap.add_argument("--samples", type=int, default=20000, help="chamfer samples per surface")
     ap.add_argument("--seed", type=int, default=0, help="capture and noise seed")
-    ap.add_argument("--fusion", default=DEFAULT_PLUGINS["fusion"], help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)")
-    ap.add_argument("--set", dest="sets", action="append", default=[],
-                    help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
-                    "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
-                    "instead of the layout's masks)")
+    ap.add_argument(
+        "--fusion",
+        default=DEFAULT_PLUGINS["fusion"],
+        help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
+        "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
+        "instead of the layout's masks)",
+    )
     args = ap.parse_args(argv)
 
     overrides: dict[str, dict] = {}
@@ -471,10 +752,18 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         except json.JSONDecodeError:
             value = val
         overrides.setdefault(solver, {})[param] = value
+    if args.rows:
+        rows = [r for path in args.rows for r in json.loads(Path(path).read_text())]
+        print_tables(rows, args.targets)
+        return 0
     solvers = list(args.solvers or SOLVERS)
     unknown = [s for s in solvers if s not in (*_known(), *VARIANTS)]
     if unknown:
-        print(f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(_known())} or a variant: {', '.join(VARIANTS)}", file=sys.stderr)
+        print(
+            f"unknown solver(s) {', '.join(unknown)}; choose from {', '.join(_known())} or a variant: "
+            f"{', '.join(VARIANTS)}",
+            file=sys.stderr,
+        )
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
@@ -504,10 +793,20 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
             return 2
         cases = {}
         for fam in families:
-            names = [c for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam])) if c in (CASES if fam == "classic" else FAMILY_CASES[fam])]
-            build = (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr)) if fam == "classic" else (
-                lambda n, tr, fam=fam: build_family_case(fam, n, workdir, template, args.seed, args.fusion, tr,
-                                                         overrides.get("uv")))
+            names = [
+                c
+                for c in (args.cases or (CASES if fam == "classic" else FAMILY_CASES[fam]))
+                if c in (CASES if fam == "classic" else FAMILY_CASES[fam])
+            ]
+            build = (
+                (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr))
+                if fam == "classic"
+                else (
+                    lambda n, tr, fam=fam: build_family_case(
+                        fam, n, workdir, template, args.seed, args.fusion, tr, overrides.get("uv")
+                    )
+                )
+            )
             for name in names:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
@@ -518,23 +817,27 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         for label in solvers:
             print(f"[bench] {fam}/{name}: {label}", file=sys.stderr, flush=True)
             on = reference_cases[(fam, name)][0] if label == REFERENCE and (fam, name) in reference_cases else problem
-            row = {"family": fam, "case": name, **run_solver(label, on, gt, faces, keep, args.samples, overrides)}
+            row = {
+                "family": fam,
+                "case": name,
+                **run_solver(label, on, gt, faces, keep, args.samples, overrides, info.get("groups")),
+            }
             if not args.quick:
                 row["fusion"] = args.fusion
-            row.update({k: v for k, v in info.items() if k != "upstream"})
+            row.update({k: v for k, v in info.items() if k not in ("upstream", "groups")})
             rows.append(row)
-    print(format_table(rows))
-    if any(r["solver"] == "alternating" for r in rows):
-        summary = family_summary(rows)
-        print()
-        print(format_summary(summary))
+    summary = print_tables(rows, args.targets)
+    if summary:
         if args.variants:
             chosen_on = [f for f in families if f != args.hold_out]
             best = choose(summary, chosen_on)
             held = [r for r in summary if r["family"] == args.hold_out and r["solver"] == best]
             print(f"\nchoice (lowest worst-family ratio on {', '.join(chosen_on)}): {best}")
             if held:
-                print(f"held-out family {args.hold_out}: {best} at {held[0]['ratio_mean']:.3f}x alternating (worst case {held[0]['ratio_worst']:.3f}x)")
+                print(
+                    f"held-out family {args.hold_out}: {best} at {held[0]['ratio_mean']:.3f}x alternating (worst case "
+                    f"{held[0]['ratio_worst']:.3f}x)"
+                )
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(rows, indent=1, default=float) + "\n")
     return 0

@@ -2,10 +2,12 @@
 Pixel3DMM-like UV network report, written in the official VGGTFace input layout.
 
 ``vggtface.synth.noise`` (family ``classic``) is the model the defaults were first tuned on;
-``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with other error structures, so that a
+``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with
+other error structures, so that a
 default chosen on some families can be reported on one that took no part in the choice. Both
 start from the same ground-truth render (``vggtface.synth.capture``: depth, UV, coverage and
-shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop: ``vggtface.synth.views``):
+shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop:
+``vggtface.synth.views``):
 
 ``bend`` (a distorted but self-consistent backbone; smooth, view-dependent UV bias)
   - scene: the whole scene bent (quadratic in the face's right/up coordinates, along its
@@ -39,7 +41,8 @@ On disk (:func:`write_layout`): ``mv_image/view_XX.png`` (518 px), ``uv/view_XX_
 (512 x 512 x 2 float32 in [0,1]), ``mask/view_XX.npy`` (518 x 518 float32 soft mask),
 ``vggt_pred.npz`` (depth, depth_conf [V,518,518], extrinsic [V,3,4], intrinsic [V,3,3] with
 pixel centres at +0.5: read with ``geometry.pixel_centers=half``), ``truth.npz`` (vertices_gt
-[N,3] metres, faces) and ``capture.json``.
+[N,3] metres, faces; detail_mm [N], how far the person-specific detail moved each vertex, where
+the capture has it) and ``capture.json``.
 """
 
 from __future__ import annotations
@@ -82,20 +85,76 @@ class FamilyLevel:
 
 FAMILIES: dict[str, dict[str, FamilyLevel]] = {
     "bend": {
-        "typical": FamilyLevel(strain=0.012, bend=0.03, focal=0.03, view_scale=0.004, depth_lowfreq=0.006,
-                               rot_deg=0.12, trans_mm=0.0, flying=0.5, uv_warp=1.6, uv_common=0.5,
-                               window_bias=2.5, blobs=1, blob_shift=(0.01, 0.03), isolated=0.005, mask_shift=1.5),
-        "hard": FamilyLevel(strain=0.02, bend=0.05, focal=0.05, view_scale=0.008, depth_lowfreq=0.01,
-                            rot_deg=0.25, trans_mm=0.0, flying=0.7, uv_warp=2.6, uv_common=0.5,
-                            window_bias=3.0, blobs=2, blob_shift=(0.01, 0.04), isolated=0.01, mask_shift=3.0),
+        "typical": FamilyLevel(
+            strain=0.012,
+            bend=0.03,
+            focal=0.03,
+            view_scale=0.004,
+            depth_lowfreq=0.006,
+            rot_deg=0.12,
+            trans_mm=0.0,
+            flying=0.5,
+            uv_warp=1.6,
+            uv_common=0.5,
+            window_bias=2.5,
+            blobs=1,
+            blob_shift=(0.01, 0.03),
+            isolated=0.005,
+            mask_shift=1.5,
+        ),
+        "hard": FamilyLevel(
+            strain=0.02,
+            bend=0.05,
+            focal=0.05,
+            view_scale=0.008,
+            depth_lowfreq=0.01,
+            rot_deg=0.25,
+            trans_mm=0.0,
+            flying=0.7,
+            uv_warp=2.6,
+            uv_common=0.5,
+            window_bias=3.0,
+            blobs=2,
+            blob_shift=(0.01, 0.04),
+            isolated=0.01,
+            mask_shift=3.0,
+        ),
     },
     "blobs": {
-        "typical": FamilyLevel(strain=0.008, bend=0.0, focal=0.02, view_scale=0.003, depth_lowfreq=0.005,
-                               rot_deg=0.2, trans_mm=0.4, flying=0.4, uv_warp=1.2, uv_common=0.6,
-                               window_bias=2.0, blobs=4, blob_shift=(0.02, 0.05), isolated=0.03, mask_shift=2.5),
-        "hard": FamilyLevel(strain=0.015, bend=0.0, focal=0.04, view_scale=0.006, depth_lowfreq=0.01,
-                            rot_deg=0.35, trans_mm=0.8, flying=0.6, uv_warp=2.0, uv_common=0.6,
-                            window_bias=2.5, blobs=6, blob_shift=(0.02, 0.06), isolated=0.05, mask_shift=3.5),
+        "typical": FamilyLevel(
+            strain=0.008,
+            bend=0.0,
+            focal=0.02,
+            view_scale=0.003,
+            depth_lowfreq=0.005,
+            rot_deg=0.2,
+            trans_mm=0.4,
+            flying=0.4,
+            uv_warp=1.2,
+            uv_common=0.6,
+            window_bias=2.0,
+            blobs=4,
+            blob_shift=(0.02, 0.05),
+            isolated=0.03,
+            mask_shift=2.5,
+        ),
+        "hard": FamilyLevel(
+            strain=0.015,
+            bend=0.0,
+            focal=0.04,
+            view_scale=0.006,
+            depth_lowfreq=0.01,
+            rot_deg=0.35,
+            trans_mm=0.8,
+            flying=0.6,
+            uv_warp=2.0,
+            uv_common=0.6,
+            window_bias=2.5,
+            blobs=6,
+            blob_shift=(0.02, 0.06),
+            isolated=0.05,
+            mask_shift=3.5,
+        ),
     },
 }
 
@@ -134,21 +193,31 @@ def _distortion(rng: np.random.Generator, lv: FamilyLevel, centre: np.ndarray, a
     return apply
 
 
-def _fit_camera(k: np.ndarray, ext0: np.ndarray, world: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+def fit_camera(k: np.ndarray, ext0: np.ndarray, world: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     """The camera [3,4] that best explains ``world`` points at ``pixels`` (OpenCV PnP, iterative,
     started at ``ext0``); both in the +0.5 pixel-centre convention of ``k``."""
     import cv2
 
     rvec, _ = cv2.Rodrigues(ext0[:, :3])
-    ok, rvec, tvec = cv2.solvePnP(world.astype(np.float64), pixels.astype(np.float64), k, None,
-                                  rvec.copy(), ext0[:, 3:].copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    ok, rvec, tvec = cv2.solvePnP(
+        world.astype(np.float64),
+        pixels.astype(np.float64),
+        k,
+        None,
+        rvec.copy(),
+        ext0[:, 3:].copy(),
+        useExtrinsicGuess=True,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+    )
     if not ok:
         return ext0.copy()
     r, _ = cv2.Rodrigues(rvec)
     return np.concatenate([r, tvec.reshape(3, 1)], axis=1)
 
 
-def _flying(rng: np.random.Generator, depth: np.ndarray, valid: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+def flying_pixels(
+    rng: np.random.Generator, depth: np.ndarray, valid: np.ndarray, fraction: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Flying pixels: in a band of 1-3 px (varying smoothly along the edge) outside and inside
     every surface/background edge, a ``fraction`` of the pixels takes a depth between the near
     and the far side. Returns (depth, bool mask of the flying pixels)."""
@@ -192,7 +261,7 @@ def geometry_observation(capture, family: str, level: str, seed: int = 0) -> dic
             world = distort(unproject_pixels(px, view.depth[valid], view.intrinsic, view.extrinsic))
             if family == "bend":
                 sub = rng.choice(len(world), size=min(2000, len(world)), replace=False)
-                e_i = _fit_camera(k_i, view.extrinsic, world[sub], px[sub])
+                e_i = fit_camera(k_i, view.extrinsic, world[sub], px[sub])
                 d_i[valid] = world @ e_i[2, :3] + e_i[2, 3]
             else:  # blobs: the depth of the true camera, a camera the depth does not follow
                 d_i[valid] = world @ view.extrinsic[2, :3] + view.extrinsic[2, 3]
@@ -214,7 +283,7 @@ def geometry_observation(capture, family: str, level: str, seed: int = 0) -> dic
             field = np.sign(rng.normal()) * ((xx - cx) ** 2 + (yy - cy) ** 2) / 2.0
         d_i = d_i * (1.0 + lv.view_scale * rng.normal()) * (1.0 + lv.depth_lowfreq * field)
         d_i = np.where(valid, d_i, 2.0 * float(np.median(d_i[valid])) if valid.any() else 1.0)
-        d_i, fly = _flying(rng, d_i, valid, lv.flying)
+        d_i, fly = flying_pixels(rng, d_i, valid, lv.flying)
         conf_i = np.where(valid, 8.0 + 4.0 * rng.random(d_i.shape), 1.0)
         conf_i[fly] = 1.2
         return d_i, conf_i, k_i, e_i
@@ -341,13 +410,30 @@ def write_official_layout(out_dir: str | Path, capture, geometry: dict, observat
         np.save(out / "uv" / f"{stem}_uv.npy", observation["uv"][i])
         np.save(out / "mask" / f"{stem}.npy", observation["mask"][i])
     np.savez(out / "vggt_pred.npz", **geometry)
-    np.savez(out / "truth.npz", vertices_gt=np.asarray(capture.vertices_gt), faces=np.asarray(capture.faces))
-    (out / "capture.json").write_text(json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n")
+    truth = {"vertices_gt": np.asarray(capture.vertices_gt), "faces": np.asarray(capture.faces)}
+    if capture.detail is not None:
+        truth["detail_mm"] = 1000.0 * np.asarray(capture.detail)
+    np.savez(out / "truth.npz", **truth)
+    (out / "capture.json").write_text(
+        json.dumps({**info, "views": capture.views, "pixel_centers": "half"}, indent=2) + "\n"
+    )
     return out
 
 
 def write_layout(out_dir: str | Path, capture, family: str, level: str, seed: int, shape_scale: float = 1.0) -> Path:
     """Write the capture's observations of ``family``/``level`` in the official layout (see the
     module doc). Returns the folder."""
-    info = {"family": family, "level": level, "seed": int(seed), "shape_scale": shape_scale, "magnitudes": asdict(FAMILIES[family][level])}
-    return write_official_layout(out_dir, capture, geometry_observation(capture, family, level, seed), uv_observation(capture, family, level, seed), info)
+    info = {
+        "family": family,
+        "level": level,
+        "seed": int(seed),
+        "shape_scale": shape_scale,
+        "magnitudes": asdict(FAMILIES[family][level]),
+    }
+    return write_official_layout(
+        out_dir,
+        capture,
+        geometry_observation(capture, family, level, seed),
+        uv_observation(capture, family, level, seed),
+        info,
+    )
