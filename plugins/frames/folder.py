@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import ClassVar, Union
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from vggtface.errors import UserError
 from vggtface.identity import files_identity, folder_identity, is_user_file
@@ -31,6 +31,13 @@ class FolderFramesParams(Params):
         ge=0,
         description="all images when there are at most this many, else this many spread evenly; 0 = all",
     )
+
+    @field_validator("views")
+    @classmethod
+    def _two_views_or_all(cls, value: int) -> int:
+        if value == 1:
+            raise ValueError("one view cannot be solved: give at least 2 (0 = all)")
+        return value
 
 
 def image_folder(value: Union[str, list[str]]) -> Path:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal, Union
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from vggtface.plugin import Params
 
@@ -24,6 +24,14 @@ class FramesParams(Params):
         "when there are at most this many, else this many spread evenly over the sorted names; 0 = all photos "
         "(a video then gives 16)",
     )
+
+    @field_validator("views")
+    @classmethod
+    def _two_views_or_all(cls, value: int) -> int:
+        if value == 1:
+            raise ValueError("one view cannot be solved: give at least 2 (0 = all)")
+        return value
+
     crop: Literal["center", "face"] = Field(
         default="center",
         description="center: the centre square (as the reference); face: a square around the detected face, "
