@@ -319,6 +319,7 @@ REFUSED = {  # name -> (args, what stderr names, env, prepare(ws, cap, case_dir)
                                      "runs only the tracks stage", None, None),
     "config is a directory": (["run", "CAP", "-w", "WS", "-c", "DIR/dir.toml"], "is a directory", None, _config_dir),
     "set without a parameter": (["run", "CAP", "-w", "WS", "--set", "solve.=1"], "names no parameter", None, None),
+    "one view": (["run", "CAP", "-w", "WS", "--set", "frames.views=1"], ("frames.views", "at least 2"), None, None),
     "malformed lock": (["run", "CAP", "-w", "WS", "--force", "texture"], "not one vggtface wrote", None,
                        _malformed_lock),
     "current.json escapes": (["inspect", "WS"], ("current.json", "damaged"), None, _escaping_current),

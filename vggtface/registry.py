@@ -216,7 +216,8 @@ def _format_validation(stage: str, plugin: Plugin, err: ValidationError) -> tupl
     if not first.get("loc"):  # a rule over several parameters: its message names them
         return f"Invalid parameters for the {stage} plugin '{plugin.name}': {msg.removeprefix('Value error, ')}.", None
     given = first.get("input")
-    message = f"Invalid value {_shown(given)} for {stage}.{loc} (plugin '{plugin.name}'): {msg}."
+    reason = msg.removeprefix("Value error, ")
+    message = f"Invalid value {_shown(given)} for {stage}.{loc} (plugin '{plugin.name}'): {reason}."
     return message, f"{stage}.{first['loc'][0]}"
 
 
