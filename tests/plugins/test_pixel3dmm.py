@@ -178,6 +178,7 @@ class _WritesAFile:
         return (open, (self.path, "w"))
 
 
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")  # torch on the hand-made pickle, not ours
 def test_a_pickle_that_would_run_code_is_refused_without_running_it(tmp_path):
     import torch
 
