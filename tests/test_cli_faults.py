@@ -554,6 +554,36 @@ def test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says(started)
     results(started, "test_stage_run_rebuilds_a_deleted_upstream_store_as_stage_list_says")
 
 
+@case("test_a_ground_truth_in_millimetres_is_warned_and_read_with_its_unit")
+def gt_unit(built: Built, case_dir: Path) -> None:
+    """inspect --gt with the capture's ground truth written in mm: a warning naming --gt-unit mm;
+    with --gt-unit mm the error picture is the one from the ground truth in metres (to rounding)."""
+    import trimesh
+
+    cap, done = built
+    gt_m = trimesh.load(cap / "ground_truth.ply", process=False)
+    gt_mm = case_dir / "gt_mm.ply"
+    trimesh.Trimesh(gt_m.vertices * 1000.0, gt_m.faces, process=False).export(gt_mm)
+    args = ["inspect", done, "solve", "--export"]
+    wrong = cli([*args, case_dir / "wrong", "--gt", gt_mm])
+    assert wrong.returncode == 0 and "--gt-unit mm" in wrong.stderr, wrong.stderr
+    metres = cli([*args, case_dir / "m", "--gt", cap / "ground_truth.ply"])
+    millimetres = cli([*args, case_dir / "mm", "--gt", gt_mm, "--gt-unit", "mm"])
+    assert metres.returncode == 0 and millimetres.returncode == 0 and "Warning" not in millimetres.stderr
+    import cv2
+    import numpy as np
+
+    pictures = {d: cv2.imread(str(next((case_dir / d).rglob("error_mm.png")))).astype(np.float64) for d in
+                ("m", "mm", "wrong")}
+    same = np.abs(pictures["m"] - pictures["mm"]).mean()
+    assert same < 0.01 < np.abs(pictures["m"] - pictures["wrong"]).mean(), same  # float32 rounding of the x1000 file
+    one_sentence(cli(["report", done, "-o", case_dir / "r.html", "--gt", gt_mm, "--gt-unit", "km"]), "--gt-unit km")
+
+
+def test_a_ground_truth_in_millimetres_is_warned_and_read_with_its_unit(started):
+    results(started, "test_a_ground_truth_in_millimetres_is_warned_and_read_with_its_unit")
+
+
 @case("test_a_bug_shows_its_traceback_and_asks_for_a_report")
 def bug(built: Built, case_dir: Path) -> None:
     cap, done = built

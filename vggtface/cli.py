@@ -466,6 +466,7 @@ def inspect(
         help="Ground-truth mesh with the template's vertices (e.g. a synth capture's ground_truth.ply): adds "
             "solve/error_mm.png.",
     ),
+    gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
 ) -> None:
     """Summaries of the artifacts (arrays, ranges, attrs, timings); --export writes PNG/PLY views."""
     ws = Workspace(workspace)
@@ -473,7 +474,7 @@ def inspect(
         raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
     if stage is not None:
         _stage_index(stage)
-    gt_vertices = _gt_vertices(gt)
+    gt_vertices = _gt_vertices(gt, gt_unit)
     from vggtface.inspection import summarize
 
     _echo(summarize(ws, stage))
@@ -484,16 +485,22 @@ def inspect(
         _echo(f"wrote {len(paths)} files to {export}")
 
 
-def _gt_vertices(gt: Optional[Path]):
-    """The vertices of a --gt mesh (or None); a missing or unreadable file is a user error."""
+def _gt_vertices(gt: Optional[Path], gt_unit: str = "m"):
+    """The vertices of a --gt mesh in metres (or None), read in ``gt_unit``; a missing or unreadable
+    file or an unknown unit is a user error, a size no face has is a warning (as in ``eval``)."""
     if gt is None:
         return None
+    from vggtface.evaluation import GT_UNITS, load_mesh, unit_warning
 
+    if gt_unit not in GT_UNITS:
+        raise UserError(f"--gt-unit {gt_unit}: give one of {', '.join(GT_UNITS)}.")
     if not gt.is_file():
         raise UserError(f"--gt file {gt} does not exist.")
-    from vggtface.evaluation import load_mesh
-
-    return load_mesh(gt)["vertices"]
+    vertices = load_mesh(gt)["vertices"]
+    warning = unit_warning(vertices, GT_UNITS[gt_unit])
+    if warning:
+        typer.echo(f"Warning: {warning}.", err=True)
+    return vertices * GT_UNITS[gt_unit]
 
 
 @app.command()
@@ -505,6 +512,7 @@ def report(
     gt: Optional[Path] = typer.Option(
         None, "--gt", help="Ground-truth mesh with the template's vertices: adds the error in mm."
     ),
+    gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
 ) -> None:
     """One self-contained HTML page: configuration, stages, warnings, convergence, overlays, renders, texture."""
     ws = Workspace(workspace)
@@ -516,7 +524,7 @@ def report(
         out = Path(str(workspace).removeprefix("file://")) / "report.html"
     from vggtface.report import write_report
 
-    info = write_report(ws, out, _gt_vertices(gt))
+    info = write_report(ws, out, _gt_vertices(gt, gt_unit))
     _echo(f"wrote {info['path']} ({info['bytes'] / 1e6:.2f} MB, {info['images']} images, {info['seconds']:.2f} s)")
 
 
