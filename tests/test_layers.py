@@ -29,13 +29,9 @@ TREES = {
 }
 """Source folder -> the installed package it becomes."""
 
-SHARED: dict[str, tuple[tuple[str, ...], str]] = {
-    "masks": (
-        ("pixel3dmm", "imports"),
-        "the face masks both uv plugins (pixel3dmm, the uv folder import) compute the same way",
-    ),
-}
-"""A plugin family other families may import: family -> (the importing families, the reason)."""
+SHARED: dict[str, tuple[tuple[str, ...], str]] = {}
+"""A plugin family other families may import: family -> (the importing families, the reason).
+Empty: what two families share lives in core (``vggtface/masks/`` for the uv plugins' face masks)."""
 
 RUNNER = (
     "vggtface.pipeline",
@@ -309,9 +305,9 @@ def test_the_check_finds_each_kind_of_wrong_import_and_a_cycle(tmp_path):
             "plugins/solve/__init__.py": "",
             "plugins/solve/problem.py": "from ..fusion.mean import x\n",  # another family (relative)
             "plugins/solve/start.py": "def g():\n    from vggtface.pipeline import fingerprint\n",  # the runner
-            "plugins/masks/__init__.py": "",
-            "plugins/pixel3dmm/__init__.py": "from vggtface.plugins.masks import choose\n",  # shared: allowed
-            "plugins/masks/choose.py": "",
+            "vggtface/masks/__init__.py": "",
+            "plugins/pixel3dmm/__init__.py": "from vggtface.masks import choose\n",  # core: allowed
+            "vggtface/masks/choose.py": "",
             "examples/median-fusion-plugin/vggtface_median_fusion/__init__.py": (
                 "from vggtface.plugins.fusion.mean import y\n"
             ),

@@ -18,9 +18,9 @@ from pydantic import Field
 from vggtface.errors import UserError
 from vggtface.identity import folder_identity
 from vggtface.plugin import Inputs, Plugin, Result, WeightFile
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_resources, mask_weights, view_stems
-from vggtface.plugins.masks.files import match_files, read_mask_folder
-from vggtface.plugins.masks.params import MaskParams
+from vggtface.masks.choose import make_masks, mask_availability, mask_resources, mask_weights, view_stems
+from vggtface.masks.files import match_files, read_mask_folder
+from vggtface.masks.params import MaskParams
 
 
 class FolderUVParams(MaskParams):

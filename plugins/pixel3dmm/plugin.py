@@ -17,8 +17,8 @@ from vggtface.errors import UserError
 from vggtface.identity import quick_identity
 from vggtface.model_cache import cached_model
 from vggtface.plugin import Inputs, Plugin, Result, WeightFile
-from vggtface.plugins.masks.choose import make_masks, mask_availability, mask_notice, mask_resources, mask_weights
-from vggtface.plugins.masks.params import MaskParams
+from vggtface.masks.choose import make_masks, mask_availability, mask_notice, mask_resources, mask_weights
+from vggtface.masks.params import MaskParams
 
 from .checkpoint import convert_to_safetensors
 from .ensemble import predict_uv

@@ -97,8 +97,8 @@ def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp
 
 def test_parser_without_bbox_scale_factor_is_called_without_it(doubles, monkeypatch):
     """Older pyfacer parsers take (images, data) only: the adapter must not pass the keyword."""
-    from vggtface.plugins.masks.choose import make_masks
-    from vggtface.plugins.masks.params import MaskParams
+    from vggtface.masks.choose import make_masks
+    from vggtface.masks.params import MaskParams
 
     facer, det, par = doubles
     original = facer.ParserDouble.forward

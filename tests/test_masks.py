@@ -10,11 +10,11 @@ import pytest
 from PIL import Image
 
 from vggtface.errors import UserError
-from vggtface.plugins.masks.choose import make_masks, view_stems
-from vggtface.plugins.masks.facer_parser import availability, best_face_per_image, normalise_by_max
-from vggtface.plugins.masks.files import read_mask_folder
-from vggtface.plugins.masks.labels import CELEBM_LABELS, keep_indices
-from vggtface.plugins.masks.params import MaskParams
+from vggtface.masks.choose import make_masks, view_stems
+from vggtface.masks.facer_parser import availability, best_face_per_image, normalise_by_max
+from vggtface.masks.files import read_mask_folder
+from vggtface.masks.labels import CELEBM_LABELS, keep_indices
+from vggtface.masks.params import MaskParams
 
 DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
 
@@ -85,7 +85,7 @@ def test_facer_adapter_against_double(facer_double):
 def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tmp_path, monkeypatch):
     import importlib.util
 
-    from vggtface.plugins.masks.choose import FALLBACK, mask_availability, mask_resources
+    from vggtface.masks.choose import FALLBACK, mask_availability, mask_resources
 
     imgs = np.random.default_rng(0).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
     fallback, _ = make_masks(MaskParams(mask=FALLBACK), imgs, [], 8, "cpu")
@@ -146,7 +146,7 @@ def test_view_stems():
 
 
 def test_ellipse_mask_formula_and_views_without_a_face():
-    from vggtface.plugins.masks.ellipse import DROP, HALF_HEIGHT, HALF_WIDTH, ellipse_mask, ellipse_masks
+    from vggtface.masks.ellipse import DROP, HALF_HEIGHT, HALF_WIDTH, ellipse_mask, ellipse_masks
 
     m = ellipse_mask((20.5, 10.0, 40.0), 100, 100)  # box x=20.5, y=10, side 40: centre (40.5, 30 + DROP * 40)
     row = int(30.0 + DROP * 40)
@@ -161,7 +161,7 @@ def test_ellipse_mask_formula_and_views_without_a_face():
 
 
 def test_ellipse_finds_the_face_of_a_real_frontal_photo(shared):
-    from vggtface.plugins.masks.ellipse import ellipse_masks
+    from vggtface.masks.ellipse import ellipse_masks
 
     photo = np.asarray(Image.open(shared("data", "nersemble_example1", "222200037.png")).convert("RGB"))
     h, w = photo.shape[:2]
