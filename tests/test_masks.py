@@ -16,7 +16,7 @@ from vggtface.masks.files import read_mask_folder
 from vggtface.masks.labels import CELEBM_LABELS, keep_indices
 from vggtface.masks.params import MaskParams
 
-DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
+DOUBLES = Path(__file__).resolve().parent / "doubles"
 
 
 def _purge(prefix: str) -> None:
