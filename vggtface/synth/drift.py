@@ -26,7 +26,15 @@ import numpy as np
 
 from vggtface.geometry import rotation_from_vector
 
-from .families import UV_PER_MM, face_uv_of_view, silhouette_distance, write_official_layout
+from .families import (
+    UV_PER_MM,
+    disk,
+    face_uv_of_view,
+    scatter_outliers,
+    silhouette_distance,
+    soft_mask,
+    write_official_layout,
+)
 from .views import TrueView, observe_views, scaled_focal, unit_scene
 
 @dataclass(frozen=True)
@@ -148,14 +156,12 @@ def drift_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
         for _ in range(lv.mirror if len(ys) else 0):
             j = rng.integers(len(ys))
             rad = rng.uniform(4, 9)
-            yy, xx = np.ogrid[:us, :us]
-            patch = ((yy - ys[j]) ** 2 + (xx - xs[j]) ** 2 <= rad * rad) & cov
+            patch = disk(cov.shape, ys[j], xs[j], rad) & cov
             uv_i[patch, 0] = 2 * uv_c[0] - uv_i[patch, 0]
-        iso = cov & (rng.random(cov.shape) < lv.isolated)
-        uv_i[iso] = lo + rng.random((int(iso.sum()), 2)) * (hi - lo)
+        scatter_outliers(uv_i, cov, rng, lv.isolated, lo, hi)
         uv_out[i] = np.clip(uv_i, 0, 1).astype(np.float32)
         sd = silhouette_distance(cov, size)
-        masks[i] = (1.0 / (1.0 + np.exp(-(sd + lv.mask_offset * rng.normal()) / 1.2))).astype(np.float32)
+        masks[i] = soft_mask(sd + lv.mask_offset * rng.normal(), 1.2)
     return {"uv": uv_out, "mask": masks}
 
 

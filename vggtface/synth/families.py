@@ -341,6 +341,37 @@ def silhouette_distance(coverage: np.ndarray, size: int) -> np.ndarray:
     return distance_transform_edt(m) - distance_transform_edt(~m)
 
 
+def disk(shape: tuple[int, int], y: float, x: float, radius: float) -> np.ndarray:
+    """Boolean [H,W]: the pixels within ``radius`` (px) of row ``y``, column ``x``."""
+    yy, xx = np.ogrid[: shape[0], : shape[1]]
+    return (yy - y) ** 2 + (xx - x) ** 2 <= radius * radius
+
+
+def shift_blobs(uv: np.ndarray, cov: np.ndarray, rng: np.random.Generator, count: int,
+                radius: tuple[float, float], shift: tuple[float, float]) -> None:
+    """Shift the UVs of ``count`` discs inside ``cov`` (radius uniform in ``radius`` px, a random
+    direction, magnitude uniform in ``shift`` UV units), in place: Pixel3DMM's patch outliers."""
+    ys, xs = np.nonzero(cov)
+    for _ in range(count if len(ys) else 0):
+        j = rng.integers(len(ys))
+        blob = disk(cov.shape, ys[j], xs[j], rng.uniform(*radius)) & cov
+        ang = rng.uniform(0, 2 * np.pi)
+        uv[blob] += rng.uniform(*shift) * np.array([np.cos(ang), np.sin(ang)])
+
+
+def scatter_outliers(uv: np.ndarray, cov: np.ndarray, rng: np.random.Generator, share: float,
+                     lo: np.ndarray, hi: np.ndarray) -> None:
+    """Replace a ``share`` of the UVs inside ``cov`` by uniform ones in the box [lo, hi], in place."""
+    iso = cov & (rng.random(cov.shape) < share)
+    uv[iso] = lo + rng.random((int(iso.sum()), 2)) * (hi - lo)
+
+
+def soft_mask(signed_distance: np.ndarray, softness: float) -> np.ndarray:
+    """Face mask in [0,1] (float32) from a signed distance to the silhouette (px, > 0 inside): a
+    logistic of ``softness`` px."""
+    return (1.0 / (1.0 + np.exp(-signed_distance / softness))).astype(np.float32)
+
+
 def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     """Pixel3DMM-like UV maps [V,512,512,2] (float32, [0,1]) and soft masks [V,518,518]."""
     from scipy.ndimage import gaussian_filter
@@ -375,23 +406,14 @@ def uv_observation(capture, family: str, level: str, seed: int = 0) -> dict[str,
         uv_i = uv_t + lv.uv_warp * UV_PER_MM * warp
         uv_i += 0.3 * UV_PER_MM * gaussian_filter(rng.normal(size=uv_i.shape), (1, 1, 0))
         # structured outliers: blobs whose UVs are shifted
-        ys, xs = np.nonzero(cov)
-        for _ in range(lv.blobs if len(ys) else 0):
-            j = rng.integers(len(ys))
-            rad = rng.uniform(3, 10)
-            yy, xx = np.ogrid[:us, :us]
-            blob = ((yy - ys[j]) ** 2 + (xx - xs[j]) ** 2 <= rad * rad) & cov
-            ang = rng.uniform(0, 2 * np.pi)
-            mag = rng.uniform(*lv.blob_shift)
-            uv_i[blob] += mag * np.array([np.cos(ang), np.sin(ang)])
-        iso = cov & (rng.random(cov.shape) < lv.isolated)
-        uv_i[iso] = lo_uv + rng.random((int(iso.sum()), 2)) * (hi_uv - lo_uv)
+        shift_blobs(uv_i, cov, rng, lv.blobs, (3, 10), lv.blob_shift)
+        scatter_outliers(uv_i, cov, rng, lv.isolated, lo_uv, hi_uv)
         uv_out[i] = np.clip(uv_i, 0.0, 1.0).astype(np.float32)
         # soft mask at the image resolution: the silhouette moved by a smooth field
         sd = silhouette_distance(cov, size)
         shift = gaussian_filter(rng.normal(size=(size, size)), 25)
         shift = lv.mask_shift * shift / max(float(shift.std()), 1e-12)
-        masks[i] = (1.0 / (1.0 + np.exp(-(sd + shift) / 0.8))).astype(np.float32)
+        masks[i] = soft_mask(sd + shift, 0.8)
     return {"uv": uv_out, "mask": masks}
 
 

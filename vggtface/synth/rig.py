@@ -34,7 +34,7 @@ import numpy as np
 from vggtface.geometry import look_at, rotation_from_vector, vertex_normals
 
 from .face import FaceFrame, hotspots
-from .families import face_uv_of_view, silhouette_distance, write_official_layout
+from .families import face_uv_of_view, scatter_outliers, silhouette_distance, soft_mask, write_official_layout
 from .selfie import uv_per_mm
 from .views import TrueView, observe_views, scaled_focal, unit_scene
 
@@ -278,11 +278,10 @@ def rig_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
                 slope = rng.uniform(-0.6, 0.6)
                 strand = (np.abs(gy - (top + slope * (gx - xs.mean()))) < rng.uniform(2.0, 4.0)) & cov
                 uv_i[strand] = lo + rng.random((int(strand.sum()), 2)) * (hi - lo)
-        iso = cov & (rng.random(cov.shape) < lv.isolated)
-        uv_i[iso] = lo + rng.random((int(iso.sum()), 2)) * (hi - lo)
+        scatter_outliers(uv_i, cov, rng, lv.isolated, lo, hi)
         uv_out[i] = np.clip(uv_i, 0.0, 1.0).astype(np.float32)
         sd = silhouette_distance(cov, size)
-        masks[i] = (1.0 / (1.0 + np.exp(-(sd - lv.mask_erode * abs(rng.normal())) / 0.9))).astype(np.float32)
+        masks[i] = soft_mask(sd - lv.mask_erode * abs(rng.normal()), 0.9)
     return {"uv": uv_out, "mask": masks}
 
 

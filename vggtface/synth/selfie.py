@@ -35,7 +35,16 @@ import numpy as np
 from vggtface.geometry import look_at, pixel_centers, rotation_from_vector, unproject_pixels, vertex_normals
 
 from .face import FaceFrame, hotspots
-from .families import face_uv_of_view, fit_camera, flying_pixels, silhouette_distance, write_official_layout
+from .families import (
+    face_uv_of_view,
+    fit_camera,
+    flying_pixels,
+    scatter_outliers,
+    shift_blobs,
+    silhouette_distance,
+    soft_mask,
+    write_official_layout,
+)
 from .fields import fourier_field, uv_field_lookup
 from .views import TrueView, observe_views, scaled_focal, unit_scene
 
@@ -297,21 +306,13 @@ def selfie_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
         noise = gaussian_filter(rng.normal(size=uv_t.shape), (1.0, 1.0, 0.0))
         noise *= lv.uv_noise_mm / max(float(noise.std()), 1e-12)
         uv_i = uv_t + per_mm * (gain[..., None] * (bias + warp) + noise)
-        ys, xs = np.nonzero(cov)
-        for _ in range(lv.blobs if len(ys) else 0):
-            j = rng.integers(len(ys))
-            rad = rng.uniform(3, 9)
-            gy, gx = np.ogrid[:us, :us]
-            blob = ((gy - ys[j]) ** 2 + (gx - xs[j]) ** 2 <= rad * rad) & cov
-            ang = rng.uniform(0, 2 * np.pi)
-            uv_i[blob] += rng.uniform(0.015, 0.04) * np.array([np.cos(ang), np.sin(ang)])
-        iso = cov & (rng.random(cov.shape) < lv.isolated)
-        uv_i[iso] = lo + rng.random((int(iso.sum()), 2)) * (hi - lo)
+        shift_blobs(uv_i, cov, rng, lv.blobs, (3, 9), (0.015, 0.04))
+        scatter_outliers(uv_i, cov, rng, lv.isolated, lo, hi)
         uv_out[i] = np.clip(uv_i, 0.0, 1.0).astype(np.float32)
         sd = silhouette_distance(cov, size)
         shift = gaussian_filter(rng.normal(size=(size, size)), 30)
         shift = lv.mask_shift * shift / max(float(shift.std()), 1e-12)
-        masks[i] = (1.0 / (1.0 + np.exp(-(sd + shift) / 1.0))).astype(np.float32)
+        masks[i] = soft_mask(sd + shift, 1.0)
     return {"uv": uv_out, "mask": masks}
 
 
