@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -30,3 +32,23 @@ def shared_path(*parts: str) -> Path:
 @pytest.fixture
 def shared():
     return shared_path
+
+
+def _purge(prefix: str) -> None:
+    for name in [m for m in sys.modules if m == prefix or m.startswith(prefix + ".")]:
+        del sys.modules[name]
+
+
+@pytest.fixture
+def facer_double(monkeypatch, tmp_path):
+    """The pyfacer TEST DOUBLE (tests/doubles/facer_package_double) importable as ``facer``, ahead
+    of a real pyfacer, and two weight-file stand-ins: yields (facer module, detector path, parser path)."""
+    monkeypatch.syspath_prepend(str(PROJECT_ROOT / "tests" / "doubles" / "facer_package_double"))
+    _purge("facer")
+    facer = importlib.import_module("facer")
+    facer.ParserDouble.scales.clear()
+    det, par = tmp_path / "det.pth", tmp_path / "par.pt"
+    det.write_bytes(b"detector weights stand-in")
+    par.write_bytes(b"parser weights stand-in")
+    yield facer, str(det), str(par)
+    _purge("facer")

@@ -8,12 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-from PIL import Image
-
 from vggtface.artifacts import Workspace
 from vggtface.demo import make_synthetic_capture
 from vggtface.synth import geometry_observation, load_capture, uv_observation
+from vggtface.synth.families import write_official_layout
 
 PROBE = """
 import json, sys
@@ -27,17 +25,10 @@ json.dump({"code": code, "modules": sorted(sys.modules)}, open(sys.argv[1], "w")
 
 
 def _layout(tmp_path: Path) -> Path:
+    """The official layout of a 4-view synthetic capture (half-pixel centres, ``vggt_pred.npz``)."""
     cap = load_capture(make_synthetic_capture(tmp_path / "cap", template="procedural", views=4, seed=2, size=160))
-    root = tmp_path / "official"
-    for sub in ("mv_image", "uv", "mask"):
-        (root / sub).mkdir(parents=True)
-    geo, uv = geometry_observation(cap, "none", 0), uv_observation(cap, "none", 0)
-    for i in range(cap.views):
-        Image.fromarray(cap.images[i]).save(root / "mv_image" / f"v{i}.png")
-        np.save(root / "uv" / f"v{i}_uv.npy", uv["uv"][i])
-        np.save(root / "mask" / f"v{i}.npy", uv["mask"][i])
-    np.savez(root / "vggt.npz", depth=geo["depth"], extrinsic=geo["extrinsic"], intrinsic=geo["intrinsic"])
-    return root
+    geo = {k: v for k, v in geometry_observation(cap, "none", 0).items() if k in ("depth", "extrinsic", "intrinsic")}
+    return write_official_layout(tmp_path / "official", cap, geo, uv_observation(cap, "none", 0), {})
 
 
 def test_an_import_only_run_never_imports_torch(tmp_path):
@@ -55,7 +46,7 @@ def test_an_import_only_run_never_imports_torch(tmp_path):
         "--set",
         "geometry=npz",
         "--set",
-        f"geometry.path={root / 'vggt.npz'}",
+        f"geometry.path={root / 'vggt_pred.npz'}",
         "--set",
         "geometry.pixel_centers=half",
         "--set",

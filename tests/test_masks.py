@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,28 +14,6 @@ from vggtface.masks.facer_parser import availability, best_face_per_image, norma
 from vggtface.masks.files import read_mask_folder
 from vggtface.masks.labels import CELEBM_LABELS, keep_indices
 from vggtface.masks.params import MaskParams
-
-DOUBLES = Path(__file__).resolve().parent / "doubles"
-
-
-def _purge(prefix: str) -> None:
-    for name in [m for m in sys.modules if m == prefix or m.startswith(prefix + ".")]:
-        del sys.modules[name]
-
-
-@pytest.fixture
-def facer_double(monkeypatch, tmp_path):
-    import importlib
-
-    monkeypatch.syspath_prepend(str(DOUBLES / "facer_package_double"))
-    _purge("facer")
-    mod = importlib.import_module("facer")
-    mod.ParserDouble.scales.clear()
-    det, par = tmp_path / "det.pth", tmp_path / "par.pt"
-    det.write_bytes(b"detector weights stand-in")
-    par.write_bytes(b"parser weights stand-in")
-    yield mod, str(det), str(par)
-    _purge("facer")
 
 
 def test_kept_classes_follow_celebm_label_order():

@@ -15,27 +15,17 @@ def capture(tmp_path_factory):
     return synth_capture(tmp_path_factory.mktemp("synth") / "capture")
 
 
+def _run_to_the_solve(capture, ws) -> int:
+    """``vggtface run`` with the oracle backbone and UV up to the solve, in this process."""
+    oracles = ["--set", "geometry=oracle", "--set", "uv=oracle"]
+    return main(["run", str(capture), "-w", str(ws), *oracles, "--until", "solve"])
+
+
 def test_no_progress_output_when_not_a_tty(capsys, capture, tmp_path, monkeypatch):
     monkeypatch.delenv("VGGTFACE_PROGRESS", raising=False)
     monkeypatch.delenv("VGGTFACE_QUIET", raising=False)
     capsys.readouterr()
-    assert (
-        main(
-            [
-                "run",
-                str(capture),
-                "-w",
-                str(tmp_path / "ws"),
-                "--set",
-                "geometry=oracle",
-                "--set",
-                "uv=oracle",
-                "--until",
-                "solve",
-            ]
-        )
-        == 0
-    )
+    assert _run_to_the_solve(capture, tmp_path / "ws") == 0
     err = capsys.readouterr().err  # pytest's capture is not a TTY
     assert "━" not in err and "\x1b[" not in err and "running ..." not in err, err
 
@@ -63,22 +53,6 @@ def test_progress_bars_advance_on_a_forced_stream(capsys, capture, tmp_path, mon
     uv = predict_uv(lambda x: torch.zeros(x.shape[0], 1, 2, 8, 8), np.zeros((5, 8, 8, 3), np.float32), batch_size=2)
     err = capsys.readouterr().err
     assert uv.shape == (5, 8, 8, 2) and "uv: Pixel3DMM (images)" in err and "4/5" in err and "5/5" in err
-    assert (
-        main(
-            [
-                "run",
-                str(capture),
-                "-w",
-                str(tmp_path / "ws"),
-                "--set",
-                "geometry=oracle",
-                "--set",
-                "uv=oracle",
-                "--until",
-                "solve",
-            ]
-        )
-        == 0
-    )
+    assert _run_to_the_solve(capture, tmp_path / "ws") == 0
     err = capsys.readouterr().err
     assert "frames: reading photos" in err and "3/3" in err and "solve: rounds" in err

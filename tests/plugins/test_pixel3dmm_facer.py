@@ -4,12 +4,7 @@ parser without ``bbox_scale_factor``: the UV network from a small random checkpo
 
 from __future__ import annotations
 
-import importlib
-import sys
-from pathlib import Path
-
 import numpy as np
-import pytest
 
 from vggtface.plugins.pixel3dmm.plugin import Pixel3DMMUV
 from vggtface.plugins.pixel3dmm.preprocess import network_input
@@ -17,27 +12,7 @@ from vggtface.stages.uv import CONTRACT
 
 from tests.pixel3dmm_support import write_tiny_checkpoint
 
-DOUBLES = Path(__file__).resolve().parents[1] / "doubles"
 KEPT = [2, 6, 7, 10, 11, 12, 13]  # face, brows, nose, mouth, lips in CelebAMask-HQ order
-
-
-def _purge(prefix: str) -> None:
-    for name in [m for m in sys.modules if m == prefix or m.startswith(prefix + ".")]:
-        del sys.modules[name]
-
-
-@pytest.fixture
-def doubles(monkeypatch, tmp_path):
-    """The facer double importable (before a real pyfacer); weight stand-ins; returns (facer module, det, par)."""
-    monkeypatch.syspath_prepend(str(DOUBLES / "facer_package_double"))
-    _purge("facer")
-    facer = importlib.import_module("facer")
-    facer.ParserDouble.scales.clear()
-    det, par = tmp_path / "det.pth", tmp_path / "par.pt"
-    det.write_bytes(b"detector weights stand-in")
-    par.write_bytes(b"parser weights stand-in")
-    yield facer, str(det), str(par)
-    _purge("facer")
 
 
 def _facer_mask(facer, size: int) -> np.ndarray:
@@ -60,13 +35,13 @@ class _Frames:
         return self._images.shape
 
 
-def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp_path, monkeypatch):
+def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(facer_double, tmp_path, monkeypatch):
     import torch
 
     from vggtface.plugins.pixel3dmm.ensemble import ensemble_uv, to_unit_range
     from vggtface.plugins.pixel3dmm.loader import load_network
 
-    facer, det, par = doubles
+    facer, det, par = facer_double
     ckpt = write_tiny_checkpoint(tmp_path / "uv.ckpt", seed=2)
     monkeypatch.setenv("PIXEL3DMM_UV_CKPT", str(ckpt))
     imgs = np.random.default_rng(5).integers(60, 256, (3, 40, 40, 3), dtype=np.uint8)
@@ -95,12 +70,12 @@ def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(doubles, tmp
     assert facer.ParserDouble.scales == [params.facer_bbox_scale]
 
 
-def test_parser_without_bbox_scale_factor_is_called_without_it(doubles, monkeypatch):
+def test_parser_without_bbox_scale_factor_is_called_without_it(facer_double, monkeypatch):
     """Older pyfacer parsers take (images, data) only: the adapter must not pass the keyword."""
     from vggtface.masks.choose import make_masks
     from vggtface.masks.params import MaskParams
 
-    facer, det, par = doubles
+    facer, det, par = facer_double
     original = facer.ParserDouble.forward
 
     def forward(self, images, data):  # no bbox_scale_factor
