@@ -173,7 +173,7 @@ def test_the_reported_focal_lags_behind_the_zoom(surface):
     log_f = np.log(cap.intrinsic[:, 0, 0])
     change = np.concatenate([[0.0], log_f[:-1] - log_f[1:]])
     lag = np.polyfit(change, ratio - ratio.mean(), 1)[0]
-    assert abs(lag - PHONE_LEVELS["typical"].focal_lag) < 0.25
+    assert abs(lag - PHONE_LEVELS["typical"].focal_lag) < 0.12
 
 
 def test_layout_has_the_official_files_blurred_images_and_the_detail(tmp_path, capture):

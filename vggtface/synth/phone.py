@@ -96,7 +96,7 @@ PHONE_LEVELS = {
         detail_mm=1.0,
         flatten=0.08,
         focal_common=0.04,
-        focal_lag=0.35,
+        focal_lag=0.25,
         focal_view=0.015,
         path_mm=3.0,
         roll_err_deg=0.3,
@@ -123,7 +123,7 @@ PHONE_LEVELS = {
         detail_mm=1.5,
         flatten=0.14,
         focal_common=0.06,
-        focal_lag=0.5,
+        focal_lag=0.35,
         focal_view=0.025,
         path_mm=5.0,
         roll_err_deg=0.5,
@@ -150,8 +150,10 @@ REGIONS = ("forehead", "right_eye", "left_eye", "nose", "right_cheek", "left_che
 """The soft regions of the UV atlas that carry their own bias (right/left: of the image of a frontal view)."""
 
 
-def _rng(level: str, seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream, 0x9407E, 3 * len(level) + 1])
+def _rng(level: str, seed: int, stream: int, views: int) -> np.random.Generator:
+    """The generator of one stream of a capture's observations: each case of a family (its
+    number of views) draws its own biases."""
+    return np.random.default_rng([int(seed), stream, 0x9407E, 3 * len(level) + 1, int(views)])
 
 
 def phone_cameras(level: str):
@@ -242,7 +244,7 @@ def _motion(capture, level: str, seed: int) -> dict[int, tuple[np.ndarray, float
     """The motion-blurred views: view -> (unit image direction (x, y) of the blur, length px at
     518 px). The direction is the image motion of the camera's path there."""
     lv = PHONE_LEVELS[level]
-    rng = _rng(level, seed, 4)
+    rng = _rng(level, seed, 4, capture.views)
     v = capture.views
     e = np.asarray(capture.extrinsic, dtype=np.float64)
     centres = np.stack([-x[:, :3].T @ x[:, 3] for x in e])
@@ -289,7 +291,7 @@ def phone_geometry(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     from scipy.ndimage import distance_transform_edt
 
     lv = PHONE_LEVELS[level]
-    rng = _rng(level, seed, 1)
+    rng = _rng(level, seed, 1, capture.views)
     e_gt = np.asarray(capture.extrinsic, dtype=np.float64)
     v = capture.views
     centre = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
@@ -357,7 +359,7 @@ def region_bias(capture, level: str, seed: int, uv: np.ndarray) -> np.ndarray:
     """The view-consistent part of the UV error at true UVs ``uv`` [...,2] (UV units): a soft
     partition of the atlas into :data:`REGIONS`, each with its own shift and linear scale."""
     lv = PHONE_LEVELS[level]
-    rng = _rng(level, seed, 3)
+    rng = _rng(level, seed, 3, capture.views)
     per_mm = uv_per_mm(capture)
     c = region_centres(capture)
     k = len(c)
@@ -398,7 +400,7 @@ def yaw_bias(capture, level: str, seed: int, uv: np.ndarray, yaw_deg: float) -> 
     """The part of the UV error [...,2] (UV units) that depends on the viewing angle only: a
     shift of ``uv_yaw_mm`` x sin(yaw) / sin(30 deg), growing across the face along u."""
     lv = PHONE_LEVELS[level]
-    rng = _rng(level, seed, 5)
+    rng = _rng(level, seed, 5, capture.views)
     per_mm = uv_per_mm(capture)
     tilt = np.deg2rad(rng.normal(0.0, 15.0))
     face_u = np.asarray(capture.uvs, dtype=np.float64)[:, 0]
@@ -413,7 +415,7 @@ def phone_uv(capture, level: str, seed: int = 0) -> dict[str, np.ndarray]:
     from scipy.ndimage import gaussian_filter
 
     lv = PHONE_LEVELS[level]
-    rng = _rng(level, seed, 2)
+    rng = _rng(level, seed, 2, capture.views)
     v, us, size = capture.views, capture.uv_size, capture.size
     face_uv = np.asarray(capture.uvs, dtype=np.float64)
     lo, hi = face_uv.min(0), face_uv.max(0)
