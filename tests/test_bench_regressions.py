@@ -55,3 +55,27 @@ def test_baseline_overrides_reach_the_solver(tmp_path):
     out = time_check(problem, tmp_path, None, sets, rounds=1, repeat=1)
     assert out["iterations"]["baseline"][0] <= 2 < out["iterations"]["default"][0]
     assert any("without converging" in w for w in out["warnings"]["baseline"]) and out["warnings"]["default"] == []
+
+
+def test_the_checks_leave_the_held_out_family_out_unless_named(tmp_path, monkeypatch, capsys):
+    from vggtface.bench import regressions
+
+    seen = []
+
+    def build_family_case(family, name, *args):
+        seen.append(family)
+        return (None, None, None, None, {})
+
+    def run_solver(label, *args):
+        return {"chamfer_mean_mm": 1.0, "per_vertex_mm": 1.0, "warnings": []}
+
+    monkeypatch.setattr(regressions, "build_family_case", build_family_case)
+    monkeypatch.setattr(regressions, "build_case", lambda name, *args: build_family_case("classic", name))
+    monkeypatch.setattr(regressions, "run_solver", run_solver)
+    argv = ["--workdir", str(tmp_path), "--checks", "fusion"]
+    assert regressions.main(argv) == 0
+    assert "phone" not in seen and {"classic", "selfie", "rig", "drift"} <= set(seen)
+    seen.clear()
+    assert regressions.main([*argv, "--family", "phone"]) == 0
+    assert set(seen) == {"phone"}
+    assert "| phone |" in capsys.readouterr().out

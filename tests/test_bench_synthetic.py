@@ -290,3 +290,38 @@ def test_the_bench_counts_the_mesh_stages_fold_warning_on_the_evaluated_faces():
     ]
     summary = {(r["family"], r["solver"]): r for r in family_summary(rows)}
     assert summary[("a", "s")]["fold_warned"] == 1 and summary[("a", "alternating")]["fold_warned"] == 0
+
+
+def test_the_held_out_family_runs_only_when_named(tmp_path, monkeypatch, capsys):
+    """A run without --family covers every family but the held-out one (no choice sees it); naming it runs it;
+    a cached phone capture of another generator version is written again."""
+    import json
+
+    from vggtface.bench import synthetic
+    from vggtface.synth.phone import GENERATOR
+
+    assert synthetic.HELD_OUT == "phone" and "phone" in synthetic.FAMILIES
+    assert synthetic.HELD_OUT not in synthetic.CHOICE_FAMILIES and "rig" in synthetic.CHOICE_FAMILIES
+    quick = next(iter(synthetic.quick_cases().values()))
+    prepared = []
+
+    def build_family_case(family, name, *args):
+        prepared.append(family)
+        return quick
+
+    monkeypatch.setattr(synthetic, "build_family_case", build_family_case)
+    args = ["--cases", "typical-4", "--solvers", "none", "--samples", "300", "--workdir", str(tmp_path)]
+    assert synthetic.main(args) == 0
+    assert prepared == ["selfie", "rig"]
+    prepared.clear()
+    assert synthetic.main([*args, "--family", "phone"]) == 0
+    assert prepared == ["phone"]
+    capsys.readouterr()
+
+    d = tmp_path / "cached"
+    d.mkdir()
+    magnitudes = synthetic._magnitudes("phone", "hard")
+    (d / "capture.json").write_text(json.dumps({"magnitudes": magnitudes, "generator": GENERATOR}))
+    assert not synthetic._stale(d, "phone", "hard") and synthetic._stale(d, "phone", "typical")
+    (d / "capture.json").write_text(json.dumps({"magnitudes": magnitudes, "generator": "phone/0"}))
+    assert synthetic._stale(d, "phone", "hard")

@@ -14,7 +14,8 @@
    (target: no warning, at most 1.10x).
 4. **Level none**: the default solve's per-vertex error on ``classic`` none-16 (target: at most
    0.3 mm).
-The cases are the benchmark's (``vggtface bench synthetic``), cached in ``--workdir``.
+The cases are the benchmark's (``vggtface bench synthetic``), cached in ``--workdir``; like it, checks
+2-3 leave out the held-out family (``synthetic.HELD_OUT``) unless ``--family`` names it.
 """
 
 from __future__ import annotations
@@ -34,7 +35,17 @@ import numpy as np
 
 from vggtface.stages import DEFAULT_PLUGINS
 
-from .synthetic import CASES, FAMILIES, FAMILY_CASES, REFERENCE_TRACKS, build_case, build_family_case, run_solver
+from .synthetic import (
+    CASES,
+    CHOICE_FAMILIES,
+    FAMILIES,
+    FAMILY_CASES,
+    HELD_OUT,
+    REFERENCE_TRACKS,
+    build_case,
+    build_family_case,
+    run_solver,
+)
 
 BASELINE_REV = "0027015"
 """The revision whose default solve the time budget is measured against (main before issue 25)."""
@@ -182,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=None,
         choices=FAMILIES,
-        help="families of checks 2-3 (default: all)",
+        help=f"families of checks 2-3 (default: all but the held-out {HELD_OUT}, which runs only when named)",
     )
     ap.add_argument(
         "--checks", nargs="*", default=["time", "fusion", "paper", "none"], choices=["time", "fusion", "paper", "none"]
@@ -212,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     template = args.template or os.environ.get("VGGTFACE_TEMPLATE")
     default = DEFAULT_PLUGINS["solve"]
     rev = None if str(args.baseline_rev).lower() == "none" else args.baseline_rev
-    families = list(args.families or FAMILIES)
+    families = list(args.families or CHOICE_FAMILIES)
     result: dict[str, Any] = {"default_solver": default}
     ok = True
 

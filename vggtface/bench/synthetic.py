@@ -46,6 +46,8 @@ from vggtface.synth.capture import load_capture, make_capture, write_capture
 from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
 from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
 from vggtface.synth.families import write_layout
+from vggtface.synth.phone import GENERATOR as PHONE_GENERATOR
+from vggtface.synth.phone import PHONE_LEVELS, phone_cameras, phone_detail, write_phone_layout
 from vggtface.synth.problems import make_case
 from vggtface.synth.rig import GENERATOR as RIG_GENERATOR
 from vggtface.synth.rig import RIG_LEVELS, rig_cameras, rig_detail, write_rig_layout
@@ -300,23 +302,35 @@ FAMILY_CASES["rig"] = {
     "hard-9": ("hard", 9, 1.0),
     "typical-14-shape1.5": ("typical", 14, 1.5),
 }
+FAMILY_CASES["phone"] = {
+    "typical-5": ("typical", 5, 1.0),
+    "typical-4": ("typical", 4, 1.0),
+    "hard-6": ("hard", 6, 1.0),
+    "typical-8-shape1.5": ("typical", 8, 1.5),
+}
 FAMILIES = ("classic", *FAMILY_CASES)
 DETAIL_MM = 0.3
 """A vertex the person-specific detail moved farther than this (mm) is in the ``detail`` group."""
-HELD_OUT = "rig"
-"""The family kept out of every choice of the defaults, to report them (``drift`` was kept out
-of the choices before ``selfie`` and ``rig`` were written)."""
+HELD_OUT = "phone"
+"""The family kept out of every choice of the defaults, to report them: not run unless named
+(``--family phone``) and never one of the families ``--variants`` chooses on. (``drift`` was
+kept out of the choices before ``selfie`` and ``rig`` were written; ``rig`` until issue 25's
+second round, when it joined the choices and ``phone`` was written to be kept out.)"""
+CHOICE_FAMILIES = tuple(f for f in FAMILIES if f != HELD_OUT)
+"""The families a run covers by default: every family but the held-out one."""
 
 # family -> (capture geometry, person detail, writer, generator version) of the families with their own captures
 OWN_CAPTURES = {
     "selfie": (selfie_cameras, selfie_detail, write_selfie_layout, SELFIE_GENERATOR),
     "rig": (rig_cameras, rig_detail, write_rig_layout, RIG_GENERATOR),
+    "phone": (phone_cameras, phone_detail, write_phone_layout, PHONE_GENERATOR),
 }
 
 
 def _magnitudes(family: str, level: str) -> dict:
     """The magnitudes of a layout family's level as its capture.json records them."""
-    table = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS}.get(family) or LAYOUT_LEVELS[family]
+    own = {"drift": DRIFT_LEVELS, "selfie": SELFIE_LEVELS, "rig": RIG_LEVELS, "phone": PHONE_LEVELS}
+    table = own.get(family) or LAYOUT_LEVELS[family]
     return json.loads(json.dumps(asdict(table[level])))
 
 
@@ -679,7 +693,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         action="append",
         default=None,
         choices=FAMILIES,
-        help=f"noise families (repeatable; default: all of {', '.join(FAMILIES)})",
+        help=f"noise families (repeatable; default: {', '.join(CHOICE_FAMILIES)}; the held-out {HELD_OUT} "
+        "only when named)",
     )
     ap.add_argument(
         "--cases",
@@ -767,7 +782,7 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         return 2
     if args.variants:
         solvers += [v for v in VARIANTS if v not in solvers]
-    families = list(args.families or FAMILIES)
+    families = list(args.families or CHOICE_FAMILIES)
     problem_with_sets = check_overrides(overrides, solvers, tuple(families) if not args.quick else ())
     if problem_with_sets:
         print(problem_with_sets, file=sys.stderr)
