@@ -1,5 +1,5 @@
-"""The solver benchmark's ``drift`` family: a third independent observation model, kept out of the
-choice of the solver defaults and used only to report them.
+"""The solver benchmark's ``drift`` family: a third independent observation model, one of the
+families the solver defaults are chosen on.
 
 What goes wrong here, unlike ``classic``, ``bend`` and ``blobs``:
 - backbone: each view's whole point cloud is off by a small rigid *orbit* about the face

@@ -2,9 +2,9 @@
 Pixel3DMM-like UV network report, written in the official VGGTFace input layout.
 
 ``vggtface.synth.noise`` (family ``classic``) is the model the defaults were first tuned on;
-``vggtface.synth.drift`` is the family kept out of every choice. The two generators here were written separately, with
-other error structures, so that a
-default chosen on some families can be reported on one that took no part in the choice. Both
+the family kept out of every choice is ``vggtface.bench.synthetic.HELD_OUT``. The two generators
+here were written separately, with other error structures, so that a default chosen on some
+families can be reported on one that took no part in the choice. Both
 start from the same ground-truth render (``vggtface.synth.capture``: depth, UV, coverage and
 shaded images of a person-specific FLAME face) and differ in what goes wrong (the per-view loop:
 ``vggtface.synth.views``):

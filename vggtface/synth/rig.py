@@ -1,6 +1,7 @@
 """The benchmark's ``rig`` family: separate cameras with different lenses on a narrow rig, a UV
 network whose face template disagrees with the person's in the same way in every view, and
-localised person-specific features. Kept out of every choice (the held-out family).
+localised person-specific features. One of the families the defaults are chosen on (the held-out
+family is ``vggtface.bench.synthetic.HELD_OUT``).
 
 What goes wrong, and how it differs from the other families:
 - capture: ``lenses`` cameras of different focal lengths (wide, normal, tele: about 700, 1000
