@@ -9,7 +9,7 @@ What goes wrong, and how it differs from the other families:
   ``distance`` (0.25-0.45 m: the arm pulled in or out while sweeping) and the phone rolled by
   up to ``roll_deg``. The phone's auto-framing zoom follows the distance with a lag (a fifth
   of the sweep) and steps once by ``zoom_step`` (in as the phone moves away), so the focal
-  length differs between frames (about 500-1150 px at 518 px) and the face fills ``fill`` of
+  length differs between frames (about 450-1150 px at 518 px) and the face fills ``fill`` of
   the frame only roughly; 4-8 views;
 - person: the usual smooth change plus sharp-edged detail around the mouth and the jaw: fuller
   lips (a plateau ``detail_mm`` high over the lips whose border rises within 1 mm), two
