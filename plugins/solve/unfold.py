@@ -21,9 +21,6 @@ from vggtface.geometry import vertex_normals
 
 from .laplacian import adjacency, aligned_template
 
-DISPLACEMENT = False
-WORST_ONLY = False
-
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalised face normals [F,3] (the cross product of two edges, by the faces' winding)."""
@@ -68,21 +65,10 @@ def unfold(
     moved = np.zeros(n, bool)
     done = 0
     while folded.any() and done < passes:
-        if DISPLACEMENT:
-            d = p - aligned
-            centre = aligned + (ring @ d) / np.maximum(degree, 1)[:, None]
-        else:
-            centre = (ring @ p) / np.maximum(degree, 1)[:, None]
-            centre[on_rim] = ((rim @ p) / np.maximum(rim_degree, 1)[:, None])[on_rim]
+        centre = (ring @ p) / np.maximum(degree, 1)[:, None]
+        centre[on_rim] = ((rim @ p) / np.maximum(rim_degree, 1)[:, None])[on_rim]
         sel = np.zeros(n, bool)
-        if WORST_ONLY:
-            off = centre - p
-            off -= np.einsum("ij,ij->i", off, normals)[:, None] * normals
-            far = np.linalg.norm(off, axis=1)
-            bad = f[folded]
-            sel[bad[np.arange(len(bad)), np.argmax(far[bad], axis=1)]] = True
-        else:
-            sel[f[folded].ravel()] = True
+        sel[f[folded].ravel()] = True
         step = centre[sel] - p[sel]
         step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
         p[sel] += step
