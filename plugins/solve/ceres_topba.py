@@ -55,6 +55,11 @@ class CeresTopBAParams(TopBAParams, TrustRegionParams):
         description="iterative linear solvers: each step's linear solve stops when its residual has fallen by this "
         "factor (Ceres eta)",
     )
+    points_first: bool = Field(
+        False,
+        description="first solve the points alone with every camera held, then everything from there (the guard's "
+        "fallback when a view is left behind: a start far from the template cannot drag the cameras)",
+    )
 
     @model_validator(mode="after")
     def _iterative_needs_lm(self) -> "CeresTopBAParams":
@@ -152,11 +157,13 @@ class LaplacianBlocks:
         return out
 
 
-def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
-    """A rounds backend: reprojection (C++) + batched Laplacian (Python) + focal prior, pyceres."""
+def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams, hold_cameras: bool = False):
+    """A rounds backend: reprojection (C++) + batched Laplacian (Python) + focal prior, pyceres;
+    ``hold_cameras``: the points alone (every camera constant). Its ``holding_cameras`` attribute is
+    that points-only backend (``points_first``)."""
 
     def solve(obj: Objective, pts, ext, intr):
-        bundle = build_bundle(obj, pts, ext, intr, image_size)
+        bundle = build_bundle(obj, pts, ext, intr, image_size, hold_cameras)
         terms = LaplacianBlocks(bundle, obj, pts, params.block_size) if obj.lap is not None else None
         with blas_threads(1):
             options = solver_options(
@@ -167,8 +174,12 @@ def topba_backend(image_size: tuple[int, int], params: CeresTopBAParams):
         if terms is not None:
             out = terms.points(out)
         e, k = bundle.cameras(ext, intr)
+        if hold_cameras:
+            e, k = ext, intr
         return out, e, k, info
 
+    if not hold_cameras:
+        solve.holding_cameras = topba_backend(image_size, params, True)
     return solve
 
 
@@ -181,7 +192,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "6"  # 6: the refinement after the solve (surface term, unfold), lam 1.5
+    version = "7"  # 7: a view left behind is degenerate, the points-first fallback; 6: the refinement, lam 1.5
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 

@@ -64,11 +64,17 @@ class CeresBundle:
 
 
 def build_bundle(
-    objective, points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, image_size: tuple[int, int]
+    objective,
+    points: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    image_size: tuple[int, int],
+    hold_cameras: bool = False,
 ) -> CeresBundle:
     """Build the reconstruction and the Ceres problem of an Objective's reprojection terms (and
     its focal prior). A vertex enters the BA with its used tracks (at least two); views with
-    none are left out. The Laplacian term is added by the caller (ceres_topba).
+    none are left out. The Laplacian term is added by the caller (ceres_topba). ``hold_cameras``:
+    every pose and focal constant, only the points move.
     """
     import pycolmap
     import pyceres
@@ -119,7 +125,7 @@ def build_bundle(
 
     opts = pycolmap.BundleAdjustmentOptions()
     opts.print_summary = False
-    opts.refine_focal_length = bool(objective.refine_focal)
+    opts.refine_focal_length = bool(objective.refine_focal) and not hold_cameras
     opts.refine_principal_point = False
     opts.refine_extra_params = False
     opts.ceres.loss_function_type = {
@@ -132,11 +138,15 @@ def build_bundle(
     config = pycolmap.BundleAdjustmentConfig()
     for i in np.flatnonzero(active):
         config.add_image(int(i + 1))
-    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    if hold_cameras:
+        for i in np.flatnonzero(active):
+            config.set_constant_rig_from_world_pose(rec.images[int(i + 1)].frame_id)
+    else:
+        config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     problem = adjuster.problem
     bundle = CeresBundle(rec, adjuster, problem, point_ids, camera_ids, active, objective.focal0)
-    if objective.refine_focal and objective.focal_bound > 0:
+    if objective.refine_focal and objective.focal_bound > 0 and not hold_cameras:
         # the focal stays within focal_bound of the backbone's: the focal/distance valley, in
         # which a positions-Laplacian wins by shrinking the face, is closed beyond it
         for g in objective.prior_groups():
@@ -147,7 +157,7 @@ def build_bundle(
                     continue
                 problem.set_parameter_lower_bound(cam.params, 0, f0 * (1.0 - objective.focal_bound))
                 problem.set_parameter_upper_bound(cam.params, 0, f0 * (1.0 + objective.focal_bound))
-    if objective.focal_prior > 0 and objective.refine_focal:
+    if objective.focal_prior > 0 and objective.refine_focal and not hold_cameras:
         for g in objective.prior_groups():
             cam = rec.cameras[int(camera_ids[g[0]])]
             f0, sigma = objective.prior_sigma(g)

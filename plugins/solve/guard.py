@@ -10,13 +10,19 @@ A solution is degenerate when
   the start's in the world frame (view 0's camera), cameras and points together (a
   redescending loss lets a positions-Laplacian shrink everything towards view 0 while the
   tracks of the views it leaves behind stop costing);
+- the mesh's size in one view's image changed by more than 1.5x (``SIZE_RATIO_LIMIT``): the RMS
+  radius of the points over their distance from that view's camera centre, after / before,
+  for each active view (its tracks pin that apparent size; the scene drawn towards the other
+  cameras leaves one view, often view 0 whose camera is the gauge, seeing a shrunken face);
 - a focal moved ``focal_bound`` (relative) from its start or more: the backbone's focal of its
   view, or their median for one shared focal (the Ceres solvers hold it within that bound, so
   reaching the bound is the sign; a held focal cannot move);
 - the minimiser stopped without converging (Ceres NO_CONVERGENCE, iteration cap).
-Then the solve runs again with the focal held at the backbone's (which closes the valley), and
-if that is degenerate too, also with a squared loss (a redescending loss such as Cauchy lets a
-positions-Laplacian collapse the mesh, since the data term saturates). If both fail, the
+Then the solve runs again with the focal held at the backbone's (which closes the valley); if
+that is degenerate too (or the focal was held already), with the points solved first with every
+camera held (``points_first``, where the solver has it: a start far from the template then
+cannot drag the cameras); then also with a squared loss (a redescending loss such as Cauchy lets
+a positions-Laplacian collapse the mesh, since the data term saturates). If all fail, the
 least degenerate result is kept. Either way the report gets a
 ``guard`` entry and the artifact a ``warnings`` sentence that the CLI prints.
 
@@ -56,6 +62,12 @@ def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) ->
     return rms_radius(points) / max(float(np.median(dist)), 1e-300)
 
 
+def apparent_sizes(points: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
+    """RMS radius of the points about their centroid / each camera centre's distance to it [V]."""
+    dist = np.linalg.norm(camera_centers(extrinsic) - points.mean(0), axis=1)
+    return rms_radius(points) / np.maximum(dist, 1e-300)
+
+
 def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, shared: bool = False) -> list[str]:
     """Why ``solution`` is degenerate (one short clause each), or [] (see the module doc);
     ``shared``: the solve held one focal for all views (started at the backbone's median)."""
@@ -75,6 +87,16 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, sh
     if not (1.0 / SIZE_RATIO_LIMIT <= change <= SIZE_RATIO_LIMIT):
         reasons.append(
             f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras"
+        )
+    views = np.flatnonzero(active)
+    apparent = apparent_sizes(solution.points, solution.extrinsic[views]) / np.maximum(
+        apparent_sizes(problem.points, problem.extrinsic[views]), 1e-300
+    )
+    worst = int(np.argmax(np.abs(np.log(np.maximum(apparent, 1e-300)))))
+    if not (1.0 / SIZE_RATIO_LIMIT <= apparent[worst] <= SIZE_RATIO_LIMIT):
+        reasons.append(
+            f"the mesh {'shrank' if apparent[worst] < 1 else 'grew'} to {apparent[worst]:.2g}x its start size in view "
+            f"{views[worst]}'s image"
         )
     scale = rms_radius(solution.points) / max(rms_radius(problem.points), 1e-300)
     if not (1.0 / SCALE_LIMIT <= scale <= SCALE_LIMIT):
@@ -135,7 +157,8 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
         reasons = [f"a round failed ({failure})"]
     if not reasons:
         return first
-    if not params.guard or not params.refine_focal:
+    fallbacks = _fallbacks(params)
+    if not params.guard or not fallbacks:
         return _with_guard(
             first,
             reasons,
@@ -144,10 +167,7 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
         )
     reasons2: list[str] = reasons
     keep = first
-    for change, how in (
-        ({"refine_focal": False}, "with the focal held at the backbone's"),
-        ({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss"),
-    ):
+    for change, how in fallbacks:
         try:
             second = solve(params.model_copy(update=change))
         except (UserError, RuntimeError):
@@ -155,7 +175,7 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
         reasons2 = degeneracy(problem, second, params.focal_bound, params.shared_intrinsics)
         if not reasons2:
             return _with_guard(
-                second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}"
+                second, reasons, [], f"the first solve was degenerate ({'; '.join(reasons)}); solved again {how}", how
             )
         keep = second if keep is None or len(reasons2) <= len(reasons) else keep
     if keep is None:
@@ -169,15 +189,30 @@ def _guarded(problem: SolveProblem, params: BundleParams, solve: Callable[[Bundl
         keep,
         reasons,
         reasons2,
-        f"the solve is degenerate ({'; '.join(reasons2)}) even with the focal held; check the geometry and uv inputs",
+        f"the solve is degenerate ({'; '.join(reasons2)}) even when solved again "
+        f"{' / '.join(how for _, how in fallbacks)}; check the geometry and uv inputs",
     )
 
 
-def _with_guard(solution: Solution, first: list[str], fallback: list[str] | None, warning: str) -> Solution:
+def _fallbacks(params: BundleParams) -> list[tuple[dict, str]]:
+    """The guard's changed parameters to solve again with, in order, and how each is said."""
+    out: list[tuple[dict, str]] = []
+    if params.refine_focal:
+        out.append(({"refine_focal": False}, "with the focal held at the backbone's"))
+    if "points_first" in type(params).model_fields and not getattr(params, "points_first"):
+        out.append(({"refine_focal": False, "points_first": True}, "with the points solved first, every camera held"))
+    if params.refine_focal:
+        out.append(({"refine_focal": False, "loss": "none"}, "with the focal held and a squared loss"))
+    return out
+
+
+def _with_guard(
+    solution: Solution, first: list[str], fallback: list[str] | None, warning: str, how: str | None = None
+) -> Solution:
     report = dict(solution.report)
     report["guard"] = {
         "first_attempt": first,
-        "fallback": "focal held" if fallback is not None else None,
+        "fallback": (how or "focal held") if fallback is not None else None,
         "fallback_problems": fallback,
     }
     report["warnings"] = [warning, *report.get("warnings", [])]  # the degenerate solve first: it is the headline

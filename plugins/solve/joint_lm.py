@@ -525,7 +525,7 @@ class JointLM(SolverPlugin):
     """TopBA objective minimised by an independent numpy/scipy trust-region solver (dogleg or Levenberg-Marquardt)."""
 
     name = "joint-lm"
-    version = "5"  # 5: the refinement after the solve (surface term, unfold), lam 1.5
+    version = "6"  # 6: a view left behind is degenerate; 5: the refinement, lam 1.5
     Params = JointLMParams
     summary = (
         "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt "

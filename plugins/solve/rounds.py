@@ -77,6 +77,14 @@ def _solve_rounds_once(
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
+    held = getattr(backend, "holding_cameras", None) if getattr(params, "points_first", False) else None
+    if held is not None:  # the points alone first (every camera held), then everything from there
+        first = _solve_rounds_once(problem, params.model_copy(update={"points_first": False}), solver_name, held, None)
+        problem = problem.with_(points=first.points)
+        extra_report = {
+            **(extra_report or {}),
+            "points_first": {k: first.report[k] for k in ("rmse_px", "iterations", "seconds")},
+        }
     pts, ext, intr = problem.points.copy(), problem.extrinsic.copy(), problem.intrinsic.copy()
     rounds: list[dict] = []
     lap = None

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from tests.helpers import solve_case
-from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba
-from vggtface.plugins.solve.guard import degeneracy, size_ratio
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams, ceres_topba, topba_backend
+from vggtface.plugins.solve.guard import _guarded, degeneracy, size_ratio
+from vggtface.plugins.solve.objective import make_objective
 from vggtface.plugins.solve.none import no_solve
 from vggtface.plugins.solve.solution import Solution
 
@@ -180,3 +181,54 @@ def test_a_shared_focal_that_runs_to_its_bound_is_still_degenerate(noisy):
     k[:, :2, :2] *= 1.4
     reasons = degeneracy(p, _like(p, intrinsic=k), 0.25, shared=True)
     assert any("focal moved 40 % from the backbone's median" in r for r in reasons)
+
+
+def test_a_scene_shrunk_in_front_of_view_0_is_degenerate_and_a_sound_one_is_not(noisy):
+    """The scene drawn to a third of its size towards view 0's centre with every camera but view 0's
+    (the median size relative to the cameras holds): view 0 sees a face a third of its size."""
+    p = noisy.problem
+    centre = p.points.mean(0)
+
+    def scaled(f):
+        ext = p.extrinsic.copy()
+        c = np.einsum("vji,vj->vi", ext[:, :, :3], -ext[:, :, 3])
+        moved = centre + f * (c - centre)
+        moved[0] = c[0]
+        ext[:, :, 3] = -np.einsum("vij,vj->vi", ext[:, :, :3], moved)
+        return _like(p, points=centre + f * (p.points - centre), extrinsic=ext)
+
+    assert any("to 0.33x its start size in view 0's image" in r for r in degeneracy(p, scaled(1 / 3), 0.25))
+    assert degeneracy(p, scaled(0.8), 0.25) == []
+
+
+def test_the_guard_solves_a_collapsed_scene_again_with_the_points_first(noisy):
+    """With the focal held (the default), the fallback is the points-first solve; its result is kept and said."""
+    p = noisy.problem
+    asked = []
+
+    def solve(params):
+        asked.append(params)
+        centre = p.points.mean(0)
+        f = 1.0 if params.points_first else 0.2
+        return _like(p, points=centre + f * (p.points - centre))
+
+    out = _guarded(p, CeresTopBAParams(), solve)
+    assert [a.points_first for a in asked] == [False, True] and not asked[1].refine_focal
+    assert out.report["guard"]["fallback"] == "with the points solved first, every camera held"
+    assert "solved again with the points solved first" in out.report["warnings"][0]
+    np.testing.assert_allclose(out.points, p.points)
+
+
+def test_the_points_first_pass_moves_only_the_points(noisy):
+    p = noisy.problem
+    params = CeresTopBAParams()
+    obj = make_objective(p, p.points, p.extrinsic, p.intrinsic, params, None, params.max_reproj_error)
+    held = topba_backend(p.image_size, params).holding_cameras
+    pts, ext, intr, _ = held(obj, p.points.copy(), p.extrinsic.copy(), p.intrinsic.copy())
+    np.testing.assert_array_equal(ext, p.extrinsic)
+    np.testing.assert_array_equal(intr, p.intrinsic)
+    before = sum(obj.costs(p.points, p.extrinsic, p.intrinsic).values())
+    assert sum(obj.costs(pts, ext, intr).values()) < 0.5 * before
+    sol = ceres_topba(p, CeresTopBAParams(points_first=True))
+    assert sol.report["points_first"]["rmse_px"]["after"] < sol.report["points_first"]["rmse_px"]["before"]
+    assert not sol.report.get("warnings")
