@@ -3,15 +3,15 @@
 A solution is degenerate when
 - a point, a camera or a cost is not finite;
 - the mesh collapsed or blew up relative to the cameras: its size ratio
-  rho = RMS distance of the points from their centroid / median distance of the active camera
+  rho = median distance of the points from their median / median distance of the active camera
   centres from it changed by more than 1.5x from the start's (a free focal lets a
   positions-Laplacian win by shrinking the face into the focal/distance valley);
 - the whole scene collapsed or blew up: the points' RMS radius changed by more than 10x from
   the start's in the world frame (view 0's camera), cameras and points together (a
   redescending loss lets a positions-Laplacian shrink everything towards view 0 while the
   tracks of the views it leaves behind stop costing);
-- the mesh's size in one view's image changed by more than 1.5x (``SIZE_RATIO_LIMIT``): the RMS
-  radius of the points over their distance from that view's camera centre, after / before,
+- the mesh's size in one view's image changed by more than 1.5x (``SIZE_RATIO_LIMIT``): the same
+  radius over its distance from that view's camera centre, after / before,
   for each active view (its tracks pin that apparent size; the scene drawn towards the other
   cameras leaves one view, often view 0 whose camera is the gauge, seeing a shrunken face);
 - a focal moved ``focal_bound`` (relative) from its start or more: the backbone's focal of its
@@ -56,16 +56,22 @@ def rms_radius(points: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((points - points.mean(0)) ** 2, axis=1))))
 
 
+def robust_radius(points: np.ndarray) -> float:
+    """Median distance of the points from their coordinate-wise median (world units): a start
+    whose few vertices were pulled far off by a wrong candidate keeps its size."""
+    return float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
+
+
 def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) -> float:
-    """RMS radius of the points about their centroid / median camera-centre distance to it."""
-    dist = np.linalg.norm(camera_centers(extrinsic[active]) - points.mean(0), axis=1)
-    return rms_radius(points) / max(float(np.median(dist)), 1e-300)
+    """Robust radius of the points about their median / median camera-centre distance to it."""
+    dist = np.linalg.norm(camera_centers(extrinsic[active]) - np.median(points, axis=0), axis=1)
+    return robust_radius(points) / max(float(np.median(dist)), 1e-300)
 
 
 def apparent_sizes(points: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
-    """RMS radius of the points about their centroid / each camera centre's distance to it [V]."""
-    dist = np.linalg.norm(camera_centers(extrinsic) - points.mean(0), axis=1)
-    return rms_radius(points) / np.maximum(dist, 1e-300)
+    """Robust radius of the points about their median / each camera centre's distance to it [V]."""
+    dist = np.linalg.norm(camera_centers(extrinsic) - np.median(points, axis=0), axis=1)
+    return robust_radius(points) / np.maximum(dist, 1e-300)
 
 
 def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, shared: bool = False) -> list[str]:
