@@ -10,8 +10,8 @@ A solution is degenerate when
   the start's in the world frame (view 0's camera), cameras and points together (a
   redescending loss lets a positions-Laplacian shrink everything towards view 0 while the
   tracks of the views it leaves behind stop costing);
-- the mesh's size in one view's image changed by more than 1.5x (``SIZE_RATIO_LIMIT``): the same
-  radius over its distance from that view's camera centre, after / before,
+- the mesh's size in one view's image changed by more than 1.5x (``SIZE_RATIO_LIMIT``): the
+  view's focal times that radius over its distance from the view's camera centre, after / before,
   for each active view (its tracks pin that apparent size; the scene drawn towards the other
   cameras leaves one view, often view 0 whose camera is the gauge, seeing a shrunken face);
 - a focal moved ``focal_bound`` (relative) from its start or more: the backbone's focal of its
@@ -68,10 +68,11 @@ def size_ratio(points: np.ndarray, extrinsic: np.ndarray, active: np.ndarray) ->
     return robust_radius(points) / max(float(np.median(dist)), 1e-300)
 
 
-def apparent_sizes(points: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
-    """Robust radius of the points about their median / each camera centre's distance to it [V]."""
+def apparent_sizes(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:
+    """The mesh's size in each view's image [V] (px): focal x robust radius of the points about
+    their median / the camera centre's distance to it."""
     dist = np.linalg.norm(camera_centers(extrinsic) - np.median(points, axis=0), axis=1)
-    return robust_radius(points) / np.maximum(dist, 1e-300)
+    return np.abs(focal_of(intrinsic)) * robust_radius(points) / np.maximum(dist, 1e-300)
 
 
 def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, shared: bool = False) -> list[str]:
@@ -95,8 +96,8 @@ def degeneracy(problem: SolveProblem, solution: Solution, focal_bound: float, sh
             f"the mesh {'shrank' if change < 1 else 'grew'} to {change:.2g}x its start size relative to the cameras"
         )
     views = np.flatnonzero(active)
-    apparent = apparent_sizes(solution.points, solution.extrinsic[views]) / np.maximum(
-        apparent_sizes(problem.points, problem.extrinsic[views]), 1e-300
+    apparent = apparent_sizes(solution.points, solution.extrinsic[views], solution.intrinsic[views]) / np.maximum(
+        apparent_sizes(problem.points, problem.extrinsic[views], problem.intrinsic[views]), 1e-300
     )
     worst = int(np.argmax(np.abs(np.log(np.maximum(apparent, 1e-300)))))
     if not (1.0 / SIZE_RATIO_LIMIT <= apparent[worst] <= SIZE_RATIO_LIMIT):
