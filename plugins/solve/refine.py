@@ -25,9 +25,11 @@ geometry resolution.
 
 Its own guard: the refined points are kept only if they are finite, their reprojection RMSE over
 the used tracks is at most ``RMSE_LIMIT`` times the solve's (+0.5 px), their RMS radius within
-``SCALE_DRIFT`` of the solve's, and no view's depth correction exceeds ``MAX_DEPTH_CORRECTION``
-(a depth map that far from the cameras' scale is not this capture's); otherwise the solve's
-points are kept and the report says why (a warning the CLI prints).
+``SCALE_DRIFT`` of the solve's, no view's depth correction exceeds ``MAX_DEPTH_CORRECTION``
+(a depth map that far from the cameras' scale is not this capture's), and fewer views were left
+out of the surface term for their scale (surface.py, ``MAX_SCALE_OFF``: a motion-blurred frame's
+depth) than took part in it; otherwise the solve's points are kept and the report says why (a
+warning the CLI prints). The views left out are in the report (``depth_off_scale``).
 """
 
 from __future__ import annotations
@@ -125,9 +127,9 @@ def _residual_scales(points, extrinsic, intrinsic, tracks, used, lin) -> tuple[f
 
 def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """Sums of ``values`` [M,...] per ``index`` [M] into [n,...] (np.bincount per component)."""
-    flat = values.reshape(len(index), -1)
+    flat = values.reshape(len(index), int(np.prod(values.shape[1:])))
     out = np.stack([np.bincount(index, weights=flat[:, k], minlength=n) for k in range(flat.shape[1])], axis=1)
-    return out.reshape((n,) + values.shape[1:])
+    return out.astype(np.float64).reshape((n,) + values.shape[1:])  # bincount of no pairs is integer
 
 
 class _CorrectionBlock:
@@ -257,6 +259,7 @@ def refine_points(
     termination = "iterations"
     pairs = 0
     correction, views = None, None
+    off_scale = None
     first = None
     lu = None
     lin = None
@@ -281,6 +284,7 @@ def refine_points(
                 views,
             )
             if gamma is None:  # the first linearisation sets the weight (module doc)
+                off_scale = lin.off_scale
                 sigma_t, sigma_d = _residual_scales(p, extrinsic, intrinsic, tracks, used, lin)
                 ratio = (
                     float(np.clip((sigma_t / max(sigma_d, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP))
@@ -359,6 +363,10 @@ def refine_points(
         "costs_initial": first or {},
         "costs_final": final,
         "surface_pairs": int(pairs),
+        "surface_views": [int(i) for i in np.flatnonzero(views)] if views is not None else [],
+        "depth_off_scale": {int(i): float(off_scale[i]) for i in np.flatnonzero(np.isfinite(off_scale))}
+        if off_scale is not None
+        else {},
         "depth_correction_max": float(np.max(np.abs(correction[:, 0])))
         if correction is not None and len(correction)
         else 0.0,
@@ -401,4 +409,11 @@ def refinement_problems(
     corr = report.get("depth_correction_max", 0.0)
     if corr > MAX_DEPTH_CORRECTION:
         out.append(f"a view's depth map is {100 * corr:.0f} % off the cameras' scale")
+    off = report.get("depth_off_scale", {})
+    if off and len(off) >= len(report.get("surface_views", [])):
+        worst = max(abs(x) for x in off.values())
+        total = len(off) + len(report.get("surface_views", []))
+        out.append(
+            f"the depth maps of {len(off)} of {total} views are up to {100 * worst:.0f} % off the cameras' scale"
+        )
     return out

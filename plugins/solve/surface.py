@@ -23,7 +23,9 @@ used: the solve's used tracks whose projection falls inside the image with a pos
 four bilinear neighbours, the vertex facing the view (|cos| of its normal against the ray above
 ``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
 the backbone gives one; flying pixels at silhouettes have low confidence), and |r| s below ``GATE``
-px after the correction.
+px after the correction. A view takes no part when it has too few pairs to fit its correction, or
+when its first fitted scale is off by more than ``MAX_SCALE_OFF`` (a depth map inconsistent with
+the cameras, e.g. a motion-blurred frame's).
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ MIN_FACING = 0.1
 """Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used."""
 GATE = 10.0
 """Pairs farther than this (px at the face) from the corrected depth surface are not used."""
+MAX_SCALE_OFF = 0.2
+"""A view whose first fitted depth scale is off the cameras' by more than this (relative) takes no part."""
 CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
 
@@ -96,7 +100,8 @@ class SurfaceLinearisation:
     """The term at one state: pairs (view, vertex) [M], residuals r [M] (scene units), weights
     gamma s^2 rho_c'(r^2 s^2) [M], the vertex normals [N,3], the per-view corrections [V,k], the
     views that take part [V], the correction basis at the pairs [M,k], dr/d(correction) / basis
-    [M] (scene units: dr/dc_i = dr_dc * basis) and the cost E_s."""
+    [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the first fit's scale of each
+    view left out for it (``MAX_SCALE_OFF``; NaN for the others) [V]."""
 
     view: np.ndarray
     vertex: np.ndarray
@@ -108,6 +113,7 @@ class SurfaceLinearisation:
     basis: np.ndarray
     dr_dc: np.ndarray
     cost: float
+    off_scale: np.ndarray | None = None
 
 
 def linearise(
@@ -148,6 +154,7 @@ def linearise(
     fit = correction is None
     coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
     taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
+    off_scale = np.full(v, np.nan)
     for i in range(v):
         sel = keep & (view == i)
         if conf is not None and sel.any():
@@ -159,6 +166,11 @@ def linearise(
         keep[view == i] = sel[view == i]
         if fit:
             coef[i] = robust_fit(basis[sel], z[sel] / depth[sel] - 1.0)
+            if abs(coef[i, 0]) > MAX_SCALE_OFF:  # a depth map that far off the cameras' scale is not this capture's
+                off_scale[i] = coef[i, 0]
+                taking_part[i] = False
+                keep &= view != i
+                coef[i] = 0.0
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, coef[view]))
     y = centre + ray * (corrected / zs)[:, None]
     r = np.einsum("mk,mk->m", normals[vertex], p - y)
@@ -171,7 +183,17 @@ def linearise(
     weight = np.where(keep, gamma * s * s / (1.0 + r_px2 / a2), 0.0)
     cost = 0.5 * gamma * float(np.sum(np.where(keep, a2 * np.log1p(r_px2 / a2), 0.0)))
     return SurfaceLinearisation(
-        view[keep], vertex[keep], r[keep], weight[keep], normals, coef, taking_part, basis[keep], dr_dc[keep], cost
+        view[keep],
+        vertex[keep],
+        r[keep],
+        weight[keep],
+        normals,
+        coef,
+        taking_part,
+        basis[keep],
+        dr_dc[keep],
+        cost,
+        off_scale,
     )
 
 

@@ -201,3 +201,22 @@ def test_the_unfold_untangles_folds_along_the_surface(crumpled):
         <= 1.02 * aligned_error_mm(plain.points, crumpled.true_points).mean()
     )
     np.testing.assert_array_equal(untangled.extrinsic, plain.extrinsic)
+
+
+def test_one_view_whose_depth_is_off_the_cameras_scale_takes_no_part(shifted):
+    """One depth map 50 % too deep (a blurred frame's) leaves the surface term; the others refine the
+    mesh as before, without a warning."""
+    case, problem, _ = shifted
+    params = CeresTopBAParams(surface=1.0, unfold=False, **COMMON)
+    good = ceres_topba(problem, params)
+    depth = problem.depth.copy()
+    depth[2] *= 1.5
+    one_off = ceres_topba(problem.with_(depth=depth), params)
+    refine = one_off.report["refine"]
+    assert list(refine["depth_off_scale"]) == [2] and 2 not in refine["surface_views"]
+    assert len(refine["surface_views"]) == problem.num_views - 1
+    assert not one_off.report.get("warnings")
+    e_good = aligned_error_mm(good.points, case.true_points).mean()
+    e_off = aligned_error_mm(one_off.points, case.true_points).mean()
+    off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
+    assert e_off < 1.1 * e_good and e_off < aligned_error_mm(off.points, case.true_points).mean()
