@@ -68,7 +68,7 @@ class CeresBA(SolverPlugin):
     """pycolmap BA of cameras and seen vertices (w/o Laplacian ablation)."""
 
     name = "ceres-ba"
-    version = "6"  # 6: a view left behind is degenerate; 5: a focal per view by default
+    version = "6"  # 6: the guard's per-view size test; 5: a focal per view by default
     Params = CeresBAParams
     summary = "pycolmap bundle adjustment of cameras and seen vertices (w/o Laplacian ablation)"
 

@@ -192,7 +192,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "7"  # 7: a view left behind is degenerate, the points-first fallback; 6: the refinement, lam 1.5
+    version = "8"  # 8: depth views off scale leave the surface term; 7: the guard's per-view size test
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
