@@ -50,9 +50,9 @@ class ModelServer:
                 self.send_header("Accept-Ranges", "bytes")
                 self.end_headers()
                 chunk = body[start:] if server.cut_after is None else body[start : start + server.cut_after]
-                self.wfile.write(chunk)
+                server.sent += len(chunk)  # counted before the write: the client may have read it all before this
+                self.wfile.write(chunk)  # thread runs again, and a test reads ``sent`` as soon as it has
                 self.wfile.flush()
-                server.sent += len(chunk)
                 if server.cut_after is not None:
                     self.close_connection = True
 
