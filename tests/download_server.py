@@ -50,8 +50,10 @@ class ModelServer:
                 self.send_header("Accept-Ranges", "bytes")
                 self.end_headers()
                 chunk = body[start:] if server.cut_after is None else body[start : start + server.cut_after]
-                server.sent += len(chunk)  # counted before the write: the client may have read it all before this
-                self.wfile.write(chunk)  # thread runs again, and a test reads ``sent`` as soon as it has
+                # counted before the write: the client may read it all, and a test read ``sent``, before
+                # this thread runs again
+                server.sent += len(chunk)
+                self.wfile.write(chunk)
                 self.wfile.flush()
                 if server.cut_after is not None:
                     self.close_connection = True
