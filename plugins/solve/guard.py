@@ -21,9 +21,9 @@ A solution is degenerate when
 Then the solve runs again with the focal held at the backbone's (which closes the valley); if
 that is degenerate too (or the focal was held already), with the points solved first with every
 camera held (``points_first``, where the solver has it: a start far from the template then
-cannot drag the cameras); then also with a squared loss (a redescending loss such as Cauchy lets
-a positions-Laplacian collapse the mesh, since the data term saturates). If all fail, the
-least degenerate result is kept. Either way the report gets a
+cannot drag the cameras); and, where the focal was refined, with the focal held and a squared loss
+(a redescending loss such as Cauchy lets a positions-Laplacian collapse the mesh, since the data
+term saturates). If all fail, the least degenerate result is kept. Either way the report gets a
 ``guard`` entry and the artifact a ``warnings`` sentence that the CLI prints.
 
 One shared focal (``shared_intrinsics``) for views whose backbone focals differ by more than
