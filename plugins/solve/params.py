@@ -148,6 +148,13 @@ class TopBAParams(BundleParams):
         description="after the solve, untangle the faces folded against the aligned template: their vertices slide in "
         "the tangent plane back among their neighbours (the surface's shape stays)",
     )
+    unfold_angle: float = Field(
+        72.0,
+        gt=0.0,
+        le=90.0,
+        description="the unfold also untangles faces whose normal is more than this many degrees from the aligned "
+        "template's (90 = folded faces only; smaller also takes the nearly folded slivers)",
+    )
 
 
 def preset(base: type[Params], name: str, doc: str, **defaults: Any) -> type[Params]:

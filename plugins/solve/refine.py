@@ -25,11 +25,14 @@ geometry resolution.
 
 Its own guard: the refined points are kept only if they are finite, their reprojection RMSE over
 the used tracks is at most ``RMSE_LIMIT`` times the solve's (+0.5 px), their RMS radius within
-``SCALE_DRIFT`` of the solve's, no view's depth correction exceeds ``MAX_DEPTH_CORRECTION``
-(a depth map that far from the cameras' scale is not this capture's), and fewer views were left
-out of the surface term for their scale (surface.py, ``MAX_SCALE_OFF``: a motion-blurred frame's
-depth) than took part in it; otherwise the solve's points are kept and the report says why (a
-warning the CLI prints). The views left out are in the report (``depth_off_scale``).
+``SCALE_DRIFT`` of the solve's, no view's depth scale is more than ``MAX_DEPTH_CORRECTION`` off
+the views' common one (surface.py, ``relative_scales``: a depth map that far from the others is
+not this capture's; the common scale is the solved scene's against the backbone's depth units,
+reported as ``depth_common_scale``), and fewer views were left out of the surface term for
+their scale (surface.py, ``MAX_SCALE_OFF``: a motion-blurred frame's depth) than took part in
+it; otherwise the solve's points are kept (their folds still untangled, when ``unfold``) and the
+report says why (a warning the CLI prints). The views left out are in the report
+(``depth_off_scale``).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from vggtface.geometry import project_views, vertex_normals
 from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
-from .surface import SurfaceMaps, linearise, surface_cost
+from .surface import SurfaceMaps, linearise, relative_scales, surface_cost
 from .tangential import (
     apply_weights,
     tangential_cost,
@@ -76,6 +79,7 @@ class RefineSettings:
     iterations: int = 3
     adaptive: bool = True
     unfold: bool = False
+    unfold_angle: float = 72.0
 
     @property
     def active(self) -> bool:
@@ -348,7 +352,7 @@ def refine_points(
         first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
     untangled = None
     if settings.unfold:
-        p, untangled = unfold(p, faces, template, used.any(0))
+        p, untangled = unfold(p, faces, template, used.any(0), angle=settings.unfold_angle)
     final = {"reprojection": e_rep, "laplacian": e_lap, **({"surface": e_srf} if surface_on else {})}
     report = {
         "surface": settings.surface if surface_on else 0.0,
@@ -367,9 +371,12 @@ def refine_points(
         "depth_off_scale": {int(i): float(off_scale[i]) for i in np.flatnonzero(np.isfinite(off_scale))}
         if off_scale is not None
         else {},
-        "depth_correction_max": float(np.max(np.abs(correction[:, 0])))
-        if correction is not None and len(correction)
+        "depth_correction_max": float(np.max(np.abs(relative_scales(correction[:, 0], views)[views])))
+        if correction is not None and views is not None and views.any()
         else 0.0,
+        "depth_common_scale": 1.0 + float(np.median(correction[views, 0]))
+        if correction is not None and views is not None and views.any()
+        else None,
         "steps": history,
         "unfold": untangled,
         "seconds": time.perf_counter() - t0,
@@ -408,12 +415,12 @@ def refinement_problems(
         out.append(f"the mesh changed its size by {100 * (change - 1):+.0f} %")
     corr = report.get("depth_correction_max", 0.0)
     if corr > MAX_DEPTH_CORRECTION:
-        out.append(f"a view's depth map is {100 * corr:.0f} % off the cameras' scale")
+        out.append(f"a view's depth map is {100 * corr:.0f} % off the other views' scale")
     off = report.get("depth_off_scale", {})
     if off and len(off) >= len(report.get("surface_views", [])):
         worst = max(abs(x) for x in off.values())
         total = len(off) + len(report.get("surface_views", []))
         out.append(
-            f"the depth maps of {len(off)} of {total} views are up to {100 * worst:.0f} % off the cameras' scale"
+            f"the depth maps of {len(off)} of {total} views are up to {100 * worst:.0f} % off the other views' scale"
         )
     return out

@@ -26,6 +26,7 @@ from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
 from .threads import blas_threads
+from .unfold import unfold
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
 
@@ -202,9 +203,14 @@ def _refined(
             f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or "
             "set solve.surface=0",
         ]
+        kept = solution.points
+        if settings.unfold:  # the folds of the solve's points are still untangled: that needs no depth
+            kept, entry["unfold"] = unfold(
+                kept, problem.faces, problem.template, solution.inliers.any(0), angle=settings.unfold_angle
+            )
         report["refine"] = entry
         report["seconds"] = time.perf_counter() - t0
-        return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
+        return Solution(kept, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     report["refine"] = entry
     report["rmse_px"] = {
         **report["rmse_px"],
@@ -240,5 +246,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             params.refine_iterations,
             params.surface_adaptive,
             params.unfold,
+            params.unfold_angle,
         ),
     )

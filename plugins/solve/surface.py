@@ -24,8 +24,9 @@ four bilinear neighbours, the vertex facing the view (|cos| of its normal agains
 ``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
 the backbone gives one; flying pixels at silhouettes have low confidence), and |r| s below ``GATE``
 px after the correction. A view takes no part when it has too few pairs to fit its correction, or
-when its first fitted scale is off by more than ``MAX_SCALE_OFF`` (a depth map inconsistent with
-the cameras, e.g. a motion-blurred frame's).
+when its first fitted scale is off the views' common scale (their median, the solved scene's scale
+against the backbone's depth units) by more than ``MAX_SCALE_OFF`` (a depth map inconsistent with
+the others, e.g. a motion-blurred frame's).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ MIN_FACING = 0.1
 GATE = 10.0
 """Pairs farther than this (px at the face) from the corrected depth surface are not used."""
 MAX_SCALE_OFF = 0.2
-"""A view whose first fitted depth scale is off the cameras' by more than this (relative) takes no part."""
+"""A view whose first fitted depth scale is off the views' common one by more than this (relative) takes no part."""
 CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
 
@@ -60,6 +61,14 @@ def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.nda
     d00, d01, d10, d11 = (flat[i].astype(np.float64) for i in (i00, i00 + 1, i00 + w, i00 + w + 1))
     value = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
     return value, (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
+
+
+def relative_scales(scale_offsets: np.ndarray, views: np.ndarray) -> np.ndarray:
+    """Each view's depth scale relative to the views' common one: (1 + a_i) / (1 + median a) - 1
+    [V], the median over ``views`` [V] bool. The common part is the solved scene's scale against
+    the backbone's depth units (the bundle adjustment's gauge), not an error of any one depth map."""
+    common = 1.0 + float(np.median(scale_offsets[views])) if views.any() else 1.0
+    return (1.0 + scale_offsets) / max(common, 1e-12) - 1.0
 
 
 def correction_basis(px: np.ndarray, image_size: tuple[int, int], degree: int) -> np.ndarray:
@@ -100,8 +109,9 @@ class SurfaceLinearisation:
     """The term at one state: pairs (view, vertex) [M], residuals r [M] (scene units), weights
     gamma s^2 rho_c'(r^2 s^2) [M], the vertex normals [N,3], the per-view corrections [V,k], the
     views that take part [V], the correction basis at the pairs [M,k], dr/d(correction) / basis
-    [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the first fit's scale of each
-    view left out for it (``MAX_SCALE_OFF``; NaN for the others) [V]."""
+    [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the first fit's scale relative
+    to the views' common one (:func:`relative_scales`) of each view left out for it (``MAX_SCALE_OFF``; NaN for
+    the others) [V]."""
 
     view: np.ndarray
     vertex: np.ndarray
@@ -166,11 +176,13 @@ def linearise(
         keep[view == i] = sel[view == i]
         if fit:
             coef[i] = robust_fit(basis[sel], z[sel] / depth[sel] - 1.0)
-            if abs(coef[i, 0]) > MAX_SCALE_OFF:  # a depth map that far off the cameras' scale is not this capture's
-                off_scale[i] = coef[i, 0]
-                taking_part[i] = False
-                keep &= view != i
-                coef[i] = 0.0
+    if fit and taking_part.any():
+        off = relative_scales(coef[:, 0], taking_part)
+        for i in np.flatnonzero(taking_part & (np.abs(off) > MAX_SCALE_OFF)):
+            off_scale[i] = off[i]  # a depth map that far off the other views' scale is not this capture's
+            taking_part[i] = False
+            keep &= view != i
+            coef[i] = 0.0
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, coef[view]))
     y = centre + ray * (corrected / zs)[:, None]
     r = np.einsum("mk,mk->m", normals[vertex], p - y)

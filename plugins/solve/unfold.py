@@ -2,7 +2,8 @@
 
 A face is folded when its normal points against the same face of the template similarity-aligned
 (Umeyama) to the points over ``mask`` (the mesh stage's criterion: the topology is the
-template's, so only folds turn a face over). Each pass moves every vertex j of a folded face by
+template's, so only folds turn a face over); with ``angle`` below 90 degrees, also when it is
+tilted more than ``angle`` from it (a sliver nearly turned over). Each pass moves every vertex j of a folded face by
 
     p_j <- p_j + (I - n_j n_j^T) (c_j - p_j)
 
@@ -21,10 +22,21 @@ from vggtface.geometry import vertex_normals
 
 from .laplacian import adjacency, aligned_template
 
+PASSES = 60
+"""Passes of the unfold at most (each moves the vertices of the faces still folded)."""
+
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalised face normals [F,3] (the cross product of two edges, by the faces' winding)."""
     return np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+
+
+def tilted(points: np.ndarray, faces: np.ndarray, reference: np.ndarray, angle: float) -> np.ndarray:
+    """Faces [F] bool whose normal is more than ``angle`` degrees from the unit ``reference`` normals
+    [F,3] (90: those that point against them, folded)."""
+    normals = face_normals(points, faces)
+    limit = 0.0 if angle >= 90.0 else np.cos(np.radians(angle)) * np.linalg.norm(normals, axis=1)
+    return np.einsum("ij,ij->i", normals, reference) < limit
 
 
 def boundary_adjacency(faces: np.ndarray, n: int):
@@ -44,16 +56,23 @@ def boundary_adjacency(faces: np.ndarray, n: int):
 
 
 def unfold(
-    points: np.ndarray, faces: np.ndarray, template: np.ndarray, mask: np.ndarray | None = None, passes: int = 10
+    points: np.ndarray,
+    faces: np.ndarray,
+    template: np.ndarray,
+    mask: np.ndarray | None = None,
+    passes: int | None = None,
+    angle: float = 90.0,
 ) -> tuple[np.ndarray, dict]:
     """(points [N,3] with their folds untangled, {"folded_before", "folded_after", "passes",
     "vertices_moved"}) (module doc)."""
+    passes = PASSES if passes is None else passes
     p = np.array(points, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n = len(p)
     aligned = aligned_template(np.asarray(template, dtype=np.float64), p, mask)
     reference = face_normals(aligned, f)
-    folded = np.einsum("ij,ij->i", face_normals(p, f), reference) < 0
+    reference /= np.maximum(np.linalg.norm(reference, axis=1, keepdims=True), 1e-300)
+    folded = tilted(p, f, reference, angle)
     before = int(folded.sum())
     if not before:
         return p, {"folded_before": 0, "folded_after": 0, "passes": 0, "vertices_moved": 0}
@@ -74,7 +93,7 @@ def unfold(
         p[sel] += step
         moved |= sel
         done += 1
-        folded = np.einsum("ij,ij->i", face_normals(p, f), reference) < 0
+        folded = tilted(p, f, reference, angle)
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),

@@ -14,6 +14,7 @@ from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
 from vggtface.plugins.solve.surface import SurfaceMaps, linearise
 from vggtface.plugins.solve.tangential import tangential_cost, tangential_weights
+from vggtface.plugins.solve.unfold import tilted, unfold
 
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
@@ -89,13 +90,45 @@ def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
     np.testing.assert_array_equal(on.extrinsic, off.extrinsic)  # the refinement holds the cameras
 
 
-def test_a_depth_map_that_is_not_the_captures_is_undone_with_a_warning(shifted):
+def test_depth_maps_that_are_not_the_captures_are_undone_with_a_warning(shifted):
+    """Each view given another view's depth map: the refinement is undone, the solve's points kept."""
     _case, problem, _ = shifted
     off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
-    wrong = ceres_topba(problem.with_(depth=problem.depth * 1.5), CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
+    swapped = problem.with_(depth=np.roll(problem.depth, 1, axis=0))
+    wrong = ceres_topba(swapped, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
     np.testing.assert_array_equal(wrong.points, off.points)
     assert any("refinement after the solve was undone" in w and "depth" in w for w in wrong.report["warnings"])
     assert wrong.report["refine"]["kept_solve_points"]
+
+
+def test_depth_maps_in_other_units_than_the_cameras_refine_the_same_mesh(shifted):
+    """Every depth map 1.5x deeper (the solved scene's scale drifted from the backbone's depth
+    units): each view's scale takes up the common factor, the mesh is the same, no warning."""
+    _case, problem, _ = shifted
+    params = CeresTopBAParams(surface=1.0, unfold=False, **COMMON)
+    good = ceres_topba(problem, params)
+    deeper = ceres_topba(problem.with_(depth=problem.depth * 1.5), params)
+    np.testing.assert_allclose(deeper.points, good.points, atol=1e-9)
+    assert not deeper.report.get("warnings") and not deeper.report["refine"]["depth_off_scale"]
+    common = deeper.report["refine"]["depth_common_scale"]
+    assert common == pytest.approx(good.report["refine"]["depth_common_scale"] / 1.5, rel=1e-6)
+
+
+def test_an_undone_refinement_still_untangles_the_folds(crumpled):
+    """With the refinement undone (half the views' depth maps twice as deep as the others'), the
+    solve's points come back with their folds against the template untangled, as the refinement
+    leaves them."""
+    depth = depth_maps(crumpled)
+    depth[::2] *= 2.0
+    swapped = crumpled.problem.with_(depth=depth)
+    plain = ceres_topba(swapped, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
+    kept = ceres_topba(swapped, CeresTopBAParams(surface=1.0, unfold=True, **COMMON))
+    assert kept.report["refine"]["kept_solve_points"]
+    entry = kept.report["refine"]["unfold"]
+    assert entry["folded_before"] > 0 and entry["folded_after"] < entry["folded_before"]
+    angle = CeresTopBAParams().unfold_angle
+    unfolded, _ = unfold(plain.points, swapped.faces, swapped.template, plain.inliers.any(0), angle=angle)
+    np.testing.assert_array_equal(kept.points, unfolded)
 
 
 def test_without_depth_maps_the_surface_term_is_left_out_and_said_so(shifted):
@@ -220,3 +253,26 @@ def test_one_view_whose_depth_is_off_the_cameras_scale_takes_no_part(shifted):
     e_off = aligned_error_mm(one_off.points, case.true_points).mean()
     off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
     assert e_off < 1.1 * e_good and e_off < aligned_error_mm(off.points, case.true_points).mean()
+
+
+def test_the_unfold_angle_also_takes_slivers_nearly_turned_over():
+    """A vertex slid almost onto its neighbour's edge and lifted a little: its thin faces stand
+    nearly upright (more than 60 degrees from the template's) without turning over. The default
+    unfold (folded faces only) leaves them; ``angle`` 60 slides the vertex back, along the plane."""
+    xs, ys = np.meshgrid(np.arange(5.0), np.arange(5.0))
+    flat = np.stack([xs.ravel(), ys.ravel(), np.zeros(25)], axis=1)
+    quads = [(r * 5 + c, r * 5 + c + 1, r * 5 + c + 6, r * 5 + c + 5) for r in range(4) for c in range(4)]
+    faces = np.array([t for a, b, d, e in quads for t in ((a, b, d), (a, d, e))])
+    points = flat.copy()
+    points[12] = [2.97, 2.0, 0.1]  # slid 0.97 towards vertex 13, 0.1 up
+    ref = np.cross(flat[faces[:, 1]] - flat[faces[:, 0]], flat[faces[:, 2]] - flat[faces[:, 0]])
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    tilted_faces = tilted(points, faces, ref, 60.0)
+    assert tilted_faces.any() and not tilted(points, faces, ref, 90.0).any()
+    same, entry = unfold(points, faces, flat)
+    np.testing.assert_array_equal(same, points)
+    assert entry["folded_before"] == 0
+    moved, entry = unfold(points, faces, flat, angle=60.0)
+    assert entry["folded_before"] == int(tilted_faces.sum()) and entry["folded_after"] == 0
+    assert not tilted(moved, faces, ref, 60.0).any()
+    np.testing.assert_allclose(moved[:, 2], points[:, 2])  # along the plane: the heights stay
