@@ -27,7 +27,7 @@ DEFAULT_PLUGINS: dict[str, str] = {
     "geometry": "vggt",
     "uv": "pixel3dmm",
     "tracks": "knn-uv",
-    "fusion": "min-reprojection",
+    "fusion": "mean",
     "solve": "ceres-topba",
     "mesh": "template",
     "texture": "bake",

@@ -79,3 +79,27 @@ def test_the_checks_leave_the_held_out_family_out_unless_named(tmp_path, monkeyp
     assert regressions.main([*argv, "--family", "phone"]) == 0
     assert set(seen) == {"phone"}
     assert "| phone |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("mean_mm, verdict", [(1.04, 0), (1.10, 1)])
+def test_the_fusion_check_holds_the_papers_fusion_within_5_percent_of_the_official_start(
+    tmp_path, monkeypatch, capsys, mean_mm, verdict
+):
+    """The check solves each case from fusion=mean and from min-reprojection (the official start)
+    and fails when the family's mean ratio passes 1.05."""
+    from vggtface.bench import regressions
+
+    def build(*args):
+        fusion = args[5] if len(args) > 5 else args[4]
+        return (fusion, None, None, None, {})
+
+    def run_solver(label, problem, *args):
+        return {"chamfer_mean_mm": {"mean": mean_mm, "min-reprojection": 1.0}[problem], "warnings": []}
+
+    monkeypatch.setattr(regressions, "build_family_case", build)
+    monkeypatch.setattr(regressions, "build_case", lambda name, workdir, template, seed, fusion, tracks: build(
+        "classic", name, workdir, template, seed, fusion, tracks))
+    monkeypatch.setattr(regressions, "run_solver", run_solver)
+    assert regressions.main(["--workdir", str(tmp_path), "--checks", "fusion", "--family", "selfie"]) == verdict
+    out = capsys.readouterr().out
+    assert f"| selfie | 4 | {mean_mm:.3f} | {mean_mm:.3f} | {'ok' if verdict == 0 else 'NO'} |" in out

@@ -22,8 +22,8 @@ def _run(capture, ws, template_cfg, level, *sets):
 
 
 def test_exact_inputs_recover_the_ground_truth_and_ba_does_not_hurt(procedural_capture, tmp_path):
-    # fusion=mean, the paper's: with min-reprojection (the default) the start is already
-    # better than the 8 px-gated BA can keep at level none (see the README's solver table)
+    # fusion=mean (the paper's, the default): from min-reprojection the start is already better
+    # than the 8 px-gated BA can keep at level none (see the README's solver table)
     ws, none = _run(procedural_capture, tmp_path / "ws", {"plugin": "procedural"}, "none", "solve=none", "fusion=mean")
     # measured: none 0.198, ceres-ba 0.129, ceres-topba 0.106 mm per vertex; bounds about 1.5x
     assert none["per_vertex_mean_mm"] < 0.3

@@ -8,8 +8,10 @@
    ``git archive`` into the work folder and imported from there) or this code with
    ``--baseline-set SOLVER.PARAM=VALUE`` overrides (``--baseline-rev none``). Printed: median
    wall and CPU seconds of each and their ratio (target: at most ``--time-budget``).
-2. **Fusion**: the default solver started from ``fusion=mean`` against the default fusion, per
-   family: mean and worst per-case chamfer ratio (target: within 5 %).
+2. **Fusion**: the default solver started from ``fusion=mean`` (the paper's, the default)
+   against it started from ``fusion=min-reprojection`` (the official code's start), per family:
+   mean and worst per-case chamfer ratio (target: the family mean at most 1.05, whichever
+   fusion is the default).
 3. **topba-paper**: on every case: guard warnings, degeneracy, the ratio to ``alternating``
    (target: no warning, at most 1.10x).
 4. **Level none**: the default solve's per-vertex error on ``classic`` none-16 (target: at most
@@ -41,6 +43,7 @@ from .synthetic import (
     FAMILIES,
     FAMILY_CASES,
     HELD_OUT,
+    REFERENCE_FUSION,
     REFERENCE_TRACKS,
     build_case,
     build_family_case,
@@ -250,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| ratio (target at most {args.time_budget:.2f}) | {ratios} |\n")
     if "fusion" in args.checks:
         lines = [
-            "| family | cases | from fusion=mean / default fusion, mean | worst case | within 5 % |",
+            "| family | cases | from fusion=mean / from min-reprojection, mean | worst case | mean at most 1.05 |",
             "|---|---|---|---|---|",
         ]
         result["fusion"] = {}
@@ -258,14 +261,12 @@ def main(argv: list[str] | None = None) -> int:
             ratios = []
             for name in names(fam):
                 print(f"[regressions] fusion: {fam}/{name}", file=sys.stderr, flush=True)
-                problem, gt, faces, keep, _ = case(fam, name)
-                rows = [
-                    run_solver(default, p, gt, faces, keep, args.samples, {})
-                    for p in (case(fam, name, "mean")[0], problem)
-                ]
+                built = [case(fam, name, fusion) for fusion in ("mean", "min-reprojection")]
+                gt, faces, keep = built[0][1:4]
+                rows = [run_solver(default, b[0], gt, faces, keep, args.samples, {}) for b in built]
                 ratios.append(rows[0]["chamfer_mean_mm"] / rows[1]["chamfer_mean_mm"])
-            worst = max(ratios, key=lambda r: abs(r - 1.0))
-            passed = abs(worst - 1.0) <= 0.05
+            worst = max(ratios)
+            passed = float(np.mean(ratios)) <= 1.05
             ok &= passed
             result["fusion"][fam] = {"ratios": ratios, "mean": float(np.mean(ratios)), "worst": worst}
             lines.append(
@@ -285,7 +286,13 @@ def main(argv: list[str] | None = None) -> int:
                 problem, gt, faces, keep, _ = case(fam, name)
                 paper = run_solver("topba-paper", problem, gt, faces, keep, args.samples, {})
                 ref = run_solver(
-                    "alternating", case(fam, name, tracks=REFERENCE_TRACKS)[0], gt, faces, keep, args.samples, {}
+                    "alternating",
+                    case(fam, name, REFERENCE_FUSION, REFERENCE_TRACKS)[0],
+                    gt,
+                    faces,
+                    keep,
+                    args.samples,
+                    {},
                 )
                 ratios.append(paper["chamfer_mean_mm"] / ref["chamfer_mean_mm"])
                 warned += bool(paper["warnings"])

@@ -13,7 +13,8 @@ interior removed as the mesh stage does): per-vertex error mean, chamfer mean/me
 others and of their 1-ring neighbours, the same for the vertices with fewer than two tracks
 within the reference's gate, reprojection RMSE px, seconds.
 ``alternating`` (the reference scheme, the official code's) runs on the official tracks
-(:data:`REFERENCE_TRACKS`), the other solvers on the pipeline's default (or ``--set tracks.*``).
+(:data:`REFERENCE_TRACKS`) from the official start (:data:`REFERENCE_FUSION`), the other solvers on
+the pipeline's default (or ``--set tracks.*``, ``--fusion``).
 ``--quick``: a small offline smoke subset on self-made problems (no template needed).
 """
 
@@ -59,6 +60,9 @@ REFERENCE = "alternating"
 REFERENCE_TRACKS = {"fit": "idw"}
 """The reference scheme stands for the official code, so it always runs on the official
 tracks (the K nearest pixels' inverse-distance blend), whatever the upstream of the others."""
+REFERENCE_FUSION = "min-reprojection"
+"""... and from the official code's start (each vertex's best-reprojecting per-view candidate),
+whatever the ``--fusion`` of the others."""
 
 # name -> (level, views, modification of the problem: None, "eyes" or "occluded")
 CASES = {
@@ -352,7 +356,7 @@ def build_family_case(
     workdir: Path,
     template_path: str | None,
     seed: int = 0,
-    fusion: str = "min-reprojection",
+    fusion: str = DEFAULT_PLUGINS["fusion"],
     tracks: dict | None = None,
     uv: dict | None = None,
 ):
@@ -814,11 +818,11 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 if c in (CASES if fam == "classic" else FAMILY_CASES[fam])
             ]
             build = (
-                (lambda n, tr: build_case(n, workdir, template, args.seed, args.fusion, tr))
+                (lambda n, tr, fu=args.fusion: build_case(n, workdir, template, args.seed, fu, tr))
                 if fam == "classic"
                 else (
-                    lambda n, tr, fam=fam: build_family_case(
-                        fam, n, workdir, template, args.seed, args.fusion, tr, overrides.get("uv")
+                    lambda n, tr, fu=args.fusion, fam=fam: build_family_case(
+                        fam, n, workdir, template, args.seed, fu, tr, overrides.get("uv")
                     )
                 )
             )
@@ -826,7 +830,7 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 print(f"[bench] preparing {fam}/{name} in {workdir}", file=sys.stderr, flush=True)
                 cases[(fam, name)] = build(name, overrides.get("tracks"))
                 if REFERENCE in solvers:
-                    reference_cases[(fam, name)] = build(name, REFERENCE_TRACKS)
+                    reference_cases[(fam, name)] = build(name, REFERENCE_TRACKS, REFERENCE_FUSION)
     rows = []
     for (fam, name), (problem, gt, faces, keep, info) in cases.items():
         for label in solvers:
