@@ -89,16 +89,13 @@ def test_the_fusion_check_holds_the_papers_fusion_within_5_percent_of_the_offici
     and fails when the family's mean ratio passes 1.05."""
     from vggtface.bench import regressions
 
-    def build(*args):
-        fusion = args[5] if len(args) > 5 else args[4]
-        return (fusion, None, None, None, {})
+    def build(family, name, workdir, template, seed, fusion, tracks):
+        return (fusion, None, None, None, {})  # the "problem" is the fusion it was built from
 
     def run_solver(label, problem, *args):
         return {"chamfer_mean_mm": {"mean": mean_mm, "min-reprojection": 1.0}[problem], "warnings": []}
 
     monkeypatch.setattr(regressions, "build_family_case", build)
-    monkeypatch.setattr(regressions, "build_case", lambda name, workdir, template, seed, fusion, tracks: build(
-        "classic", name, workdir, template, seed, fusion, tracks))
     monkeypatch.setattr(regressions, "run_solver", run_solver)
     assert regressions.main(["--workdir", str(tmp_path), "--checks", "fusion", "--family", "selfie"]) == verdict
     out = capsys.readouterr().out

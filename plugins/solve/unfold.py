@@ -84,16 +84,19 @@ def unfold(
     moved = np.zeros(n, bool)
     done = 0
     while folded.any() and done < passes:
-        centre = (ring @ p) / np.maximum(degree, 1)[:, None]
-        centre[on_rim] = ((rim @ p) / np.maximum(rim_degree, 1)[:, None])[on_rim]
-        sel = np.zeros(n, bool)
-        sel[f[folded].ravel()] = True
-        step = centre[sel] - p[sel]
+        sel = np.unique(f[folded].ravel())
+        centre = (ring[sel] @ p) / np.maximum(degree[sel], 1)[:, None]
+        edge = on_rim[sel]
+        centre[edge] = (rim[sel[edge]] @ p) / np.maximum(rim_degree[sel[edge]], 1)[:, None]
+        step = centre - p[sel]
         step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
         p[sel] += step
-        moved |= sel
+        moved[sel] = True
         done += 1
-        folded = tilted(p, f, reference, angle)
+        changed = np.zeros(n, bool)
+        changed[sel] = True
+        touched = changed[f].any(axis=1)  # only these faces' normals changed
+        folded[touched] = tilted(p, f[touched], reference[touched], angle)
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),
