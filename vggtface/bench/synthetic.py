@@ -238,7 +238,12 @@ def _occlusion(problem, candidates: np.ndarray, regions: dict[str, np.ndarray]):
 
 
 def build_case(
-    name: str, workdir: Path, template_path: str | None, seed: int = 0, fusion: str = "mean", tracks: dict | None = None
+    name: str,
+    workdir: Path,
+    template_path: str | None,
+    seed: int = 0,
+    fusion: str = DEFAULT_PLUGINS["fusion"],
+    tracks: dict | None = None,
 ):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case;
     ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``)."""
