@@ -146,7 +146,8 @@ class TopBAParams(BundleParams):
     unfold: bool = Field(
         True,
         description="after the solve, untangle the faces folded against the aligned template: their vertices slide in "
-        "the tangent plane back among their neighbours (the surface's shape stays)",
+        "the tangent plane back among their neighbours (the surface's shape stays); what sliding leaves folded goes "
+        "where the template's 1-ring, fitted to the vertex's neighbours, puts it",
     )
     unfold_angle: float = Field(
         72.0,

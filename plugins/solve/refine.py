@@ -1,6 +1,6 @@
 """The refinement after a TopBA solve: the points solved again with the cameras held, under the
 dense surface term (surface.py) and the Laplacian's tangential weight (tangential.py), then
-the folds left untangled in the tangent plane (unfold.py, ``unfold``).
+the folds left untangled (unfold.py, ``unfold``).
 
     E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s
 

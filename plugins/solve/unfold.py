@@ -1,17 +1,24 @@
-"""Folded triangles untangled in the surface's tangent plane, the surface's shape left as it is.
+"""Folded triangles untangled, the surface's shape left as it is where it can be.
 
 A face is folded when its normal points against the same face of the template similarity-aligned
 (Umeyama) to the points over ``mask`` (the mesh stage's criterion: the topology is the
 template's, so only folds turn a face over); with ``angle`` below 90 degrees, also when it is
-tilted more than ``angle`` from it (a sliver nearly turned over). Each pass moves every vertex j of a folded face by
+tilted more than ``angle`` from it (a sliver nearly turned over). Two kinds of pass, each moving
+every vertex j of the faces still folded:
 
-    p_j <- p_j + (I - n_j n_j^T) (c_j - p_j)
+1. tangential (up to ``passes``):  p_j <- p_j + (I - n_j n_j^T) (c_j - p_j)
+   with n_j the aligned template's unit vertex normal and c_j the mean of its 1-ring neighbours
+   (for a vertex on the mesh's boundary, the mean of its two boundary neighbours): the tangential
+   part of one umbrella-smoothing step, so the vertex slides along the surface back among its
+   neighbours and the surface does not move along its normal;
+2. local (up to ``passes`` more, for what the first left):  p_j <- m_j + s_j R_j (T_j - t_j)
+   with T the aligned template, t_j and m_j the means of j's 1-ring in T and in the points, and
+   (s_j, R_j) the similarity (Umeyama) that best maps T's 1-ring onto the points' 1-ring: the
+   vertex goes where the template's own star, fitted to its neighbours, puts it. This undoes a
+   fold the ring mean cannot (a vertex the template puts far from its neighbours' mean, most often
+   on the boundary), at the cost of the vertex's offset along the normal.
 
-with n_j the aligned template's unit vertex normal and c_j the mean of its 1-ring neighbours
-(for a vertex on the mesh's boundary, the mean of its two boundary neighbours): the tangential
-part of one umbrella-smoothing step, so the vertex slides along the surface back among its
-neighbours and the surface does not move along its normal. Passes repeat while folds are left,
-at most ``passes`` times. Lengths in the points' units.
+Passes stop when no fold is left. Lengths in the points' units.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ from vggtface.geometry import vertex_normals
 from .laplacian import adjacency, aligned_template
 
 PASSES = 60
-"""Passes of the unfold at most (each moves the vertices of the faces still folded)."""
+"""Passes of each kind at most (each moves the vertices of the faces still folded)."""
 
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -36,7 +43,7 @@ def tilted(points: np.ndarray, faces: np.ndarray, reference: np.ndarray, angle: 
     [F,3] (90: those that point against them, folded)."""
     normals = face_normals(points, faces)
     limit = 0.0 if angle >= 90.0 else np.cos(np.radians(angle)) * np.linalg.norm(normals, axis=1)
-    return np.einsum("ij,ij->i", normals, reference) < limit
+    return np.einsum("ij,ij->i", normals, reference) <= limit
 
 
 def boundary_adjacency(faces: np.ndarray, n: int):
@@ -55,6 +62,29 @@ def boundary_adjacency(faces: np.ndarray, n: int):
     return adj, on
 
 
+def ring_similarity_targets(
+    points: np.ndarray, aligned: np.ndarray, ring, degree: np.ndarray, sel: np.ndarray
+) -> np.ndarray:
+    """m_j + s_j R_j (T_j - t_j) [len(sel),3] for the vertices ``sel`` (the local pass of the module
+    doc; ``ring``: 0/1 adjacency CSR, ``degree``: its row sums)."""
+    sub = ring[sel].tocoo()
+    rows, cols = sub.row, sub.col
+    count = np.maximum(degree[sel], 1)[:, None]
+    m = (ring[sel] @ points) / count
+    t = (ring[sel] @ aligned) / count
+    a = aligned[cols] - t[rows]
+    b = points[cols] - m[rows]
+    cov = np.zeros((len(sel), 3, 3))
+    np.add.at(cov, rows, a[:, :, None] * b[:, None, :])  # sum_k a_k b_k^T
+    spread = np.bincount(rows, weights=np.einsum("ij,ij->i", a, a), minlength=len(sel))
+    u, sig, vt = np.linalg.svd(cov)
+    sign = np.ones((len(sel), 3))
+    sign[:, 2] = np.sign(np.linalg.det(u @ vt))
+    rot = np.einsum("nji,nj,nkj->nik", vt, sign, u)  # V diag(sign) U^T: a -> b
+    scale = (sig * sign).sum(1) / np.maximum(spread, 1e-300)
+    return m + scale[:, None] * np.einsum("nij,nj->ni", rot, aligned[sel] - t)
+
+
 def unfold(
     points: np.ndarray,
     faces: np.ndarray,
@@ -62,10 +92,15 @@ def unfold(
     mask: np.ndarray | None = None,
     passes: int | None = None,
     angle: float = 90.0,
+    local_passes: int | None = None,
 ) -> tuple[np.ndarray, dict]:
     """(points [N,3] with their folds untangled, {"folded_before", "folded_after", "passes",
-    "vertices_moved"}) (module doc)."""
-    passes = PASSES if passes is None else passes
+    "local_passes", "vertices_moved", "vertices_moved_locally"}) (module doc; ``passes``,
+    ``local_passes``: at most this many of each kind, default ``PASSES``)."""
+    limit = {
+        "tangential": PASSES if passes is None else passes,
+        "local": PASSES if local_passes is None else local_passes,
+    }
     p = np.array(points, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n = len(p)
@@ -75,31 +110,44 @@ def unfold(
     folded = tilted(p, f, reference, angle)
     before = int(folded.sum())
     if not before:
-        return p, {"folded_before": 0, "folded_after": 0, "passes": 0, "vertices_moved": 0}
+        return p, {
+            "folded_before": 0,
+            "folded_after": 0,
+            "passes": 0,
+            "local_passes": 0,
+            "vertices_moved": 0,
+            "vertices_moved_locally": 0,
+        }
     normals = vertex_normals(aligned, f)
     ring = adjacency(f, n)
     degree = np.asarray(ring.sum(1)).ravel()
     rim, on_rim = boundary_adjacency(f, n)
     rim_degree = np.asarray(rim.sum(1)).ravel()
-    moved = np.zeros(n, bool)
-    done = 0
-    while folded.any() and done < passes:
-        sel = np.unique(f[folded].ravel())
-        centre = (ring[sel] @ p) / np.maximum(degree[sel], 1)[:, None]
-        edge = on_rim[sel]
-        centre[edge] = (rim[sel[edge]] @ p) / np.maximum(rim_degree[sel[edge]], 1)[:, None]
-        step = centre - p[sel]
-        step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
-        p[sel] += step
-        moved[sel] = True
-        done += 1
-        changed = np.zeros(n, bool)
-        changed[sel] = True
-        touched = changed[f].any(axis=1)  # only these faces' normals changed
-        folded[touched] = tilted(p, f[touched], reference[touched], angle)
+    moved = {"tangential": np.zeros(n, bool), "local": np.zeros(n, bool)}
+    done = {"tangential": 0, "local": 0}
+    for kind in ("tangential", "local"):
+        while folded.any() and done[kind] < limit[kind]:
+            sel = np.unique(f[folded].ravel())
+            if kind == "tangential":
+                centre = (ring[sel] @ p) / np.maximum(degree[sel], 1)[:, None]
+                edge = on_rim[sel]
+                centre[edge] = (rim[sel[edge]] @ p) / np.maximum(rim_degree[sel[edge]], 1)[:, None]
+                step = centre - p[sel]
+                step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
+                p[sel] += step
+            else:
+                p[sel] = ring_similarity_targets(p, aligned, ring, degree, sel)
+            moved[kind][sel] = True
+            done[kind] += 1
+            changed = np.zeros(n, bool)
+            changed[sel] = True
+            touched = changed[f].any(axis=1)  # only these faces' normals changed
+            folded[touched] = tilted(p, f[touched], reference[touched], angle)
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),
-        "passes": done,
-        "vertices_moved": int(moved.sum()),
+        "passes": done["tangential"],
+        "local_passes": done["local"],
+        "vertices_moved": int((moved["tangential"] | moved["local"]).sum()),
+        "vertices_moved_locally": int(moved["local"].sum()),
     }

@@ -223,12 +223,20 @@ def test_the_unfold_untangles_folds_along_the_surface(crumpled):
     after = flipped_against(untangled.points, crumpled.true_points, p.faces)
     entry = untangled.report["refine"]["unfold"]
     assert before > 0 and after <= 0.3 * before and entry["folded_after"] < entry["folded_before"]
-    moved = untangled.points - plain.points
-    normals = vertex_normals(aligned_template(p.template, plain.points, plain.inliers.any(0)), p.faces)
+    mask = plain.inliers.any(0)
+    angle = CeresTopBAParams().unfold_angle
+    np.testing.assert_array_equal(untangled.points, unfold(plain.points, p.faces, p.template, mask, angle=angle)[0])
+    slid, slid_entry = unfold(plain.points, p.faces, p.template, mask, angle=angle, local_passes=0)
+    assert slid_entry["local_passes"] == 0 and entry["local_passes"] > 0  # the tangential passes leave folds here
+    assert entry["folded_after"] < slid_entry["folded_after"]
+    assert after <= flipped_against(slid, crumpled.true_points, p.faces)
+    moved = slid - plain.points
+    normals = vertex_normals(aligned_template(p.template, plain.points, mask), p.faces)
     along = np.abs(np.einsum("ij,ij->i", moved, normals))
     assert (
         along.max() < 1e-9 + 1e-6 * np.linalg.norm(moved, axis=1).max()
-    )  # it slides the vertices, it does not push the surface
+    )  # the tangential passes slide the vertices, they do not push the surface
+    assert 0 < entry["vertices_moved_locally"] < 0.5 * entry["vertices_moved"]  # the local passes: those left
     assert (
         aligned_error_mm(untangled.points, crumpled.true_points).mean()
         <= 1.02 * aligned_error_mm(plain.points, crumpled.true_points).mean()
@@ -276,3 +284,23 @@ def test_the_unfold_angle_also_takes_slivers_nearly_turned_over():
     assert entry["folded_before"] == int(tilted_faces.sum()) and entry["folded_after"] == 0
     assert not tilted(moved, faces, ref, 60.0).any()
     np.testing.assert_allclose(moved[:, 2], points[:, 2])  # along the plane: the heights stay
+
+
+
+def test_the_local_pass_puts_a_vertex_where_its_template_star_does():
+    """A template star moved by a similarity (scale 1.7, a rotation, a shift): the local target of
+    its centre is the centre's image under that similarity, wherever the centre is now."""
+    from scipy.spatial.transform import Rotation
+
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.unfold import ring_similarity_targets
+
+    angles = np.linspace(0.0, 2.0 * np.pi, 7)[:-1]
+    star = np.vstack([[0.1, -0.2, 0.05], np.stack([np.cos(angles), 0.8 * np.sin(angles), 0.1 * angles], 1)])
+    faces = np.array([[0, k + 1, (k + 1) % 6 + 1] for k in range(6)])
+    rot = Rotation.from_euler("xyz", [20.0, -35.0, 50.0], degrees=True).as_matrix()
+    moved = 1.7 * star @ rot.T + [0.3, -1.0, 2.0]
+    moved[0] = [5.0, 5.0, 5.0]  # the centre thrown away: only its neighbours count
+    ring = adjacency(faces, 7)
+    target = ring_similarity_targets(moved, star, ring, np.asarray(ring.sum(1)).ravel(), np.array([0]))
+    np.testing.assert_allclose(target[0], 1.7 * rot @ star[0] + [0.3, -1.0, 2.0], atol=1e-12)
