@@ -3,6 +3,7 @@ one problem."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -100,3 +101,33 @@ def test_the_fusion_check_holds_the_papers_fusion_within_5_percent_of_the_offici
     assert regressions.main(["--workdir", str(tmp_path), "--checks", "fusion", "--family", "selfie"]) == verdict
     out = capsys.readouterr().out
     assert f"| selfie | 4 | {mean_mm:.3f} | {mean_mm:.3f} | {'ok' if verdict == 0 else 'NO'} |" in out
+
+
+@pytest.mark.parametrize("paper_mm, warnings, verdict", [(1.08, [], 0), (1.12, [], 1), (0.9, ["solve: degenerate"], 1)])
+def test_the_paper_check_fails_a_family_with_a_warning_or_a_case_over_1_10x(
+    tmp_path, monkeypatch, capsys, paper_mm, warnings, verdict
+):
+    """topba-paper against alternating on every case of the family: each family's verdict is printed,
+    and the run's last line names the checks that failed."""
+    from vggtface.bench import regressions
+
+    def build(family, name, workdir, template, seed, fusion, tracks):
+        return (None, None, None, None, {})
+
+    def run_solver(label, *args):
+        if label == "topba-paper":
+            return {"chamfer_mean_mm": paper_mm, "warnings": warnings}
+        return {"chamfer_mean_mm": 1.0, "warnings": []}
+
+    monkeypatch.setattr(regressions, "build_family_case", build)
+    monkeypatch.setattr(regressions, "run_solver", run_solver)
+    out_json = tmp_path / "reg.json"
+    argv = ["--workdir", str(tmp_path), "--checks", "paper", "--family", "rig", "--json", str(out_json)]
+    assert regressions.main(argv) == verdict
+    out = capsys.readouterr().out
+    mark = "ok" if verdict == 0 else "NO"
+    row = f"| rig | 4 | {paper_mm:.3f} | {paper_mm:.3f} | {4 if warnings else 0} | 0 | {mark} |"
+    assert row in out
+    last = out.strip().splitlines()[-1]
+    assert last == ("all checks passed" if verdict == 0 else "all checks did NOT pass (failed: paper)")
+    assert json.loads(out_json.read_text())["failed"] == ([] if verdict == 0 else ["paper"])

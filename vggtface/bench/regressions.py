@@ -16,6 +16,7 @@
    (target: no warning, at most 1.10x).
 4. **Level none**: the default solve's per-vertex error on ``classic`` none-16 (target: at most
    0.3 mm).
+Each check prints its table with a verdict; the last line names the checks that failed (exit 1).
 The cases are the benchmark's (``vggtface bench synthetic``), cached in ``--workdir``; like it, checks
 2-3 leave out the held-out family (``synthetic.HELD_OUT``) unless ``--family`` names it.
 """
@@ -228,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     rev = None if str(args.baseline_rev).lower() == "none" else args.baseline_rev
     families = list(args.families or CHOICE_FAMILIES)
     result: dict[str, Any] = {"default_solver": default}
-    ok = True
+    failed: list[str] = []
 
     def case(fam: str, name: str, fusion: str = DEFAULT_PLUGINS["fusion"], tracks: dict | None = None):
         if fam == "classic":
@@ -243,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         t = time_check(case(*TIME_CASE)[0], workdir, rev, _parse_sets(args.baseline_sets), args.rounds, args.repeat)
         result["time"] = t
         passed = t["ratio_cpu"] <= args.time_budget
-        ok &= passed
+        failed += [] if passed else ["time"]
         print(f"| solve at 16 views ({'/'.join(TIME_CASE)}) | median wall s | median CPU s |\n|---|---|---|")
         for label in ("baseline", "default"):
             name = f"baseline ({t['baseline']})" if label == "baseline" else f"default ({default})"
@@ -267,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                 ratios.append(rows[0]["chamfer_mean_mm"] / rows[1]["chamfer_mean_mm"])
             worst = max(ratios)
             passed = float(np.mean(ratios)) <= 1.05
-            ok &= passed
+            failed += [] if passed else ["fusion"]
             result["fusion"][fam] = {"ratios": ratios, "mean": float(np.mean(ratios)), "worst": worst}
             lines.append(
                 f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {worst:.3f} | {'ok' if passed else 'NO'} |"
@@ -275,8 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(lines) + "\n")
     if "paper" in args.checks:
         lines = [
-            "| family | cases | topba-paper / alternating, mean | worst case | guard warnings | degenerate |",
-            "|---|---|---|---|---|---|",
+            "| family | cases | topba-paper / alternating, mean | worst case | guard warnings | degenerate "
+            "| no warning, worst at most 1.10 |",
+            "|---|---|---|---|---|---|---|",
         ]
         result["paper"] = {}
         for fam in families:
@@ -298,10 +300,11 @@ def main(argv: list[str] | None = None) -> int:
                 warned += bool(paper["warnings"])
                 degenerate += bool((paper.get("guard") or {}).get("fallback_problems"))
             passed = max(ratios) <= 1.10 and not warned
-            ok &= passed
-            result["paper"][fam] = {"ratios": ratios, "warned": warned, "degenerate": degenerate}
+            failed += [] if passed else ["paper"]
+            result["paper"][fam] = {"ratios": ratios, "warned": warned, "degenerate": degenerate, "passed": passed}
             lines.append(
-                f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {max(ratios):.3f} | {warned} | {degenerate} |"
+                f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {max(ratios):.3f} | {warned} | {degenerate} "
+                f"| {'ok' if passed else 'NO'} |"
             )
         print("\n".join(lines) + "\n")
     if "none" in args.checks:
@@ -309,16 +312,18 @@ def main(argv: list[str] | None = None) -> int:
         problem, gt, faces, keep, _ = case(*NONE_CASE)
         row = run_solver(default, problem, gt, faces, keep, args.samples, {})
         passed = row["per_vertex_mm"] <= 0.3
-        ok &= passed
+        failed += [] if passed else ["none"]
         result["none"] = {"per_vertex_mm": row["per_vertex_mm"], "chamfer_mean_mm": row["chamfer_mean_mm"]}
         verdict = "ok" if passed else "OVER"
         print(f"| level none ({'/'.join(NONE_CASE)}) | per-vertex mm | chamfer mm |\n|---|---|---|")
         figures = f"{row['per_vertex_mm']:.3f} {verdict} | {row['chamfer_mean_mm']:.3f}"
         print(f"| {default} (target per-vertex at most 0.3) | {figures} |\n")
-    print(f"all checks {'passed' if ok else 'did NOT pass'}")
+    failed = list(dict.fromkeys(failed))  # each check once, in the order run
+    result["failed"] = failed
+    print("all checks passed" if not failed else f"all checks did NOT pass (failed: {', '.join(failed)})")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(result, indent=1, default=float) + "\n")
-    return 0 if ok else 1
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":  # pragma: no cover
