@@ -66,7 +66,9 @@ def ring_similarity_targets(
     points: np.ndarray, aligned: np.ndarray, ring, degree: np.ndarray, sel: np.ndarray
 ) -> np.ndarray:
     """m_j + s_j R_j (T_j - t_j) [len(sel),3] for the vertices ``sel`` (the local pass of the module
-    doc; ``ring``: 0/1 adjacency CSR, ``degree``: its row sums)."""
+    doc; ``ring``: 0/1 adjacency CSR, ``degree``: its row sums). A vertex whose neighbours lie on a
+    line in the template or in the points (two neighbours, or a degenerate ring) leaves the rotation
+    about that line open: it keeps its position."""
     sub = ring[sel].tocoo()
     rows, cols = sub.row, sub.col
     count = np.maximum(degree[sel], 1)[:, None]
@@ -82,7 +84,10 @@ def ring_similarity_targets(
     sign[:, 2] = np.sign(np.linalg.det(u @ vt))
     rot = np.einsum("nji,nj,nkj->nik", vt, sign, u)  # V diag(sign) U^T: a -> b
     scale = (sig * sign).sum(1) / np.maximum(spread, 1e-300)
-    return m + scale[:, None] * np.einsum("nij,nj->ni", rot, aligned[sel] - t)
+    target = m + scale[:, None] * np.einsum("nij,nj->ni", rot, aligned[sel] - t)
+    open_rotation = sig[:, 1] <= 1e-9 * np.maximum(sig[:, 0], 1e-300)
+    target[open_rotation] = points[sel[open_rotation]]
+    return target
 
 
 def unfold(

@@ -304,3 +304,18 @@ def test_the_local_pass_puts_a_vertex_where_its_template_star_does():
     ring = adjacency(faces, 7)
     target = ring_similarity_targets(moved, star, ring, np.asarray(ring.sum(1)).ravel(), np.array([0]))
     np.testing.assert_allclose(target[0], 1.7 * rot @ star[0] + [0.3, -1.0, 2.0], atol=1e-12)
+
+
+def test_the_local_pass_leaves_a_vertex_whose_ring_is_a_line():
+    """An ear: a vertex with two neighbours only. The similarity of a 2-point ring leaves the rotation
+    about its line open, so the local target is the vertex itself (finite, unmoved)."""
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.unfold import ring_similarity_targets
+
+    template = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.0], [1.5, 1.0, 0.0]])
+    faces = np.array([[0, 1, 2], [1, 3, 2]])  # vertex 0's ring: 1 and 2; vertex 3's: 1 and 2
+    points = template + [[0.0, 0.0, 0.3], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.2, -0.1, 0.0]]
+    ring = adjacency(faces, 4)
+    target = ring_similarity_targets(points, template, ring, np.asarray(ring.sum(1)).ravel(), np.array([0, 3, 1]))
+    np.testing.assert_array_equal(target[:2], points[[0, 3]])
+    assert np.isfinite(target).all() and not np.allclose(target[2], points[1])  # vertex 1 has three neighbours
