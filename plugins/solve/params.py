@@ -134,6 +134,11 @@ class TopBAParams(BundleParams):
         description="each view's depth correction fitted against the mesh: 0 a scale, 1 a scale and a tilt across the "
         "image, 2 also quadratic",
     )
+    surface_shift: bool = Field(
+        True,
+        description="each view's depth correction also shifts the depth map (depth known up to an affine map: a "
+        "relief compressed or stretched towards its median depth is undone, not fitted)",
+    )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,

@@ -47,7 +47,7 @@ from vggtface.geometry import project_views, vertex_normals
 from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
-from .surface import SurfaceMaps, linearise, relative_scales, surface_cost
+from .surface import SurfaceMaps, linearise, relative_scales, scale_offsets, surface_cost
 from .tangential import (
     apply_weights,
     tangential_cost,
@@ -80,6 +80,7 @@ class RefineSettings:
     adaptive: bool = True
     unfold: bool = False
     unfold_angle: float = 72.0
+    surface_shift: bool = False
 
     @property
     def active(self) -> bool:
@@ -253,6 +254,7 @@ def refine_points(
                 settings.surface_scale,
                 settings.surface_degree,
                 corr,
+                settings.surface_shift,
             )
             if lin is not None
             else 0.0
@@ -286,6 +288,7 @@ def refine_points(
                 settings.surface_degree,
                 correction,
                 views,
+                settings.surface_shift,
             )
             if gamma is None:  # the first linearisation sets the weight (module doc)
                 off_scale = lin.off_scale
@@ -361,6 +364,7 @@ def refine_points(
         "sigma_depth_px": sigma_d,
         "surface_scale": settings.surface_scale,
         "surface_degree": settings.surface_degree,
+        "surface_shift": settings.surface_shift,
         "tangent_weight": t,
         "iterations": len(history),
         "termination": termination,
@@ -371,10 +375,12 @@ def refine_points(
         "depth_off_scale": {int(i): float(off_scale[i]) for i in np.flatnonzero(np.isfinite(off_scale))}
         if off_scale is not None
         else {},
-        "depth_correction_max": float(np.max(np.abs(relative_scales(correction[:, 0], views)[views])))
+        "depth_correction_max": float(
+            np.max(np.abs(relative_scales(scale_offsets(correction, settings.surface_shift), views)[views]))
+        )
         if correction is not None and views is not None and views.any()
         else 0.0,
-        "depth_common_scale": 1.0 + float(np.median(correction[views, 0]))
+        "depth_common_scale": 1.0 + float(np.median(scale_offsets(correction, settings.surface_shift)[views]))
         if correction is not None and views is not None and views.any()
         else None,
         "steps": history,

@@ -247,5 +247,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             params.surface_adaptive,
             params.unfold,
             params.unfold_angle,
+            params.surface_shift,
         ),
     )

@@ -7,8 +7,10 @@ C_i), its camera depth z_ij = (R_i p_j + t_i)_z, its projection u_ij and the vie
     Y_ij = C_i + (p_j - C_i) D'_i(u_ij) / z_ij,    D'_i(u) = D_i(u) (1 + a_i + b_i x + c_i y)
 
 with (x, y) the pixel in [-1, 1] over the image. The correction (a_i, b_i, c_i) (``degree`` 1;
-0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy) is each view's own: first fitted by
-iteratively reweighted least squares to z_ij / D_i(u_ij) - 1 over the view's pairs, then solved
+0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy; with ``shift``, also a shift o_i m_i
+added to D', m_i the view's median depth: depth known up to an affine map, as a network's is) is
+each view's own: first fitted by iteratively reweighted least squares to z_ij / D_i(u_ij) - 1
+over the view's pairs, then solved
 with the points (refine.py): a depth map's scale and tilt relative to the tracks' reconstruction
 are its own errors, what the term keeps is its shape beyond them. The term is
 
@@ -71,8 +73,11 @@ def relative_scales(scale_offsets: np.ndarray, views: np.ndarray) -> np.ndarray:
     return (1.0 + scale_offsets) / max(common, 1e-12) - 1.0
 
 
-def correction_basis(px: np.ndarray, image_size: tuple[int, int], degree: int) -> np.ndarray:
-    """The per-view correction's polynomial basis [M,k] at pixels px [M,2] (k = 1, 3 or 6)."""
+def correction_basis(
+    px: np.ndarray, image_size: tuple[int, int], degree: int, shift: np.ndarray | None = None
+) -> np.ndarray:
+    """The per-view correction's polynomial basis [M,k] at pixels px [M,2] (k = 1, 3 or 6), and the
+    shift column [M] last when given (:func:`shift_column`)."""
     x = 2.0 * px[:, 0] / image_size[0] - 1.0
     y = 2.0 * px[:, 1] / image_size[1] - 1.0
     cols = [np.ones_like(x)]
@@ -80,6 +85,8 @@ def correction_basis(px: np.ndarray, image_size: tuple[int, int], degree: int) -
         cols += [x, y]
     if degree >= 2:
         cols += [x * x, y * y, x * y]
+    if shift is not None:
+        cols.append(shift)
     return np.stack(cols, axis=1)
 
 
@@ -102,6 +109,27 @@ class SurfaceMaps:
 
     depth: np.ndarray
     conf: np.ndarray | None = None
+    _reference: np.ndarray | None = None
+
+    def reference_depth(self) -> np.ndarray:
+        """Each view's median positive depth [V] (the scale of its shift column; computed once)."""
+        if self._reference is None:
+            flat = self.depth.reshape(len(self.depth), -1).astype(np.float64)
+            ref = np.array([np.median(row[row > 0]) if (row > 0).any() else 1.0 for row in flat])
+            self._reference = ref
+        return self._reference
+
+
+def shift_column(maps: SurfaceMaps, view: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """m_i / D_i(u) [M] at the pairs (m_i: the view's median depth; 0 where D is not positive): the basis
+    column of a depth shift, D' = D (1 + ... + o m / D) = D (1 + ...) + o m."""
+    return np.where(depth > 0, maps.reference_depth()[view] / np.where(depth > 0, depth, 1.0), 0.0)
+
+
+def scale_offsets(correction: np.ndarray, shift: bool) -> np.ndarray:
+    """Each view's depth scale offset [V] at its median depth: a_i, plus o_i with a shift (the two are
+    nearly one where the face's relief is small against its distance)."""
+    return correction[:, 0] + (correction[:, -1] if shift else 0.0)
 
 
 @dataclass
@@ -139,6 +167,7 @@ def linearise(
     degree: int,
     correction: np.ndarray | None = None,
     views: np.ndarray | None = None,
+    shift: bool = False,
 ) -> SurfaceLinearisation:
     """The surface term's pairs, residuals, IRLS weights and corrections at ``points`` (module doc);
     ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them."""
@@ -160,7 +189,7 @@ def linearise(
     keep = inside & positive & (facing > MIN_FACING)
     conf = bilinear(maps.conf, view, px)[0] if maps.conf is not None else None
     v = extrinsic.shape[0]
-    basis = correction_basis(px, image_size, degree)
+    basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
     fit = correction is None
     coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
     taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
@@ -177,7 +206,7 @@ def linearise(
         if fit:
             coef[i] = robust_fit(basis[sel], z[sel] / depth[sel] - 1.0)
     if fit and taking_part.any():
-        off = relative_scales(coef[:, 0], taking_part)
+        off = relative_scales(scale_offsets(coef, shift), taking_part)
         for i in np.flatnonzero(taking_part & (np.abs(off) > MAX_SCALE_OFF)):
             off_scale[i] = off[i]  # a depth map that far off the other views' scale is not this capture's
             taking_part[i] = False
@@ -220,6 +249,7 @@ def surface_cost(
     scale: float,
     degree: int,
     correction: np.ndarray | None = None,
+    shift: bool = False,
 ) -> float:
     """E_s at ``points`` with the pairs and normals of ``lin`` held and its corrections (or
     ``correction`` [V,k]) (the step test)."""
@@ -232,7 +262,8 @@ def surface_cost(
     f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
     px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
     depth, _ = bilinear(maps.depth, view, px)
-    corrected = depth * (1.0 + np.einsum("mk,mk->m", correction_basis(px, image_size, degree), correction[view]))
+    basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
+    corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, correction[view]))
     centre = -np.einsum("mji,mj->mi", rot, trans)
     y = centre + (p - centre) * (corrected / zs)[:, None]
     r_px = np.einsum("mk,mk->m", lin.normals[vertex], p - y) * f / zs

@@ -80,10 +80,14 @@ def test_each_views_depth_scale_and_tilt_are_fitted_away(shifted):
 def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
     case, problem, _ = shifted
     off = ceres_topba(problem, CeresTopBAParams(surface=0.0, unfold=False, **COMMON))
-    on = ceres_topba(problem, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))
+    on = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=False, unfold=False, **COMMON))
     e_off = aligned_error_mm(off.points, case.true_points).mean()
     e_on = aligned_error_mm(on.points, case.true_points).mean()
     assert e_on < 0.9 * e_off
+    # the depth's relief is exact here: with a shift the depth no longer sets the relief's scale, so
+    # the term gains less, but it does not lose
+    shifted_sol = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=True, unfold=False, **COMMON))
+    assert e_on < aligned_error_mm(shifted_sol.points, case.true_points).mean() < e_off
     refine = on.report["refine"]
     assert refine["surface_pairs"] > 1000 and refine["costs_final"]["surface"] < refine["costs_initial"]["surface"]
     assert not on.report.get("warnings")
@@ -319,3 +323,58 @@ def test_the_local_pass_leaves_a_vertex_whose_ring_is_a_line():
     target = ring_similarity_targets(points, template, ring, np.asarray(ring.sum(1)).ravel(), np.array([0, 3, 1]))
     np.testing.assert_array_equal(target[:2], points[[0, 3]])
     assert np.isfinite(target).all() and not np.allclose(target[2], points[1])  # vertex 1 has three neighbours
+
+
+def test_a_relief_compressed_towards_its_median_depth_is_undone_by_the_shift():
+    """Each view's depth map with its relief compressed towards its median depth m (D = m + (1 - k)(z - m),
+    k 10-30 %, as a network that flattens faces gives): a scale and tilt cannot undo it, a scale and a
+    shift can (z = D / (1 - k) - m k / (1 - k): a = k / (1 - k), o = -k / (1 - k))."""
+    case = solve_case(views=6, rows=30, cols=26, noise_px=0.5, seed=3, size=256)
+    problem = case.problem
+    true_depth = depth_maps(case)
+    k = np.linspace(0.1, 0.3, problem.num_views)
+    flat = np.zeros_like(true_depth)
+    for i in range(problem.num_views):
+        d = true_depth[i]
+        m = float(np.median(d[d > 0]))
+        flat[i] = np.where(d > 0, m + (1.0 - k[i]) * (d - m), 0.0)
+
+    def residuals(shift: bool):
+        return linearise(
+            SurfaceMaps(flat),
+            case.true_points,
+            problem.faces,
+            case.true_extrinsic,
+            case.true_intrinsic,
+            problem.visible,
+            problem.image_size,
+            gamma=1.0,
+            scale=1.0,
+            degree=1,
+            shift=shift,
+        )
+
+    plain, shifted_fit = residuals(False), residuals(True)
+    assert np.percentile(np.abs(shifted_fit.residual), 95) < 2e-4 < np.percentile(np.abs(plain.residual), 95)
+    np.testing.assert_allclose(shifted_fit.correction[:, 0], k / (1 - k), rtol=0.05)
+    np.testing.assert_allclose(shifted_fit.correction[:, -1], -k / (1 - k), rtol=0.05)
+    np.testing.assert_allclose(shifted_fit.correction[:, 1:3], 0.0, atol=2e-3)  # no tilt in the error
+
+
+def test_the_solve_with_the_shift_follows_a_flattened_depth_less():
+    """Noisy tracks, and depth maps whose relief is compressed by 30 % towards their median: with the
+    shift the refinement keeps the relief the tracks give (the report says which model it fitted)."""
+    case = solve_case(views=6, rows=30, cols=26, noise_px=2.0, seed=4, size=256)
+    true_depth = depth_maps(case)
+    flat = np.zeros_like(true_depth)
+    for i in range(case.problem.num_views):
+        d = true_depth[i]
+        m = float(np.median(d[d > 0]))
+        flat[i] = np.where(d > 0, m + 0.7 * (d - m), 0.0)
+    problem = case.problem.with_(depth=flat)
+    plain = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=False, unfold=False, **COMMON))
+    shifted_sol = ceres_topba(problem, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))  # the default
+    assert plain.report["refine"]["surface_shift"] is False and shifted_sol.report["refine"]["surface_shift"] is True
+    e_plain = aligned_error_mm(plain.points, case.true_points).mean()
+    e_shift = aligned_error_mm(shifted_sol.points, case.true_points).mean()
+    assert e_shift < 0.7 * e_plain
