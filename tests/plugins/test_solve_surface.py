@@ -42,6 +42,17 @@ def depth_maps(case, errors: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
+def flattened(depth: np.ndarray, k) -> np.ndarray:
+    """Each view's depth [V,h,w] with its relief compressed by k (a scalar or one per view) towards its
+    median depth m: m + (1 - k) (z - m) where positive."""
+    ks = np.broadcast_to(np.asarray(k, dtype=np.float64), (len(depth),))
+    out = np.zeros_like(depth)
+    for i, d in enumerate(depth):
+        m = float(np.median(d[d > 0]))
+        out[i] = np.where(d > 0, m + (1.0 - ks[i]) * (d - m), 0.0)
+    return out
+
+
 @pytest.fixture(scope="module")
 def shifted():
     """Noisy tracks shifted by 1.5 px per view (an error reprojection half absorbs into the
@@ -331,13 +342,8 @@ def test_a_relief_compressed_towards_its_median_depth_is_undone_by_the_shift():
     shift can (z = D / (1 - k) - m k / (1 - k): a = k / (1 - k), o = -k / (1 - k))."""
     case = solve_case(views=6, rows=30, cols=26, noise_px=0.5, seed=3, size=256)
     problem = case.problem
-    true_depth = depth_maps(case)
     k = np.linspace(0.1, 0.3, problem.num_views)
-    flat = np.zeros_like(true_depth)
-    for i in range(problem.num_views):
-        d = true_depth[i]
-        m = float(np.median(d[d > 0]))
-        flat[i] = np.where(d > 0, m + (1.0 - k[i]) * (d - m), 0.0)
+    flat = flattened(depth_maps(case), k)
 
     def residuals(shift: bool):
         return linearise(
@@ -365,13 +371,7 @@ def test_the_solve_with_the_shift_follows_a_flattened_depth_less():
     """Noisy tracks, and depth maps whose relief is compressed by 30 % towards their median: with the
     shift the refinement keeps the relief the tracks give (the report says which model it fitted)."""
     case = solve_case(views=6, rows=30, cols=26, noise_px=2.0, seed=4, size=256)
-    true_depth = depth_maps(case)
-    flat = np.zeros_like(true_depth)
-    for i in range(case.problem.num_views):
-        d = true_depth[i]
-        m = float(np.median(d[d > 0]))
-        flat[i] = np.where(d > 0, m + 0.7 * (d - m), 0.0)
-    problem = case.problem.with_(depth=flat)
+    problem = case.problem.with_(depth=flattened(depth_maps(case), 0.3))
     plain = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=False, unfold=False, **COMMON))
     shifted_sol = ceres_topba(problem, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))  # the default
     assert plain.report["refine"]["surface_shift"] is False and shifted_sol.report["refine"]["surface_shift"] is True
