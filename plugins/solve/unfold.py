@@ -52,8 +52,9 @@ def boundary_adjacency(faces: np.ndarray, n: int):
 
     f = np.asarray(faces, dtype=np.int64)
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
-    rim = uniq[counts == 1]
+    keys, counts = np.unique(edges[:, 0] * n + edges[:, 1], return_counts=True)  # one integer per edge
+    once = keys[counts == 1]
+    rim = np.stack([once // n, once % n], axis=1)
     on = np.zeros(n, bool)
     on[rim.ravel()] = True
     adj = sp.coo_matrix(
