@@ -136,8 +136,9 @@ class TopBAParams(BundleParams):
     )
     surface_shift: bool = Field(
         True,
-        description="each view's depth correction also shifts the depth map (depth known up to an affine map: a "
-        "relief compressed or stretched towards its median depth is undone, not fitted)",
+        description="each view's depth correction may also shift the depth map (depth known up to an affine map: a "
+        "relief compressed or stretched towards its median depth is undone, not fitted); a view keeps its shift only "
+        "where the shift lowers its depth misfit by more than 10 %",
     )
     tangent_weight: float = Field(
         1.0,

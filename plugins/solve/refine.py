@@ -264,7 +264,7 @@ def refine_points(
     history = []
     termination = "iterations"
     pairs = 0
-    correction, views = None, None
+    correction, views, shift_views = None, None, None
     off_scale = None
     first = None
     lu = None
@@ -289,6 +289,7 @@ def refine_points(
                 correction,
                 views,
                 settings.surface_shift,
+                shift_views,
             )
             if gamma is None:  # the first linearisation sets the weight (module doc)
                 off_scale = lin.off_scale
@@ -305,6 +306,7 @@ def refine_points(
             blocks += _sum_by(lin.vertex, lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :], n)
             grad += _sum_by(lin.vertex, (lin.weight * lin.residual)[:, None] * nv, n)
             e_srf, pairs, correction, views = lin.cost, len(lin.vertex), lin.correction, lin.views
+            shift_views = lin.shift_views
             corr_sys = _CorrectionBlock(lin, len(extrinsic))
         e_lap = tangential_cost(p, lap, target, mu, w_tan)
         total = e_rep + e_lap + e_srf
@@ -372,6 +374,9 @@ def refine_points(
         "costs_final": final,
         "surface_pairs": int(pairs),
         "surface_views": [int(i) for i in np.flatnonzero(views)] if views is not None else [],
+        "depth_shift_views": [int(i) for i in np.flatnonzero(shift_views & views)]
+        if shift_views is not None and views is not None
+        else [],
         "depth_off_scale": {int(i): float(off_scale[i]) for i in np.flatnonzero(np.isfinite(off_scale))}
         if off_scale is not None
         else {},

@@ -8,7 +8,9 @@ C_i), its camera depth z_ij = (R_i p_j + t_i)_z, its projection u_ij and the vie
 
 with (x, y) the pixel in [-1, 1] over the image. The correction (a_i, b_i, c_i) (``degree`` 1;
 0: a_i alone, a per-view depth scale; 2: also x^2, y^2, xy; with ``shift``, also a shift o_i m_i
-added to D', m_i the view's median depth: depth known up to an affine map, as a network's is) is
+added to D', m_i the view's median depth: depth known up to an affine map, as a network's is;
+a view keeps its shift only where it lowers the first fit's robust misfit by more than
+``SHIFT_GAIN``, since a shift frees the relief's scale from the depth) is
 each view's own: first fitted by iteratively reweighted least squares to z_ij / D_i(u_ij) - 1
 over the view's pairs, then solved
 with the points (refine.py): a depth map's scale and tilt relative to the tracks' reconstruction
@@ -45,6 +47,9 @@ GATE = 10.0
 """Pairs farther than this (px at the face) from the corrected depth surface are not used."""
 MAX_SCALE_OFF = 0.2
 """A view whose first fitted depth scale is off the views' common one by more than this (relative) takes no part."""
+SHIFT_GAIN = 0.1
+"""A view's depth shift is kept only if it lowers the robust misfit of the view's first fit by more than this
+(relative); otherwise the view's shift stays 0 and its depth keeps the relief's scale."""
 CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
 
@@ -90,6 +95,11 @@ def correction_basis(
     return np.stack(cols, axis=1)
 
 
+def misfit(basis: np.ndarray, target: np.ndarray, coef: np.ndarray) -> float:
+    """Robust scale (1.4826 x median absolute residual) of basis @ coef - target."""
+    return 1.4826 * float(np.median(np.abs(basis @ coef - target)))
+
+
 def robust_fit(basis: np.ndarray, target: np.ndarray, rounds: int = 4) -> np.ndarray:
     """Coefficients c minimising sum w (basis c - target)^2, reweighted ``rounds`` times with a
     Cauchy weight at 2.5 x the residuals' MAD scale."""
@@ -112,9 +122,10 @@ class SurfaceMaps:
     _reference: np.ndarray | None = None
 
     def reference_depth(self) -> np.ndarray:
-        """Each view's median positive depth [V] (the scale of its shift column; computed once)."""
+        """Each view's median positive depth [V] over every 4th pixel in each direction (the scale of its
+        shift column, which any fixed value per view would do; computed once)."""
         if self._reference is None:
-            flat = self.depth.reshape(len(self.depth), -1).astype(np.float64)
+            flat = self.depth[:, ::4, ::4].reshape(len(self.depth), -1).astype(np.float64)
             ref = np.array([np.median(row[row > 0]) if (row > 0).any() else 1.0 for row in flat])
             self._reference = ref
         return self._reference
@@ -152,6 +163,7 @@ class SurfaceLinearisation:
     dr_dc: np.ndarray
     cost: float
     off_scale: np.ndarray | None = None
+    shift_views: np.ndarray | None = None
 
 
 def linearise(
@@ -168,6 +180,7 @@ def linearise(
     correction: np.ndarray | None = None,
     views: np.ndarray | None = None,
     shift: bool = False,
+    shift_views: np.ndarray | None = None,
 ) -> SurfaceLinearisation:
     """The surface term's pairs, residuals, IRLS weights and corrections at ``points`` (module doc);
     ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them."""
@@ -191,6 +204,7 @@ def linearise(
     v = extrinsic.shape[0]
     basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
     fit = correction is None
+    shifted = np.full(extrinsic.shape[0], bool(shift)) if shift_views is None else np.asarray(shift_views, bool).copy()
     coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
     taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
     off_scale = np.full(v, np.nan)
@@ -204,7 +218,13 @@ def linearise(
             continue
         keep[view == i] = sel[view == i]
         if fit:
-            coef[i] = robust_fit(basis[sel], z[sel] / depth[sel] - 1.0)
+            target = z[sel] / depth[sel] - 1.0
+            coef[i] = robust_fit(basis[sel], target)
+            if shift:
+                plain = np.append(robust_fit(basis[sel][:, :-1], target), 0.0)
+                ratio = misfit(basis[sel], target, plain) / max(misfit(basis[sel], target, coef[i]), 1e-300)
+                if ratio < 1.0 + SHIFT_GAIN:  # the shift explains too little of the view's misfit
+                    coef[i], shifted[i] = plain, False
     if fit and taking_part.any():
         off = relative_scales(scale_offsets(coef, shift), taking_part)
         for i in np.flatnonzero(taking_part & (np.abs(off) > MAX_SCALE_OFF)):
@@ -212,6 +232,8 @@ def linearise(
             taking_part[i] = False
             keep &= view != i
             coef[i] = 0.0
+    if shift:
+        basis[~shifted[view], -1] = 0.0  # a view without its shift keeps o = 0 in the solve
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, coef[view]))
     y = centre + ray * (corrected / zs)[:, None]
     r = np.einsum("mk,mk->m", normals[vertex], p - y)
@@ -235,6 +257,7 @@ def linearise(
         dr_dc[keep],
         cost,
         off_scale,
+        shifted if shift else None,
     )
 
 
@@ -263,6 +286,8 @@ def surface_cost(
     px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
     depth, _ = bilinear(maps.depth, view, px)
     basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
+    if shift and lin.shift_views is not None:
+        basis[~lin.shift_views[view], -1] = 0.0
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, correction[view]))
     centre = -np.einsum("mji,mj->mi", rot, trans)
     y = centre + (p - centre) * (corrected / zs)[:, None]

@@ -95,10 +95,10 @@ def test_the_surface_term_pulls_the_solve_onto_the_depth_surface(shifted):
     e_off = aligned_error_mm(off.points, case.true_points).mean()
     e_on = aligned_error_mm(on.points, case.true_points).mean()
     assert e_on < 0.9 * e_off
-    # the depth's relief is exact here: with a shift the depth no longer sets the relief's scale, so
-    # the term gains less, but it does not lose
+    # the depth's relief is exact here: the views that take a shift (where it fits the solve's mesh
+    # better) must not lose the term's gain
     shifted_sol = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=True, unfold=False, **COMMON))
-    assert e_on < aligned_error_mm(shifted_sol.points, case.true_points).mean() < e_off
+    assert aligned_error_mm(shifted_sol.points, case.true_points).mean() < 1.01 * e_on
     refine = on.report["refine"]
     assert refine["surface_pairs"] > 1000 and refine["costs_final"]["surface"] < refine["costs_initial"]["surface"]
     assert not on.report.get("warnings")
@@ -361,6 +361,7 @@ def test_a_relief_compressed_towards_its_median_depth_is_undone_by_the_shift():
         )
 
     plain, shifted_fit = residuals(False), residuals(True)
+    assert shifted_fit.shift_views.all() and plain.shift_views is None
     assert np.percentile(np.abs(shifted_fit.residual), 95) < 2e-4 < np.percentile(np.abs(plain.residual), 95)
     np.testing.assert_allclose(shifted_fit.correction[:, 0], k / (1 - k), rtol=0.05)
     np.testing.assert_allclose(shifted_fit.correction[:, -1], -k / (1 - k), rtol=0.05)
@@ -375,6 +376,34 @@ def test_the_solve_with_the_shift_follows_a_flattened_depth_less():
     plain = ceres_topba(problem, CeresTopBAParams(surface=1.0, surface_shift=False, unfold=False, **COMMON))
     shifted_sol = ceres_topba(problem, CeresTopBAParams(surface=1.0, unfold=False, **COMMON))  # the default
     assert plain.report["refine"]["surface_shift"] is False and shifted_sol.report["refine"]["surface_shift"] is True
+    assert plain.report["refine"]["depth_shift_views"] == []
+    assert shifted_sol.report["refine"]["depth_shift_views"] == list(range(problem.num_views))
     e_plain = aligned_error_mm(plain.points, case.true_points).mean()
     e_shift = aligned_error_mm(shifted_sol.points, case.true_points).mean()
     assert e_shift < 0.7 * e_plain
+
+
+def test_a_view_whose_shift_explains_nothing_keeps_none():
+    """Depth maps with a per-view scale and per-pixel noise (0.3 %), nothing a shift could explain: no view
+    lowers its misfit by the required share with one, so none takes one and the fit is the scale alone."""
+    case = solve_case(views=6, rows=30, cols=26, noise_px=0.0, seed=3, size=256)
+    problem = case.problem
+    scales = np.linspace(-0.02, 0.02, problem.num_views)
+    depth = depth_maps(case, np.column_stack([scales, np.zeros((problem.num_views, 2))]))
+    depth *= 1.0 + 0.003 * np.random.default_rng(1).normal(size=depth.shape)
+    lin = linearise(
+        SurfaceMaps(depth),
+        case.true_points,
+        problem.faces,
+        case.true_extrinsic,
+        case.true_intrinsic,
+        problem.visible,
+        problem.image_size,
+        gamma=1.0,
+        scale=1.0,
+        degree=1,
+        shift=True,
+    )
+    assert not lin.shift_views.any()
+    np.testing.assert_array_equal(lin.correction[:, -1], 0.0)
+    np.testing.assert_allclose(lin.correction[:, 0], 1.0 / (1.0 + scales) - 1.0, atol=1e-3)
