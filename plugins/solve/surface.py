@@ -131,10 +131,14 @@ class SurfaceMaps:
         return self._reference
 
 
-def shift_column(maps: SurfaceMaps, view: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """m_i / D_i(u) [M] at the pairs (m_i: the view's median depth; 0 where D is not positive): the basis
-    column of a depth shift, D' = D (1 + ... + o m / D) = D (1 + ...) + o m."""
-    return np.where(depth > 0, maps.reference_depth()[view] / np.where(depth > 0, depth, 1.0), 0.0)
+def shift_column(
+    maps: SurfaceMaps, view: np.ndarray, depth: np.ndarray, kept: np.ndarray | None = None
+) -> np.ndarray:
+    """m_i / D_i(u) [M] at the pairs (m_i: the view's median depth; 0 where D is not positive, and in
+    the views not ``kept`` [V] when given): the basis column of a depth shift,
+    D' = D (1 + ... + o m / D) = D (1 + ...) + o m."""
+    column = np.where(depth > 0, maps.reference_depth()[view] / np.where(depth > 0, depth, 1.0), 0.0)
+    return column if kept is None else np.where(kept[view], column, 0.0)
 
 
 def scale_offsets(correction: np.ndarray, shift: bool) -> np.ndarray:
@@ -202,9 +206,9 @@ def linearise(
     keep = inside & positive & (facing > MIN_FACING)
     conf = bilinear(maps.conf, view, px)[0] if maps.conf is not None else None
     v = extrinsic.shape[0]
-    basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
+    shifted = np.full(v, bool(shift)) if shift_views is None else np.asarray(shift_views, bool).copy()
+    basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth, shifted) if shift else None)
     fit = correction is None
-    shifted = np.full(extrinsic.shape[0], bool(shift)) if shift_views is None else np.asarray(shift_views, bool).copy()
     coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
     taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
     off_scale = np.full(v, np.nan)
@@ -233,7 +237,7 @@ def linearise(
             keep &= view != i
             coef[i] = 0.0
     if shift:
-        basis[~shifted[view], -1] = 0.0  # a view without its shift keeps o = 0 in the solve
+        basis[~shifted[view], -1] = 0.0  # a view that declined its shift in the fit keeps o = 0 in the solve
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, coef[view]))
     y = centre + ray * (corrected / zs)[:, None]
     r = np.einsum("mk,mk->m", normals[vertex], p - y)
@@ -285,9 +289,8 @@ def surface_cost(
     f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
     px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
     depth, _ = bilinear(maps.depth, view, px)
-    basis = correction_basis(px, image_size, degree, shift_column(maps, view, depth) if shift else None)
-    if shift and lin.shift_views is not None:
-        basis[~lin.shift_views[view], -1] = 0.0
+    column = shift_column(maps, view, depth, lin.shift_views) if shift else None
+    basis = correction_basis(px, image_size, degree, column)
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, correction[view]))
     centre = -np.einsum("mji,mj->mi", rot, trans)
     y = centre + (p - centre) * (corrected / zs)[:, None]

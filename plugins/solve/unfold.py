@@ -70,11 +70,12 @@ def ring_similarity_targets(
     doc; ``ring``: 0/1 adjacency CSR, ``degree``: its row sums). A vertex whose neighbours lie on a
     line in the template or in the points (two neighbours, or a degenerate ring) leaves the rotation
     about that line open: it keeps its position."""
-    sub = ring[sel].tocoo()
+    star = ring[sel]
+    sub = star.tocoo()
     rows, cols = sub.row, sub.col
     count = np.maximum(degree[sel], 1)[:, None]
-    m = (ring[sel] @ points) / count
-    t = (ring[sel] @ aligned) / count
+    m = (star @ points) / count
+    t = (star @ aligned) / count
     a = aligned[cols] - t[rows]
     b = points[cols] - m[rows]
     cov = np.zeros((len(sel), 3, 3))
