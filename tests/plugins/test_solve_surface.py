@@ -53,6 +53,24 @@ def flattened(depth: np.ndarray, k) -> np.ndarray:
     return out
 
 
+def linearised_at_truth(case, depth: np.ndarray, shift: bool = False):
+    """The surface term linearised at the true points and cameras over the visible pairs (degree 1)."""
+    p = case.problem
+    return linearise(
+        SurfaceMaps(depth),
+        case.true_points,
+        p.faces,
+        case.true_extrinsic,
+        case.true_intrinsic,
+        p.visible,
+        p.image_size,
+        gamma=1.0,
+        scale=1.0,
+        degree=1,
+        shift=shift,
+    )
+
+
 @pytest.fixture(scope="module")
 def shifted():
     """Noisy tracks shifted by 1.5 px per view (an error reprojection half absorbs into the
@@ -68,18 +86,7 @@ def shifted():
 def test_each_views_depth_scale_and_tilt_are_fitted_away(shifted):
     case, problem, errors = shifted
     used = problem.visible
-    lin = linearise(
-        SurfaceMaps(problem.depth),
-        case.true_points,
-        problem.faces,
-        case.true_extrinsic,
-        case.true_intrinsic,
-        used,
-        problem.image_size,
-        gamma=1.0,
-        scale=1.0,
-        degree=1,
-    )
+    lin = linearised_at_truth(case, problem.depth)
     # the correction undoes a scale and tilt of 1 % to first order (1 / (1 + e) - 1 is -e + e^2 ...)
     np.testing.assert_allclose(lin.correction, -errors, atol=1.5e-3)
     assert len(lin.vertex) > 0.8 * used.sum()
@@ -345,22 +352,7 @@ def test_a_relief_compressed_towards_its_median_depth_is_undone_by_the_shift():
     k = np.linspace(0.1, 0.3, problem.num_views)
     flat = flattened(depth_maps(case), k)
 
-    def residuals(shift: bool):
-        return linearise(
-            SurfaceMaps(flat),
-            case.true_points,
-            problem.faces,
-            case.true_extrinsic,
-            case.true_intrinsic,
-            problem.visible,
-            problem.image_size,
-            gamma=1.0,
-            scale=1.0,
-            degree=1,
-            shift=shift,
-        )
-
-    plain, shifted_fit = residuals(False), residuals(True)
+    plain, shifted_fit = linearised_at_truth(case, flat), linearised_at_truth(case, flat, shift=True)
     assert shifted_fit.shift_views.all() and plain.shift_views is None
     assert np.percentile(np.abs(shifted_fit.residual), 95) < 2e-4 < np.percentile(np.abs(plain.residual), 95)
     np.testing.assert_allclose(shifted_fit.correction[:, 0], k / (1 - k), rtol=0.05)
@@ -391,19 +383,7 @@ def test_a_view_whose_shift_explains_nothing_keeps_none():
     scales = np.linspace(-0.02, 0.02, problem.num_views)
     depth = depth_maps(case, np.column_stack([scales, np.zeros((problem.num_views, 2))]))
     depth *= 1.0 + 0.003 * np.random.default_rng(1).normal(size=depth.shape)
-    lin = linearise(
-        SurfaceMaps(depth),
-        case.true_points,
-        problem.faces,
-        case.true_extrinsic,
-        case.true_intrinsic,
-        problem.visible,
-        problem.image_size,
-        gamma=1.0,
-        scale=1.0,
-        degree=1,
-        shift=True,
-    )
+    lin = linearised_at_truth(case, depth, shift=True)
     assert not lin.shift_views.any()
     np.testing.assert_array_equal(lin.correction[:, -1], 0.0)
     np.testing.assert_allclose(lin.correction[:, 0], 1.0 / (1.0 + scales) - 1.0, atol=1e-3)
