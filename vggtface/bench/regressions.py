@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         t = time_check(case(*TIME_CASE)[0], workdir, rev, _parse_sets(args.baseline_sets), args.rounds, args.repeat)
         result["time"] = t
         passed = t["ratio_cpu"] <= args.time_budget
-        failed += [] if passed else ["time"]
+        if not passed:
+            failed.append("time")
         print(f"| solve at 16 views ({'/'.join(TIME_CASE)}) | median wall s | median CPU s |\n|---|---|---|")
         for label in ("baseline", "default"):
             name = f"baseline ({t['baseline']})" if label == "baseline" else f"default ({default})"
@@ -268,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
                 ratios.append(rows[0]["chamfer_mean_mm"] / rows[1]["chamfer_mean_mm"])
             worst = max(ratios)
             passed = float(np.mean(ratios)) <= 1.05
-            failed += [] if passed else ["fusion"]
+            if not passed:
+                failed.append("fusion")
             result["fusion"][fam] = {"ratios": ratios, "mean": float(np.mean(ratios)), "worst": worst}
             lines.append(
                 f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {worst:.3f} | {'ok' if passed else 'NO'} |"
@@ -300,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
                 warned += bool(paper["warnings"])
                 degenerate += bool((paper.get("guard") or {}).get("fallback_problems"))
             passed = max(ratios) <= 1.10 and not warned
-            failed += [] if passed else ["paper"]
+            if not passed:
+                failed.append("paper")
             result["paper"][fam] = {"ratios": ratios, "warned": warned, "degenerate": degenerate, "passed": passed}
             lines.append(
                 f"| {fam} | {len(ratios)} | {np.mean(ratios):.3f} | {max(ratios):.3f} | {warned} | {degenerate} "
@@ -312,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         problem, gt, faces, keep, _ = case(*NONE_CASE)
         row = run_solver(default, problem, gt, faces, keep, args.samples, {})
         passed = row["per_vertex_mm"] <= 0.3
-        failed += [] if passed else ["none"]
+        if not passed:
+            failed.append("none")
         result["none"] = {"per_vertex_mm": row["per_vertex_mm"], "chamfer_mean_mm": row["chamfer_mean_mm"]}
         verdict = "ok" if passed else "OVER"
         print(f"| level none ({'/'.join(NONE_CASE)}) | per-vertex mm | chamfer mm |\n|---|---|---|")
