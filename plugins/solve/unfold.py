@@ -3,8 +3,8 @@
 A face is folded when its normal points against the same face of the template similarity-aligned
 (Umeyama) to the points over ``mask`` (the mesh stage's criterion: the topology is the
 template's, so only folds turn a face over); with ``angle`` below 90 degrees, also when it is
-tilted more than ``angle`` from it (a sliver nearly turned over). Two kinds of pass, each moving
-every vertex j of the faces still folded:
+tilted more than ``angle`` from it (a sliver nearly turned over). Three kinds of pass, each moving
+the vertices j of the faces still folded (the third, also the rings around them):
 
 1. tangential (up to ``passes``):  p_j <- p_j + (I - n_j n_j^T) (c_j - p_j)
    with n_j the aligned template's unit vertex normal and c_j the mean of its 1-ring neighbours
@@ -16,7 +16,18 @@ every vertex j of the faces still folded:
    (s_j, R_j) the similarity (Umeyama) that best maps T's 1-ring onto the points' 1-ring: the
    vertex goes where the template's own star, fitted to its neighbours, puts it. This undoes a
    fold the ring mean cannot (a vertex the template puts far from its neighbours' mean, most often
-   on the boundary), at the cost of the vertex's offset along the normal.
+   on the boundary), at the cost of the vertex's offset along the normal;
+3. patch (k = 1 .. ``PATCH_RINGS``, for what the first two left): the vertices of the faces still
+   folded, grown by k rings, form patches; each patch P, with A its anchors (the vertices next to
+   P outside it), becomes the template's patch placed by the similarity S_P (Umeyama) that best
+   maps the template's anchors onto the points' anchors, plus a harmonic residual:
+   p_i <- S_P(T_i) + r_i for i in P, with  sum_{k ~ i} w_ik (r_i - r_k) = 0  and
+   r_a = p_a - S_P(T_a) on the anchors, w the template's cotangent weights (clamped at 0, plus
+   ``FLOOR`` times their mean on every edge, so that each patch stays connected): the patch takes
+   the template's shape, bent to meet the points around it without a seam, the bend spread over
+   the template's surface rather than crowded into its slivers.
+   A patch pass is kept only where it leaves fewer folded faces. This undoes a cluster of folds
+   whose 1-rings are themselves folded.
 
 Passes stop when no fold is left. Lengths in the points' units.
 """
@@ -25,12 +36,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import vertex_normals
+from vggtface.geometry import umeyama, vertex_normals
 
-from .laplacian import adjacency, aligned_template
+from .laplacian import adjacency, aligned_template, cotangent_weights
 
 PASSES = 60
 """Passes of each kind at most (each moves the vertices of the faces still folded)."""
+
+PATCH_RINGS = 4
+"""Patch passes at most: pass k grows the folded faces' vertices by k rings."""
+
+FLOOR = 1e-3
+"""The patch's edge weight added to the cotangent weight, in units of their mean."""
 
 
 def face_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -92,6 +109,62 @@ def ring_similarity_targets(
     return target
 
 
+def grown(region: np.ndarray, ring, rings: int) -> np.ndarray:
+    """The vertices bool [N] within ``rings`` edges of ``region`` (bool [N]; ``ring``: adjacency CSR)."""
+    out = np.asarray(region, bool).copy()
+    for _ in range(rings):
+        out |= (ring @ out.astype(np.float64)) > 0
+    return out
+
+
+def patch_weights(template: np.ndarray, faces: np.ndarray, ring):
+    """w (CSR [N,N], symmetric, > 0 on every edge of ``ring``): the template's cotangent weights
+    clamped at 0 plus ``FLOOR`` times their mean (module doc)."""
+    cot = cotangent_weights(template, faces)
+    return (cot + (FLOOR * cot.data.mean()) * ring).tocsr()
+
+
+def patch_targets(points: np.ndarray, aligned: np.ndarray, ring, region: np.ndarray, weights) -> np.ndarray | None:
+    """S_P(T_i) + r_i [region.sum(),3] for the vertices of ``region`` (bool [N]), patch by patch (the
+    patch pass of the module doc; ``ring``: 0/1 adjacency CSR; ``weights``: the harmonic residual's
+    edge weights, CSR [N,N] on ``ring``'s edges, e.g. :func:`patch_weights`). None where a patch has
+    fewer than three anchors (a whole piece of the mesh, or a patch pinned by one or two vertices):
+    nothing places it."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse.linalg import spsolve
+
+    inside = np.flatnonzero(region)
+    within = ring[inside][:, inside]
+    count, label = connected_components(within, directed=False)
+    anchor = ((ring @ region.astype(np.float64)) > 0) & ~region
+    outside = np.flatnonzero(anchor)
+    edges = ring[inside][:, outside].tocoo()  # patch vertex -> anchor, one row per edge
+    patch = label[edges.row]
+    scale = np.empty(count)
+    rotation = np.empty((count, 3, 3))
+    shift = np.empty((count, 3))
+    for c in range(count):
+        mine = outside[np.unique(edges.col[patch == c])]
+        if len(mine) < 3:
+            return None
+        scale[c], rotation[c], shift[c] = umeyama(aligned[mine], points[mine])
+
+    def placed(vertices: np.ndarray, patches: np.ndarray) -> np.ndarray:
+        rotated = np.einsum("nij,nj->ni", rotation[patches], aligned[vertices])
+        return scale[patches, None] * rotated + shift[patches]
+
+    w_in = weights[inside]
+    w_edge = np.asarray(w_in[edges.row, outside[edges.col]]).ravel()
+    residual = points[outside[edges.col]] - placed(outside[edges.col], patch)  # r_a, per edge
+    pull = np.zeros((len(inside), 3))
+    np.add.at(pull, edges.row, w_edge[:, None] * residual)
+    degree = np.asarray(w_in.sum(1)).ravel()
+    harmonic = (sp.diags(degree) - w_in[:, inside]).tocsc()
+    r = spsolve(harmonic, pull).reshape(len(inside), 3)
+    return placed(inside, label) + r
+
+
 def unfold(
     points: np.ndarray,
     faces: np.ndarray,
@@ -100,10 +173,12 @@ def unfold(
     passes: int | None = None,
     angle: float = 90.0,
     local_passes: int | None = None,
+    patch_passes: int | None = None,
 ) -> tuple[np.ndarray, dict]:
     """(points [N,3] with their folds untangled, {"folded_before", "folded_after", "passes",
-    "local_passes", "vertices_moved", "vertices_moved_locally"}) (module doc; ``passes``,
-    ``local_passes``: at most this many of each kind, default ``PASSES``)."""
+    "local_passes", "patch_passes", "vertices_moved", "vertices_moved_locally", "vertices_patched"})
+    (module doc; ``passes``, ``local_passes``: at most this many of each kind, default ``PASSES``;
+    ``patch_passes``: at most this many, default ``PATCH_RINGS``; "patch_passes" counts those kept)."""
     limit = {
         "tangential": PASSES if passes is None else passes,
         "local": PASSES if local_passes is None else local_passes,
@@ -122,8 +197,10 @@ def unfold(
             "folded_after": 0,
             "passes": 0,
             "local_passes": 0,
+            "patch_passes": 0,
             "vertices_moved": 0,
             "vertices_moved_locally": 0,
+            "vertices_patched": 0,
         }
     normals = vertex_normals(aligned, f)
     ring = adjacency(f, n)
@@ -150,11 +227,32 @@ def unfold(
             changed[sel] = True
             touched = changed[f].any(axis=1)  # only these faces' normals changed
             folded[touched] = tilted(p, f[touched], reference[touched], angle)
+    patched = np.zeros(n, bool)
+    kept = 0
+    weights = patch_weights(aligned, f, ring) if folded.any() else None
+    for rings in range(1, (PATCH_RINGS if patch_passes is None else patch_passes) + 1):
+        if not folded.any():
+            break
+        seeds = np.zeros(n, bool)
+        seeds[f[folded].ravel()] = True
+        region = grown(seeds, ring, rings)
+        target = patch_targets(p, aligned, ring, region, weights)
+        if target is None:
+            continue
+        trial = p.copy()
+        trial[region] = target
+        now = tilted(trial, f, reference, angle)
+        if now.sum() < folded.sum():
+            p, folded = trial, now
+            patched |= region
+            kept += 1
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),
         "passes": done["tangential"],
         "local_passes": done["local"],
-        "vertices_moved": int((moved["tangential"] | moved["local"]).sum()),
+        "patch_passes": kept,
+        "vertices_moved": int((moved["tangential"] | moved["local"] | patched).sum()),
         "vertices_moved_locally": int(moved["local"].sum()),
+        "vertices_patched": int(patched.sum()),
     }

@@ -248,7 +248,7 @@ def test_the_unfold_untangles_folds_along_the_surface(crumpled):
     mask = plain.inliers.any(0)
     angle = CeresTopBAParams().unfold_angle
     np.testing.assert_array_equal(untangled.points, unfold(plain.points, p.faces, p.template, mask, angle=angle)[0])
-    slid, slid_entry = unfold(plain.points, p.faces, p.template, mask, angle=angle, local_passes=0)
+    slid, slid_entry = unfold(plain.points, p.faces, p.template, mask, angle=angle, local_passes=0, patch_passes=0)
     assert slid_entry["local_passes"] == 0 and entry["local_passes"] > 0  # the tangential passes leave folds here
     assert entry["folded_after"] < slid_entry["folded_after"]
     assert after <= flipped_against(slid, crumpled.true_points, p.faces)
@@ -307,6 +307,82 @@ def test_the_unfold_angle_also_takes_slivers_nearly_turned_over():
     assert not tilted(moved, faces, ref, 60.0).any()
     np.testing.assert_allclose(moved[:, 2], points[:, 2])  # along the plane: the heights stay
 
+
+
+def grid(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A flat n x n grid of unit spacing (vertices [n*n,3], z = 0) and its triangles, normals +z."""
+    xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)))
+    flat = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
+    quads = [(r * n + c, r * n + c + 1, r * n + c + n + 1, r * n + c + n) for r in range(n - 1) for c in range(n - 1)]
+    return flat, np.array([t for a, b, d, e in quads for t in ((a, b, d), (a, d, e))])
+
+
+def test_the_patch_pass_puts_a_scrambled_patch_back_where_the_template_moved_by_its_anchors_does():
+    """The points are the (curved) template moved by a similarity; a patch of them is scrambled. Its
+    anchors fit that similarity exactly, so the residual is zero and the patch comes back exactly."""
+    from scipy.spatial.transform import Rotation
+
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.unfold import grown, patch_targets, patch_weights
+
+    template, faces = grid(9)
+    template[:, 2] = 0.1 * np.sin(template[:, 0]) * np.cos(0.7 * template[:, 1])
+    rot = Rotation.from_euler("xyz", [15.0, -40.0, 70.0], degrees=True).as_matrix()
+    truth = 1.3 * template @ rot.T + [0.2, -3.0, 1.0]
+    ring = adjacency(faces, len(template))
+    seeds = np.zeros(len(template), bool)
+    seeds[[4 * 9 + 4, 2 * 9 + 6]] = True
+    region = grown(seeds, ring, 1)  # two patches of 3 x 3 vertices
+    points = truth.copy()
+    points[region] += np.random.default_rng(0).normal(0.0, 0.5, (region.sum(), 3))
+    target = patch_targets(points, template, ring, region, patch_weights(template, faces, ring))
+    np.testing.assert_allclose(target, truth[region], atol=1e-9)
+    whole = np.ones(len(template), bool)
+    assert patch_targets(points, template, ring, whole, patch_weights(template, faces, ring)) is None  # no anchor
+
+
+def test_the_patch_pass_untangles_a_mirrored_cluster_the_other_passes_cannot_see_from_inside():
+    """A 5 x 5 block of a bumped grid mirrored in x: every face inside turned over, and each inner
+    vertex still at its ring's mean and symmetric in its ring (neither the sliding nor the local pass
+    moves it). The patch pass alone untangles it: the template's layout comes back in the plane, the
+    heights inside are harmonic between the anchors', and nothing away from the block moves."""
+    flat, faces = grid(13)
+    points = flat.copy()
+    points[:, 2] = 0.8 * np.exp(-((flat[:, 0] - 6) ** 2 + (flat[:, 1] - 6) ** 2) / 8)
+    block = (np.abs(flat[:, 0] - 6) <= 2) & (np.abs(flat[:, 1] - 6) <= 2)
+    points[block, 0] = 12 - points[block, 0]
+    ref = np.tile([0.0, 0.0, 1.0], (len(faces), 1))
+    assert tilted(points, faces, ref, 90.0).sum() >= 32
+    out, entry = unfold(points, faces, flat, passes=0, local_passes=0)
+    assert entry["folded_after"] == 0 and entry["patch_passes"] == 1 and entry["vertices_patched"] > block.sum()
+    assert not tilted(out, faces, ref, 90.0).any()
+    np.testing.assert_allclose(out[:, :2], flat[:, :2], atol=1e-9)
+    far = (np.abs(flat[:, 0] - 6) > 4) | (np.abs(flat[:, 1] - 6) > 4)
+    np.testing.assert_array_equal(out[far], points[far])
+    moved = np.any(out != points, axis=1)
+    around = points[~moved & ~far, 2]  # the anchors and what the patch did not reach
+    assert around.min() - 1e-12 <= out[block, 2].min() and out[block, 2].max() <= around.max() + 1e-12
+
+
+def test_a_patch_that_would_leave_more_folds_is_not_kept(monkeypatch):
+    """The patch pass keeps a patch only where it leaves fewer folded faces: a patch that turns its
+    region over is undone, and the points are the other passes' own."""
+    import vggtface.plugins.solve.unfold as unfold_module
+
+    flat, faces = grid(13)
+    points = flat.copy()
+    block = (np.abs(flat[:, 0] - 6) <= 2) & (np.abs(flat[:, 1] - 6) <= 2)
+    points[block, 0] = 12 - points[block, 0]
+
+    def mirrored(pts, aligned, ring, region, weights):
+        out = aligned[region].copy()
+        out[:, 0] = 12 - out[:, 0]
+        return out
+
+    monkeypatch.setattr(unfold_module, "patch_targets", mirrored)
+    out, entry = unfold(points, faces, flat, passes=0, local_passes=0)
+    np.testing.assert_array_equal(out, points)
+    assert entry["patch_passes"] == 0 and entry["vertices_patched"] == 0 and entry["folded_after"] > 0
 
 
 def test_the_local_pass_puts_a_vertex_where_its_template_star_does():
