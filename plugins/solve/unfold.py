@@ -26,8 +26,8 @@ the vertices j of the faces still folded (the third, also the rings around them)
    ``FLOOR`` times their mean on every edge, so that each patch stays connected): the patch takes
    the template's shape, bent to meet the points around it without a seam, the bend spread over
    the template's surface rather than crowded into its slivers.
-   A patch pass is kept only where it leaves fewer folded faces. This undoes a cluster of folds
-   whose 1-rings are themselves folded.
+   Each patch is kept only where it leaves fewer of its faces folded. This undoes a cluster of
+   folds whose 1-rings are themselves folded.
 
 Passes stop when no fold is left. Lengths in the points' units.
 """
@@ -124,12 +124,15 @@ def patch_weights(template: np.ndarray, faces: np.ndarray, ring):
     return (cot + (FLOOR * cot.data.mean()) * ring).tocsr()
 
 
-def patch_targets(points: np.ndarray, aligned: np.ndarray, ring, region: np.ndarray, weights) -> np.ndarray | None:
-    """S_P(T_i) + r_i [region.sum(),3] for the vertices of ``region`` (bool [N]), patch by patch (the
-    patch pass of the module doc; ``ring``: 0/1 adjacency CSR; ``weights``: the harmonic residual's
-    edge weights, CSR [N,N] on ``ring``'s edges, e.g. :func:`patch_weights`). None where a patch has
-    fewer than three anchors (a whole piece of the mesh, or a patch pinned by one or two vertices):
-    nothing places it."""
+def patch_targets(
+    points: np.ndarray, aligned: np.ndarray, ring, region: np.ndarray, weights
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(S_P(T_i) + r_i [region.sum(),3] for the vertices of ``region`` (bool [N]) in index order,
+    their patch [region.sum()], placed bool [patches]) (the patch pass of the module doc; a patch is
+    a connected piece of ``region``; ``ring``: 0/1 adjacency CSR; ``weights``: the harmonic
+    residual's edge weights, CSR [N,N] on ``ring``'s edges, e.g. :func:`patch_weights`). A patch
+    with fewer than three anchors (a whole piece of the mesh, or one pinned by one or two vertices)
+    is not placed: nothing fixes its similarity, and its targets are its points."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
     from scipy.sparse.linalg import spsolve
@@ -141,28 +144,34 @@ def patch_targets(points: np.ndarray, aligned: np.ndarray, ring, region: np.ndar
     outside = np.flatnonzero(anchor)
     edges = ring[inside][:, outside].tocoo()  # patch vertex -> anchor, one row per edge
     patch = label[edges.row]
-    scale = np.empty(count)
-    rotation = np.empty((count, 3, 3))
-    shift = np.empty((count, 3))
+    scale = np.ones(count)
+    rotation = np.tile(np.eye(3), (count, 1, 1))
+    shift = np.zeros((count, 3))
+    placed = np.zeros(count, bool)
     for c in range(count):
         mine = outside[np.unique(edges.col[patch == c])]
-        if len(mine) < 3:
-            return None
-        scale[c], rotation[c], shift[c] = umeyama(aligned[mine], points[mine])
+        if len(mine) >= 3:
+            scale[c], rotation[c], shift[c] = umeyama(aligned[mine], points[mine])
+            placed[c] = True
 
-    def placed(vertices: np.ndarray, patches: np.ndarray) -> np.ndarray:
+    def moved(vertices: np.ndarray, patches: np.ndarray) -> np.ndarray:
         rotated = np.einsum("nij,nj->ni", rotation[patches], aligned[vertices])
         return scale[patches, None] * rotated + shift[patches]
 
     w_in = weights[inside]
     w_edge = np.asarray(w_in[edges.row, outside[edges.col]]).ravel()
-    residual = points[outside[edges.col]] - placed(outside[edges.col], patch)  # r_a, per edge
+    residual = points[outside[edges.col]] - moved(outside[edges.col], patch)  # r_a, per edge
     pull = np.zeros((len(inside), 3))
     np.add.at(pull, edges.row, w_edge[:, None] * residual)
     degree = np.asarray(w_in.sum(1)).ravel()
-    harmonic = (sp.diags(degree) - w_in[:, inside]).tocsc()
-    r = spsolve(harmonic, pull).reshape(len(inside), 3)
-    return placed(inside, label) + r
+    harmonic = (sp.diags(degree) - w_in[:, inside]).tocsr()
+    solved = placed[label]  # the patches are not adjacent: each one's system stands alone
+    target = points[inside].copy()
+    if solved.any():
+        rows = np.flatnonzero(solved)
+        r = spsolve(harmonic[rows][:, rows].tocsc(), pull[rows]).reshape(len(rows), 3)
+        target[rows] = moved(inside[rows], label[rows]) + r
+    return target, label, placed
 
 
 def unfold(
@@ -178,7 +187,8 @@ def unfold(
     """(points [N,3] with their folds untangled, {"folded_before", "folded_after", "passes",
     "local_passes", "patch_passes", "vertices_moved", "vertices_moved_locally", "vertices_patched"})
     (module doc; ``passes``, ``local_passes``: at most this many of each kind, default ``PASSES``;
-    ``patch_passes``: at most this many, default ``PATCH_RINGS``; "patch_passes" counts those kept)."""
+    ``patch_passes``: at most this many, default ``PATCH_RINGS``; "patch_passes" counts those that
+    kept a patch)."""
     limit = {
         "tangential": PASSES if passes is None else passes,
         "local": PASSES if local_passes is None else local_passes,
@@ -236,16 +246,24 @@ def unfold(
         seeds = np.zeros(n, bool)
         seeds[f[folded].ravel()] = True
         region = grown(seeds, ring, rings)
-        target = patch_targets(p, aligned, ring, region, weights)
-        if target is None:
-            continue
+        inside = np.flatnonzero(region)
+        target, label, placed = patch_targets(p, aligned, ring, region, weights)
         trial = p.copy()
-        trial[region] = target
-        now = tilted(trial, f, reference, angle)
-        if now.sum() < folded.sum():
-            p, folded = trial, now
-            patched |= region
-            kept += 1
+        trial[inside] = target
+        of_patch = np.full(n, -1)
+        of_patch[inside] = label
+        face_patch = of_patch[f].max(axis=1)  # a face touches one patch at most (patches are not adjacent)
+        near = face_patch >= 0
+        now = tilted(trial, f[near], reference[near], angle)
+        fewer = np.bincount(face_patch[near], weights=folded[near].astype(np.float64) - now, minlength=len(placed))
+        taken = placed & (fewer > 0)  # each patch kept only where it leaves fewer of its faces folded
+        if not taken.any():
+            continue
+        chosen = inside[taken[label]]
+        p[chosen] = trial[chosen]
+        folded[near] = np.where(taken[face_patch[near]], now, folded[near])
+        patched[chosen] = True
+        kept += 1
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),

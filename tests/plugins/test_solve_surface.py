@@ -332,13 +332,16 @@ def test_the_patch_pass_puts_a_scrambled_patch_back_where_the_template_moved_by_
     ring = adjacency(faces, len(template))
     seeds = np.zeros(len(template), bool)
     seeds[[4 * 9 + 4, 2 * 9 + 6]] = True
-    region = grown(seeds, ring, 1)  # two patches of 3 x 3 vertices
+    region = grown(seeds, ring, 1)  # two patches: a vertex and its six neighbours each
     points = truth.copy()
     points[region] += np.random.default_rng(0).normal(0.0, 0.5, (region.sum(), 3))
-    target = patch_targets(points, template, ring, region, patch_weights(template, faces, ring))
+    target, patch, placed = patch_targets(points, template, ring, region, patch_weights(template, faces, ring))
     np.testing.assert_allclose(target, truth[region], atol=1e-9)
-    whole = np.ones(len(template), bool)
-    assert patch_targets(points, template, ring, whole, patch_weights(template, faces, ring)) is None  # no anchor
+    assert len(placed) == 2 and placed.all() and np.bincount(patch).tolist() == [7, 7]
+    whole = np.ones(len(template), bool)  # no anchor: nothing places it, and the points stay
+    target, patch, placed = patch_targets(points, template, ring, whole, patch_weights(template, faces, ring))
+    assert placed.tolist() == [False]
+    np.testing.assert_array_equal(target, points)
 
 
 def test_the_patch_pass_untangles_a_mirrored_cluster_the_other_passes_cannot_see_from_inside():
@@ -365,8 +368,8 @@ def test_the_patch_pass_untangles_a_mirrored_cluster_the_other_passes_cannot_see
 
 
 def test_a_patch_that_would_leave_more_folds_is_not_kept(monkeypatch):
-    """The patch pass keeps a patch only where it leaves fewer folded faces: a patch that turns its
-    region over is undone, and the points are the other passes' own."""
+    """The patch pass keeps a patch only where it leaves fewer of its faces folded: a patch that turns
+    its region over is undone, and the points are the other passes' own."""
     import vggtface.plugins.solve.unfold as unfold_module
 
     flat, faces = grid(13)
@@ -377,7 +380,7 @@ def test_a_patch_that_would_leave_more_folds_is_not_kept(monkeypatch):
     def mirrored(pts, aligned, ring, region, weights):
         out = aligned[region].copy()
         out[:, 0] = 12 - out[:, 0]
-        return out
+        return out, np.zeros(len(out), dtype=np.int64), np.array([True])
 
     monkeypatch.setattr(unfold_module, "patch_targets", mirrored)
     out, entry = unfold(points, faces, flat, passes=0, local_passes=0)
