@@ -174,6 +174,52 @@ def patch_targets(
     return target, label, placed
 
 
+def patch_folds(
+    points: np.ndarray,
+    faces: np.ndarray,
+    aligned: np.ndarray,
+    ring,
+    reference: np.ndarray,
+    folded: np.ndarray,
+    angle: float,
+    passes: int,
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """(points [N,3], folded faces bool [F], passes that kept a patch, vertices patched bool [N]) after
+    up to ``passes`` patch passes (module doc, 3.) on ``points`` whose faces ``folded`` are still
+    folded against the unit ``reference`` normals [F,3] of the ``aligned`` template."""
+    n = len(points)
+    p = points.copy()
+    folded = folded.copy()
+    patched = np.zeros(n, bool)
+    kept = 0
+    weights = patch_weights(aligned, faces, ring) if folded.any() else None
+    for rings in range(1, passes + 1):
+        if not folded.any():
+            break
+        seeds = np.zeros(n, bool)
+        seeds[faces[folded].ravel()] = True
+        region = grown(seeds, ring, rings)
+        inside = np.flatnonzero(region)
+        target, label, placed = patch_targets(p, aligned, ring, region, weights)
+        trial = p.copy()
+        trial[inside] = target
+        of_patch = np.full(n, -1)
+        of_patch[inside] = label
+        face_patch = of_patch[faces].max(axis=1)  # a face touches one patch at most (patches are not adjacent)
+        near = face_patch >= 0
+        now = tilted(trial, faces[near], reference[near], angle)
+        fewer = np.bincount(face_patch[near], weights=folded[near].astype(np.float64) - now, minlength=len(placed))
+        taken = placed & (fewer > 0)  # each patch kept only where it leaves fewer of its faces folded
+        if not taken.any():
+            continue
+        chosen = inside[taken[label]]
+        p[chosen] = trial[chosen]
+        folded[near] = np.where(taken[face_patch[near]], now, folded[near])
+        patched[chosen] = True
+        kept += 1
+    return p, folded, kept, patched
+
+
 def unfold(
     points: np.ndarray,
     faces: np.ndarray,
@@ -237,33 +283,8 @@ def unfold(
             changed[sel] = True
             touched = changed[f].any(axis=1)  # only these faces' normals changed
             folded[touched] = tilted(p, f[touched], reference[touched], angle)
-    patched = np.zeros(n, bool)
-    kept = 0
-    weights = patch_weights(aligned, f, ring) if folded.any() else None
-    for rings in range(1, (PATCH_RINGS if patch_passes is None else patch_passes) + 1):
-        if not folded.any():
-            break
-        seeds = np.zeros(n, bool)
-        seeds[f[folded].ravel()] = True
-        region = grown(seeds, ring, rings)
-        inside = np.flatnonzero(region)
-        target, label, placed = patch_targets(p, aligned, ring, region, weights)
-        trial = p.copy()
-        trial[inside] = target
-        of_patch = np.full(n, -1)
-        of_patch[inside] = label
-        face_patch = of_patch[f].max(axis=1)  # a face touches one patch at most (patches are not adjacent)
-        near = face_patch >= 0
-        now = tilted(trial, f[near], reference[near], angle)
-        fewer = np.bincount(face_patch[near], weights=folded[near].astype(np.float64) - now, minlength=len(placed))
-        taken = placed & (fewer > 0)  # each patch kept only where it leaves fewer of its faces folded
-        if not taken.any():
-            continue
-        chosen = inside[taken[label]]
-        p[chosen] = trial[chosen]
-        folded[near] = np.where(taken[face_patch[near]], now, folded[near])
-        patched[chosen] = True
-        kept += 1
+    rings = PATCH_RINGS if patch_passes is None else patch_passes
+    p, folded, kept, patched = patch_folds(p, f, aligned, ring, reference, folded, angle, rings)
     return p, {
         "folded_before": before,
         "folded_after": int(folded.sum()),
