@@ -132,7 +132,8 @@ def patch_targets(
     a connected piece of ``region``; ``ring``: 0/1 adjacency CSR; ``weights``: the harmonic
     residual's edge weights, CSR [N,N] on ``ring``'s edges, e.g. :func:`patch_weights`). A patch
     with fewer than three anchors (a whole piece of the mesh, or one pinned by one or two vertices)
-    is not placed: nothing fixes its similarity, and its targets are its points."""
+    is not placed: nothing fixes its similarity, and its targets are its points; nor is a patch whose
+    placement is not finite."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
     from scipy.sparse.linalg import spsolve
@@ -171,7 +172,9 @@ def patch_targets(
         rows = np.flatnonzero(solved)
         r = spsolve(harmonic[rows][:, rows].tocsc(), pull[rows]).reshape(len(rows), 3)
         target[rows] = moved(inside[rows], label[rows]) + r
-    return target, label, placed
+    broken = np.bincount(label, weights=(~np.isfinite(target).all(axis=1)).astype(np.float64), minlength=count) > 0
+    target[broken[label]] = points[inside[broken[label]]]  # a placement that is not finite is not made
+    return target, label, placed & ~broken
 
 
 def patch_folds(

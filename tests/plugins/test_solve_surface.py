@@ -367,6 +367,28 @@ def test_the_patch_pass_untangles_a_mirrored_cluster_the_other_passes_cannot_see
     assert around.min() - 1e-12 <= out[block, 2].min() and out[block, 2].max() <= around.max() + 1e-12
 
 
+def test_a_patch_whose_solve_is_not_finite_is_not_placed(monkeypatch):
+    """A harmonic solve that returns NaN (an ill-posed system) places nothing: the patch keeps its
+    points and says it was not placed, and the unfold keeps the other passes' points."""
+    import scipy.sparse.linalg
+
+    from vggtface.plugins.solve.laplacian import adjacency
+    from vggtface.plugins.solve.unfold import grown, patch_targets, patch_weights
+
+    flat, faces = grid(13)
+    points = flat.copy()
+    block = (np.abs(flat[:, 0] - 6) <= 2) & (np.abs(flat[:, 1] - 6) <= 2)
+    points[block, 0] = 12 - points[block, 0]
+    monkeypatch.setattr(scipy.sparse.linalg, "spsolve", lambda a, b: np.full(b.shape, np.nan))
+    ring = adjacency(faces, len(flat))
+    target, _, placed = patch_targets(points, flat, ring, grown(block, ring, 1), patch_weights(flat, faces, ring))
+    assert placed.tolist() == [False]
+    np.testing.assert_array_equal(target, points[grown(block, ring, 1)])
+    out, entry = unfold(points, faces, flat, passes=0, local_passes=0)
+    np.testing.assert_array_equal(out, points)
+    assert entry["patch_passes"] == 0 and entry["folded_after"] == entry["folded_before"] > 0
+
+
 def test_a_patch_that_would_leave_more_folds_is_not_kept(monkeypatch):
     """The patch pass keeps a patch only where it leaves fewer of its faces folded: a patch that turns
     its region over is undone, and the points are the other passes' own."""
