@@ -156,6 +156,20 @@ def camera_centers(extrinsics: np.ndarray) -> np.ndarray:
     return -np.einsum("vji,vj->vi", e[:, :, :3], e[:, :, 3])
 
 
+def k_ring(faces: np.ndarray, seeds: np.ndarray, rings: int, n_vertices: int) -> np.ndarray:
+    """Sorted vertex indices [int32] within ``rings`` edges of ``seeds`` (rings=0: the seeds)."""
+    f = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    member = np.zeros(n_vertices, dtype=bool)
+    member[np.asarray(seeds, dtype=np.int64)] = True
+    for _ in range(max(0, rings)):
+        grow = member.copy()
+        grow[e[member[e[:, 0]], 1]] = True
+        grow[e[member[e[:, 1]], 0]] = True
+        member = grow
+    return np.nonzero(member)[0].astype(np.int32)
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals [N,3] (float64) of a triangle mesh, oriented by the
     faces' winding (counter-clockwise seen from the side the normal points to)."""

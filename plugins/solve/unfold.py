@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import umeyama, vertex_normals
+from vggtface.geometry import k_ring, umeyama, vertex_normals
 
 from .laplacian import adjacency, aligned_template, cotangent_weights
 
@@ -109,14 +109,6 @@ def ring_similarity_targets(
     return target
 
 
-def grown(region: np.ndarray, ring, rings: int) -> np.ndarray:
-    """The vertices bool [N] within ``rings`` edges of ``region`` (bool [N]; ``ring``: adjacency CSR)."""
-    out = np.asarray(region, bool).copy()
-    for _ in range(rings):
-        out |= (ring @ out.astype(np.float64)) > 0
-    return out
-
-
 def patch_weights(template: np.ndarray, faces: np.ndarray, ring):
     """w (CSR [N,N], symmetric, > 0 on every edge of ``ring``): the template's cotangent weights
     clamped at 0 plus ``FLOOR`` times their mean (module doc)."""
@@ -139,11 +131,12 @@ def patch_targets(
     from scipy.sparse.linalg import spsolve
 
     inside = np.flatnonzero(region)
-    within = ring[inside][:, inside]
+    rows_in = ring[inside]
+    within = rows_in[:, inside]
     count, label = connected_components(within, directed=False)
     anchor = ((ring @ region.astype(np.float64)) > 0) & ~region
     outside = np.flatnonzero(anchor)
-    edges = ring[inside][:, outside].tocoo()  # patch vertex -> anchor, one row per edge
+    edges = rows_in[:, outside].tocoo()  # patch vertex -> anchor, one row per edge
     patch = label[edges.row]
     scale = np.ones(count)
     rotation = np.tile(np.eye(3), (count, 1, 1))
@@ -199,10 +192,9 @@ def patch_folds(
     for rings in range(1, passes + 1):
         if not folded.any():
             break
-        seeds = np.zeros(n, bool)
-        seeds[faces[folded].ravel()] = True
-        region = grown(seeds, ring, rings)
-        inside = np.flatnonzero(region)
+        inside = k_ring(faces, np.unique(faces[folded]), rings, n).astype(np.int64)
+        region = np.zeros(n, bool)
+        region[inside] = True
         target, label, placed = patch_targets(p, aligned, ring, region, weights)
         trial = p.copy()
         trial[inside] = target

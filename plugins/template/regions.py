@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from vggtface.errors import UserError
+from vggtface.geometry import k_ring
 
 from .subdivide import lift_region
 
@@ -58,19 +59,6 @@ def boundary_loops(faces: np.ndarray, n_vertices: int) -> list[np.ndarray]:
             cur = int(nxt[cur])
         loops.append(np.asarray(loop, dtype=np.int32))
     return loops
-
-
-def k_ring(faces: np.ndarray, seeds: np.ndarray, rings: int, n_vertices: int) -> np.ndarray:
-    """Sorted vertex indices [int32] within ``rings`` edges of ``seeds`` (rings=0: the seeds)."""
-    e = _edges(faces)
-    member = np.zeros(n_vertices, dtype=bool)
-    member[np.asarray(seeds, dtype=np.int64)] = True
-    for _ in range(max(0, rings)):
-        grow = member.copy()
-        grow[e[member[e[:, 0]], 1]] = True
-        grow[e[member[e[:, 1]], 0]] = True
-        member = grow
-    return np.nonzero(member)[0].astype(np.int32)
 
 
 def _perimeter(vertices: np.ndarray, loop: np.ndarray) -> float:

@@ -323,16 +323,16 @@ def test_the_patch_pass_puts_a_scrambled_patch_back_where_the_template_moved_by_
     from scipy.spatial.transform import Rotation
 
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.plugins.solve.unfold import grown, patch_targets, patch_weights
+    from vggtface.geometry import k_ring
+    from vggtface.plugins.solve.unfold import patch_targets, patch_weights
 
     template, faces = grid(9)
     template[:, 2] = 0.1 * np.sin(template[:, 0]) * np.cos(0.7 * template[:, 1])
     rot = Rotation.from_euler("xyz", [15.0, -40.0, 70.0], degrees=True).as_matrix()
     truth = 1.3 * template @ rot.T + [0.2, -3.0, 1.0]
     ring = adjacency(faces, len(template))
-    seeds = np.zeros(len(template), bool)
-    seeds[[4 * 9 + 4, 2 * 9 + 6]] = True
-    region = grown(seeds, ring, 1)  # two patches: a vertex and its six neighbours each
+    region = np.zeros(len(template), bool)
+    region[k_ring(faces, [4 * 9 + 4, 2 * 9 + 6], 1, len(template))] = True  # two patches: a vertex, its 6 neighbours
     points = truth.copy()
     points[region] += np.random.default_rng(0).normal(0.0, 0.5, (region.sum(), 3))
     target, patch, placed = patch_targets(points, template, ring, region, patch_weights(template, faces, ring))
@@ -373,7 +373,8 @@ def test_a_patch_whose_solve_is_not_finite_is_not_placed(monkeypatch):
     import scipy.sparse.linalg
 
     from vggtface.plugins.solve.laplacian import adjacency
-    from vggtface.plugins.solve.unfold import grown, patch_targets, patch_weights
+    from vggtface.geometry import k_ring
+    from vggtface.plugins.solve.unfold import patch_targets, patch_weights
 
     flat, faces = grid(13)
     points = flat.copy()
@@ -381,9 +382,11 @@ def test_a_patch_whose_solve_is_not_finite_is_not_placed(monkeypatch):
     points[block, 0] = 12 - points[block, 0]
     monkeypatch.setattr(scipy.sparse.linalg, "spsolve", lambda a, b: np.full(b.shape, np.nan))
     ring = adjacency(faces, len(flat))
-    target, _, placed = patch_targets(points, flat, ring, grown(block, ring, 1), patch_weights(flat, faces, ring))
+    region = np.zeros(len(flat), bool)
+    region[k_ring(faces, np.flatnonzero(block), 1, len(flat))] = True
+    target, _, placed = patch_targets(points, flat, ring, region, patch_weights(flat, faces, ring))
     assert placed.tolist() == [False]
-    np.testing.assert_array_equal(target, points[grown(block, ring, 1)])
+    np.testing.assert_array_equal(target, points[region])
     out, entry = unfold(points, faces, flat, passes=0, local_passes=0)
     np.testing.assert_array_equal(out, points)
     assert entry["patch_passes"] == 0 and entry["folded_after"] == entry["folded_before"] > 0
