@@ -153,7 +153,8 @@ class TopBAParams(BundleParams):
         True,
         description="after the solve, untangle the faces folded against the aligned template: their vertices slide in "
         "the tangent plane back among their neighbours (the surface's shape stays); what sliding leaves folded goes "
-        "where the template's 1-ring, fitted to the vertex's neighbours, puts it",
+        "where the template's 1-ring, fitted to the vertex's neighbours, puts it; a cluster still folded takes the "
+        "template's patch, fitted to the vertices around it",
     )
     unfold_angle: float = Field(
         72.0,
