@@ -39,36 +39,13 @@ from pathlib import Path
 from typing import Any
 
 from vggtface import api
+from vggtface.bench.memory import mib, proc_kib, reset_peak
 from vggtface.errors import UserError
 from vggtface.plugins.pixel3dmm.spec import spec_from_config
 from vggtface.plugins.vggt.config import PRESETS
 
 RELAXED = ["solve.max_reproj_error=0", "solve.min_inliers=1", "solve.adaptive_gate=0"]
 """Solve gates opened after a failure on meaningless geometry, so that the later stages run."""
-
-
-def _proc_kib(field: str) -> int | None:
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith(field + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def _reset_peak() -> bool:
-    try:
-        with open("/proc/self/clear_refs", "w", encoding="ascii") as fh:
-            fh.write("5")
-        return True
-    except OSError:
-        return False
-
-
-def _mb(kib: int | None) -> float | None:
-    return None if kib is None else round(kib / 1024.0, 1)
 
 
 def available_mb() -> float | None:
@@ -168,14 +145,14 @@ def run_pipeline(spec: dict[str, Any]) -> list[dict[str, Any]]:
                 row.setdefault("first_warning", message.split(":", 2)[-1].strip())
             return
         if outcome is None:
-            state.update(stage=stage, start=time.perf_counter(), reset=_reset_peak())
+            state.update(stage=stage, start=time.perf_counter(), reset=reset_peak())
             return
         if tag["relaxed"] and outcome.status == "cached":
             return  # the stages before the failed one, reused from the cache
-        peak = _proc_kib("VmHWM") if outcome.status == "ran" and state.get("reset") else None
+        peak = proc_kib("VmHWM") if outcome.status == "ran" and state.get("reset") else None
         rows.append({**tag, "stage": stage, "plugin": outcome.plugin, "status": outcome.status,
                      "seconds": round(outcome.seconds, 2) if outcome.status == "ran" else None,
-                     "peak_rss_mb": _mb(peak), "rss_after_mb": _mb(_proc_kib("VmRSS")),
+                     "peak_rss_mb": mib(peak), "rss_after_mb": mib(proc_kib("VmRSS")),
                      "outputs": _outputs(outcome.artifact), "warnings": 0})
 
     def attempt(sets: list[str]) -> str | None:
@@ -187,10 +164,10 @@ def run_pipeline(spec: dict[str, Any]) -> list[dict[str, Any]]:
             else:
                 api.run(spec["photos"], spec["workspace"], sets=sets, until=spec["until"], on_event=on_event)
         except UserError as exc:
-            peak = _proc_kib("VmHWM") if state.get("reset") else None
+            peak = proc_kib("VmHWM") if state.get("reset") else None
             rows.append({**tag, "stage": state.get("stage", "?"), "plugin": "", "status": "failed",
                          "seconds": round(time.perf_counter() - state.get("start", time.perf_counter()), 2),
-                         "peak_rss_mb": _mb(peak), "rss_after_mb": _mb(_proc_kib("VmRSS")),
+                         "peak_rss_mb": mib(peak), "rss_after_mb": mib(proc_kib("VmRSS")),
                          "outputs": "", "warnings": 0, "error": str(exc).splitlines()[0]})
             return state.get("stage", "?")
         return None

@@ -20,34 +20,11 @@ import sys
 import time
 from typing import Any
 
+from vggtface.bench.memory import mib, proc_kib, reset_peak
 from vggtface.device import pick_device
 from vggtface.plugins.vggt.config import resolve_config
 
 KEEP_ALL_CHUNK = 8  # the official DPT head's default frames_chunk_size
-
-
-def _proc_kib(field: str) -> int | None:
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith(field + ":"):
-                    return int(line.split()[1])
-    except OSError:
-        return None
-    return None
-
-
-def _reset_peak() -> bool:
-    try:
-        with open("/proc/self/clear_refs", "w", encoding="ascii") as fh:
-            fh.write("5")
-        return True
-    except OSError:
-        return False
-
-
-def _mb(kib: int | None) -> float | None:
-    return None if kib is None else kib / 1024.0
 
 
 def run_one(spec: dict[str, Any]) -> dict[str, Any]:
@@ -65,12 +42,12 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     # CUDA: float32 weights under autocast (as the plugin runs); elsewhere: weights in ``dtype``
     autocast = dtype if cuda and dtype != torch.float32 else None
     build_dtype = torch.float32 if cuda else dtype
-    rss0 = _proc_kib("VmRSS")
+    rss0 = proc_kib("VmRSS")
     gpu0 = torch.cuda.memory_allocated() if cuda else 0
     model = init_random_(build_model(cfg, point_head=False), device=device, dtype=build_dtype)
     if cuda:
         torch.cuda.synchronize()
-    rss1 = _proc_kib("VmRSS")
+    rss1 = proc_kib("VmRSS")
     gpu1 = torch.cuda.memory_allocated() if cuda else 0
     params = sum(p.numel() for p in model.parameters())
     row: dict[str, Any] = {
@@ -81,7 +58,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
         "mode": spec["mode"],
         "params_million": round(params / 1e6, 1),
         "param_mb": round(sum(p.numel() * p.element_size() for p in model.parameters()) / 2**20, 1),
-        "model_mb": round(_mb(rss1 - rss0), 1) if rss0 and rss1 else None,
+        "model_mb": mib(rss1 - rss0) if rss0 and rss1 else None,
     }
     if cuda:
         row["model_gpu_mb"] = round((gpu1 - gpu0) / 2**20, 1)
@@ -101,18 +78,18 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
             torch.cuda.synchronize()
             torch.cuda.reset_peak_memory_stats()
             base = torch.cuda.memory_allocated()
-        rss_before = _proc_kib("VmRSS")
-        reset = _reset_peak()
+        rss_before = proc_kib("VmRSS")
+        reset = reset_peak()
         t0, c0 = time.perf_counter(), time.process_time()
         out = model(images, **kwargs)
         if cuda:
             torch.cuda.synchronize()
         seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
-        peak = _proc_kib("VmHWM")
+        peak = proc_kib("VmHWM")
     row["seconds"] = round(seconds, 2)
     row["cpu_seconds"] = round(cpu_seconds, 2)  # all threads; steadier than wall time on a busy machine
-    row["peak_rss_mb"] = round(_mb(peak), 1) if peak else None
-    row["activation_mb"] = round(_mb(peak - rss_before), 1) if peak and rss_before and reset else None
+    row["peak_rss_mb"] = mib(peak) if peak else None
+    row["activation_mb"] = mib(peak - rss_before) if peak and rss_before and reset else None
     if cuda:
         row["peak_gpu_mb"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
         row["activation_gpu_mb"] = round((torch.cuda.max_memory_allocated() - base) / 2**20, 1)
