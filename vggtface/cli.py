@@ -20,7 +20,7 @@ from vggtface.artifacts import Workspace
 from vggtface.config import defaults, merge, parse_overrides, to_toml
 from vggtface.demo import check_request, make_synthetic_capture, run_demo
 from vggtface.errors import UserError, environment_fault
-from vggtface.pipeline import saved_config, stage_table
+from vggtface.pipeline import CONFIG_FILE, saved_config, stage_table
 from vggtface.progress import enabled
 from vggtface.stages import DEFAULT_PLUGINS, ORDER
 from vggtface.user_cache import user_cache_dir
@@ -149,6 +149,30 @@ def run(
     _report_outputs(outcomes)
 
 
+def _existing_workspace(workspace: str) -> Workspace:
+    """The workspace a command reads; one sentence where WORKSPACE does not exist, or is a folder
+    that holds things but nothing of a workspace (no config.json, no stage folder): a photo folder
+    given in place of ``-w``, say. An empty folder is a workspace nothing has run in yet."""
+    ws = Workspace(workspace)
+    if not ws.exists():
+        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    try:
+        names = {str(e).rstrip("/").rsplit("/", 1)[-1] for e in ws.fs.ls(ws.root, detail=False)}
+    except (OSError, NotADirectoryError) as exc:
+        raise UserError(f"Workspace {workspace} cannot be listed ({exc}); give the folder a run wrote to.") from None
+    if names and not names & {CONFIG_FILE, *ORDER}:
+        if "batch.csv" in names:
+            raise UserError(
+                f"{workspace} is the root of a batch (it holds batch.csv); give one capture's workspace, "
+                f"{workspace.rstrip('/')}/NAME, or see them all with `vggtface batch --status {workspace}`."
+            )
+        raise UserError(
+            f"{workspace} is not a vggtface workspace (it has no {CONFIG_FILE} and no stage folder such as frames/ "
+            f"or solve/); give the folder that `vggtface run INPUT -w FOLDER` wrote to."
+        )
+    return ws
+
+
 def _stage_index(stage: str) -> int:
     if stage not in ORDER:
         raise UserError(f"Unknown stage '{stage}'; stages are: {', '.join(ORDER)}.")
@@ -168,9 +192,7 @@ def stage_run(
     """Run one STAGE on the workspace's current upstream artifacts."""
     _go_offline(offline)
     _stage_index(stage)
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     api.run_stage(
         stage, ws, sets=set_, plugin=plugin, config=config, force=force, on_event=_printer(workspace=workspace)
     )
@@ -181,9 +203,7 @@ def stage_list(
     workspace: str = typer.Option(..., "-w", "--workspace", help="Workspace directory or fsspec URL."),
 ) -> None:
     """Status, plugin, fingerprint and seconds of every stage."""
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     _echo(f"{'stage':<10}{'status':<10}{'plugin':<18}{'fingerprint':<18}{'seconds':>9}{'runs':>6}")
     rows = stage_table(ws)
     for row in rows:
@@ -203,9 +223,7 @@ def stage_list(
 @app.command("config")
 def config_(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
     """The workspace's effective configuration (every stage's plugin and params) as TOML for --config."""
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     effective = api.config(ws)
     source = "its config.json" if saved_config(ws) else "the defaults (no config.json yet)"
     _echo(f"# effective configuration of {workspace}, from {source}")
@@ -215,9 +233,7 @@ def config_(workspace: str = typer.Argument(..., help="Workspace directory or fs
 @app.command()
 def verify(workspace: str = typer.Argument(..., help="Workspace directory or fsspec URL.")) -> None:
     """Check every stored artifact against the checksums recorded when it was committed."""
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     checked, damaged, unmarked = 0, [], []
     for stage in ORDER:
         for fp in ws.runs(stage):
@@ -469,9 +485,7 @@ def inspect(
     gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
 ) -> None:
     """Summaries of the artifacts (arrays, ranges, attrs, timings); --export writes PNG/PLY views."""
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     if stage is not None:
         _stage_index(stage)
     gt_vertices = _gt_vertices(gt, gt_unit)
@@ -515,9 +529,7 @@ def report(
     gt_unit: str = typer.Option("m", "--gt-unit", help="Unit of the --gt mesh's coordinates: m, cm or mm."),
 ) -> None:
     """One self-contained HTML page: configuration, stages, warnings, convergence, overlays, renders, texture."""
-    ws = Workspace(workspace)
-    if not ws.exists():
-        raise UserError(f"Workspace {workspace} does not exist; create it with `vggtface run INPUT -w {workspace}`.")
+    ws = _existing_workspace(workspace)
     if out is None:
         if "://" in str(workspace) and not str(workspace).startswith("file://"):
             raise UserError(f"Workspace {workspace} is not a local folder; pass -o FILE for the report.")
