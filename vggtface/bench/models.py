@@ -39,25 +39,13 @@ from pathlib import Path
 from typing import Any
 
 from vggtface import api
-from vggtface.bench.memory import mib, proc_kib, reset_peak
+from vggtface.memory import available_mb, mib, proc_kib, reset_peak
 from vggtface.errors import UserError
 from vggtface.plugins.pixel3dmm.spec import spec_from_config
 from vggtface.plugins.vggt.config import PRESETS
 
 RELAXED = ["solve.max_reproj_error=0", "solve.min_inliers=1", "solve.adaptive_gate=0"]
 """Solve gates opened after a failure on meaningless geometry, so that the later stages run."""
-
-
-def available_mb() -> float | None:
-    """MemAvailable of this machine in MB (Linux), else None."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def shared_dir() -> Path:

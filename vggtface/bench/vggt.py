@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Any
 
-from vggtface.bench.memory import mib, proc_kib, reset_peak
+from vggtface.memory import mib, proc_kib, reset_peak
 from vggtface.device import pick_device
 from vggtface.plugins.vggt.config import resolve_config
 

@@ -1,11 +1,11 @@
-"""The benchmarks' resident-memory readings (vggtface.bench.memory)."""
+"""The benchmarks' memory readings (vggtface.memory)."""
 
 import sys
 
 import numpy as np
 import pytest
 
-from vggtface.bench.memory import mib, proc_kib, reset_peak
+from vggtface.memory import available_mb, mib, proc_kib, reset_peak
 
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self (Linux only)")
 
@@ -31,3 +31,11 @@ def test_the_peak_follows_an_allocation_after_a_reset():
     assert before is not None and peak is not None
     assert peak - before >= 60 * 1024, (before, peak)
     del block
+
+
+@linux
+def test_available_memory_is_a_positive_number_of_mib_below_the_total():
+    free = available_mb()
+    with open("/proc/meminfo", encoding="ascii") as fh:
+        total = next(int(line.split()[1]) for line in fh if line.startswith("MemTotal:")) / 1024.0
+    assert free is not None and 0 < free <= total

@@ -1,4 +1,5 @@
-"""Resident memory of this process, for the benchmarks (Linux ``/proc``; None elsewhere)."""
+"""Memory readings for the benchmarks: this process's resident memory and the machine's available
+memory (Linux ``/proc``; None elsewhere)."""
 
 from __future__ import annotations
 
@@ -30,3 +31,17 @@ def reset_peak() -> bool:
 def mib(kib: int | None) -> float | None:
     """KiB as MiB, to 0.1; None stays None."""
     return None if kib is None else round(kib / 1024.0, 1)
+
+
+def available_mb() -> float | None:
+    """MemAvailable of this machine in MiB (Linux), else None."""
+    kib = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    kib = int(line.split()[1])
+                    break
+    except OSError:
+        return None
+    return None if kib is None else kib / 1024.0
