@@ -248,7 +248,7 @@ def test_a_hub_file_lives_in_the_hub_cache_and_is_checked_against_its_blob_name(
     snap.parent.mkdir(parents=True)
     snap.symlink_to(blobs / SHA)
     assert D.check(wf).status == "present" and D.check(wf, verify=True).status == "checksum ok"
-    (blobs / SHA).write_bytes(PAYLOAD[:-1] + b"!")
+    (blobs / SHA).write_bytes(PAYLOAD[:-1] + bytes([PAYLOAD[-1] ^ 0xFF]))  # the last byte changed, whatever it was
     assert D.check(wf, verify=True).status == "checksum mismatch"
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     snap.unlink()
