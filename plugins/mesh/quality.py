@@ -137,7 +137,10 @@ def quality_warnings(report: dict[str, Any]) -> list[str]:
             "vertices (check mesh.remove_regions)."
         )
     if report["degenerate_faces"]:
-        out.append(f"{report['degenerate_faces']} faces are degenerate (near-zero area or a sliver).")
+        out.append(
+            f"{report['degenerate_faces']} faces are degenerate (near-zero area or an angle under 1 degree; the mesh "
+            "store's quality attrs list them under listed.degenerate): try more views or a larger solve.lam."
+        )
     ratio = report.get("area_ratio")
     if ratio is not None and not 0.8 <= ratio <= 1.25:
         out.append(f"The mesh's area is {ratio:.2f} x the aligned template's: the shape is stretched or crumpled.")

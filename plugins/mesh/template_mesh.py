@@ -84,7 +84,7 @@ def image_size(attrs: Mapping[str, Any], intrinsic: np.ndarray) -> tuple[int, in
 class TemplateMesh(Plugin):
     stage = "mesh"
     name = "template"
-    version = "5"  # 5: the fold warning only on a visible fold; the flipped area and largest flipped face
+    version = "6"  # raised whenever the same inputs give another mesh or report (the cache key; history: git log)
     Params = TemplateMeshParams
     summary = "solved vertices + template faces, mouth interior removed; PLY/OBJ with UVs and a COLMAP text model"
 

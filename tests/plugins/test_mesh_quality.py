@@ -57,6 +57,18 @@ def test_a_few_slivers_turned_over_are_listed_but_not_warned_about(template):
     assert not any("folds" in w for w in quality_warnings(q))
 
 
+
+def test_a_collapsed_face_is_listed_and_warned_about_with_what_to_try(template):
+    v, f = template
+    bad = v.copy()
+    k = int(np.argmin(np.linalg.norm(v[f].mean(1) - v.mean(0), axis=1)))
+    i, j, m = f[k]
+    bad[i] = bad[j] + 0.5 * (bad[m] - bad[j]) + 1e-4 * (bad[i] - bad[j])  # onto its opposite edge: a sliver
+    q = quality_report(bad, f, v)
+    assert k in q["listed"]["degenerate"] and q["degenerate_faces"] >= 1
+    warned = [w for w in quality_warnings(q) if "degenerate" in w]
+    assert len(warned) == 1 and f"{q['degenerate_faces']} faces" in warned[0] and "solve.lam" in warned[0]
+
 def test_non_manifold_edges_and_stretch(template):
     v, f = template
     e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
