@@ -143,5 +143,8 @@ def quality_warnings(report: dict[str, Any]) -> list[str]:
         )
     ratio = report.get("area_ratio")
     if ratio is not None and not 0.8 <= ratio <= 1.25:
-        out.append(f"The mesh's area is {ratio:.2f} x the aligned template's: the shape is stretched or crumpled.")
+        out.append(
+            f"The mesh's area is {ratio:.2f} x the aligned template's: the shape is stretched or crumpled "
+            "(`vggtface report WS` shows the per-vertex confidence and the tracks' overlays, to see where)."
+        )
     return out
