@@ -302,9 +302,10 @@ def test_eval_cli_units_degenerate_meshes_and_json_paths(face, tmp_path):
     (tmp_path / "flat.ply").write_bytes(ply_bytes(v * 0.0, f))
     (tmp_path / "pred.ply").write_bytes(ply_bytes(_similar(v + np.random.default_rng(1).normal(0, 5e-4, v.shape)), f))
     (tmp_path / "afile").write_text("x")
+    (tmp_path / "notes.toml").write_text("[solve]\n")
     pred = tmp_path / "pred.ply"
     common = ["eval", pred, "--samples", "2000"]
-    metres, as_metres, in_mm, flat, under_file, folder, unit = installed_all([
+    metres, as_metres, in_mm, flat, under_file, folder, unit, not_a_mesh = installed_all([
         [*common, "--gt", tmp_path / "gt.ply"],
         [*common, "--gt", tmp_path / "gt_mm.ply"],
         [*common, "--gt", tmp_path / "gt_mm.ply", "--gt-unit", "mm"],
@@ -312,6 +313,7 @@ def test_eval_cli_units_degenerate_meshes_and_json_paths(face, tmp_path):
         [*common, "--gt", tmp_path / "gt.ply", "--json", tmp_path / "afile" / "m.json"],
         [*common, "--gt", tmp_path / "gt.ply", "--json", tmp_path],
         [*common, "--gt", tmp_path / "gt.ply", "--gt-unit", "ft"],
+        [*common, "--gt", tmp_path / "notes.toml"],
     ])
 
     def figure(proc, key):
@@ -326,3 +328,4 @@ def test_eval_cli_units_degenerate_meshes_and_json_paths(face, tmp_path):
     one_sentence(under_file, "--json", "is no existing folder")
     one_sentence(folder, "--json", "that is a folder")
     one_sentence(unit, "--gt-unit ft")
+    one_sentence(not_a_mesh, "notes.toml could not be read", "give a mesh file (.ply, .obj, .glb or .npz)")

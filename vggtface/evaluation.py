@@ -335,6 +335,9 @@ def icp_align(
 # --- files ---------------------------------------------------------------------------------
 
 
+_GIVE_A_MESH = "give a mesh file (.ply, .obj, .glb or .npz)"
+
+
 def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
     """vertices [N,3] f8, faces [F,3] i8 and per-vertex uvs [N,2] (or None) of a PLY/OBJ/...
     (trimesh, vertex order kept) or an .npz with ``vertices``, ``faces`` (and ``uvs``).
@@ -343,7 +346,7 @@ def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
     :class:`UserError` naming the file."""
     p = Path(path)
     if p.is_dir():
-        raise UserError(f"The mesh file {p} is a folder; give a mesh file (.ply, .obj, .glb or .npz).")
+        raise UserError(f"The mesh file {p} is a folder; {_GIVE_A_MESH}.")
     if not p.is_file():
         raise UserError(f"The mesh file {p} does not exist.")
     if p.suffix.lower() == ".npz":
@@ -356,7 +359,7 @@ def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
         except UserError:
             raise
         except Exception as exc:  # not an npz, object arrays, wrong dtypes
-            raise UserError(f"The mesh file {p} could not be read ({exc}).") from None
+            raise UserError(f"The mesh file {p} could not be read ({exc}); {_GIVE_A_MESH}.") from None
     else:
         import trimesh
 
@@ -364,7 +367,7 @@ def load_mesh(path: str | Path) -> dict[str, np.ndarray | None]:
             kw = {"maintain_order": True} if p.suffix.lower() == ".obj" else {}
             mesh = trimesh.load(str(p), process=False, force="mesh", **kw)
         except Exception as exc:  # trimesh raises many types on bad files
-            raise UserError(f"The mesh file {p} could not be read ({exc}).") from None
+            raise UserError(f"The mesh file {p} could not be read ({exc}); {_GIVE_A_MESH}.") from None
         v = np.asarray(mesh.vertices, dtype=np.float64)
         f = np.asarray(mesh.faces, dtype=np.int64)
         uv = getattr(mesh.visual, "uv", None)
