@@ -138,8 +138,8 @@ def quality_warnings(report: dict[str, Any]) -> list[str]:
         )
     if report["degenerate_faces"]:
         out.append(
-            f"{report['degenerate_faces']} faces are degenerate (near-zero area or an angle under 1 degree; the mesh "
-            "store's quality attrs list them under listed.degenerate): try more views or a larger solve.lam."
+            f"{report['degenerate_faces']} faces are degenerate (near-zero area or an angle under 1 degree; "
+            "`vggtface report WS` lists them under Mesh quality): try more views or a larger solve.lam."
         )
     ratio = report.get("area_ratio")
     if ratio is not None and not 0.8 <= ratio <= 1.25:
