@@ -4,17 +4,22 @@ memory (Linux ``/proc``; None elsewhere)."""
 from __future__ import annotations
 
 
-def proc_kib(field: str) -> int | None:
-    """A ``/proc/self/status`` field in KiB (``VmRSS``: resident now, ``VmHWM``: peak since the
-    last :func:`reset_peak`); None where the file or the field is not there."""
+def _field_kib(path: str, field: str) -> int | None:
+    """The KiB of the line ``FIELD: N kB`` of a /proc file; None where the file or the field is not there."""
     try:
-        with open("/proc/self/status", encoding="ascii") as fh:
+        with open(path, encoding="ascii") as fh:
             for line in fh:
                 if line.startswith(field + ":"):
                     return int(line.split()[1])
     except OSError:
         return None
     return None
+
+
+def proc_kib(field: str) -> int | None:
+    """A ``/proc/self/status`` field in KiB (``VmRSS``: resident now, ``VmHWM``: peak since the
+    last :func:`reset_peak`); None where the file or the field is not there."""
+    return _field_kib("/proc/self/status", field)
 
 
 def reset_peak() -> bool:
@@ -35,13 +40,5 @@ def mib(kib: int | None) -> float | None:
 
 def available_mb() -> float | None:
     """MemAvailable of this machine in MiB (Linux), else None."""
-    kib = None
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    kib = int(line.split()[1])
-                    break
-    except OSError:
-        return None
+    kib = _field_kib("/proc/meminfo", "MemAvailable")
     return None if kib is None else kib / 1024.0

@@ -57,7 +57,6 @@ def test_a_few_slivers_turned_over_are_listed_but_not_warned_about(template):
     assert not any("folds" in w for w in quality_warnings(q))
 
 
-
 def test_a_collapsed_face_is_listed_and_warned_about_with_what_to_try(template):
     v, f = template
     bad = v.copy()
@@ -68,6 +67,7 @@ def test_a_collapsed_face_is_listed_and_warned_about_with_what_to_try(template):
     assert k in q["listed"]["degenerate"] and q["degenerate_faces"] >= 1
     warned = [w for w in quality_warnings(q) if "degenerate" in w]
     assert len(warned) == 1 and f"{q['degenerate_faces']} faces" in warned[0] and "solve.lam" in warned[0]
+
 
 def test_non_manifold_edges_and_stretch(template):
     v, f = template

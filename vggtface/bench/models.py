@@ -39,8 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from vggtface import api
-from vggtface.memory import available_mb, mib, proc_kib, reset_peak
 from vggtface.errors import UserError
+from vggtface.memory import available_mb, mib, proc_kib, reset_peak
 from vggtface.plugins.pixel3dmm.spec import spec_from_config
 from vggtface.plugins.vggt.config import PRESETS
 

@@ -20,8 +20,8 @@ import sys
 import time
 from typing import Any
 
-from vggtface.memory import mib, proc_kib, reset_peak
 from vggtface.device import pick_device
+from vggtface.memory import mib, proc_kib, reset_peak
 from vggtface.plugins.vggt.config import resolve_config
 
 KEEP_ALL_CHUNK = 8  # the official DPT head's default frames_chunk_size
