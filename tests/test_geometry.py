@@ -5,6 +5,8 @@ import numpy as np
 from vggtface.geometry import (
     camera_centers,
     fill_from_template,
+    half_edges,
+    k_ring,
     look_at,
     pixel_centers,
     project,
@@ -185,3 +187,13 @@ def test_vertex_normals_weight_the_faces_by_area_and_follow_the_winding():
     np.testing.assert_allclose(n[2], [0, 0, 1])
     np.testing.assert_allclose(n[3], [1, 0, 0])
     np.testing.assert_allclose(vertex_normals(v, f[:, ::-1])[2], [0, 0, -1])
+
+
+def test_half_edges_go_round_each_face_and_k_rings_grow_along_them():
+    faces = np.array([[0, 1, 2], [2, 1, 3], [3, 1, 4]], dtype=np.int32)  # a strip of three triangles
+    e = half_edges(faces)
+    assert e.dtype == np.int64
+    assert e.tolist() == [[0, 1], [2, 1], [3, 1], [1, 2], [1, 3], [1, 4], [2, 0], [3, 2], [4, 3]]
+    assert k_ring(faces, [0], 0, 5).tolist() == [0]
+    assert k_ring(faces, [0], 1, 5).tolist() == [0, 1, 2]
+    assert k_ring(faces, [0], 2, 5).tolist() == [0, 1, 2, 3, 4]

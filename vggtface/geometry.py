@@ -156,10 +156,16 @@ def camera_centers(extrinsics: np.ndarray) -> np.ndarray:
     return -np.einsum("vji,vj->vi", e[:, :, :3], e[:, :, 3])
 
 
+def half_edges(faces: np.ndarray) -> np.ndarray:
+    """The faces' directed edges [3F,2] int64, (a, b), (b, c), (c, a) of every face in turn (each
+    interior edge twice, once each way; a boundary edge once)."""
+    f = np.asarray(faces, dtype=np.int64)
+    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+
 def k_ring(faces: np.ndarray, seeds: np.ndarray, rings: int, n_vertices: int) -> np.ndarray:
     """Sorted vertex indices [int32] within ``rings`` edges of ``seeds`` (rings=0: the seeds)."""
-    f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = half_edges(faces)
     member = np.zeros(n_vertices, dtype=bool)
     member[np.asarray(seeds, dtype=np.int64)] = True
     for _ in range(max(0, rings)):

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, umeyama
+from vggtface.geometry import apply_similarity, half_edges, umeyama
 
 FOLD_AREA_PERCENT = 0.2
 """Flipped faces covering more than this share of the area (%) are a fold worth a warning."""
@@ -58,7 +58,7 @@ def _min_angle_deg(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 def closed_volume(v: np.ndarray, f: np.ndarray) -> float:
     """Signed volume of the surface closed by a fan to the centroid of its boundary vertices
     (all vertices when it has no boundary)."""
-    e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    e = np.sort(half_edges(f), axis=1)
     uniq, counts = np.unique(e, axis=0, return_counts=True)
     border = np.unique(uniq[counts == 1])
     c = v[border].mean(0) if len(border) else v.mean(0)

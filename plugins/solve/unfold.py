@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vggtface.geometry import k_ring, umeyama, vertex_normals
+from vggtface.geometry import half_edges, k_ring, umeyama, vertex_normals
 
 from .laplacian import adjacency, aligned_template, cotangent_weights
 
@@ -67,8 +67,7 @@ def boundary_adjacency(faces: np.ndarray, n: int):
     """(CSR [N,N] adjacency along the mesh's boundary edges, bool [N] on the boundary)."""
     import scipy.sparse as sp
 
-    f = np.asarray(faces, dtype=np.int64)
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    edges = np.sort(half_edges(faces), axis=1)
     keys, counts = np.unique(edges[:, 0] * n + edges[:, 1], return_counts=True)  # one integer per edge
     once = keys[counts == 1]
     rim = np.stack([once // n, once % n], axis=1)

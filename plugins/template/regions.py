@@ -16,14 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from vggtface.errors import UserError
-from vggtface.geometry import k_ring
+from vggtface.geometry import half_edges, k_ring
 
 from .subdivide import lift_region
-
-
-def _edges(faces: np.ndarray) -> np.ndarray:
-    f = np.asarray(faces, dtype=np.int64)
-    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
 
 
 def boundary_loops(faces: np.ndarray, n_vertices: int) -> list[np.ndarray]:
@@ -32,7 +27,7 @@ def boundary_loops(faces: np.ndarray, n_vertices: int) -> list[np.ndarray]:
     Raises ValueError when a boundary vertex has more than one outgoing boundary edge
     (a non-manifold "bow-tie" vertex).
     """
-    half = _edges(faces)
+    half = half_edges(faces)
     key = half[:, 0] * n_vertices + half[:, 1]
     rev = half[:, 1] * n_vertices + half[:, 0]
     border = half[~np.isin(key, rev)]

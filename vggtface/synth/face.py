@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vggtface.geometry import half_edges
+
 from .fields import fourier_field
 
 FACE_WIDTH_M = 0.15
@@ -42,8 +44,7 @@ class FaceFrame:
 
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Closed boundary loops (vertex indices in order) of a triangle mesh, longest first."""
-    f = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = half_edges(faces)
     key = np.sort(e, axis=1)
     _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     border = e[cnt[inv.ravel()] == 1]

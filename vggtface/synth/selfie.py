@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vggtface.geometry import look_at, pixel_centers, rotation_from_vector, unproject_pixels, vertex_normals
+from vggtface.geometry import half_edges, look_at, pixel_centers, rotation_from_vector, unproject_pixels, vertex_normals
 
 from .face import FaceFrame, hotspots
 from .families import (
@@ -52,9 +52,8 @@ from .views import TrueView, observe_views, scaled_focal, unit_scene
 def uv_per_mm(capture) -> float:
     """UV units per millimetre on the capture's ground-truth face (the median over its edges)."""
     v = np.asarray(capture.vertices_gt, dtype=np.float64)
-    f = np.asarray(capture.faces, dtype=np.int64)
     uv = np.asarray(capture.uvs, dtype=np.float64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = half_edges(capture.faces)
     mm = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1) * 1000.0
     return float(np.median(np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1) / np.maximum(mm, 1e-12)))
 
