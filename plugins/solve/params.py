@@ -140,6 +140,12 @@ class TopBAParams(BundleParams):
         "relief compressed or stretched towards its median depth is undone, not fitted); a view keeps its shift only "
         "where the shift lowers its depth misfit by more than 10 %",
     )
+    surface_pairs: Literal["tracked", "facing"] = Field(
+        "facing",
+        description="the surface term's (view, vertex) pairs: tracked = where the vertex has a used track; facing = "
+        "also every view the vertex faces (the tracks' visibility rule leaves out views that see it, most often at "
+        "the sides of the face); each view's depth correction is fitted on its tracked pairs either way",
+    )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,

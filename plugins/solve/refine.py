@@ -9,7 +9,7 @@ the loss, mu and the Laplacian target b are the solve's last round's (objective.
 ``surface`` 0 and ``tangent_weight`` 1 it is the solve's own objective with the cameras held.
 The surface weight is gamma = surface * (sigma_t / sigma_d)^2 (``adaptive``; clipped to
 [1/RATIO_CLIP, RATIO_CLIP] times ``surface``): sigma_t and sigma_d are the robust per-coordinate
-scales (1.4826 x median) of the used tracks' reprojection errors and of the surface pairs'
+scales (1.4826 x median) of the used tracks' reprojection errors and of the tracked surface pairs'
 point-to-plane distances in pixels at the face, both at the solve's points and the first
 correction fit, so each source is weighed by the inverse of its own noise: depth maps that
 disagree with the tracks' reconstruction by more than the tracks disagree with themselves
@@ -70,7 +70,8 @@ MAX_DEPTH_CORRECTION = 0.2
 @dataclass
 class RefineSettings:
     """What the refinement minimises (module doc): surface weight gamma, its Cauchy scale (px),
-    the per-view correction's degree, the tangential weight t, the step count."""
+    the per-view correction's degree, the tangential weight t, the step count; ``surface_untracked``:
+    the surface term also takes the views the vertex faces without a used track (surface.py)."""
 
     surface: float = 0.0
     surface_scale: float = 1.0
@@ -81,6 +82,7 @@ class RefineSettings:
     unfold: bool = False
     unfold_angle: float = 72.0
     surface_shift: bool = False
+    surface_untracked: bool = False
 
     @property
     def active(self) -> bool:
@@ -118,7 +120,8 @@ def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacob
 
 def _residual_scales(points, extrinsic, intrinsic, tracks, used, lin) -> tuple[float, float]:
     """(sigma_t, sigma_d) px: robust per-coordinate scales (1.4826 x median) of the used tracks'
-    reprojection errors and of the surface pairs' point-to-plane distances in pixels at the face."""
+    reprojection errors and of the surface pairs' point-to-plane distances in pixels at the face, over
+    the pairs with a used track (those that fitted the depth corrections)."""
     px, z = project_views(points, intrinsic, extrinsic)
     err = np.linalg.norm(px - tracks, axis=-1)[used & (z > 0)]
     sigma_t = 1.4826 * float(np.median(err)) / np.sqrt(2.0) if err.size else 0.0
@@ -126,15 +129,27 @@ def _residual_scales(points, extrinsic, intrinsic, tracks, used, lin) -> tuple[f
         return sigma_t, 0.0
     f = 0.5 * (intrinsic[lin.view, 0, 0] + intrinsic[lin.view, 1, 1])
     zs = np.einsum("mi,mi->m", extrinsic[lin.view, 2, :3], points[lin.vertex]) + extrinsic[lin.view, 2, 3]
-    sigma_d = 1.4826 * float(np.median(np.abs(lin.residual) * f / np.maximum(zs, 1e-12)))
+    dist = np.abs(lin.residual) * f / np.maximum(zs, 1e-12)
+    if lin.tracked is not None and lin.tracked.any():
+        dist = dist[lin.tracked]
+    sigma_d = 1.4826 * float(np.median(dist))
     return sigma_t, sigma_d
 
 
-def _sum_by(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
-    """Sums of ``values`` [M,...] per ``index`` [M] into [n,...] (np.bincount per component)."""
-    flat = values.reshape(len(index), int(np.prod(values.shape[1:])))
-    out = np.stack([np.bincount(index, weights=flat[:, k], minlength=n) for k in range(flat.shape[1])], axis=1)
-    return out.astype(np.float64).reshape((n,) + values.shape[1:])  # bincount of no pairs is integer
+class _SumBy:
+    """Sums of per-pair values [M,...] per ``index`` [M] into [n,...]: one sparse 0/1 matrix [n,M]
+    built once, applied to every component at once."""
+
+    def __init__(self, index: np.ndarray, n: int):
+        import scipy.sparse as sp
+
+        m = len(index)
+        self.n = n
+        self.matrix = sp.csr_matrix((np.ones(m), (index, np.arange(m))), shape=(n, m))
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        flat = np.asarray(values, dtype=np.float64).reshape(len(values), int(np.prod(values.shape[1:])))
+        return np.asarray(self.matrix @ flat).reshape((self.n,) + values.shape[1:])
 
 
 class _CorrectionBlock:
@@ -144,28 +159,28 @@ class _CorrectionBlock:
     (k x k), H_cp and the gradient g_c; the points' system is the Schur complement
     H_pp - H_pc H_cc^-1 H_cp, and dc = -H_cc^-1 (g_c + H_cp dx)."""
 
-    def __init__(self, lin, views: int):
+    def __init__(self, lin, views: int, by_vertex: _SumBy):
         self.lin = lin
-        self.v = views
-        self.n = len(lin.normals)
+        self.by_view = _SumBy(lin.view, views)
+        self.by_vertex = by_vertex
         jc = lin.dr_dc[:, None] * lin.basis  # [M,k]
         k = jc.shape[1]
         self.wj = lin.weight[:, None] * jc
-        hcc = _sum_by(lin.view, self.wj[:, :, None] * jc[:, None, :], views)  # [V,k,k]
+        hcc = self.by_view(self.wj[:, :, None] * jc[:, None, :])  # [V,k,k]
         hcc += np.eye(k)[None] * (1e-9 * np.maximum(np.trace(hcc, axis1=1, axis2=2) / k, 1e-300))[:, None, None]
         hcc[~lin.views] = np.eye(k)
         self.hcc_inv = np.linalg.inv(hcc)
-        self.gc = _sum_by(lin.view, self.wj * lin.residual[:, None], views)  # [V,k]
+        self.gc = self.by_view(self.wj * lin.residual[:, None])  # [V,k]
         self.nv = lin.normals[lin.vertex]
 
     def _hcp(self, x: np.ndarray) -> np.ndarray:
         """H_cp x [V,k] for point increments x [N,3]."""
         along = np.einsum("mk,mk->m", self.nv, x[self.lin.vertex])
-        return _sum_by(self.lin.view, self.wj * along[:, None], self.v)
+        return self.by_view(self.wj * along[:, None])
 
     def _hpc(self, y: np.ndarray) -> np.ndarray:
         """H_pc y [N,3] for correction increments y [V,k]."""
-        return _sum_by(self.lin.vertex, np.einsum("mk,mk->m", self.wj, y[self.lin.view])[:, None] * self.nv, self.n)
+        return self.by_vertex(np.einsum("mk,mk->m", self.wj, y[self.lin.view])[:, None] * self.nv)
 
     def schur(self, x: np.ndarray) -> np.ndarray:
         return self._hpc(np.einsum("vab,vb->va", self.hcc_inv, self._hcp(x)))
@@ -263,7 +278,7 @@ def refine_points(
 
     history = []
     termination = "iterations"
-    pairs = 0
+    pairs = untracked_pairs = 0
     correction, views, shift_views = None, None, None
     off_scale = None
     first = None
@@ -290,6 +305,7 @@ def refine_points(
                 views,
                 settings.surface_shift,
                 shift_views,
+                untracked=settings.surface_untracked,
             )
             if gamma is None:  # the first linearisation sets the weight (module doc)
                 off_scale = lin.off_scale
@@ -303,11 +319,13 @@ def refine_points(
                 lin.weight *= gamma
                 lin.cost *= gamma
             nv = lin.normals[lin.vertex]
-            blocks += _sum_by(lin.vertex, lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :], n)
-            grad += _sum_by(lin.vertex, (lin.weight * lin.residual)[:, None] * nv, n)
+            by_vertex = _SumBy(lin.vertex, n)
+            blocks += by_vertex(lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :])
+            grad += by_vertex((lin.weight * lin.residual)[:, None] * nv)
             e_srf, pairs, correction, views = lin.cost, len(lin.vertex), lin.correction, lin.views
+            untracked_pairs = int(np.count_nonzero(~lin.tracked))
             shift_views = lin.shift_views
-            corr_sys = _CorrectionBlock(lin, len(extrinsic))
+            corr_sys = _CorrectionBlock(lin, len(extrinsic), by_vertex)
         e_lap = tangential_cost(p, lap, target, mu, w_tan)
         total = e_rep + e_lap + e_srf
         if first is None:
@@ -367,12 +385,14 @@ def refine_points(
         "surface_scale": settings.surface_scale,
         "surface_degree": settings.surface_degree,
         "surface_shift": settings.surface_shift,
+        "surface_untracked": settings.surface_untracked,
         "tangent_weight": t,
         "iterations": len(history),
         "termination": termination,
         "costs_initial": first or {},
         "costs_final": final,
         "surface_pairs": int(pairs),
+        "surface_pairs_untracked": untracked_pairs,
         "surface_views": [int(i) for i in np.flatnonzero(views)] if views is not None else [],
         "depth_shift_views": [int(i) for i in np.flatnonzero(shift_views & views)]
         if shift_views is not None and views is not None

@@ -248,5 +248,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             params.unfold,
             params.unfold_angle,
             params.surface_shift,
+            params.surface_pairs == "facing",
         ),
     )

@@ -12,7 +12,7 @@ added to D', m_i the view's median depth: depth known up to an affine map, as a 
 a view keeps its shift only where it lowers the first fit's robust misfit by more than
 ``SHIFT_GAIN``, since a shift frees the relief's scale from the depth) is
 each view's own: first fitted by iteratively reweighted least squares to z_ij / D_i(u_ij) - 1
-over the view's pairs, then solved
+over the view's tracked pairs, then solved
 with the points (refine.py): a depth map's scale and tilt relative to the tracks' reconstruction
 are its own errors, what the term keeps is its shape beyond them. The term is
 
@@ -27,10 +27,16 @@ used: the solve's used tracks whose projection falls inside the image with a pos
 four bilinear neighbours, the vertex facing the view (|cos| of its normal against the ray above
 ``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
 the backbone gives one; flying pixels at silhouettes have low confidence), and |r| s below ``GATE``
-px after the correction. A view takes no part when it has too few pairs to fit its correction, or
-when its first fitted scale is off the views' common scale (their median, the solved scene's scale
-against the backbone's depth units) by more than ``MAX_SCALE_OFF`` (a depth map inconsistent with
-the others, e.g. a motion-blurred frame's).
+px after the correction. With ``untracked``, also every pair (i, j) without a used track where
+the vertex faces the camera (n_j . (C_i - p_j) / |C_i - p_j| above ``MIN_FACING``; the tracks'
+70th-percentile visibility rule leaves out views that see the vertex, most often at the sides
+of the face), under the same tests, and within ``GATE`` px of the corrected depth along its ray
+(a vertex hidden behind something nearer is not; the normal's side is the one the tracked pairs
+face, whichever way the faces wind); each view's correction is still fitted on its tracked pairs
+alone, which a vertex's own track places. A view takes no part when it has too few tracked pairs
+to fit its correction, or when its first fitted scale is off the views' common scale (their
+median, the solved scene's scale against the backbone's depth units) by more than
+``MAX_SCALE_OFF`` (a depth map inconsistent with the others, e.g. a motion-blurred frame's).
 """
 
 from __future__ import annotations
@@ -42,7 +48,8 @@ import numpy as np
 from vggtface.geometry import vertex_normals
 
 MIN_FACING = 0.1
-"""Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used."""
+"""Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used; a pair without a used
+track also needs the normal turned towards the camera."""
 GATE = 10.0
 """Pairs farther than this (px at the face) from the corrected depth surface are not used."""
 MAX_SCALE_OFF = 0.2
@@ -154,7 +161,7 @@ class SurfaceLinearisation:
     views that take part [V], the correction basis at the pairs [M,k], dr/d(correction) / basis
     [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the first fit's scale relative
     to the views' common one (:func:`relative_scales`) of each view left out for it (``MAX_SCALE_OFF``; NaN for
-    the others) [V]."""
+    the others) [V], which views kept their shift [V] (with a shift), and which pairs have a used track [M]."""
 
     view: np.ndarray
     vertex: np.ndarray
@@ -168,6 +175,7 @@ class SurfaceLinearisation:
     cost: float
     off_scale: np.ndarray | None = None
     shift_views: np.ndarray | None = None
+    tracked: np.ndarray | None = None
 
 
 def linearise(
@@ -185,14 +193,18 @@ def linearise(
     views: np.ndarray | None = None,
     shift: bool = False,
     shift_views: np.ndarray | None = None,
+    untracked: bool = False,
 ) -> SurfaceLinearisation:
     """The surface term's pairs, residuals, IRLS weights and corrections at ``points`` (module doc);
-    ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them."""
-    view, vertex = np.nonzero(used)
+    ``correction`` [V,k] and ``views`` [V] given: those are used instead of fitting them;
+    ``untracked``: also the pairs without a used track where the vertex faces the view."""
+    used = np.asarray(used, bool)
+    view, vertex = np.nonzero(np.ones_like(used) if untracked else used)  # view-major: each view's pairs contiguous
+    tracked = used[view, vertex]
     normals = vertex_normals(points, faces)
-    rot, trans = extrinsic[view, :, :3], extrinsic[view, :, 3]
+    rot, trans = extrinsic[:, :, :3], extrinsic[:, :, 3]
     p = points[vertex]
-    cam = np.einsum("mij,mj->mi", rot, p) + trans
+    cam = (np.matmul(points[None], np.transpose(rot, (0, 2, 1))) + trans[:, None, :])[view, vertex]
     z = cam[:, 2]
     zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
     f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
@@ -200,10 +212,13 @@ def linearise(
     w, h = image_size
     inside = (z > 0) & (px[:, 0] > 0.5) & (px[:, 1] > 0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] < h - 0.5)
     depth, positive = bilinear(maps.depth, view, px)
-    centre = -np.einsum("mji,mj->mi", rot, trans)
+    centre = -np.einsum("vji,vj->vi", rot, trans)[view]
     ray = p - centre
-    facing = np.abs(np.einsum("mk,mk->m", ray, normals[vertex])) / np.maximum(np.linalg.norm(ray, axis=1), 1e-300)
-    keep = inside & positive & (facing > MIN_FACING)
+    cos = np.einsum("mk,mk->m", ray, normals[vertex]) / np.maximum(np.linalg.norm(ray, axis=1), 1e-300)
+    # a track's pair takes either side (the vertex normal of a noisy mesh may flip); an untracked pair must face the
+    # camera, the side the tracked pairs face (the faces' winding may turn the normals either way)
+    towards = -cos if not tracked.any() or np.median(cos[tracked]) <= 0 else cos
+    keep = inside & positive & (np.where(tracked, np.abs(cos), towards) > MIN_FACING)
     conf = bilinear(maps.conf, view, px)[0] if maps.conf is not None else None
     v = extrinsic.shape[0]
     shifted = np.full(v, bool(shift)) if shift_views is None else np.asarray(shift_views, bool).copy()
@@ -212,21 +227,24 @@ def linearise(
     coef = np.zeros((v, basis.shape[1])) if fit else np.asarray(correction, dtype=np.float64)
     taking_part = np.ones(v, bool) if views is None else np.asarray(views, bool).copy()
     off_scale = np.full(v, np.nan)
+    bounds = np.searchsorted(view, np.arange(v + 1))
     for i in range(v):
-        sel = keep & (view == i)
+        pairs = slice(bounds[i], bounds[i + 1])
+        sel = keep[pairs]  # a view into keep: the confidence floor below drops the pairs in place
         if conf is not None and sel.any():
-            sel &= conf >= CONF_FLOOR * float(np.median(conf[sel]))
-        if not taking_part[i] or sel.sum() < 10 * basis.shape[1]:
+            sel &= conf[pairs] >= CONF_FLOOR * float(np.median(conf[pairs][sel]))
+        fitted = sel & tracked[pairs]  # the pairs that fit the view's correction
+        if not taking_part[i] or fitted.sum() < 10 * basis.shape[1]:
             taking_part[i] = False  # too few pairs to fit the view's correction: the view takes no part
-            keep &= view != i
+            keep[pairs] = False
             continue
-        keep[view == i] = sel[view == i]
         if fit:
-            target = z[sel] / depth[sel] - 1.0
-            coef[i] = robust_fit(basis[sel], target)
+            b = basis[pairs][fitted]
+            target = z[pairs][fitted] / depth[pairs][fitted] - 1.0
+            coef[i] = robust_fit(b, target)
             if shift:
-                plain = np.append(robust_fit(basis[sel][:, :-1], target), 0.0)
-                ratio = misfit(basis[sel], target, plain) / max(misfit(basis[sel], target, coef[i]), 1e-300)
+                plain = np.append(robust_fit(b[:, :-1], target), 0.0)
+                ratio = misfit(b, target, plain) / max(misfit(b, target, coef[i]), 1e-300)
                 if ratio < 1.0 + SHIFT_GAIN:  # the shift explains too little of the view's misfit
                     coef[i], shifted[i] = plain, False
     if fit and taking_part.any():
@@ -234,7 +252,7 @@ def linearise(
         for i in np.flatnonzero(taking_part & (np.abs(off) > MAX_SCALE_OFF)):
             off_scale[i] = off[i]  # a depth map that far off the other views' scale is not this capture's
             taking_part[i] = False
-            keep &= view != i
+            keep[bounds[i] : bounds[i + 1]] = False
             coef[i] = 0.0
     if shift:
         basis[~shifted[view], -1] = 0.0  # a view that declined its shift in the fit keeps o = 0 in the solve
@@ -245,6 +263,8 @@ def linearise(
     s = f / zs
     r_px = r * s
     keep &= np.abs(r_px) < GATE
+    # an untracked pair also lies on the depth surface along its ray (hidden behind it, it would not)
+    keep &= tracked | (np.abs(z - corrected) * s < GATE)
     r_px2 = np.where(keep, r_px * r_px, 0.0)
     a2 = scale * scale
     weight = np.where(keep, gamma * s * s / (1.0 + r_px2 / a2), 0.0)
@@ -262,6 +282,7 @@ def linearise(
         cost,
         off_scale,
         shifted if shift else None,
+        tracked[keep],
     )
 
 

@@ -18,7 +18,7 @@ from vggtface.plugins.solve.unfold import tilted, unfold
 
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
-from vggtface.geometry import to_camera, vertex_normals
+from vggtface.geometry import project_views, to_camera, vertex_normals
 from vggtface.raster import rasterize
 from vggtface.synth.problems import aligned_error_mm
 
@@ -491,3 +491,71 @@ def test_a_view_whose_shift_explains_nothing_keeps_none():
     assert not lin.shift_views.any()
     np.testing.assert_array_equal(lin.correction[:, -1], 0.0)
     np.testing.assert_allclose(lin.correction[:, 0], 1.0 / (1.0 + scales) - 1.0, atol=1e-3)
+
+
+def thinned(visible: np.ndarray) -> np.ndarray:
+    """``visible`` [V,N] with each vertex's tracks kept in every other view (by the parity of view + vertex)."""
+    v, n = visible.shape
+    return visible & ((np.arange(v)[:, None] + np.arange(n)[None, :]) % 2 == 0)
+
+
+def linearised_thinned(case, problem, faces, untracked: bool, depth: np.ndarray | None = None):
+    """The surface term at the true points over the thinned tracks (degree 1)."""
+    return linearise(
+        SurfaceMaps(problem.depth if depth is None else depth),
+        case.true_points,
+        faces,
+        case.true_extrinsic,
+        case.true_intrinsic,
+        thinned(problem.visible),
+        problem.image_size,
+        gamma=1.0,
+        scale=1.0,
+        degree=1,
+        untracked=untracked,
+    )
+
+
+def test_the_views_a_vertex_has_no_track_in_join_the_surface_term_where_it_faces_them(shifted):
+    """Half of each vertex's tracks left out: the facing pairs bring back nearly all the views that see it, on
+    the depth surface, whichever way the faces wind; the views' corrections are the tracked pairs' alone."""
+    case, problem, _ = shifted
+    tracked = linearised_thinned(case, problem, problem.faces, untracked=False)
+    both = linearised_thinned(case, problem, problem.faces, untracked=True)
+    np.testing.assert_array_equal(both.correction, tracked.correction)
+    assert tracked.tracked.all() and both.tracked.sum() == len(tracked.vertex)
+    back = ~both.tracked
+    left_out = problem.visible & ~thinned(problem.visible)
+    assert left_out[both.view[back], both.vertex[back]].sum() > 0.85 * left_out.sum()
+    assert np.percentile(np.abs(both.residual[back]), 95) < 3e-4  # scene units (m), as the tracked pairs'
+    rewound = linearised_thinned(case, problem, problem.faces[:, ::-1], untracked=True)  # normals turned inwards
+    np.testing.assert_array_equal(rewound.view, both.view)
+    np.testing.assert_array_equal(rewound.vertex, both.vertex)
+
+
+def test_a_vertex_hidden_behind_an_occluder_takes_no_untracked_pair(shifted):
+    """The left quarter of the face in view 0's depth map 15 % nearer the camera (something in front of the
+    face): no untracked pair of view 0 lands in it, while the view keeps its untracked pairs elsewhere."""
+    case, problem, _ = shifted
+    depth = problem.depth.copy()
+    px, _ = project_views(case.true_points, case.true_intrinsic[:1], case.true_extrinsic[:1])
+    x0, y0 = px[0].min(axis=0)
+    x1, y1 = px[0].max(axis=0)
+    left = x0 + 0.25 * (x1 - x0)
+    depth[0, int(y0) : int(y1) + 1, int(x0) : int(left)] *= 0.85
+    lin = linearised_thinned(case, problem, problem.faces, untracked=True, depth=depth)
+    mine = (lin.view == 0) & ~lin.tracked
+    assert lin.views[0] and mine.sum() > 50
+    assert (px[0, lin.vertex[mine], 0] > left - 1).all()
+
+
+def test_the_facing_pairs_refine_a_mesh_with_few_tracks_closer_to_the_truth(shifted):
+    case, problem, _ = shifted
+    few = problem.with_(visible=thinned(problem.visible))
+    errors = {}
+    for pairs in ("tracked", "facing"):
+        sol = ceres_topba(few, CeresTopBAParams(surface=1.0, surface_pairs=pairs, unfold=False, **COMMON))
+        errors[pairs] = aligned_error_mm(sol.points, case.true_points).mean()
+        assert not sol.report.get("warnings")
+        assert (sol.report["refine"]["surface_pairs_untracked"] > 1000) == (pairs == "facing")
+    assert errors["facing"] < 0.98 * errors["tracked"]

@@ -119,6 +119,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-refine3": ("ceres-topba", {"refine_iterations": 3}),
     "topba-surface0.3": ("ceres-topba", {"surface": 0.3}),
     "topba-surface0.5-tangent2": ("ceres-topba", {"surface": 0.5, "tangent_weight": 2.0}),
+    "topba-surface-tracked": ("ceres-topba", {"surface_pairs": "tracked"}),
 }
 
 
