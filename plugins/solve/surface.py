@@ -29,7 +29,7 @@ four bilinear neighbours, the vertex facing the view (|cos| of its normal agains
 the backbone gives one; flying pixels at silhouettes have low confidence), and |r| s below ``GATE``
 px after the correction. With ``untracked``, also every pair (i, j) without a used track where
 the vertex faces the camera (n_j . (C_i - p_j) / |C_i - p_j| above ``MIN_FACING``; the tracks'
-70th-percentile visibility rule leaves out views that see the vertex, most often at the sides
+percentile visibility rule leaves out some views that see the vertex, most often at the sides
 of the face), under the same tests, and within ``GATE`` px of the corrected depth along its ray
 (a vertex hidden behind something nearer is not; the normal's side is the one the tracked pairs
 face, whichever way the faces wind); each view's correction is still fitted on its tracked pairs
