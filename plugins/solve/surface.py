@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.geometry import vertex_normals
+from vggtface.geometry import camera_centers, vertex_normals
 
 MIN_FACING = 0.1
 """Pairs whose ray meets the vertex normal at a |cosine| below this (grazing) are not used; a pair without a used
@@ -212,7 +212,7 @@ def linearise(
     w, h = image_size
     inside = (z > 0) & (px[:, 0] > 0.5) & (px[:, 1] > 0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] < h - 0.5)
     depth, positive = bilinear(maps.depth, view, px)
-    centre = -np.einsum("vji,vj->vi", rot, trans)[view]
+    centre = camera_centers(extrinsic)[view]
     ray = p - centre
     cos = np.einsum("mk,mk->m", ray, normals[vertex]) / np.maximum(np.linalg.norm(ray, axis=1), 1e-300)
     # a track's pair takes either side (the vertex normal of a noisy mesh may flip); an untracked pair must face the
@@ -313,7 +313,7 @@ def surface_cost(
     column = shift_column(maps, view, depth, lin.shift_views) if shift else None
     basis = correction_basis(px, image_size, degree, column)
     corrected = depth * (1.0 + np.einsum("mk,mk->m", basis, correction[view]))
-    centre = -np.einsum("mji,mj->mi", rot, trans)
+    centre = camera_centers(extrinsic)[view]
     y = centre + (p - centre) * (corrected / zs)[:, None]
     r_px = np.einsum("mk,mk->m", lin.normals[vertex], p - y) * f / zs
     a2 = scale * scale

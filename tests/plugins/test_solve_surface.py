@@ -53,21 +53,25 @@ def flattened(depth: np.ndarray, k) -> np.ndarray:
     return out
 
 
-def linearised_at_truth(case, depth: np.ndarray, shift: bool = False):
-    """The surface term linearised at the true points and cameras over the visible pairs (degree 1)."""
+def linearised_at_truth(
+    case, depth: np.ndarray, shift: bool = False, used=None, faces=None, untracked: bool = False
+):
+    """The surface term linearised at the true points and cameras over the visible pairs (or ``used``),
+    degree 1."""
     p = case.problem
     return linearise(
         SurfaceMaps(depth),
         case.true_points,
-        p.faces,
+        p.faces if faces is None else faces,
         case.true_extrinsic,
         case.true_intrinsic,
-        p.visible,
+        p.visible if used is None else used,
         p.image_size,
         gamma=1.0,
         scale=1.0,
         degree=1,
         shift=shift,
+        untracked=untracked,
     )
 
 
@@ -499,36 +503,21 @@ def thinned(visible: np.ndarray) -> np.ndarray:
     return visible & ((np.arange(v)[:, None] + np.arange(n)[None, :]) % 2 == 0)
 
 
-def linearised_thinned(case, problem, faces, untracked: bool, depth: np.ndarray | None = None):
-    """The surface term at the true points over the thinned tracks (degree 1)."""
-    return linearise(
-        SurfaceMaps(problem.depth if depth is None else depth),
-        case.true_points,
-        faces,
-        case.true_extrinsic,
-        case.true_intrinsic,
-        thinned(problem.visible),
-        problem.image_size,
-        gamma=1.0,
-        scale=1.0,
-        degree=1,
-        untracked=untracked,
-    )
-
-
 def test_the_views_a_vertex_has_no_track_in_join_the_surface_term_where_it_faces_them(shifted):
     """Half of each vertex's tracks left out: the facing pairs bring back nearly all the views that see it, on
     the depth surface, whichever way the faces wind; the views' corrections are the tracked pairs' alone."""
     case, problem, _ = shifted
-    tracked = linearised_thinned(case, problem, problem.faces, untracked=False)
-    both = linearised_thinned(case, problem, problem.faces, untracked=True)
+    few = thinned(problem.visible)
+    tracked = linearised_at_truth(case, problem.depth, used=few)
+    both = linearised_at_truth(case, problem.depth, used=few, untracked=True)
     np.testing.assert_array_equal(both.correction, tracked.correction)
     assert tracked.tracked.all() and both.tracked.sum() == len(tracked.vertex)
     back = ~both.tracked
-    left_out = problem.visible & ~thinned(problem.visible)
+    left_out = problem.visible & ~few
     assert left_out[both.view[back], both.vertex[back]].sum() > 0.85 * left_out.sum()
     assert np.percentile(np.abs(both.residual[back]), 95) < 3e-4  # scene units (m), as the tracked pairs'
-    rewound = linearised_thinned(case, problem, problem.faces[:, ::-1], untracked=True)  # normals turned inwards
+    # normals turned inwards
+    rewound = linearised_at_truth(case, problem.depth, used=few, faces=problem.faces[:, ::-1], untracked=True)
     np.testing.assert_array_equal(rewound.view, both.view)
     np.testing.assert_array_equal(rewound.vertex, both.vertex)
 
@@ -543,7 +532,7 @@ def test_a_vertex_hidden_behind_an_occluder_takes_no_untracked_pair(shifted):
     x1, y1 = px[0].max(axis=0)
     left = x0 + 0.25 * (x1 - x0)
     depth[0, int(y0) : int(y1) + 1, int(x0) : int(left)] *= 0.85
-    lin = linearised_thinned(case, problem, problem.faces, untracked=True, depth=depth)
+    lin = linearised_at_truth(case, depth, used=thinned(problem.visible), untracked=True)
     mine = (lin.view == 0) & ~lin.tracked
     assert lin.views[0] and mine.sum() > 50
     assert (px[0, lin.vertex[mine], 0] > left - 1).all()
