@@ -41,7 +41,7 @@ from .threads import blas_threads
 
 
 class CeresTopBAParams(TopBAParams, TrustRegionParams):
-    block_size: int = Field(3, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
+    block_size: int = Field(8, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
     linear_solver: str = Field(
         "CGNR",
         pattern="^(SPARSE_NORMAL_CHOLESKY|SPARSE_SCHUR|ITERATIVE_SCHUR|CGNR)$",

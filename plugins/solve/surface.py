@@ -203,22 +203,26 @@ def linearise(
     tracked = used[view, vertex]
     normals = vertex_normals(points, faces)
     rot, trans = extrinsic[:, :, :3], extrinsic[:, :, 3]
-    p = points[vertex]
     cam = (np.matmul(points[None], np.transpose(rot, (0, 2, 1))) + trans[:, None, :])[view, vertex]
+    focal = 0.5 * (intrinsic[:, 0, 0] + intrinsic[:, 1, 1])
     z = cam[:, 2]
     zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
-    f = 0.5 * (intrinsic[view, 0, 0] + intrinsic[view, 1, 1])
-    px = f[:, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
+    px = focal[view, None] * cam[:, :2] / zs[:, None] + intrinsic[view, :2, 2]
     w, h = image_size
     inside = (z > 0) & (px[:, 0] > 0.5) & (px[:, 1] > 0.5) & (px[:, 0] < w - 0.5) & (px[:, 1] < h - 0.5)
-    depth, positive = bilinear(maps.depth, view, px)
-    centre = camera_centers(extrinsic)[view]
-    ray = p - centre
+    centre_of_view = camera_centers(extrinsic)
+    ray = points[vertex] - centre_of_view[view]
     cos = np.einsum("mk,mk->m", ray, normals[vertex]) / np.maximum(np.linalg.norm(ray, axis=1), 1e-300)
     # a track's pair takes either side (the vertex normal of a noisy mesh may flip); an untracked pair must face the
     # camera, the side the tracked pairs face (the faces' winding may turn the normals either way)
     towards = -cos if not tracked.any() or np.median(cos[tracked]) <= 0 else cos
-    keep = inside & positive & (np.where(tracked, np.abs(cos), towards) > MIN_FACING)
+    # the pairs that pass the geometric tests go on (the same order: each view's pairs stay contiguous)
+    candidate = np.flatnonzero(inside & (np.where(tracked, np.abs(cos), towards) > MIN_FACING))
+    view, vertex, tracked, z, zs, px, ray = (a[candidate] for a in (view, vertex, tracked, z, zs, px, ray))
+    p = points[vertex]
+    f = focal[view]
+    centre = centre_of_view[view]
+    depth, keep = bilinear(maps.depth, view, px)
     conf = bilinear(maps.conf, view, px)[0] if maps.conf is not None else None
     v = extrinsic.shape[0]
     shifted = np.full(v, bool(shift)) if shift_views is None else np.asarray(shift_views, bool).copy()

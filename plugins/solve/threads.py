@@ -8,9 +8,42 @@ library's ``*openblas*_set_num_threads*`` symbol; a no-op where it cannot be fou
 from __future__ import annotations
 
 import ctypes
-import re
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Iterator
+
+
+_FOUND: dict[str, tuple | None] = {}
+"""(setter, getter) of each OpenBLAS library path seen in this process (None: no such symbols)."""
+
+
+def _openblas_paths(maps: str) -> list[str]:
+    """The OpenBLAS shared libraries among the mapped files of ``/proc/self/maps``' text."""
+    paths = set()
+    for line in maps.splitlines():
+        if "openblas" in line:
+            fields = line.split(maxsplit=5)
+            if len(fields) == 6 and "openblas" in Path(fields[5]).name and ".so" in fields[5]:
+                paths.add(fields[5])
+    return sorted(paths)
+
+
+def _symbols(path: str) -> tuple | None:
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    for name in (
+        "scipy_openblas_set_num_threads64_",
+        "scipy_openblas_set_num_threads",
+        "openblas_set_num_threads64_",
+        "openblas_set_num_threads",
+    ):
+        setter = getattr(lib, name, None)
+        getter = getattr(lib, name.replace("set_", "get_"), None)
+        if setter is not None and getter is not None:
+            return setter, getter
+    return None
 
 
 def _openblas() -> list:
@@ -20,22 +53,11 @@ def _openblas() -> list:
     except OSError:
         return []
     found = []
-    for path in sorted(set(re.findall(r"\S*openblas\S*\.so\S*", maps))):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in (
-            "scipy_openblas_set_num_threads64_",
-            "scipy_openblas_set_num_threads",
-            "openblas_set_num_threads64_",
-            "openblas_set_num_threads",
-        ):
-            setter = getattr(lib, name, None)
-            getter = getattr(lib, name.replace("set_", "get_"), None)
-            if setter is not None and getter is not None:
-                found.append((setter, getter))
-                break
+    for path in _openblas_paths(maps):
+        if path not in _FOUND:
+            _FOUND[path] = _symbols(path)
+        if _FOUND[path] is not None:
+            found.append(_FOUND[path])
     return found
 
 

@@ -79,6 +79,24 @@ def boundary_adjacency(faces: np.ndarray, n: int):
     return adj, on
 
 
+def row_entries(csr, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(owner [E]: the position in ``rows`` of each entry, column [E], value [E]) of the stored entries of
+    the CSR matrix's ``rows``, row by row in storage order (``csr[rows].tocoo()`` without building it)."""
+    start, stop = csr.indptr[rows], csr.indptr[np.asarray(rows) + 1]
+    count = stop - start
+    owner = np.repeat(np.arange(len(count)), count)
+    at = np.repeat(start - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
+    return owner, csr.indices[at], csr.data[at]
+
+
+def row_sums(owner: np.ndarray, weight: np.ndarray, values: np.ndarray, rows: int) -> np.ndarray:
+    """sum over a row's entries of weight * values [rows, 3] (``csr[rows] @ values`` from :func:`row_entries`)."""
+    out = np.empty((rows, values.shape[1]))
+    for k in range(values.shape[1]):
+        out[:, k] = np.bincount(owner, weights=weight * values[:, k], minlength=rows)
+    return out
+
+
 def ring_similarity_targets(
     points: np.ndarray, aligned: np.ndarray, ring, degree: np.ndarray, sel: np.ndarray
 ) -> np.ndarray:
@@ -86,12 +104,10 @@ def ring_similarity_targets(
     doc; ``ring``: 0/1 adjacency CSR, ``degree``: its row sums). A vertex whose neighbours lie on a
     line in the template or in the points (two neighbours, or a degenerate ring) leaves the rotation
     about that line open: it keeps its position."""
-    star = ring[sel]
-    sub = star.tocoo()
-    rows, cols = sub.row, sub.col
+    rows, cols, value = row_entries(ring, sel)
     count = np.maximum(degree[sel], 1)[:, None]
-    m = (star @ points) / count
-    t = (star @ aligned) / count
+    m = row_sums(rows, value, points[cols], len(sel)) / count
+    t = row_sums(rows, value, aligned[cols], len(sel)) / count
     a = aligned[cols] - t[rows]
     b = points[cols] - m[rows]
     cov = np.zeros((len(sel), 3, 3))
@@ -229,6 +245,8 @@ def unfold(
     (module doc; ``passes``, ``local_passes``: at most this many of each kind, default ``PASSES``;
     ``patch_passes``: at most this many, default ``PATCH_RINGS``; "patch_passes" counts those that
     kept a patch)."""
+    import scipy.sparse as sp
+
     limit = {
         "tangential": PASSES if passes is None else passes,
         "local": PASSES if local_passes is None else local_passes,
@@ -257,15 +275,19 @@ def unfold(
     degree = np.asarray(ring.sum(1)).ravel()
     rim, on_rim = boundary_adjacency(f, n)
     rim_degree = np.asarray(rim.sum(1)).ravel()
+    incidence = sp.csr_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(len(f)), 3))), shape=(n, len(f)))
     moved = {"tangential": np.zeros(n, bool), "local": np.zeros(n, bool)}
     done = {"tangential": 0, "local": 0}
     for kind in ("tangential", "local"):
         while folded.any() and done[kind] < limit[kind]:
             sel = np.unique(f[folded].ravel())
             if kind == "tangential":
-                centre = (ring[sel] @ p) / np.maximum(degree[sel], 1)[:, None]
-                edge = on_rim[sel]
-                centre[edge] = (rim[sel[edge]] @ p) / np.maximum(rim_degree[sel[edge]], 1)[:, None]
+                owner, cols, value = row_entries(ring, sel)
+                centre = row_sums(owner, value, p[cols], len(sel)) / np.maximum(degree[sel], 1)[:, None]
+                edge = np.flatnonzero(on_rim[sel])
+                owner, cols, value = row_entries(rim, sel[edge])
+                rim_count = np.maximum(rim_degree[sel[edge]], 1)[:, None]
+                centre[edge] = row_sums(owner, value, p[cols], len(edge)) / rim_count
                 step = centre - p[sel]
                 step -= np.einsum("ij,ij->i", step, normals[sel])[:, None] * normals[sel]
                 p[sel] += step
@@ -273,9 +295,7 @@ def unfold(
                 p[sel] = ring_similarity_targets(p, aligned, ring, degree, sel)
             moved[kind][sel] = True
             done[kind] += 1
-            changed = np.zeros(n, bool)
-            changed[sel] = True
-            touched = changed[f].any(axis=1)  # only these faces' normals changed
+            touched = np.unique(row_entries(incidence, sel)[1])  # only these faces' normals changed
             folded[touched] = tilted(p, f[touched], reference[touched], angle)
     rings = PATCH_RINGS if patch_passes is None else patch_passes
     p, folded, kept, patched = patch_folds(p, f, aligned, ring, reference, folded, angle, rings)

@@ -548,3 +548,20 @@ def test_the_facing_pairs_refine_a_mesh_with_few_tracks_closer_to_the_truth(shif
         assert not sol.report.get("warnings")
         assert (sol.report["refine"]["surface_pairs_untracked"] > 1000) == (pairs == "facing")
     assert errors["facing"] < 0.98 * errors["tracked"]
+
+
+def test_row_entries_are_the_rows_of_the_sparse_matrix_in_storage_order():
+    import scipy.sparse as sp
+
+    from vggtface.plugins.solve.unfold import row_entries, row_sums
+
+    rng = np.random.default_rng(5)
+    m = sp.random(40, 30, density=0.2, random_state=6, format="csr")
+    rows = np.array([7, 3, 3, 39, 0])  # unsorted, repeated
+    owner, cols, value = row_entries(m, rows)
+    sub = m[rows].tocoo()
+    np.testing.assert_array_equal(owner, sub.row)
+    np.testing.assert_array_equal(cols, sub.col)
+    np.testing.assert_array_equal(value, sub.data)
+    x = rng.normal(size=(30, 3))
+    np.testing.assert_array_equal(row_sums(owner, value, x[cols], len(rows)), m[rows] @ x)
