@@ -77,9 +77,13 @@ def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
     from vggtface.bench.synthetic import REFERENCE_TRACKS
 
     reference = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection", REFERENCE_TRACKS)[0]
-    np.testing.assert_array_equal(reference.visible, problem.visible)
-    np.testing.assert_array_equal(reference.candidates, problem.candidates)
-    shift = np.linalg.norm(reference.tracks - problem.tracks, axis=-1)[problem.visible]
+    # the default's visibility rule keeps more of each view than the reference's 70th percentile
+    assert problem.visible.sum() > 1.1 * reference.visible.sum()
+    rule = {k: REFERENCE_TRACKS[k] for k in ("percentile", "max_distance_factor")}
+    same_rule = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection", rule)[0]
+    np.testing.assert_array_equal(reference.visible, same_rule.visible)
+    np.testing.assert_array_equal(reference.candidates, same_rule.candidates)
+    shift = np.linalg.norm(reference.tracks - same_rule.tracks, axis=-1)[same_rule.visible]
     assert 0.01 < np.median(shift) < 1.0  # sub-pixel: the fit moves the tracks, not the matches
 
 

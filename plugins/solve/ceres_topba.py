@@ -41,6 +41,12 @@ from .threads import blas_threads
 
 
 class CeresTopBAParams(TopBAParams, TrustRegionParams):
+    tolerance: float = Field(
+        1e-3,
+        gt=0.0,
+        description="relative cost change of a step at which the solver stops (the refinement after the solve moves "
+        "the points on)",
+    )
     block_size: int = Field(8, ge=1, le=4096, description="vertices per batched Laplacian residual block (speed only)")
     linear_solver: str = Field(
         "CGNR",
@@ -192,7 +198,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "14"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "15"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -216,7 +222,7 @@ PaperTopBAParams = preset(
     "redescending loss "
     "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the "
     "solve "
-    "(surface 0, no unfold): the paper's objective alone.",
+    "(surface 0, no unfold): the paper's objective alone, solved to a relative cost change of 3e-4.",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
@@ -228,6 +234,7 @@ PaperTopBAParams = preset(
     rounds=2,
     surface=0.0,
     unfold=False,
+    tolerance=3e-4,
 )
 
 

@@ -15,12 +15,12 @@ w_k = 1 / (|u_k - c_j| + eps), normalised.
   (flying pixels) and leaves far outliers in the fused start.
 
 The vertex counts as visible in view i when its K-th UV distance is below the
-``percentile``-th percentile of that view's K-th distances (the reference's rule).
-
-``max_distance_factor`` (off by default, as the reference) adds an absolute gate: in a side
-view less than 70 % of the face is visible, so the percentile rule also admits vertices
-hidden just behind a silhouette; requiring the K-th distance below a multiple of the view's
-20th-percentile distance (the UV footprint of a pixel) drops them.
+``percentile``-th percentile of that view's K-th distances (90; the reference's rule takes 70,
+which leaves out 30 % of the vertices of every view, seen or not) and below
+``max_distance_factor`` times the view's 20th-percentile distance (5; 0 = off, as the
+reference): the 20th percentile is the UV footprint of a well-matched vertex, and in a side view
+that sees less than 90 % of the face, this absolute gate drops the vertices hidden behind the
+silhouette that the percentile alone admits.
 """
 
 from __future__ import annotations
@@ -39,15 +39,16 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 class KnnUVParams(Params):
     k: int = Field(5, ge=1, le=64, description="Nearest masked pixels blended per vertex and view.")
     percentile: float = Field(
-        70.0,
+        90.0,
         gt=0.0,
         le=100.0,
-        description="Visible when the K-th UV distance is below this percentile of the view's distances.",
+        description="Visible when the K-th UV distance is below this percentile of the view's distances (the "
+        "reference: 70).",
     )
     mask_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="Pixels with a face mask above this are used.")
     eps: float = Field(1e-6, gt=0.0, description="Added to UV distances before inverting them into weights.")
     max_distance_factor: float = Field(
-        0.0,
+        5.0,
         ge=0.0,
         description="Also require the K-th UV distance below this multiple of the view's 20th-percentile distance (0 = "
             "off, the reference).",
@@ -248,7 +249,7 @@ def _view_tracks(
 class KnnUVTracks(Plugin):
     stage = "tracks"
     name = "knn-uv"
-    version = "3"  # 2: no copy of the template in the artifact; 3: fit=affine the default
+    version = "4"  # 2: no copy of the template in the artifact; 3: fit=affine the default; 4: percentile 90, gate 5
     Params = KnnUVParams
     summary = (
         "K nearest masked pixels in UV space, a weighted affine fit at the vertex UV "

@@ -230,8 +230,10 @@ def flipped_against(points: np.ndarray, truth: np.ndarray, faces: np.ndarray) ->
 
 def test_a_large_tangential_weight_unfolds_noisy_triangles(crumpled):
     p = crumpled.problem
-    plain = ceres_topba(p, CeresTopBAParams(unfold=False, **COMMON))
-    stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, unfold=False, **COMMON))
+    # the solve run to 3e-4: at the default 1e-3 it stops after 5 of these 19 iterations, with 4 faces flipped either
+    # way
+    plain = ceres_topba(p, CeresTopBAParams(unfold=False, tolerance=3e-4, **COMMON))
+    stiff = ceres_topba(p, CeresTopBAParams(tangent_weight=10.0, unfold=False, tolerance=3e-4, **COMMON))
     assert flipped_against(plain.points, crumpled.true_points, p.faces) > 0
     assert flipped_against(stiff.points, crumpled.true_points, p.faces) < flipped_against(
         plain.points, crumpled.true_points, p.faces

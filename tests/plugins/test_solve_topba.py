@@ -62,9 +62,12 @@ def test_default_tolerance_agrees_on_the_cost(noisy):
     # flatter too, 0.55 mm)
     a = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
     b = joint_lm(noisy.problem, JointLMParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
+    assert CeresTopBAParams().tolerance == 1e-3 and JointLMParams().tolerance == 3e-4
     fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
     assert abs(fa - fb) <= 1e-3 * fb
-    assert np.abs(a.points - b.points).max() * 1000 <= 0.5  # mm: the flat focal/scale valley at 1e-6
+    # the shape agrees; the points as they lie, within the flat focal/scale valley, where each solver's stop differs
+    assert aligned_error_mm(a.points, b.points).max() <= 0.1
+    assert np.abs(a.points - b.points).max() * 1000 <= 1.0
 
 
 def test_noise_free_topba_recovers_the_truth_and_fills_weakly_seen_vertices(exact):
@@ -213,7 +216,7 @@ def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
         "SPARSE_NORMAL_CHOLESKY",
         0.1,
     )
-    assert (p.focal_prior, p.loss, p.loss_scale, p.rounds) == (0.01, "huber", 1.0, 2)
+    assert (p.focal_prior, p.loss, p.loss_scale, p.rounds, p.tolerance) == (0.01, "huber", 1.0, 2, 3e-4)
     a = ceres_topba(noisy.problem, p)
     b = ceres_topba(
         noisy.problem,
@@ -228,6 +231,7 @@ def test_topba_paper_is_ceres_topba_with_the_papers_settings(noisy):
             loss="huber",
             loss_scale=1.0,
             rounds=2,
+            tolerance=3e-4,
         ),
     )
     np.testing.assert_array_equal(a.points, b.points)

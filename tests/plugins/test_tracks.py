@@ -70,20 +70,31 @@ def test_view_with_too_few_masked_pixels_sees_nothing():
     assert np.all(out["uv_distance"][1] == np.finfo(np.float32).max)
 
 
-def test_default_percentile_70_keeps_70_percent_of_a_view():
-    assert KnnUVParams().percentile == 70.0  # the reference's visibility rule
+def test_default_visibility_keeps_90_percent_of_a_view_within_the_absolute_gate():
+    assert KnnUVParams().percentile == 90.0
+    assert KnnUVParams().max_distance_factor == 5.0
     h, w = 32, 32
     uv = linear_uv(h, w)[None]
     mask = np.ones((1, h, w), np.float32)
     q = np.random.default_rng(4).uniform(0.02, 0.98, size=(500, 2))
     out = knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32))
     d = out["uv_distance"][0]
-    np.testing.assert_array_equal(out["visible"][0], d < np.percentile(d, 70))
-    assert out["visible"][0].sum() == 350  # distinct distances: exactly 70 % of 500
-    assert (
-        knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32), KnnUVParams(percentile=90))["visible"].sum()
-        == 450
-    )
+    # a view that sees the whole face: the gate drops nothing, the percentile 10 %
+    np.testing.assert_array_equal(out["visible"][0], d < np.percentile(d, 90))
+    assert out["visible"][0].sum() == 450  # distinct distances: exactly 90 % of 500
+    reference = KnnUVParams(percentile=70, max_distance_factor=0)  # the official rule
+    assert knn_uv_tracks(q, uv, mask, np.zeros((1, h, w, 3), np.float32), reference)["visible"].sum() == 350
+    # a view that sees a third of the face: vertices far off its face pixels (here 5 x 0.04 UV) fail the gate, which
+    # the percentile admits
+    side = mask.copy()
+    side[0, :, : w * 2 // 3] = 0.0
+    out = knn_uv_tracks(q, uv, side, np.zeros((1, h, w, 3), np.float32))
+    on_face = q[:, 0] > 2 / 3 + 1.5 / w
+    off_face = q[:, 0] < 0.4
+    assert out["visible"][0][on_face].mean() > 0.95
+    assert not out["visible"][0][off_face].any()
+    loose = knn_uv_tracks(q, uv, side, np.zeros((1, h, w, 3), np.float32), KnnUVParams(max_distance_factor=0))
+    assert loose["visible"][0][off_face].sum() > 100
 
 
 def test_plugin_refuses_uv_and_geometry_with_different_view_counts():
