@@ -90,7 +90,8 @@ def row_entries(csr, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def row_sums(owner: np.ndarray, weight: np.ndarray, values: np.ndarray, rows: int) -> np.ndarray:
-    """sum over a row's entries of weight * values [rows, 3] (``csr[rows] @ values`` from :func:`row_entries`)."""
+    """[rows, C]: for each row, the sum over its entries of weight * values [E, C] (with :func:`row_entries`'
+    owner and value, and values = x[column]: ``csr[rows] @ x``, summed in the same order)."""
     out = np.empty((rows, values.shape[1]))
     for k in range(values.shape[1]):
         out[:, k] = np.bincount(owner, weights=weight * values[:, k], minlength=rows)
