@@ -79,7 +79,7 @@ def test_topba_fills_a_cheek_patch_only_one_view_sees(shared, tmp_path):
     reference = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection", REFERENCE_TRACKS)[0]
     # the default's visibility rule keeps more of each view than the reference's 70th percentile
     assert problem.visible.sum() > 1.1 * reference.visible.sum()
-    rule = {k: REFERENCE_TRACKS[k] for k in ("percentile", "max_distance_factor")}
+    rule = {k: REFERENCE_TRACKS[k] for k in ("percentile", "max_distance_factor", "candidate_k")}
     same_rule = build_case("typical-16-occluded", tmp_path, str(ply), 0, "min-reprojection", rule)[0]
     np.testing.assert_array_equal(reference.visible, same_rule.visible)
     np.testing.assert_array_equal(reference.candidates, same_rule.candidates)

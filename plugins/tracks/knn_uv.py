@@ -5,7 +5,9 @@ For template vertex j with UV c_j and view i: the K nearest masked pixels k in U
 512 -> 518), with UVs u_k, pixel centres x_k (+0.5) and backbone points P_k, and weights
 w_k = 1 / (|u_k - c_j| + eps), normalised.
 
-- the 3D candidate X_ij = sum w_k P_k, the blend of the neighbours' backbone points;
+- the 3D candidate X_ij = sum w_k P_k over the ``candidate_k`` (16) nearest pixels, the blend of
+  their backbone points: the fusion's input, where more pixels average more of the backbone's
+  per-pixel depth noise, while the track stays a fit over the K nearest;
 - the track q_ij: with ``fit=affine`` (default) the weighted least-squares fit
   x_k ~ b + A (u_k - c_j), with a ridge ``ridge`` * tr(sum w d d^T) on the slopes, taken at the
   vertex UV: q_ij = b. Sub-pixel and unbiased where the neighbours lie on one side of c_j,
@@ -37,7 +39,14 @@ from vggtface.plugin import Inputs, Params, Plugin, Result
 
 
 class KnnUVParams(Params):
-    k: int = Field(5, ge=1, le=64, description="Nearest masked pixels blended per vertex and view.")
+    k: int = Field(5, ge=1, le=64, description="Nearest masked pixels the track is fitted to, per vertex and view.")
+    candidate_k: int = Field(
+        16,
+        ge=0,
+        le=64,
+        description="Nearest masked pixels whose backbone points are blended into the vertex's 3D candidate (the "
+        "fusion's input); 0 = k (the reference).",
+    )
     percentile: float = Field(
         90.0,
         gt=0.0,
@@ -215,29 +224,32 @@ def _view_tracks(
 ) -> None:
     """View ``i`` of :func:`knn_uv_tracks` from its UV [h,w,2] and mask [h,w] at the points'
     resolution, written into row ``i`` of ``out``'s arrays; ``kdtree`` is scipy's cKDTree."""
-    n, w = len(queries), mask.shape[1]
+    n, w, k = len(queries), mask.shape[1], params.k
     flat = np.flatnonzero(mask.reshape(-1) > params.mask_threshold)
-    if len(flat) < params.k:
+    if len(flat) < k:
         return
+    kc = min(params.candidate_k or k, len(flat))
     tree = kdtree(uv.reshape(-1, 2)[flat].astype(np.float64), balanced_tree=False, compact_nodes=False)
-    dist, idx = tree.query(queries, k=params.k)
-    dist = dist.reshape(n, params.k)
-    pix = flat[idx.reshape(n, params.k)]  # flat pixel index of each neighbour
-    weight = 1.0 / (dist + params.eps)
-    weight /= weight.sum(axis=1, keepdims=True)
-    centres = np.stack([pix % w + 0.5, pix // w + 0.5], axis=-1)  # pixel centres (+0.5)
-    near = (points.at(i, pix) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[pix]).astype(
-        np.float64
-    )
+    dist, idx = tree.query(queries, k=max(k, kc))
+    dist = dist.reshape(n, -1)
+    pix = flat[idx.reshape(n, -1)]  # flat pixel index of each neighbour, nearest first
+    inverse = 1.0 / (dist + params.eps)
+    weight = inverse[:, :k] / inverse[:, :k].sum(axis=1, keepdims=True)
+    centres = np.stack([pix[:, :k] % w + 0.5, pix[:, :k] // w + 0.5], axis=-1)  # pixel centres (+0.5)
     if params.fit == "affine":
-        offsets = uv.reshape(-1, 2)[pix].astype(np.float64) - queries[:, None, :]
+        offsets = uv.reshape(-1, 2)[pix[:, :k]].astype(np.float64) - queries[:, None, :]
         out["tracks"][i] = affine_at_query(offsets, weight, centres, params.ridge)
     else:
         out["tracks"][i] = np.einsum("nk,nkc->nc", weight, centres)
+    blended = pix[:, :kc]
+    near = (points.at(i, blended) if isinstance(points, DepthPointMap) else points[i].reshape(-1, 3)[blended]).astype(
+        np.float64
+    )
+    candidate_weight = inverse[:, :kc] / inverse[:, :kc].sum(axis=1, keepdims=True)
     out["points"][i] = np.einsum(
-        "nk,nkc->nc", weight, near
+        "nk,nkc->nc", candidate_weight, near
     )  # a blend of real points: a fit extrapolates across depth edges
-    dist_k = dist[:, -1].astype(np.float32)
+    dist_k = dist[:, k - 1].astype(np.float32)
     out["uv_distance"][i] = dist_k
     visible = dist_k < np.percentile(dist_k, params.percentile)
     if params.max_distance_factor > 0:
@@ -249,7 +261,7 @@ def _view_tracks(
 class KnnUVTracks(Plugin):
     stage = "tracks"
     name = "knn-uv"
-    version = "4"  # 2: no copy of the template in the artifact; 3: fit=affine the default; 4: percentile 90, gate 5
+    version = "5"  # 2: no template copy in the artifact; 3: fit=affine; 4: percentile 90, gate 5; 5: candidate_k 16
     Params = KnnUVParams
     summary = (
         "K nearest masked pixels in UV space, a weighted affine fit at the vertex UV "

@@ -17,7 +17,7 @@ def test_k1_query_at_a_pixel_centre_gives_that_pixel_and_its_point():
     mask = np.ones((1, h, w), np.float32)
     pts = np.random.default_rng(0).normal(size=(1, h, w, 3)).astype(np.float32)
     q = np.array([[3.5 / w, 5.5 / h], [10.5 / w, 0.5 / h]])
-    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=1, percentile=100))
+    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=1, candidate_k=0, percentile=100))
     np.testing.assert_allclose(out["tracks"][0], [[3.5, 5.5], [10.5, 0.5]], atol=1e-5)
     np.testing.assert_allclose(out["points"][0, 0], pts[0, 5, 3], atol=1e-6)
     np.testing.assert_allclose(out["points"][0, 1], pts[0, 0, 10], atol=1e-6)
@@ -30,9 +30,63 @@ def test_k4_query_between_four_centres_blends_to_the_midpoint():
     pts = np.zeros((1, h, w, 3), np.float32)
     pts[0, ..., 0] = np.arange(w)[None, :]
     q = np.array([[4.0 / w, 6.0 / h]])  # between centres 3.5/4.5 and 5.5/6.5
-    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=4, percentile=100))
+    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(k=4, candidate_k=0, percentile=100))
     np.testing.assert_allclose(out["tracks"][0, 0], [4.0, 6.0], atol=1e-5)
     np.testing.assert_allclose(out["points"][0, 0, 0], 3.5, atol=1e-5)
+
+
+def _idw_blend(q, uv, values, count, eps=1e-6):
+    """The inverse-UV-distance blend of the ``count`` nearest pixels' values, by brute force."""
+    d = np.linalg.norm(uv.reshape(-1, 2)[None].astype(np.float64) - q[:, None], axis=2)
+    nearest = np.argsort(d, axis=1)[:, :count]
+    wgt = 1.0 / (np.take_along_axis(d, nearest, 1) + eps)
+    return np.einsum("nk,nkc->nc", wgt / wgt.sum(1, keepdims=True), values.reshape(-1, values.shape[-1])[nearest])
+
+
+def test_the_candidate_blends_candidate_k_pixels_and_the_track_fits_k():
+    assert KnnUVParams().candidate_k == 16 and KnnUVParams().k == 5
+    h, w = 24, 24
+    uv = linear_uv(h, w)[None]
+    mask = np.ones((1, h, w), np.float32)
+    pts = np.random.default_rng(5).normal(size=(1, h, w, 3)).astype(np.float32)
+    q = np.random.default_rng(6).uniform(0.2, 0.8, size=(50, 2))
+    wide = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100))
+    same = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100, candidate_k=0))  # the reference: K for both
+    np.testing.assert_allclose(wide["points"][0], _idw_blend(q, uv[0], pts[0], 16), atol=1e-5)
+    np.testing.assert_allclose(same["points"][0], _idw_blend(q, uv[0], pts[0], 5), atol=1e-5)
+    for name in ("tracks", "visible", "uv_distance"):  # the track, its visibility and distance use the K nearest only
+        np.testing.assert_array_equal(wide[name], same[name])
+
+
+def test_a_wider_candidate_averages_the_backbones_pixel_noise():
+    h, w = 40, 40
+    uv = linear_uv(h, w)[None]
+    mask = np.ones((1, h, w), np.float32)
+    ys, xs = np.meshgrid(np.arange(h) + 0.5, np.arange(w) + 0.5, indexing="ij")
+    plane = np.stack([xs, ys, 0.1 * xs + 0.05 * ys + 3.0], -1)[None]  # a tilted plane, in pixels along x, y
+    noisy = (plane + np.random.default_rng(7).normal(0.0, 0.5, size=plane.shape)).astype(np.float32)
+    q = np.random.default_rng(8).uniform(0.15, 0.85, size=(400, 2))
+    truth = np.stack([q[:, 0] * w, q[:, 1] * h, 0.1 * q[:, 0] * w + 0.05 * q[:, 1] * h + 3.0], -1)
+
+    def rms(params):
+        out = knn_uv_tracks(q, uv, mask, noisy, params)
+        return float(np.sqrt(np.mean((out["points"][0, :, 2] - truth[:, 2]) ** 2)))
+
+    assert rms(KnnUVParams(percentile=100)) < 0.7 * rms(KnnUVParams(percentile=100, candidate_k=0))
+
+
+def test_a_small_view_blends_the_pixels_it_has():
+    h, w = 8, 8
+    uv = linear_uv(h, w)[None]
+    mask = np.zeros((1, h, w), np.float32)
+    mask[0, 2:5, 2:5] = 1.0  # 9 face pixels: at least k = 5, fewer than candidate_k = 16
+    pts = np.random.default_rng(9).normal(size=(1, h, w, 3)).astype(np.float32)
+    q = np.array([[3.3 / w, 3.6 / h]])
+    out = knn_uv_tracks(q, uv, mask, pts, KnnUVParams(percentile=100))
+    face = mask[0].reshape(-1) > 0.5
+    expected = _idw_blend(q, uv[0].reshape(-1, 2)[face], pts[0].reshape(-1, 3)[face], 9)
+    np.testing.assert_allclose(out["points"][0], expected, atol=1e-5)
+    assert np.isfinite(out["tracks"]).all()
 
 
 @pytest.mark.parametrize("fit", ["idw", "affine"])

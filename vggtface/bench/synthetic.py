@@ -57,10 +57,10 @@ from vggtface.synth.selfie import SELFIE_LEVELS, selfie_cameras, selfie_detail, 
 
 SOLVERS = ("none", "ceres-ba", "ceres-topba", "joint-lm", "alternating")
 REFERENCE = "alternating"
-REFERENCE_TRACKS = {"fit": "idw", "percentile": 70.0, "max_distance_factor": 0.0}
+REFERENCE_TRACKS = {"fit": "idw", "percentile": 70.0, "max_distance_factor": 0.0, "candidate_k": 0}
 """The reference scheme stands for the official code, so it always runs on the official
-tracks (the K nearest pixels' inverse-distance blend, visible below each view's 70th percentile of
-UV distances, no absolute gate), whatever the upstream of the others."""
+tracks (the K nearest pixels' inverse-distance blend for the track and the candidate, visible below
+each view's 70th percentile of UV distances, no absolute gate), whatever the upstream of the others."""
 REFERENCE_FUSION = "min-reprojection"
 """... and from the official code's start (each vertex's best-reprojecting per-view candidate),
 whatever the ``--fusion`` of the others."""
