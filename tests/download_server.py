@@ -13,6 +13,18 @@ import re
 import threading
 
 
+class _QuietServer(http.server.ThreadingHTTPServer):
+    """A client that hangs up mid-response (a test that stops reading) is expected, not an error to print."""
+
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        import sys
+
+        if not isinstance(sys.exc_info()[1], ConnectionError):
+            super().handle_error(request, client_address)
+
+
 class ModelServer:
     def __init__(self, payload: bytes):
         self.payload = payload
@@ -58,8 +70,7 @@ class ModelServer:
                 if server.cut_after is not None:
                     self.close_connection = True
 
-        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
+        self.httpd = _QuietServer(("127.0.0.1", 0), Handler)
 
     def url(self, name: str = "model.bin") -> str:
         return f"http://127.0.0.1:{self.httpd.server_address[1]}/{name}"
