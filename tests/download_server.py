@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import http.server
 import re
+import sys
 import threading
 
 
@@ -19,8 +20,6 @@ class _QuietServer(http.server.ThreadingHTTPServer):
     daemon_threads = True
 
     def handle_error(self, request, client_address) -> None:
-        import sys
-
         if not isinstance(sys.exc_info()[1], ConnectionError):
             super().handle_error(request, client_address)
 
