@@ -1,11 +1,11 @@
 """The benchmarks' memory readings (vggtface.memory)."""
 
+import subprocess
 import sys
 
-import numpy as np
 import pytest
 
-from vggtface.memory import available_mb, mib, proc_kib, reset_peak
+from vggtface.memory import available_mb, mib, proc_kib
 
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self (Linux only)")
 
@@ -21,16 +21,27 @@ def test_an_unknown_field_reads_as_none():
     assert proc_kib("NoSuchField") is None
 
 
+# In a fresh interpreter: in a long-lived test worker the allocator may serve the block from
+# heap memory an earlier test freed but that is still resident, so the RSS would not grow.
+_PEAK_PROBE = """
+import numpy as np
+from vggtface.memory import proc_kib, reset_peak
+if not reset_peak():
+    print("no-reset")
+    raise SystemExit
+before = proc_kib("VmRSS")
+block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
+print(before, proc_kib("VmHWM"))
+"""
+
+
 @linux
 def test_the_peak_follows_an_allocation_after_a_reset():
-    if not reset_peak():
+    out = subprocess.run([sys.executable, "-c", _PEAK_PROBE], capture_output=True, text=True, check=True).stdout.split()
+    if out == ["no-reset"]:
         pytest.skip("this kernel does not let the process reset its peak RSS")
-    before = proc_kib("VmRSS")
-    block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
-    peak = proc_kib("VmHWM")
-    assert before is not None and peak is not None
+    before, peak = (int(v) for v in out)
     assert peak - before >= 60 * 1024, (before, peak)
-    del block
 
 
 @linux
