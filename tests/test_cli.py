@@ -188,6 +188,30 @@ def test_help_lists_the_verbs():
         assert main([verb, "--help"]) == 0, verb  # and each answers its own --help
 
 
+def _commands(command, path=("vggtface",)):
+    """Every click command under ``command`` with its path of names."""
+    yield path, command
+    for name, sub in getattr(command, "commands", {}).items():
+        yield from _commands(sub, (*path, name))
+
+
+def test_every_help_paragraph_is_one_line_of_source():
+    """typer (0.29) prints the paragraphs after a help text's first with their line breaks as written, so a
+    docstring wrapped at the source's width prints ragged lines; each paragraph must be one line."""
+    import typer.main
+
+    from vggtface.cli import app
+
+    ragged = [
+        " ".join(path)
+        for path, command in _commands(typer.main.get_command(app))
+        if any("\n" in para.strip() for para in (command.help or "").split("\n\n")[1:])
+    ]
+    assert ragged == []
+    proc = run_cli(["run", "--help"], env={"COLUMNS": "200"})
+    assert "comes from its config.json, then --config, then --set." in proc.stdout
+
+
 def test_the_bug_line_names_the_tracker_of_the_installed_metadata(monkeypatch):
     import importlib.metadata
 

@@ -130,8 +130,9 @@ def run(
 ) -> None:
     """Run the whole pipeline on INPUT; cached stages are reused; missing model files are fetched first (not --offline).
 
-    On an existing workspace the configuration starts from its config.json (the last
-    successful run and `stage run`s), then --config, then --set; --fresh starts from the defaults."""
+    On an existing workspace the configuration comes from its config.json, then --config, then --set.
+
+    --fresh starts from the defaults instead. config.json is what the last successful run and `stage run`s used."""
     _go_offline(offline)
     _check_stages(force, "--force")
     if until is not None:
