@@ -40,6 +40,7 @@ def test_the_peak_follows_an_allocation_after_a_reset():
     out = subprocess.run([sys.executable, "-c", _PEAK_PROBE], capture_output=True, text=True, check=True).stdout.split()
     if out == ["no-reset"]:
         pytest.skip("this kernel does not let the process reset its peak RSS")
+    assert len(out) == 2 and "None" not in out, out  # both fields read
     before, peak = (int(v) for v in out)
     assert peak - before >= 60 * 1024, (before, peak)
 
