@@ -35,11 +35,11 @@ def test_k4_query_between_four_centres_blends_to_the_midpoint():
     np.testing.assert_allclose(out["points"][0, 0, 0], 3.5, atol=1e-5)
 
 
-def _idw_blend(q, uv, values, count, eps=1e-6):
-    """The inverse-UV-distance blend of the ``count`` nearest pixels' values, by brute force."""
+def _idw_blend(q, uv, values, count):
+    """The inverse-UV-distance blend of the ``count`` nearest pixels' values, by brute force (the plugin's eps)."""
     d = np.linalg.norm(uv.reshape(-1, 2)[None].astype(np.float64) - q[:, None], axis=2)
     nearest = np.argsort(d, axis=1)[:, :count]
-    wgt = 1.0 / (np.take_along_axis(d, nearest, 1) + eps)
+    wgt = 1.0 / (np.take_along_axis(d, nearest, 1) + KnnUVParams().eps)
     return np.einsum("nk,nkc->nc", wgt / wgt.sum(1, keepdims=True), values.reshape(-1, values.shape[-1])[nearest])
 
 
