@@ -26,7 +26,7 @@ def _has_report(result):
 
 CONTRACT = StageContract(
     name="solve",
-    inputs=("tracks", "fusion", "geometry", "template"),
+    inputs=("tracks", "fusion", "geometry", "template", "uv"),
     summary="bundle adjustment of cameras and vertices",
     bind=_bind,
     arrays={

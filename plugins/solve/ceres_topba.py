@@ -198,7 +198,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "15"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "16"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -222,7 +222,7 @@ PaperTopBAParams = preset(
     "redescending loss "
     "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the "
     "solve "
-    "(surface 0, no unfold): the paper's objective alone, solved to a relative cost change of 3e-4.",
+    "(surface 0, no silhouette, no unfold): the paper's objective alone, solved to a relative cost change of 3e-4.",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
@@ -233,6 +233,7 @@ PaperTopBAParams = preset(
     loss_scale=1.0,
     rounds=2,
     surface=0.0,
+    silhouette=0.0,
     unfold=False,
     tolerance=3e-4,
 )

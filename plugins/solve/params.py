@@ -146,6 +146,16 @@ class TopBAParams(BundleParams):
         "also every view the vertex faces (the tracks' visibility rule leaves out views that see it, most often at "
         "the sides of the face); each view's depth correction is fitted on its tracked pairs either way",
     )
+    silhouette: float = Field(
+        10.0,
+        ge=0.0,
+        description="weight of the face masks' silhouette term in the refinement: a vertex projecting d px outside a "
+        "view's face mask (beyond silhouette_margin) costs like a track d*sqrt(silhouette) px off; each vertex's worst "
+        "view is left out; 0 = off; needs the uv stage's masks",
+    )
+    silhouette_margin: float = Field(
+        5.0, ge=0.0, description="px outside the face mask a vertex may project at no cost (the mask's own error)"
+    )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,

@@ -25,7 +25,9 @@ class SolveProblem:
     their own frame and scale, used by ``laplacian=template-delta``); image_size (w, h);
     candidates [V,N,3] (the tracks' per-view 3D candidates the start was fused from; None when
     not known); start_is_min_reprojection: the start is already each vertex's best-reprojecting
-    visible candidate (``fusion=min-reprojection``), so the start check has nothing to do.
+    visible candidate (``fusion=min-reprojection``), so the start check has nothing to do;
+    depth, depth_conf [V,h,w] the backbone's; mask [V,hu,wu] in [0,1] the uv stage's face masks
+    (None when not known).
     """
 
     tracks: np.ndarray
@@ -41,6 +43,7 @@ class SolveProblem:
     start_is_min_reprojection: bool = False
     depth: np.ndarray | None = None
     depth_conf: np.ndarray | None = None
+    mask: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -82,13 +85,14 @@ class SolveProblem:
 
 
 def from_inputs(inputs: Inputs) -> SolveProblem:
-    """Assemble the problem from the stage inputs (tracks, fusion, geometry, template); the
-    runner guarantees each is present."""
+    """Assemble the problem from the stage inputs (tracks, fusion, geometry, template, and uv for
+    its face masks where given); the runner guarantees each is present."""
     tr, fu, ge, tmpl = inputs["tracks"], inputs["fusion"], inputs["geometry"], inputs["template"]
     template, faces = tmpl["vertices"], tmpl["faces"]
     depth_shape = ge.shape("depth")
     h, w = int(depth_shape[-2]), int(depth_shape[-1])
     seen = fu["seen"] if "seen" in fu else tr["visible"].any(0)
+    uv = inputs.get("uv")
     return SolveProblem(
         tracks=tr["tracks"],
         visible=tr["visible"],
@@ -103,6 +107,7 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         start_is_min_reprojection=_fused_by_min_reprojection(fu),
         depth=ge["depth"],
         depth_conf=ge["depth_conf"] if "depth_conf" in ge else None,
+        mask=uv["mask"] if uv is not None and "mask" in uv else None,
     )
 
 

@@ -2,9 +2,10 @@
 dense surface term (surface.py) and the Laplacian's tangential weight (tangential.py), then
 the folds left untangled (unfold.py, ``unfold``).
 
-    E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s
+    E = 1/2 sum_{ij used} rho(||pi_i(p_j) - q_ij||^2) + E_L + E_s + E_o
 
-over the vertices and each view's depth correction (surface.py): the cameras, the used tracks,
+over the vertices and each view's depth correction (surface.py; E_o: the face masks' silhouette,
+silhouette.py, where the uv stage gave masks): the cameras, the used tracks,
 the loss, mu and the Laplacian target b are the solve's last round's (objective.py), so with
 ``surface`` 0 and ``tangent_weight`` 1 it is the solve's own objective with the cameras held.
 The surface weight is gamma = surface * (sigma_t / sigma_d)^2 (``adaptive``; clipped to
@@ -47,6 +48,7 @@ from vggtface.geometry import project_views, vertex_normals
 from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
+from .silhouette import silhouette_term
 from .surface import SurfaceMaps, linearise, relative_scales, scale_offsets, surface_cost
 from .tangential import (
     apply_weights,
@@ -83,10 +85,12 @@ class RefineSettings:
     unfold_angle: float = 72.0
     surface_shift: bool = False
     surface_untracked: bool = False
+    silhouette: float = 0.0
+    silhouette_margin: float = 5.0
 
     @property
     def active(self) -> bool:
-        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold
+        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold or self.silhouette > 0
 
 
 def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacobians: bool = True):
@@ -235,8 +239,10 @@ def refine_points(
     loss_scale: float,
     settings: RefineSettings,
     maps: SurfaceMaps | None,
+    outline: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """The refined points [N,3] and the refinement's report entry (module doc)."""
+    """The refined points [N,3] and the refinement's report entry (module doc); ``outline`` [V,h,w]
+    the views' outline distances (silhouette.py), None when there are no masks."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import splu
 
@@ -250,12 +256,21 @@ def refine_points(
     if t != 1.0:
         w_tan = tangential_weights(vertex_normals(aligned_template(template, p, used.any(0)), faces), t)
     surface_on = settings.surface > 0 and maps is not None
+    outline_on = settings.silhouette > 0 and outline is not None
+
+    def silhouette(q: np.ndarray, jacobians: bool = True):
+        if not outline_on:
+            return 0.0, None, None, 0
+        return silhouette_term(
+            q, extrinsic, intrinsic, outline, settings.silhouette_margin, settings.silhouette, jacobians
+        )
     gamma = None  # the surface term's weight, set at the first linearisation
     sigma_t = sigma_d = None
     lap_scalar = (lap_t @ lap).tocsc() * (mu * (1.0 + 2.0 * t) / 3.0)
 
-    def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float]:
+    def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float, float]:
         e_rep = _reprojection(q, extrinsic, intrinsic, tracks, used, loss, loss_scale, jacobians=False)[0]
+        e_sil = silhouette(q, jacobians=False)[0]
         e_lap = tangential_cost(q, lap, target, mu, w_tan)
         e_srf = (
             surface_cost(
@@ -274,7 +289,7 @@ def refine_points(
             if lin is not None
             else 0.0
         )
-        return e_rep, e_lap, e_srf
+        return e_rep, e_lap, e_srf, e_sil
 
     history = []
     termination = "iterations"
@@ -284,9 +299,16 @@ def refine_points(
     first = None
     lu = None
     lin = None
-    steps = settings.iterations if (surface_on or t != 1.0) else 0  # nothing but the unfold: the solve's optimum stands
+    outside_before = silhouette(p, jacobians=False)[3]
+    steps = (
+        settings.iterations if (surface_on or outline_on or t != 1.0) else 0
+    )  # nothing but the unfold: the solve's optimum stands
     for it in range(steps):
         e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
+        e_sil, sil_blocks, sil_grad, _ = silhouette(p)
+        if sil_blocks is not None:
+            blocks += sil_blocks
+            grad += sil_grad
         lin = corr_sys = None
         e_srf = 0.0
         if surface_on:
@@ -327,9 +349,11 @@ def refine_points(
             shift_views = lin.shift_views
             corr_sys = _CorrectionBlock(lin, len(extrinsic), by_vertex)
         e_lap = tangential_cost(p, lap, target, mu, w_tan)
-        total = e_rep + e_lap + e_srf
+        total = e_rep + e_lap + e_srf + e_sil
         if first is None:
             first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
+            if outline_on:
+                first["silhouette"] = e_sil
         grad += tangential_gradient(p, lap, target, mu, w_tan)
         diag = np.trace(blocks, axis1=1, axis2=2) / 3.0
         if lu is None:  # the first step's scalar matrix preconditions every step (B changes little)
@@ -368,15 +392,23 @@ def refine_points(
             termination = "converged"
             break
     if history:  # the last accepted step's energies
-        e_rep, e_lap, e_srf = last
+        e_rep, e_lap, e_srf, e_sil = last
     else:
-        e_rep, e_lap, e_srf = energy(p, lin, correction)
+        e_rep, e_lap, e_srf, e_sil = energy(p, lin, correction)
     if first is None:
         first = {"reprojection": e_rep, "laplacian": e_lap, "surface": e_srf}
+        if outline_on:
+            first["silhouette"] = e_sil
+    outside_after = silhouette(p, jacobians=False)[3]
     untangled = None
     if settings.unfold:
         p, untangled = unfold(p, faces, template, used.any(0), angle=settings.unfold_angle)
-    final = {"reprojection": e_rep, "laplacian": e_lap, **({"surface": e_srf} if surface_on else {})}
+    final = {
+        "reprojection": e_rep,
+        "laplacian": e_lap,
+        **({"surface": e_srf} if surface_on else {}),
+        **({"silhouette": e_sil} if outline_on else {}),
+    }
     report = {
         "surface": settings.surface if surface_on else 0.0,
         "surface_weight": gamma if surface_on else 0.0,
@@ -386,6 +418,9 @@ def refine_points(
         "surface_degree": settings.surface_degree,
         "surface_shift": settings.surface_shift,
         "surface_untracked": settings.surface_untracked,
+        "silhouette": settings.silhouette if outline_on else 0.0,
+        "silhouette_margin": settings.silhouette_margin,
+        "silhouette_pairs_outside": {"before": outside_before, "after": outside_after},
         "tangent_weight": t,
         "iterations": len(history),
         "termination": termination,

@@ -21,6 +21,7 @@ from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import SolveProblem
 from .refine import RefineSettings, refine_points, refinement_problems
+from .silhouette import outline_distance
 from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
@@ -152,12 +153,16 @@ def _refined(
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
+    outline = None
+    if settings.silhouette > 0 and problem.mask is not None:
+        h, w = problem.image_size[1], problem.image_size[0]
+        outline = outline_distance(np.asarray(problem.mask), h, w)
     obj = solution.objective
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution
     if (
-        maps is None and settings.tangent_weight == 1.0 and not settings.unfold
+        maps is None and outline is None and settings.tangent_weight == 1.0 and not settings.unfold
     ):  # nothing the solve did not already minimise
         report = {
             **solution.report,
@@ -185,6 +190,7 @@ def _refined(
             obj.loss_scale,
             settings,
             maps,
+            outline,
         )
     report = dict(solution.report)
     problems = (
@@ -249,5 +255,7 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             params.unfold_angle,
             params.surface_shift,
             params.surface_pairs == "facing",
+            params.silhouette,
+            params.silhouette_margin,
         ),
     )

@@ -8,8 +8,8 @@ from tests.doubles.artifact_double import ArtifactDouble
 
 
 def inputs_from_problem(problem, template_uvs=None) -> dict:
-    """Stage inputs (tracks, fusion, geometry, template) carrying a SolveProblem (its depth maps,
-    or maps without a surface: depth 0 everywhere)."""
+    """Stage inputs (tracks, fusion, geometry, template, and uv where it has face masks) carrying a
+    SolveProblem (its depth maps, or maps without a surface: depth 0 everywhere)."""
     v, n = problem.visible.shape
     w, h = problem.image_size
     uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
@@ -36,4 +36,7 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
             "uvs": uvs.astype(np.float32),
         }
     )
-    return {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
+    inputs = {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
+    if problem.mask is not None:
+        inputs["uv"] = ArtifactDouble({"mask": np.asarray(problem.mask, np.float32)})
+    return inputs

@@ -269,7 +269,7 @@ def build_case(
     }
     pipe = Pipeline(str(workdir / f"ws-{level}-{views}-{seed}"), cfg)
     outcomes = pipe.run(["fusion"])
-    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template")}
+    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template", "uv")}
     problem = from_inputs(inputs)
     info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
     if change == "eyes":
@@ -408,7 +408,7 @@ def build_family_case(
     }
     pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
     outcomes = pipe.run(["fusion"])
-    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template")}
+    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template", "uv")}
 
     problem = from_inputs(inputs)
     with np.load(cap_dir / "truth.npz") as z:

@@ -1,0 +1,155 @@
+"""The silhouette term of the refinement: no vertex far outside the face mask of any view but its worst."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
+from vggtface.plugins.solve.laplacian import laplacian_matrix
+from vggtface.plugins.solve.problem import from_inputs
+from vggtface.plugins.solve.refine import RefineSettings, refine_points
+from vggtface.plugins.solve.silhouette import outline_distance, silhouette_term
+
+from tests.doubles.solve_inputs import inputs_from_problem
+from tests.helpers import solve_case
+from vggtface.geometry import to_camera
+from vggtface.raster import rasterize
+
+
+def test_the_outline_distance_is_the_distance_to_the_face_its_holes_inside():
+    mask = np.zeros((40, 40), np.float32)
+    mask[10:30, 10:30] = 1.0
+    mask[18:22, 18:22] = 0.0  # an eye: enclosed by the face, so inside
+    d = outline_distance(mask[None], 40, 40)[0]
+    assert d.dtype == np.float32 and d.shape == (40, 40)
+    assert (d[10:30, 10:30] == 0).all()
+    assert d[5, 20] == pytest.approx(5.0) and d[20, 36] == pytest.approx(7.0)
+    assert d[2, 2] == pytest.approx(np.hypot(8.0, 8.0), abs=1e-4)
+    # a mask at half the resolution is resampled first: the same square, pixel centres at +0.5
+    half = outline_distance(mask[None, ::2, ::2], 40, 40)[0]
+    assert (half[11:29, 11:29] == 0).all() and half[5, 20] == pytest.approx(5.0, abs=1.0)
+
+
+def ramp_views(views: int = 3):
+    """Cameras at the origin looking down +z, 100 px focal, and outline distances max(0, x - 50) px."""
+    ext = np.zeros((views, 3, 4))
+    ext[:, :, :3] = np.eye(3)
+    ext[:, 2, 3] = 0.0
+    k = np.array([[100.0, 0.0, 50.0], [0.0, 100.0, 50.0], [0.0, 0.0, 1.0]])
+    intr = np.repeat(k[None], views, 0)
+    xs = np.arange(100) + 0.5
+    dist = np.repeat(np.maximum(0.0, xs - 50.0)[None, None].repeat(100, 1), views, 0).astype(np.float32)
+    return ext, intr, dist
+
+
+def test_the_silhouette_terms_gradient_is_its_cost_derivative():
+    ext, intr, dist = ramp_views(3)
+    ext[1, 0, 3] = 0.05  # the views differ, so that each vertex's worst one is a single view
+    ext[2, 0, 3] = -0.05
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(0.12, 0.3, 20), rng.uniform(-0.2, 0.2, 20), rng.uniform(1.0, 1.5, 20)])
+    cost, blocks, grad, counted = silhouette_term(pts, ext, intr, dist, margin=2.0, weight=3.0)
+    assert counted == 2 * 20  # every vertex lies outside in all three views; its worst is left out
+    eps = 1e-6
+    numeric = np.zeros_like(pts)
+    for j in range(len(pts)):
+        for a in range(3):
+            q = pts.copy()
+            q[j, a] += eps
+            numeric[j, a] = (silhouette_term(q, ext, intr, dist, 2.0, 3.0, jacobians=False)[0] - cost) / eps
+    np.testing.assert_allclose(grad, numeric, rtol=1e-4, atol=1e-6)
+    # the Gauss-Newton blocks are w J^T J of the excesses' rows
+    assert np.all(np.linalg.eigvalsh(blocks) >= -1e-9)
+
+
+def test_a_vertex_outside_in_one_view_only_costs_nothing_and_in_two_the_lesser():
+    ext, intr, dist = ramp_views(2)
+    ext[1, 0, 3] = -0.1  # view 1 sees the point 10 px further to the left
+    # x = 0.3 at depth 1: px 80 in view 0 (30 px outside), 70 in view 1 (20 px outside)
+    pts = np.array([[0.3, 0.0, 1.0], [0.12, 0.0, 1.0]])  # the second: 12 px out in view 0, 2 in view 1
+    cost, _, _, counted = silhouette_term(pts, ext, intr, dist, margin=0.0, weight=1.0, jacobians=False)
+    assert counted == 2
+    assert cost == pytest.approx(0.5 * (20.0**2 + 2.0**2), rel=1e-6)
+    cost_margin, _, _, counted_margin = silhouette_term(pts, ext, intr, dist, margin=5.0, weight=1.0, jacobians=False)
+    assert counted_margin == 1 and cost_margin == pytest.approx(0.5 * 15.0**2, rel=1e-6)
+    behind = pts * np.array([1.0, 1.0, -1.0])  # behind the cameras: no projection, no cost
+    assert silhouette_term(behind, ext, intr, dist, 0.0, 1.0, jacobians=False)[0] == 0.0
+
+
+def boundary_vertices(faces: np.ndarray) -> np.ndarray:
+    """Vertices on an edge that only one face has."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    return np.unique(uniq[count == 1])
+
+
+@pytest.fixture(scope="module")
+def leaning_rim():
+    """A mesh whose rim no track reaches, pushed 4 % outward from the face's centre (like a UV error every
+    view shares, which the Laplacian's target keeps), and each view's true coverage as its face mask."""
+    case = solve_case(views=6, rows=24, cols=20, noise_px=0.3, seed=3, size=256)
+    p = case.problem
+    w, h = p.image_size
+    cams = [to_camera(case.true_points, e) for e in case.true_extrinsic]
+    masks = np.stack([rasterize(c, p.faces, k, h, w).depth > 0 for c, k in zip(cams, case.true_intrinsic)])
+    masks = masks.astype(np.float32)
+    rim = boundary_vertices(p.faces)
+    centre = case.true_points.mean(0)
+    leaning = case.true_points.copy()
+    leaning[rim] = centre + 1.04 * (case.true_points[rim] - centre)
+    visible = p.visible.copy()
+    visible[:, rim] = False
+    return case, p.with_(mask=masks, visible=visible), rim, leaning
+
+
+def refine_from(case, problem, rim, start, silhouette: float):
+    lap = laplacian_matrix(problem.faces, problem.num_points)
+    target = lap @ start  # the prior holds the leaning rim, as a shared UV error's tracks would
+    outline = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0])
+    return refine_points(
+        start,
+        case.true_extrinsic,
+        case.true_intrinsic,
+        problem.tracks,
+        problem.visible,
+        problem.faces,
+        problem.template,
+        problem.image_size,
+        lap,
+        target,
+        1e4,
+        "cauchy",
+        2.0,
+        RefineSettings(silhouette=silhouette, silhouette_margin=1.0, iterations=8),
+        None,
+        outline,
+    )
+
+
+def test_the_silhouette_term_pulls_a_rim_no_track_reaches_back_inside_the_masks(leaning_rim):
+    case, problem, rim, leaning = leaning_rim
+    outline = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0])
+    assert silhouette_term(leaning, case.true_extrinsic, case.true_intrinsic, outline, 1.0, 1.0)[3] > 100
+    off, report_off = refine_from(case, problem, rim, leaning, 0.0)
+    on, report_on = refine_from(case, problem, rim, leaning, 10.0)
+    err_before = np.linalg.norm(leaning[rim] - case.true_points[rim], axis=1).mean()
+    err_off = np.linalg.norm(off[rim] - case.true_points[rim], axis=1).mean()
+    err_on = np.linalg.norm(on[rim] - case.true_points[rim], axis=1).mean()
+    assert err_off > 0.8 * err_before  # without it, nothing moves the rim
+    assert err_on < 0.5 * err_off
+    outside = report_on["silhouette_pairs_outside"]
+    assert outside["after"] < 0.5 * outside["before"]
+    assert report_on["costs_final"]["silhouette"] < report_on["costs_initial"]["silhouette"]
+    assert report_off["silhouette"] == 0.0 and "silhouette" not in report_off["costs_final"]
+
+
+def test_the_plugin_reads_the_uv_stages_masks_and_goes_without_them(leaning_rim):
+    _case, problem, _rim, _leaning = leaning_rim
+    read = from_inputs(inputs_from_problem(problem))
+    np.testing.assert_array_equal(read.mask, problem.mask)
+    assert from_inputs(inputs_from_problem(problem.with_(mask=None))).mask is None
+    with_masks = ceres_topba(problem, CeresTopBAParams(min_inliers=50))
+    without = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50))
+    assert with_masks.report["refine"]["silhouette"] == 10.0
+    assert without.report["refine"]["silhouette"] == 0.0
+    assert not with_masks.report.get("warnings")
