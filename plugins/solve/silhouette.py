@@ -1,9 +1,11 @@
 """The silhouette term: no vertex projects far outside the face mask of any view but its worst.
 
-The uv stage's face mask of view i, resampled to the geometry resolution h x w and cut at 0.5,
-gives its outline distance D_i(u): the distance (px, pixel centres at +0.5) from pixel u to the
-nearest pixel that is face or enclosed by the face (the eye and mouth holes count as inside), 0
-there. A vertex p_j that projects to u_ij = pi_i(p_j) in front of camera i lies
+The uv stage's face mask of view i, resampled to the geometry resolution h x w, cut at 0.5 and
+closed by a disc of radius ``CLOSING`` px, gives its outline distance D_i(u): the distance (px,
+pixel centres at +0.5) from pixel u to the nearest pixel that is face or enclosed by the face, 0
+there. The eye and mouth holes count as inside, and the closing seals the thin gaps that would
+join a hole to the background (the arms of glasses, which a face parser leaves out with the
+lenses). A vertex p_j that projects to u_ij = pi_i(p_j) in front of camera i lies
 
     h_ij = max(0, D_i(u_ij) - m)        (px, m = ``margin``)
 
@@ -24,11 +26,13 @@ import numpy as np
 
 THRESHOLD = 0.5
 """Mask values above this are face."""
+CLOSING = 12
+"""Radius (px at the geometry resolution) of the disc the face mask is closed by before its holes are filled."""
 
 
 def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
     """Outline distance [V,h,w] float32 (px, module doc) of face masks [V,hu,wu] in [0,1],
-    resampled bilinearly (half-pixel centres) to h x w first."""
+    resampled bilinearly (half-pixel centres) to h x w first, then closed and their holes filled."""
     import cv2
 
     out = np.zeros((len(masks), height, width), np.float32)
@@ -36,6 +40,9 @@ def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
         if mask.shape != (height, width):
             mask = cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR)
         face = (mask > THRESHOLD).astype(np.uint8)
+        r = CLOSING
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        face = cv2.morphologyEx(np.pad(face, r + 1), cv2.MORPH_CLOSE, disc)[r + 1 : -r - 1, r + 1 : -r - 1]
         # the background reachable from the image border; what it does not reach is face or a hole in it
         padded = np.pad(1 - face, 1, constant_values=1)
         fill = np.zeros((height + 4, width + 4), np.uint8)

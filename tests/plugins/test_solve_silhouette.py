@@ -30,6 +30,21 @@ def test_the_outline_distance_is_the_distance_to_the_face_its_holes_inside():
     assert (half[11:29, 11:29] == 0).all() and half[5, 20] == pytest.approx(5.0, abs=1.0)
 
 
+def test_a_hole_joined_to_the_background_by_a_thin_gap_is_still_inside():
+    """Glasses: the parser leaves out the lenses and the arms, which join the eye to the background."""
+    mask = np.zeros((120, 120), np.float32)
+    mask[20:100, 20:100] = 1.0
+    mask[45:60, 35:55] = 0.0  # a lens
+    mask[50:54, 0:35] = 0.0  # its arm, 4 px wide, out to the background
+    d = outline_distance(mask[None], 120, 120)[0]
+    assert (d[45:60, 35:55] == 0).all() and (d[50:54, 20:35] == 0).all()
+    assert d[60, 5] == pytest.approx(15.0)  # the outline itself stays where it was
+    # a wide gap is the face's own outline: a notch cut 40 px wide stays outside
+    notch = mask.copy()
+    notch[20:70, 40:80] = 0.0
+    assert outline_distance(notch[None], 120, 120)[0][30, 60] == pytest.approx(20.0, abs=0.5)
+
+
 def ramp_views(views: int = 3):
     """Cameras at the origin looking down +z, 100 px focal, and outline distances max(0, x - 50) px."""
     ext = np.zeros((views, 3, 4))
