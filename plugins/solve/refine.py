@@ -300,9 +300,8 @@ def refine_points(
     lu = None
     lin = None
     outside_before = silhouette(p, jacobians=False)[3]
-    steps = (
-        settings.iterations if (surface_on or outline_on or t != 1.0) else 0
-    )  # nothing but the unfold: the solve's optimum stands
+    # with nothing but the unfold to do, the solve's optimum stands
+    steps = settings.iterations if (surface_on or outline_on or t != 1.0) else 0
     for it in range(steps):
         e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
         e_sil, sil_blocks, sil_grad, _ = silhouette(p)
