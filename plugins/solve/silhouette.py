@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .surface import bilinear_cell
+
 THRESHOLD = 0.5
 """Mask values above this are face."""
 CLOSING = 12
@@ -55,20 +57,12 @@ def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
 def _bilinear(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Values [V,N] and gradients [V,N,2] (per px) of maps [V,h,w] at pixels px [V,N,2] (centres at
     +0.5; clamped to the image)."""
-    v, h, w = maps.shape
-    x = np.clip(px[..., 0] - 0.5, 0.0, w - 1.000001)
-    y = np.clip(px[..., 1] - 0.5, 0.0, h - 1.000001)
-    x0 = np.minimum(np.floor(x).astype(np.int64), w - 2)
-    y0 = np.minimum(np.floor(y).astype(np.int64), h - 2)
-    fx, fy = x - x0, y - y0
-    view = np.arange(v)[:, None]
-    a = maps[view, y0, x0]
-    b = maps[view, y0, x0 + 1]
-    c = maps[view, y0 + 1, x0]
-    d = maps[view, y0 + 1, x0 + 1]
-    value = (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
-    grad = np.stack([(b - a) * (1 - fy) + (d - c) * fy, (c - a) * (1 - fx) + (d - b) * fx], axis=-1)
-    return value, grad
+    v, n = px.shape[:2]
+    view = np.repeat(np.arange(v), n)
+    d00, d01, d10, d11, fx, fy = bilinear_cell(maps, view, px.reshape(-1, 2))
+    value = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
+    grad = np.stack([(d01 - d00) * (1 - fy) + (d11 - d10) * fy, (d10 - d00) * (1 - fx) + (d11 - d01) * fx], axis=-1)
+    return value.reshape(v, n), grad.reshape(v, n, 2)
 
 
 def silhouette_term(

@@ -61,18 +61,25 @@ CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
 
 
-def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(values [M] float64, all four neighbours positive [M]) of maps [V,h,w] at pixel positions
-    px [M,2] (+0.5 centres) in views ``view`` [M]; positions outside the image are clamped
-    (callers mask them)."""
+def bilinear_cell(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The four neighbours (d00, d01, d10, d11: top left, top right, bottom left, bottom right;
+    float64 [M]) of maps [V,h,w] at pixel positions px [M,2] (+0.5 centres) in views ``view`` [M],
+    and the fractions (fx, fy) [M] across them; positions outside the image are clamped (callers
+    mask them)."""
     _, h, w = maps.shape
     x = np.clip(px[:, 0] - 0.5, 0.0, w - 1.001)
     y = np.clip(px[:, 1] - 0.5, 0.0, h - 1.001)
     x0, y0 = x.astype(np.int64), y.astype(np.int64)
-    fx, fy = x - x0, y - y0
     flat = maps.reshape(-1)
     i00 = (view * h + y0) * w + x0
     d00, d01, d10, d11 = (flat[i].astype(np.float64) for i in (i00, i00 + 1, i00 + w, i00 + w + 1))
+    return d00, d01, d10, d11, x - x0, y - y0
+
+
+def bilinear(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values [M] float64, all four neighbours positive [M]) of maps [V,h,w] at pixel positions
+    px [M,2] (+0.5 centres) in views ``view`` [M] (:func:`bilinear_cell`)."""
+    d00, d01, d10, d11, fx, fy = bilinear_cell(maps, view, px)
     value = (d00 * (1 - fx) + d01 * fx) * (1 - fy) + (d10 * (1 - fx) + d11 * fx) * fy
     return value, (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
 
