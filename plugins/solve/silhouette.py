@@ -34,7 +34,8 @@ CLOSING = 12
 
 def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
     """Outline distance [V,h,w] float32 (px, module doc) of face masks [V,hu,wu] in [0,1],
-    resampled bilinearly (half-pixel centres) to h x w first, then closed and their holes filled."""
+    resampled bilinearly (half-pixel centres) to h x w first, then closed and their holes filled;
+    0 everywhere in a view whose mask has no face pixel."""
     import cv2
 
     out = np.zeros((len(masks), height, width), np.float32)
@@ -42,6 +43,8 @@ def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
         if mask.shape != (height, width):
             mask = cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR)
         face = (mask > THRESHOLD).astype(np.uint8)
+        if not face.any():  # no face found in this view: no evidence, no cost
+            continue
         r = CLOSING
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         face = cv2.morphologyEx(np.pad(face, r + 1), cv2.MORPH_CLOSE, disc)[r + 1 : -r - 1, r + 1 : -r - 1]

@@ -25,6 +25,9 @@ def test_the_outline_distance_is_the_distance_to_the_face_its_holes_inside():
     assert (d[10:30, 10:30] == 0).all()
     assert d[5, 20] == pytest.approx(5.0) and d[20, 36] == pytest.approx(7.0)
     assert d[2, 2] == pytest.approx(np.hypot(8.0, 8.0), abs=1e-4)
+    # a view where the parser found no face gives no evidence, and a mask of ones (uv.mask=none) none either
+    assert not outline_distance(np.zeros((1, 40, 40), np.float32), 40, 40).any()
+    assert not outline_distance(np.ones((1, 40, 40), np.float32), 40, 40).any()
     # a mask at half the resolution is resampled first: the same square, pixel centres at +0.5
     half = outline_distance(mask[None, ::2, ::2], 40, 40)[0]
     assert (half[11:29, 11:29] == 0).all() and half[5, 20] == pytest.approx(5.0, abs=1.0)
