@@ -299,12 +299,14 @@ def refine_points(
     first = None
     lu = None
     lin = None
-    outside_before = silhouette(p, jacobians=False)[3]
+    outside_before = 0  # pairs outside the masks at the solve's points: the first step's linearisation counts them
     # with nothing but the unfold to do, the solve's optimum stands
     steps = settings.iterations if (surface_on or outline_on or t != 1.0) else 0
     for it in range(steps):
         e_rep, blocks, grad = _reprojection(p, extrinsic, intrinsic, tracks, used, loss, loss_scale)
-        e_sil, sil_blocks, sil_grad, _ = silhouette(p)
+        e_sil, sil_blocks, sil_grad, outside = silhouette(p)
+        if it == 0:
+            outside_before = outside
         if sil_blocks is not None:
             blocks += sil_blocks
             grad += sil_grad

@@ -143,6 +143,10 @@ def _solve_rounds_once(
     return solution
 
 
+DEPTH_LEFT_OUT = "no depth maps in the geometry artifact: the surface term was left out"
+MASKS_LEFT_OUT = "no face masks from the uv stage: the silhouette term was left out"
+
+
 def _refined(
     problem: SolveProblem, params: BundleParams, solution: Solution, settings: RefineSettings, t0: float
 ) -> Solution:
@@ -157,6 +161,10 @@ def _refined(
     if settings.silhouette > 0 and problem.mask is not None:
         h, w = problem.image_size[1], problem.image_size[0]
         outline = outline_distance(np.asarray(problem.mask), h, w)
+    left_out = "; ".join(
+        ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
+        + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and outline is None else [])
+    )
     obj = solution.objective
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
@@ -166,11 +174,7 @@ def _refined(
     ):  # nothing the solve did not already minimise
         report = {
             **solution.report,
-            "refine": {
-                "surface": 0.0,
-                "note": "no depth maps in the geometry artifact: the surface term was left out",
-                "surface_pairs": 0,
-            },
+            "refine": {"surface": 0.0, "silhouette": 0.0, "note": left_out, "surface_pairs": 0},
         }
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
     with blas_threads(1):  # small products: OpenBLAS threads only wait for each other (threads.py)
@@ -200,14 +204,15 @@ def _refined(
         if params.guard
         else []
     )
-    if settings.surface > 0 and maps is None:
-        entry["note"] = "no depth maps in the geometry artifact: the surface term was left out"
+    if left_out:
+        entry["note"] = left_out
     if problems:
         entry["kept_solve_points"] = problems
         report["warnings"] = [
             *report.get("warnings", []),
             f"the refinement after the solve was undone ({'; '.join(problems)}); check the geometry's depth maps or "
-            "set solve.surface=0",
+            "set solve.surface=0"
+            + (" (and the uv stage's face masks, or solve.silhouette=0)" if outline is not None else ""),
         ]
         kept = solution.points
         if settings.unfold:  # the folds of the solve's points are still untangled: that needs no depth

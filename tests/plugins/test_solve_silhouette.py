@@ -170,4 +170,10 @@ def test_the_plugin_reads_the_uv_stages_masks_and_goes_without_them(leaning_rim)
     without = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50))
     assert with_masks.report["refine"]["silhouette"] == 10.0
     assert without.report["refine"]["silhouette"] == 0.0
+    assert "no face masks" in without.report["refine"]["note"] and "no face masks" not in with_masks.report[
+        "refine"
+    ].get("note", "")
     assert not with_masks.report.get("warnings")
+    # with the surface term off, a run without masks says only what it lacks
+    bare = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50, surface=0.0, unfold=False))
+    assert bare.report["refine"]["note"] == "no face masks from the uv stage: the silhouette term was left out"
