@@ -42,7 +42,7 @@ from vggtface.plugins.mesh.quality import FOLD_WARNING, quality_report, quality_
 from vggtface.plugins.solve.laplacian import adjacency
 from vggtface.plugins.solve.problem import SolveProblem, from_inputs, reject_tracks
 from vggtface.registry import load, names
-from vggtface.stages import DEFAULT_PLUGINS
+from vggtface.stages import DEFAULT_PLUGINS, STAGES
 from vggtface.synth.capture import load_capture, make_capture, write_capture
 from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
 from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
@@ -269,7 +269,7 @@ def build_case(
     }
     pipe = Pipeline(str(workdir / f"ws-{level}-{views}-{seed}"), cfg)
     outcomes = pipe.run(["fusion"])
-    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template", "uv")}
+    inputs = {s: pipe.workspace.current(s) for s in STAGES["solve"].inputs}
     problem = from_inputs(inputs)
     info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
     if change == "eyes":
@@ -408,7 +408,7 @@ def build_family_case(
     }
     pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
     outcomes = pipe.run(["fusion"])
-    inputs = {s: pipe.workspace.current(s) for s in ("tracks", "fusion", "geometry", "template", "uv")}
+    inputs = {s: pipe.workspace.current(s) for s in STAGES["solve"].inputs}
 
     problem = from_inputs(inputs)
     with np.load(cap_dir / "truth.npz") as z:
