@@ -73,6 +73,8 @@ def test_export_pngs(ws, tmp_path):
         and maskp[0, 0].tolist() == [255] * 3
     )
 
+    assert not any(r.startswith("uv/occluder") for r in rel)  # this uv artifact has no occluder masks
+
     ov = _png(out / "tracks/overlay_00.png")
     assert ov.shape == (H, W, 3)  # backbone resolution, not the crop size
     assert ov[20, 10].tolist() == [255, 0, 0] and ov[21, 11].tolist() == [255, 0, 0]  # vertex 0: uv (1,0)
@@ -136,3 +138,17 @@ def test_export_mesh_files_and_errors(ws, tmp_path):
         ex.export(w, tmp_path / "x", stages=["depth"])
     with pytest.raises(UserError, match="conf_quantile"):
         ex.export(w, tmp_path / "x", conf_quantile=1.0)
+
+
+def test_export_writes_the_occluder_masks_where_the_uv_stage_made_them(tmp_path):
+    from tests.test_inspection import _put
+
+    w, d = build_workspace(tmp_path / "ws")
+    occluder = np.zeros_like(d["mask"])
+    occluder[:, :4] = 1.0  # hair over the top rows
+    _put(w, "uv", "u1", {"uv": d["uv"], "mask": d["mask"], "occluder": occluder}, inputs={"frames": "f0"})
+    out = tmp_path / "out"
+    rel = {p.relative_to(out).as_posix() for p in ex.export(w, out, stages=["uv"])}
+    assert {f"uv/occluder_{i:02d}.png" for i in range(V)} <= rel
+    occ = _png(out / "uv/occluder_01.png")
+    assert occ[0, 0].tolist() == [255] * 3 and occ[-1, -1].tolist() == [0, 0, 0]

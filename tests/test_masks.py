@@ -12,7 +12,7 @@ from vggtface.errors import UserError
 from vggtface.masks.choose import make_masks, view_stems
 from vggtface.masks.facer_parser import availability, best_face_per_image, normalise_by_max
 from vggtface.masks.files import read_mask_folder
-from vggtface.masks.labels import CELEBM_LABELS, keep_indices
+from vggtface.masks.labels import CELEBM_LABELS, OCCLUDER_LABELS, keep_indices
 from vggtface.masks.params import MaskParams
 
 
@@ -32,6 +32,9 @@ def test_kept_classes_follow_celebm_label_order():
     assert set(range(19)) - set(keep_indices(CELEBM_LABELS)) == reference_bad | {15}
     with pytest.raises(ValueError):
         keep_indices(["background", "hair"])
+    # what may hide or border the face: none of the face's classes, never the background or the clothes
+    occluders = [CELEBM_LABELS[i] for i in keep_indices(CELEBM_LABELS, OCCLUDER_LABELS)]
+    assert occluders == ["neck", "rr", "lr", "hair", "eyeg", "hat", "earr", "neck_l"]
 
 
 def test_best_face_per_image_and_normalisation():
@@ -46,7 +49,7 @@ def test_facer_adapter_against_double(facer_double):
     imgs = np.random.default_rng(0).integers(60, 256, (3, 12, 12, 3), dtype=np.uint8)
     imgs[1] = 0  # no face in view 1
     params = MaskParams(mask="facer", facer_detector_weights=det, facer_parser_weights=par)
-    masks, attrs = make_masks(params, imgs, ["a.png", "b.png", "c.png"], 16, "cpu")
+    masks, occluder, attrs = make_masks(params, imgs, ["a.png", "b.png", "c.png"], 16, "cpu")
     logits = facer.analytic_logits(0.9, 16, 16)  # the better face (score 0.9) of each image
     p = np.exp(logits - logits.max(0)) / np.exp(logits - logits.max(0)).sum(0)
     want = p[[2, 6, 7, 10, 11, 12, 13]].sum(0)
@@ -55,6 +58,11 @@ def test_facer_adapter_against_double(facer_double):
     np.testing.assert_allclose(masks[0], want, atol=1e-5)
     np.testing.assert_allclose(masks[2], want, atol=1e-5)
     np.testing.assert_array_equal(masks[1], 0)
+    # the occluder: hair, hat, glasses, ears, earrings, neck and necklace, summed and not normalised
+    cover = p[[14, 16, 15, 5, 4, 17, 1, 18]].sum(0)
+    assert occluder.shape == (3, 16, 16) and occluder.dtype == np.float32 and 0.1 < cover.max() < 0.99
+    np.testing.assert_allclose(occluder[0], cover, atol=1e-5)
+    np.testing.assert_array_equal(occluder[1], 0)
     assert attrs == {"mask": "facer", "mask_no_face_views": [1]}
     assert facer.ParserDouble.scales == [1.25]  # bbox_scale_factor passed where the parser takes it
 
@@ -65,12 +73,14 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     from vggtface.masks.choose import FALLBACK, mask_availability, mask_resources
 
     imgs = np.random.default_rng(0).integers(0, 255, (2, 16, 16, 3), dtype=np.uint8)
-    fallback, _ = make_masks(MaskParams(mask=FALLBACK), imgs, [], 8, "cpu")
+    fallback, no_occluder, _ = make_masks(MaskParams(mask=FALLBACK), imgs, [], 8, "cpu")
+    assert no_occluder is None
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "facer" else real(n, *a))
     assert mask_availability(MaskParams()) is None  # the default run goes on
-    masks, attrs = make_masks(MaskParams(mask="facer"), imgs, [], 8, "cpu")
+    masks, occluder, attrs = make_masks(MaskParams(mask="facer"), imgs, [], 8, "cpu")
     np.testing.assert_array_equal(masks, fallback)
+    assert occluder is None
     assert attrs["mask"] == FALLBACK and attrs["mask_requested"] == "facer"
     (warning,) = attrs["warnings"]
     assert warning.startswith(
@@ -83,7 +93,7 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
     monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: object() if n == "facer" else real(n, *a))
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "th"))
     hub = tmp_path / "th" / "hub" / "checkpoints"
-    _, attrs = make_masks(MaskParams(), imgs, [], 8, "cpu")
+    _, _, attrs = make_masks(MaskParams(), imgs, [], 8, "cpu")
     assert f"are not in {hub}" in attrs["warnings"][0] and attrs["mask"] == FALLBACK
     named = MaskParams(facer_detector_weights=str(tmp_path / "det.pth"))
     assert mask_availability(named) == (
@@ -94,14 +104,16 @@ def test_facer_missing_falls_back_with_a_warning_and_a_named_file_is_an_error(tm
 
 def test_mask_none_and_files(tmp_path):
     imgs = np.zeros((2, 10, 10, 3), np.uint8)
-    m, a = make_masks(MaskParams(mask="none"), imgs, [], 8, "cpu")
+    m, occluder, a = make_masks(MaskParams(mask="none"), imgs, [], 8, "cpu")
+    assert occluder is None
     np.testing.assert_array_equal(m, np.ones((2, 8, 8), np.float32))
     assert a == {"mask": "none"}
     folder = tmp_path / "masks"
     folder.mkdir()
     np.save(folder / "b.npy", np.full((8, 8), 0.25, np.float32))
     Image.fromarray(np.full((16, 16), 255, np.uint8)).save(folder / "a.png")
-    m, a = make_masks(MaskParams(mask="file", mask_path=str(folder)), imgs, ["x/a.jpg", "y/b.jpg"], 8, "cpu")
+    m, occluder, a = make_masks(MaskParams(mask="file", mask_path=str(folder)), imgs, ["x/a.jpg", "y/b.jpg"], 8, "cpu")
+    assert occluder is None
     np.testing.assert_allclose(m[0], 1.0)
     np.testing.assert_allclose(m[1], 0.25)
     assert [Path(p).name for p in a["mask_files"]] == ["a.png", "b.npy"]

@@ -325,6 +325,8 @@ def _export_uv(ctx: _Context, art: "Artifact") -> None:
     ctx.series("uv", "uv", [uv_image(u, m) for u, m in zip(uv, masks)])
     if mask is not None:
         ctx.series("uv", "mask", [grey_image(m) for m in mask])
+    if "occluder" in art:
+        ctx.series("uv", "occluder", [grey_image(m) for m in art["occluder"]])
 
 
 def _backbone_size(ctx: _Context, art: "Artifact") -> tuple[int, int]:

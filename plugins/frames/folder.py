@@ -76,11 +76,11 @@ class FolderFrames(Plugin):
     licence: ClassVar[str | None] = None
 
     def resources(self, params: FolderFramesParams) -> dict[str, str]:
-        """The mv_image files, and the layout's uv/ and mask/ files too: ``uv=folder`` without
+        """The mv_image files, and the layout's uv/, mask/ and occluder/ files too: ``uv=folder`` without
         ``uv.path`` reads them through this artifact's input, so they must enter its fingerprint."""
         images = image_folder(params.input)
         out = {"input": files_identity(layout_images(params.input))}
-        for sub in ("uv", "mask"):
+        for sub in ("uv", "mask", "occluder"):
             if (images.parent / sub).is_dir():
                 out[sub] = folder_identity(images.parent / sub)
         return out

@@ -4,7 +4,9 @@ Layout written by the official ``preprocess.py``: ``uv/<stem>_uv.npy`` (512 x 51
 [0,1], Pixel3DMM after the mirror ensemble), ``mask/<stem>.npy`` (518 x 518 soft face mask),
 ``mv_image/<stem>.png``. Views are matched to the frames by file stem (``frames=folder`` names
 them), else taken in sorted order. Masks are divided by their maximum, as the official loader
-does, and resized to the UV resolution (both cover the same square crop).
+does, and resized to the UV resolution (both cover the same square crop). An ``occluder/<stem>.npy``
+folder beside ``mask/`` (not the official scripts'; what may hide the face, e.g. a face parser's
+hair, hat, glasses, ears and neck, in [0,1]) is read where present, as ``uv=pixel3dmm`` makes it.
 """
 
 from __future__ import annotations
@@ -108,6 +110,8 @@ class FolderUV(Plugin):
             out["uv_files"] = folder_identity(folder / "uv")
             if params.mask == "file" and not params.mask_path and (folder / "mask").is_dir():
                 out["mask_files"] = folder_identity(folder / "mask")
+                if (folder / "occluder").is_dir():
+                    out["occluder_files"] = folder_identity(folder / "occluder")
         if params.mask != "file" or params.mask_path:
             out.update(mask_resources(params))
         return out
@@ -133,10 +137,15 @@ class FolderUV(Plugin):
                 )
             mask, used = read_mask_folder(folder / "mask", stems, size, normalise=True)
             attrs.update({"mask": "file", "mask_files": used})
+            occluder = None
+            if (folder / "occluder").is_dir():
+                occluder, used = read_mask_folder(folder / "occluder", stems, size)
+                attrs["occluder_files"] = used
         else:
             if frames is None and params.mask in ("facer", "ellipse"):
                 raise UserError(f"uv=folder with uv.mask={params.mask} needs the frames stage.")
             images = frames["images"] if frames is not None else np.zeros((v, size, size, 3), np.uint8)
-            mask, mask_attrs = make_masks(params, images, sources, size, "auto")
+            mask, occluder, mask_attrs = make_masks(params, images, sources, size, "auto")
             attrs.update(mask_attrs)
-        return Result(arrays={"uv": uv, "mask": mask}, attrs=attrs)
+        arrays = {"uv": uv, "mask": mask, **({"occluder": occluder} if occluder is not None else {})}
+        return Result(arrays=arrays, attrs=attrs)

@@ -64,7 +64,7 @@ class Pixel3DMMUV(Plugin):
 
     stage: ClassVar[str] = "uv"
     name: ClassVar[str] = "pixel3dmm"
-    version: ClassVar[str] = "2"
+    version: ClassVar[str] = "3"
     Params = Pixel3DMMParams
     summary: ClassVar[str] = "Pixel3DMM UV predictor (our network, the official uv.ckpt) with a face-parser mask"
     licence: ClassVar[str | None] = LICENCE
@@ -118,8 +118,9 @@ class Pixel3DMMUV(Plugin):
         loaded = cached_model("pixel3dmm", key, lambda: load_network(ckpt, device, params.trust_checkpoint))
         uv = predict_uv(loaded.net, network_input(images, INPUT_SIZE), device, params.batch_size,
                         params.mirror_ensemble, params.precision)
-        mask, mask_attrs = make_masks(params, images, sources, INPUT_SIZE, device)
+        mask, occluder, mask_attrs = make_masks(params, images, sources, INPUT_SIZE, device)
         attrs = {"checkpoint": str(ckpt), "device": device, "precision": params.precision,
                  "mirror_ensemble": params.mirror_ensemble, "backbone": loaded.spec.backbone,
                  "skipped_tensors": len(loaded.skipped), **mask_attrs}
-        return Result(arrays={"uv": uv, "mask": mask}, attrs=attrs)
+        arrays = {"uv": uv, "mask": mask, **({"occluder": occluder} if occluder is not None else {})}
+        return Result(arrays=arrays, attrs=attrs)

@@ -12,6 +12,7 @@ from tests.doubles.artifact_double import ArtifactDouble
 from vggtface.artifacts import Workspace
 from vggtface.cli import main
 from vggtface.errors import UserError
+from vggtface.plugin import Result
 from vggtface.plugins.frames.auto import AutoFrames
 from vggtface.plugins.frames.folder import FolderFrames
 from vggtface.plugins.imports.npz_geometry import NpzGeometry
@@ -198,6 +199,32 @@ def test_uv_folder_matches_views_by_stem(tmp_path):
     np.save(tmp_path / "pre" / "uv" / "a_uv.npy", np.zeros((16, 16, 2), np.float32))
     after = FolderFrames().resources(FolderFrames.Params(input=str(tmp_path / "pre")))
     assert before["input"] == after["input"] and before["uv"] != after["uv"]
+    assert "occluder" not in res.arrays and "occluder" not in after  # the official layout has none
+
+
+def test_uv_folder_reads_an_occluder_folder_where_the_layout_has_one(tmp_path):
+    _layout(tmp_path / "pre")
+    (tmp_path / "pre" / "occluder").mkdir()
+    for n, value in zip("abc", (0.0, 0.5, 1.0)):
+        np.save(tmp_path / "pre" / "occluder" / f"{n}.npy", np.full((32, 32), value, np.float32))
+    frames_res = FolderFrames().run({}, FolderFrames.Params(input=str(tmp_path / "pre")))
+    frames = ArtifactDouble(frames_res.arrays, frames_res.attrs)
+    p = FolderUV()
+    res = p.run({"frames": frames}, p.Params())
+    UV.validate(res, {"frames": frames}, "folder")
+    occluder = res.arrays["occluder"]
+    assert occluder.shape == (3, 16, 16) and occluder.dtype == np.float32
+    np.testing.assert_allclose(occluder[:, 0, 0], [0.0, 0.5, 1.0])  # not divided by its maximum, unlike the mask
+    # the occluder files enter the fingerprint, through uv.path or through the frames' input
+    with_path = p.resources(p.Params(path=str(tmp_path / "pre")))
+    before = FolderFrames().resources(FolderFrames.Params(input=str(tmp_path / "pre")))
+    np.save(tmp_path / "pre" / "occluder" / "a.npy", np.full((32, 32), 0.25, np.float32))
+    assert p.resources(p.Params(path=str(tmp_path / "pre")))["occluder_files"] != with_path["occluder_files"]
+    assert FolderFrames().resources(FolderFrames.Params(input=str(tmp_path / "pre")))["occluder"] != before["occluder"]
+    # an occluder outside [0, 1] breaks the uv stage's contract
+    bad = Result(arrays={**res.arrays, "occluder": res.arrays["occluder"] + 2.0})
+    with pytest.raises(UserError, match="'occluder' must lie in"):
+        UV.validate(bad, {"frames": frames}, "folder")
 
 
 def test_uv_folder_validation(tmp_path):

@@ -64,6 +64,9 @@ def test_run_with_defaults_averages_the_mirror_and_masks_with_facer(facer_double
     np.testing.assert_allclose(res.arrays["mask"][0], mask, atol=1e-5)
     np.testing.assert_allclose(res.arrays["mask"][1], mask, atol=1e-5)
     np.testing.assert_array_equal(res.arrays["mask"][2], 0.0)
+    occluder = res.arrays["occluder"]  # what may hide the face, for the solve's silhouette
+    assert occluder.shape == (3, 512, 512) and occluder.max() > 0.1
+    np.testing.assert_array_equal(occluder[2], 0.0)
     assert (
         res.attrs["mirror_ensemble"] is True and res.attrs["mask"] == "facer" and res.attrs["mask_no_face_views"] == [2]
     )
@@ -83,7 +86,7 @@ def test_parser_without_bbox_scale_factor_is_called_without_it(facer_double, mon
 
     monkeypatch.setattr(facer.ParserDouble, "forward", forward)
     imgs = np.random.default_rng(1).integers(60, 256, (2, 12, 12, 3), dtype=np.uint8)
-    masks, attrs = make_masks(
+    masks, _, attrs = make_masks(
         MaskParams(mask="facer", facer_detector_weights=det, facer_parser_weights=par, facer_bbox_scale=1.4),
         imgs,
         ["a", "b"],

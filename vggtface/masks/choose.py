@@ -103,24 +103,25 @@ def mask_resources(params: MaskParams) -> dict[str, str]:
 
 def make_masks(
     params: MaskParams, images: np.ndarray, sources: Sequence[Any], size: int, device: str
-) -> tuple[np.ndarray, dict]:
-    """Masks [V,size,size] float32 in [0,1] for crops ``images`` u8 [V,S,S,3]; attrs describing them."""
+) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """Face masks [V,size,size] float32 in [0,1] for crops ``images`` u8 [V,S,S,3], the occluder masks
+    (same shape; what may hide the face: ``mask=facer`` only, else None) and attrs describing them."""
     v = images.shape[0]
     warning = fallback_warning(params)
     method = FALLBACK if warning else params.mask
     extra = {"mask_requested": "facer", "warnings": [warning]} if warning else {}
     if method == "none":
-        return np.ones((v, size, size), dtype=np.float32), {"mask": "none", **extra}
+        return np.ones((v, size, size), dtype=np.float32), None, {"mask": "none", **extra}
     if method == "ellipse":
         masks, found = ellipse_masks(np.asarray(images), size)
         missing = [i for i, f in enumerate(found) if not f]
-        return masks, {"mask": "ellipse", "mask_no_face_views": missing, **extra}
+        return masks, None, {"mask": "ellipse", "mask_no_face_views": missing, **extra}
     if params.mask == "file":
         if not params.mask_path:
             raise UserError("uv.mask=file needs uv.mask_path, the folder of masks.")
 
         masks, used = read_mask_folder(Path(params.mask_path).expanduser(), view_stems(sources, v), size)
-        return masks, {"mask": "file", "mask_files": used}
+        return masks, None, {"mask": "file", "mask_files": used}
 
     device = pick_device(device)
     files = weight_files(params.facer_detector_weights, params.facer_parser_weights)
@@ -132,7 +133,7 @@ def make_masks(
             device, params.facer_detector_weights, params.facer_parser_weights, params.facer_bbox_scale
         ),
     )
-    masks, found = masker.masks(resize_squares(images, size))
+    masks, occluder, found = masker.masks(resize_squares(images, size))
     missing = [i for i, f in enumerate(found) if not f]
     if missing:
         import logging
@@ -140,4 +141,4 @@ def make_masks(
         logging.getLogger("vggtface.uv").warning(
             "no face found by the face parser in view(s) %s: mask left empty", missing
         )
-    return masks, {"mask": "facer", "mask_no_face_views": missing}
+    return masks, occluder, {"mask": "facer", "mask_no_face_views": missing}

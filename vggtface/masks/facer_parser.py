@@ -3,7 +3,9 @@
 For each image: RetinaFace (mobilenet) finds faces, FaRL ``celebm/448`` parses them; the mask is
 the softmax probability summed over the kept classes (see :mod:`.labels`) of the
 highest-scoring face, divided by its maximum over the image (as the reference's loader does), so
-it lies in [0, 1]. An image without a face gets an all-zero mask and is reported.
+it lies in [0, 1]. An image without a face gets an all-zero mask and is reported. The same parse
+gives the occluder mask: the probability summed over the classes that may hide the face or border
+it (:data:`.labels.OCCLUDER_LABELS`), not normalised.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 from vggtface.errors import UserError
 from vggtface.plugin import WeightFile
 
-from .labels import keep_indices
+from .labels import KEEP_LABELS, OCCLUDER_LABELS, keep_indices
 
 DETECTOR_NAME = "retinaface/mobilenet"
 PARSER_NAME = "farl/celebm/448"
@@ -126,10 +128,11 @@ def best_face_per_image(image_ids: np.ndarray, scores: np.ndarray, n_images: int
     return best
 
 
-def kept_probability(logits: Any, label_names: Sequence[str]) -> Any:
-    """Sum of the softmax probabilities of the kept classes: logits [F,C,H,W] -> [F,H,W] (torch)."""
+def kept_probability(logits: Any, label_names: Sequence[str], kept: frozenset[str] = KEEP_LABELS) -> Any:
+    """Sum of the softmax probabilities of the ``kept`` classes (default: the face's): logits [F,C,H,W] -> [F,H,W]
+    (torch)."""
     probs = logits.float().softmax(dim=1)
-    return probs[:, keep_indices(label_names)].sum(dim=1)
+    return probs[:, keep_indices(label_names, kept)].sum(dim=1)
 
 
 def normalise_by_max(mask: np.ndarray) -> np.ndarray:
@@ -168,11 +171,13 @@ class FacerMasker:
         except (TypeError, ValueError):
             self._scale_kw = False
 
-    def masks(self, images: np.ndarray, batch_size: int = 4) -> tuple[np.ndarray, list[bool]]:
-        """Soft masks [V,H,W] float32 in [0,1] for RGB uint8 images [V,H,W,3], and whether a face was found."""
+    def masks(self, images: np.ndarray, batch_size: int = 4) -> tuple[np.ndarray, np.ndarray, list[bool]]:
+        """Soft face masks [V,H,W] and occluder masks [V,H,W] (float32 in [0,1]) for RGB uint8 images
+        [V,H,W,3], and whether a face was found."""
         import torch
 
         out = np.zeros(images.shape[:3], dtype=np.float32)
+        occluder = np.zeros(images.shape[:3], dtype=np.float32)
         found = [False] * len(images)
         for start in range(0, len(images), batch_size):
             chunk = np.ascontiguousarray(images[start : start + batch_size])
@@ -190,9 +195,12 @@ class FacerMasker:
                 }
                 kw = {"bbox_scale_factor": self.bbox_scale} if self._scale_kw else {}
                 parsed = self.parser(x, one, **kw)
-                prob = kept_probability(parsed["seg"]["logits"], parsed["seg"]["label_names"]).cpu().numpy()
+                logits, names = parsed["seg"]["logits"], parsed["seg"]["label_names"]
+                prob = kept_probability(logits, names).cpu().numpy()
+                cover = kept_probability(logits, names, OCCLUDER_LABELS).cpu().numpy()
                 img_ids = one["image_ids"].cpu().numpy().astype(int)
-            for p, i in zip(prob, img_ids):
+            for p, c, i in zip(prob, cover, img_ids):
                 out[start + i] = normalise_by_max(p)
+                occluder[start + i] = np.clip(c, 0.0, 1.0)
                 found[start + i] = True
-        return out, found
+        return out, occluder, found
