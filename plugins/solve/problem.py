@@ -27,7 +27,8 @@ class SolveProblem:
     not known); start_is_min_reprojection: the start is already each vertex's best-reprojecting
     visible candidate (``fusion=min-reprojection``), so the start check has nothing to do;
     depth, depth_conf [V,h,w] the backbone's; mask [V,hu,wu] in [0,1] the uv stage's face masks
-    (None when not known).
+    (None when not known); occluder [V,hu,wu] in [0,1] its masks of what may hide the face (None
+    when it gave none).
     """
 
     tracks: np.ndarray
@@ -44,6 +45,7 @@ class SolveProblem:
     depth: np.ndarray | None = None
     depth_conf: np.ndarray | None = None
     mask: np.ndarray | None = None
+    occluder: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -86,7 +88,7 @@ class SolveProblem:
 
 def from_inputs(inputs: Inputs) -> SolveProblem:
     """Assemble the problem from the stage inputs (tracks, fusion, geometry, template, and uv for
-    its face masks where given); the runner guarantees each is present."""
+    its face and occluder masks where given); the runner guarantees each is present."""
     tr, fu, ge, tmpl = inputs["tracks"], inputs["fusion"], inputs["geometry"], inputs["template"]
     template, faces = tmpl["vertices"], tmpl["faces"]
     depth_shape = ge.shape("depth")
@@ -108,6 +110,7 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         depth=ge["depth"],
         depth_conf=ge["depth_conf"] if "depth_conf" in ge else None,
         mask=uv["mask"] if uv is not None and "mask" in uv else None,
+        occluder=uv["occluder"] if uv is not None and "occluder" in uv else None,
     )
 
 

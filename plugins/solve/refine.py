@@ -48,7 +48,7 @@ from vggtface.geometry import project_views, vertex_normals
 from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
-from .silhouette import silhouette_term
+from .silhouette import far_outside, silhouette_term
 from .surface import SurfaceMaps, linearise, relative_scales, scale_offsets, surface_cost
 from .tangential import (
     apply_weights,
@@ -258,11 +258,14 @@ def refine_points(
     surface_on = settings.surface > 0 and maps is not None
     outline_on = settings.silhouette > 0 and outline is not None
 
+    # the patches the solve's points put far outside are taken for covered (silhouette.py)
+    held = ~far_outside(p, extrinsic, intrinsic, outline, settings.silhouette_margin, faces) if outline_on else None
+
     def silhouette(q: np.ndarray, jacobians: bool = True):
         if not outline_on:
             return 0.0, None, None, 0
         return silhouette_term(
-            q, extrinsic, intrinsic, outline, settings.silhouette_margin, settings.silhouette, jacobians
+            q, extrinsic, intrinsic, outline, settings.silhouette_margin, settings.silhouette, jacobians, held
         )
     gamma = None  # the surface term's weight, set at the first linearisation
     sigma_t = sigma_d = None
@@ -422,6 +425,7 @@ def refine_points(
         "silhouette": settings.silhouette if outline_on else 0.0,
         "silhouette_margin": settings.silhouette_margin,
         "silhouette_pairs_outside": {"before": outside_before, "after": outside_after},
+        "silhouette_vertices_covered": int((~held).sum()) if held is not None else 0,
         "tangent_weight": t,
         "iterations": len(history),
         "termination": termination,

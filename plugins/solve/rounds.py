@@ -160,7 +160,8 @@ def _refined(
     outline = None
     if settings.silhouette > 0 and problem.mask is not None:
         h, w = problem.image_size[1], problem.image_size[0]
-        outline = outline_distance(np.asarray(problem.mask), h, w)
+        occluder = None if problem.occluder is None else np.asarray(problem.occluder)
+        outline = outline_distance(np.asarray(problem.mask), h, w, occluder)
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
         + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and outline is None else [])

@@ -1,11 +1,13 @@
 """The silhouette term: no vertex projects far outside the face mask of any view but its worst.
 
-The uv stage's face mask of view i, resampled to the geometry resolution h x w, cut at 0.5 and
-closed by a disc of radius ``CLOSING`` px, gives its outline distance D_i(u): the distance (px,
-pixel centres at +0.5) from pixel u to the nearest pixel that is face or enclosed by the face, 0
-there. The eye and mouth holes count as inside, and the closing seals the thin gaps that would
-join a hole to the background (the arms of glasses, which a face parser leaves out with the
-lenses). A vertex p_j that projects to u_ij = pi_i(p_j) in front of camera i lies
+The uv stage's face mask of view i, resampled to the geometry resolution h x w and cut at 0.5,
+joined by its occluder mask where it gives one (cut at 0.5: hair, a hat, glasses, ears, the neck,
+which may hide the face or border it), and closed by a disc of radius ``CLOSING`` px, gives its
+outline distance D_i(u): the distance (px, pixel centres at +0.5) from pixel u to the nearest
+pixel that is face, occluder or enclosed by them, 0 there. The eye and mouth holes count as
+inside, and the closing seals the thin gaps that would join a hole to the background (the arms of
+glasses, which a face parser leaves out with the lenses). A forehead under a fringe thus lies
+inside in every view. A vertex p_j that projects to u_ij = pi_i(p_j) in front of camera i lies
 
     h_ij = max(0, D_i(u_ij) - m)        (px, m = ``margin``)
 
@@ -14,37 +16,59 @@ outside the face, beyond what the mask's own error may explain. The term is
     E_o = 1/2 w sum_j sum_{i != worst_j} h_ij^2
 
 with worst_j the view of vertex j's largest h_ij left out, so that a mask that cuts into the face
-in one view (a hand, a strand of hair, a poor parse) does not pull the mesh in. D_i is bilinear
-between pixel centres; the Gauss-Newton row of h_ij is grad D_i(u_ij)^T d pi_i / d p_j. Every
-vertex of the template is a point of the face, seen or hidden, so the term holds for all of them
-in every view they project into; it places the rim that no track reaches.
+in one view (a hand, a strand of hair, a poor parse) does not pull the mesh in. A vertex that the
+solve's points put more than ``REACH`` px beyond the margin in a view other than its worst, in a
+patch of at least ``PATCH`` of the vertices, and every vertex within ``RINGS`` edges of the patch,
+is taken for covered and left out too: no error of the UVs carries a region of the face that
+far, but hair or a hat that the masks cut out and no occluder mask covers does (a fringe over the
+forehead in every view), and the vertices at its edge would otherwise be pulled in with the mesh
+behind them. D_i is bilinear between pixel centres; the Gauss-Newton row of h_ij is
+grad D_i(u_ij)^T d pi_i / d p_j. Every vertex of the template is a point of the face, seen or
+hidden, so the term holds for all of them in every view they project into; it places the rim
+that no track reaches.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .laplacian import adjacency
 from .surface import bilinear_cell
 
 THRESHOLD = 0.5
 """Mask values above this are face."""
 CLOSING = 12
 """Radius (px at the geometry resolution) of the disc the face mask is closed by before its holes are filled."""
+REACH = 20.0
+"""A vertex whose h_ij exceeds this (px) in a view other than its worst, at the solve's points, is taken
+for covered: no error of the UVs carries a vertex that far out, but hair the masks cut out does."""
+PATCH = 0.01
+"""Only a patch of at least this share of the vertices so far out is taken for covered: a few vertices
+that far out are the solve's error at the rim, a patch is a region the masks cut out."""
+RINGS = 6
+"""The vertices within this many edges of one taken for covered are taken for covered too."""
 
 
-def outline_distance(masks: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Outline distance [V,h,w] float32 (px, module doc) of face masks [V,hu,wu] in [0,1],
-    resampled bilinearly (half-pixel centres) to h x w first, then closed and their holes filled;
-    0 everywhere in a view whose mask has no face pixel."""
+def outline_distance(
+    masks: np.ndarray, height: int, width: int, occluder: np.ndarray | None = None
+) -> np.ndarray:
+    """Outline distance [V,h,w] float32 (px, module doc) of face masks [V,hu,wu] in [0,1], joined by
+    the occluder masks [V,hu,wu] where given, resampled bilinearly (half-pixel centres) to h x w
+    first, then closed and their holes filled; 0 everywhere in a view whose mask has no face pixel."""
     import cv2
 
+    def resampled(m: np.ndarray) -> np.ndarray:
+        m = np.asarray(m, dtype=np.float32)
+        return m if m.shape == (height, width) else cv2.resize(m, (width, height), interpolation=cv2.INTER_LINEAR)
+
     out = np.zeros((len(masks), height, width), np.float32)
-    for i, mask in enumerate(np.asarray(masks, dtype=np.float32)):
-        if mask.shape != (height, width):
-            mask = cv2.resize(mask, (width, height), interpolation=cv2.INTER_LINEAR)
-        face = (mask > THRESHOLD).astype(np.uint8)
+    for i, mask in enumerate(masks):
+        face = resampled(mask) > THRESHOLD
         if not face.any():  # no face found in this view: no evidence, no cost
             continue
+        if occluder is not None:
+            face |= resampled(occluder[i]) > THRESHOLD
+        face = face.astype(np.uint8)
         r = CLOSING
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
         face = cv2.morphologyEx(np.pad(face, r + 1), cv2.MORPH_CLOSE, disc)[r + 1 : -r - 1, r + 1 : -r - 1]
@@ -68,18 +92,8 @@ def _bilinear(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return value.reshape(v, n), grad.reshape(v, n, 2)
 
 
-def silhouette_term(
-    points: np.ndarray,
-    extrinsic: np.ndarray,
-    intrinsic: np.ndarray,
-    distance: np.ndarray,
-    margin: float,
-    weight: float,
-    jacobians: bool = True,
-) -> tuple[float, np.ndarray | None, np.ndarray | None, int]:
-    """(E_o, its Gauss-Newton blocks [N,3,3], gradient [N,3], the number of (view, vertex) pairs
-    counted with h_ij > 0) of points [N,3] (module doc); ``distance`` [V,h,w] from
-    :func:`outline_distance`, cameras OpenCV camera-from-world, pixels at h x w."""
+def _excess(points, extrinsic, intrinsic, distance, margin):
+    """h_ij [V,N] with each vertex's worst view set to 0, and what its rows need (module doc)."""
     rot = extrinsic[:, :, :3]
     cam = np.matmul(points[None], np.transpose(rot, (0, 2, 1))) + extrinsic[:, None, :, 3]  # [V,N,3]
     front = cam[..., 2] > 1e-12
@@ -91,6 +105,53 @@ def silhouette_term(
     excess = np.where(front, np.maximum(value - margin, 0.0), 0.0)
     if len(excess) > 1:  # each vertex's worst view is left out
         np.put_along_axis(excess, np.argmax(excess, axis=0)[None], 0.0, axis=0)
+    return excess, rot, z, xy, grad_px
+
+
+def far_outside(
+    points: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    distance: np.ndarray,
+    margin: float,
+    faces: np.ndarray,
+) -> np.ndarray:
+    """bool [N]: the vertices taken for covered (module doc): the patches (connected on the mesh
+    ``faces``) of at least ``PATCH`` of the vertices whose h_ij exceeds ``REACH`` px in a view other
+    than their worst, and every vertex within ``RINGS`` edges of them."""
+    from scipy.sparse.csgraph import connected_components
+
+    far = _excess(points, extrinsic, intrinsic, distance, margin)[0].max(axis=0) > REACH
+    if far.sum() < PATCH * len(points):
+        return np.zeros(len(points), bool)
+    adj = adjacency(faces, len(points))
+    index = np.flatnonzero(far)
+    _, label = connected_components(adj[index][:, index], directed=False)
+    size = np.bincount(label)
+    far = np.zeros(len(points), bool)
+    far[index[size[label] >= PATCH * len(points)]] = True
+    for _ in range(RINGS if far.any() else 0):
+        far = far | (adj @ far.astype(np.float64) > 0)
+    return far
+
+
+def silhouette_term(
+    points: np.ndarray,
+    extrinsic: np.ndarray,
+    intrinsic: np.ndarray,
+    distance: np.ndarray,
+    margin: float,
+    weight: float,
+    jacobians: bool = True,
+    held: np.ndarray | None = None,
+) -> tuple[float, np.ndarray | None, np.ndarray | None, int]:
+    """(E_o, its Gauss-Newton blocks [N,3,3], gradient [N,3], the number of (view, vertex) pairs
+    counted with h_ij > 0) of points [N,3] (module doc); ``distance`` [V,h,w] from
+    :func:`outline_distance`, cameras OpenCV camera-from-world, pixels at h x w; ``held`` bool [N]:
+    the vertices the term holds (None: all)."""
+    excess, rot, z, xy, grad_px = _excess(points, extrinsic, intrinsic, distance, margin)
+    if held is not None:
+        excess = np.where(held[None], excess, 0.0)
     counted = excess > 0
     cost = 0.5 * weight * float(np.sum(excess * excess))
     if not jacobians:

@@ -8,8 +8,8 @@ from tests.doubles.artifact_double import ArtifactDouble
 
 
 def inputs_from_problem(problem, template_uvs=None) -> dict:
-    """Stage inputs (tracks, fusion, geometry, template, and uv where it has face masks) carrying a
-    SolveProblem (its depth maps, or maps without a surface: depth 0 everywhere)."""
+    """Stage inputs (tracks, fusion, geometry, template, and uv where it has face masks, with its
+    occluder masks) carrying a SolveProblem (its depth maps, or maps without a surface: depth 0 everywhere)."""
     v, n = problem.visible.shape
     w, h = problem.image_size
     uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
@@ -38,5 +38,8 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
     )
     inputs = {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
     if problem.mask is not None:
-        inputs["uv"] = ArtifactDouble({"mask": np.asarray(problem.mask, np.float32)})
+        uv = {"mask": np.asarray(problem.mask, np.float32)}
+        if problem.occluder is not None:
+            uv["occluder"] = np.asarray(problem.occluder, np.float32)
+        inputs["uv"] = ArtifactDouble(uv)
     return inputs

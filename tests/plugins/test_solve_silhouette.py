@@ -8,7 +8,7 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.laplacian import laplacian_matrix
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
-from vggtface.plugins.solve.silhouette import outline_distance, silhouette_term
+from vggtface.plugins.solve.silhouette import REACH, far_outside, outline_distance, silhouette_term
 
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
@@ -31,6 +31,22 @@ def test_the_outline_distance_is_the_distance_to_the_face_its_holes_inside():
     # a mask at half the resolution is resampled first: the same square, pixel centres at +0.5
     half = outline_distance(mask[None, ::2, ::2], 40, 40)[0]
     assert (half[11:29, 11:29] == 0).all() and half[5, 20] == pytest.approx(5.0, abs=1.0)
+
+
+def test_what_the_occluder_mask_covers_is_inside():
+    """A fringe: the parser calls the top of the forehead hair, so the face mask stops below it."""
+    mask = np.zeros((60, 60), np.float32)
+    mask[10:50, 10:50] = 1.0
+    occluder = np.zeros_like(mask)
+    occluder[0:25, 5:55] = 1.0  # the hair over the forehead and above it
+    fringe = mask.copy()
+    fringe[10:25] = 0.0
+    without = outline_distance(fringe[None], 60, 60)[0]
+    assert without[12, 30] == pytest.approx(13.0)  # the covered forehead lies outside the face alone
+    joined = outline_distance(fringe[None], 60, 60, occluder[None])[0]
+    assert (joined[0:50, 10:50] == 0).all() and joined[42, 56] == pytest.approx(7.0)
+    # the occluder alone is no face: a view whose face mask is empty gives no evidence however much hair it has
+    assert not outline_distance(np.zeros((1, 60, 60), np.float32), 60, 60, occluder[None]).any()
 
 
 def test_a_hole_joined_to_the_background_by_a_thin_gap_is_still_inside():
@@ -92,6 +108,34 @@ def test_a_vertex_outside_in_one_view_only_costs_nothing_and_in_two_the_lesser()
     assert counted_margin == 1 and cost_margin == pytest.approx(0.5 * 15.0**2, rel=1e-6)
     behind = pts * np.array([1.0, 1.0, -1.0])  # behind the cameras: no projection, no cost
     assert silhouette_term(behind, ext, intr, dist, 0.0, 1.0, jacobians=False)[0] == 0.0
+
+
+def test_vertices_far_outside_in_all_views_but_their_worst_and_their_neighbours_are_taken_for_covered(monkeypatch):
+    import vggtface.plugins.solve.silhouette as silhouette
+
+    assert (REACH, silhouette.RINGS) == (20.0, 6)
+    ext, intr, dist = ramp_views(2)
+    ext[1, 0, 3] = -0.12
+    # a strip of two rows of 10 vertices 5 px apart; beyond the 5 px margin in view 1 (view 0, 12 px further
+    # out, is each vertex's worst), column k lies 5 k - 17 px out: 23 and 28 px for the last two columns
+    k = np.arange(10)
+    pts = np.concatenate([np.column_stack([0.05 * k, np.full(10, y), np.ones(10)]) for y in (0.0, 0.01)])
+    faces = np.array([f for c in range(9) for f in ([c, c + 1, 10 + c], [c + 1, 11 + c, 10 + c])])
+    monkeypatch.setattr(silhouette, "RINGS", 1)
+    far = far_outside(pts, ext, intr, dist, 5.0, faces)
+    np.testing.assert_array_equal(far, np.tile(k >= 7, 2))  # the columns beyond 20 px, and one ring more
+    cost, _, grad, counted = silhouette_term(pts, ext, intr, dist, 5.0, 1.0, held=~far)
+    assert counted == 2 * 3 and cost == pytest.approx(2 * 0.5 * (3.0**2 + 8.0**2 + 13.0**2), rel=1e-6)
+    assert not grad[far].any() and grad[~far].any()
+    # the four vertices beyond the reach are a fifth of the strip: below a patch of a quarter, the solve's own error
+    assert silhouette.PATCH == 0.01
+    monkeypatch.setattr(silhouette, "PATCH", 0.25)
+    assert not far_outside(pts, ext, intr, dist, 5.0, faces).any()
+    monkeypatch.setattr(silhouette, "PATCH", 0.2)
+    assert far_outside(pts, ext, intr, dist, 5.0, faces).sum() == 6
+    # the strip 10 px further in (its outermost column 18 px out): nothing taken for covered, however wide the rings
+    monkeypatch.setattr(silhouette, "RINGS", 50)
+    assert not far_outside(pts - [0.1, 0.0, 0.0], ext, intr, dist, 5.0, faces).any()
 
 
 def boundary_vertices(faces: np.ndarray) -> np.ndarray:
@@ -177,3 +221,63 @@ def test_the_plugin_reads_the_uv_stages_masks_and_goes_without_them(leaning_rim)
     # with the surface term off, a run without masks says only what it lacks
     bare = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50, surface=0.0, unfold=False))
     assert bare.report["refine"]["note"] == "no face masks from the uv stage: the silhouette term was left out"
+
+
+@pytest.fixture(scope="module")
+def fringe():
+    """The true mesh as the start, its top quarter (in every view's image) hidden under a fringe: no track
+    reaches it and the face masks stop below it; the occluder masks cover it."""
+    case = solve_case(views=6, rows=24, cols=20, noise_px=0.3, seed=3, size=256)
+    p = case.problem
+    w, h = p.image_size
+    cams = [to_camera(case.true_points, e) for e in case.true_extrinsic]
+    pixels = np.stack([c[:, :2] / c[:, 2:] @ k[:2, :2].T + k[:2, 2] for c, k in zip(cams, case.true_intrinsic)])
+    covered = [rasterize(c, p.faces, k, h, w) for c, k in zip(cams, case.true_intrinsic)]
+    masks, occluders, hidden = [], [], np.zeros(p.num_points, bool)
+    for i, r in enumerate(covered):
+        face = r.depth > 0
+        rows = np.nonzero(face.any(1))[0]
+        cut = rows[0] + 0.3 * (rows[-1] - rows[0])  # image row above which the hair covers the face
+        hair = np.zeros_like(face)
+        hair[: int(cut)] = True
+        masks.append(face & ~hair)
+        occluders.append(hair)
+        hidden |= pixels[i, :, 1] < cut
+    visible = p.visible & ~hidden[None]
+    problem = p.with_(mask=np.stack(masks).astype(np.float32), visible=visible)
+    return case, problem, np.stack(occluders).astype(np.float32), np.nonzero(hidden)[0]
+
+
+def test_a_forehead_under_a_fringe_stays_where_it_is(fringe, monkeypatch):
+    """With the occluder masks nothing pulls it; with the face masks alone, it is taken for covered."""
+    import vggtface.plugins.solve.silhouette as silhouette
+
+    case, problem, occluder, hidden = fringe
+    assert len(hidden) > 50
+    lap = laplacian_matrix(problem.faces, problem.num_points)
+
+    def refined(occ):
+        outline = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0], occ)
+        out, report = refine_points(
+            case.true_points, case.true_extrinsic, case.true_intrinsic, problem.tracks, problem.visible,
+            problem.faces, problem.template, problem.image_size, lap, lap @ case.true_points, 1e4, "cauchy", 2.0,
+            RefineSettings(silhouette=10.0, silhouette_margin=1.0, iterations=8), None, outline,
+        )
+        return np.linalg.norm(out[hidden] - case.true_points[hidden], axis=1).mean(), report
+
+    scale = np.linalg.norm(np.ptp(case.true_points, axis=0))
+    kept, report_kept = refined(occluder)
+    assert report_kept["silhouette_pairs_outside"]["before"] == 0 and report_kept["silhouette_vertices_covered"] == 0
+    assert kept < 0.005 * scale
+    covered, report_covered = refined(None)  # the face masks alone: the forehead lies far outside them
+    assert report_covered["silhouette_vertices_covered"] >= len(hidden)
+    assert covered < 0.005 * scale
+    monkeypatch.setattr(silhouette, "REACH", np.inf)  # without that: pulled down onto the skin
+    pulled, report_pulled = refined(None)
+    assert report_pulled["silhouette_pairs_outside"]["before"] > 100
+    assert report_pulled["silhouette_vertices_covered"] == 0
+    assert pulled > 0.05 * scale and pulled > 10 * max(kept, covered)
+    # the plugin reads the occluder from the uv stage
+    read = from_inputs(inputs_from_problem(problem.with_(occluder=occluder)))
+    np.testing.assert_array_equal(read.occluder, occluder)
+    assert from_inputs(inputs_from_problem(problem)).occluder is None
