@@ -47,6 +47,7 @@ from vggtface.synth.capture import load_capture, make_capture, write_capture
 from vggtface.synth.drift import DRIFT_LEVELS, write_drift_layout
 from vggtface.synth.families import FAMILIES as LAYOUT_LEVELS
 from vggtface.synth.families import write_layout
+from vggtface.synth.fringe import fringe
 from vggtface.synth.phone import GENERATOR as PHONE_GENERATOR
 from vggtface.synth.phone import PHONE_LEVELS, phone_cameras, phone_detail, write_phone_layout
 from vggtface.synth.problems import make_case
@@ -357,6 +358,32 @@ def _stale(cap_dir: Path, family: str, level: str) -> bool:
     return info.get("magnitudes") != _magnitudes(family, level)
 
 
+def fringe_layout(cap_dir: Path, share: float, occluder: bool) -> Path:
+    """A copy of the capture written in ``cap_dir`` with a fringe over the forehead in every view
+    (vggtface.synth.fringe: the face masks cut, the hair written to ``occluder/`` unless
+    ``occluder`` is false); rewritten when the capture changed. Returns the copy's folder."""
+    out = cap_dir.with_name(f"{cap_dir.name}-fringe{share:g}{'' if occluder else '-masks-only'}")
+    info = json.loads((cap_dir / "capture.json").read_text())
+    want = {**info, "fringe": {"share": share, "occluder": occluder}}
+    try:
+        if json.loads((out / "capture.json").read_text()) == want:
+            return out
+    except (OSError, ValueError):
+        pass
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.copytree(cap_dir, out)
+    rng = np.random.default_rng(7)
+    if occluder:
+        (out / "occluder").mkdir()
+    for path in sorted((out / "mask").glob("*.npy")):
+        face, hair = fringe(np.load(path), share, rng)
+        np.save(path, face)
+        if occluder:
+            np.save(out / "occluder" / path.name, hair)
+    (out / "capture.json").write_text(json.dumps(want, indent=2) + "\n")
+    return out
+
+
 def build_family_case(
     family: str,
     name: str,
@@ -366,12 +393,16 @@ def build_family_case(
     fusion: str = DEFAULT_PLUGINS["fusion"],
     tracks: dict | None = None,
     uv: dict | None = None,
+    fringe_share: float = 0.0,
+    occluder: bool = True,
 ):
     """A case of a layout family (vggtface.synth.families, vggtface.synth.drift): the capture is rendered, written in
     the official layout and read back through ``frames=folder``, ``uv=folder`` and
     ``geometry=npz`` (pixel centres at +0.5), exactly as a user imports the official scripts'
     outputs; ``uv``: params of that uv=folder (the bench's ``--set uv.NAME=VALUE``, e.g. the mask
-    method instead of the layout's masks). Returns what :func:`build_case` returns."""
+    method instead of the layout's masks); ``fringe_share`` > 0: the capture with a fringe over that share
+    of the face's height (:func:`fringe_layout`, its hair as occluder masks unless ``occluder`` is false).
+    Returns what :func:`build_case` returns."""
     level, views, shape = FAMILY_CASES[family][name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -398,6 +429,8 @@ def build_family_case(
             write_drift_layout(cap_dir, cap, level, seed, shape)
         else:
             write_layout(cap_dir, cap, family, level, seed, shape)
+    if fringe_share > 0:
+        cap_dir = fringe_layout(cap_dir, fringe_share, occluder)
     cfg = {
         "template": tpl_cfg,
         "frames": {"plugin": "folder", "input": str(cap_dir), "views": 0},
@@ -406,7 +439,7 @@ def build_family_case(
         "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
-    pipe = Pipeline(str(workdir / f"ws-{family}-{name}-{seed}"), cfg)
+    pipe = Pipeline(str(workdir / f"ws-{cap_dir.name}"), cfg)
     outcomes = pipe.run(["fusion"])
     inputs = {s: pipe.workspace.current(s) for s in STAGES["solve"].inputs}
 
@@ -420,6 +453,9 @@ def build_family_case(
     info: dict[str, Any] = {"upstream": {o.stage: round(o.seconds, 3) for o in outcomes}}
     if detail is not None:
         info["groups"] = {"detail": detail > DETAIL_MM}
+    if fringe_share > 0:  # the vertices no track reaches: under the fringe, and the rim no view sees
+        info["groups"] = {**info.get("groups", {}), "untracked": ~problem.visible.any(0)}
+        info.update(fringe=fringe_share, fringe_occluder=occluder)
     return problem, gt, np.asarray(tpl["faces"]), keep, info
 
 
@@ -759,6 +795,19 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         help="fusion plugin of the upstream (mean or min-reprojection; default: the pipeline's)",
     )
     ap.add_argument(
+        "--fringe",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="the layout families' captures with a fringe of hair over this share of the face's height in every "
+        "view (0.25: a quarter): the face masks cut, the hair given as occluder masks (default 0: none)",
+    )
+    ap.add_argument(
+        "--fringe-masks-only",
+        action="store_true",
+        help="with --fringe: no occluder masks, the face masks alone (as the official layout's mask/ gives them)",
+    )
+    ap.add_argument(
         "--set",
         dest="sets",
         action="append",
@@ -798,6 +847,14 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
     if problem_with_sets:
         print(problem_with_sets, file=sys.stderr)
         return 2
+    if not 0.0 <= args.fringe < 1.0 or (args.fringe_masks_only and not args.fringe):
+        print("--fringe takes the fringe's share of the face's height, in [0, 1) (e.g. 0.25), and "
+              "--fringe-masks-only needs it.", file=sys.stderr)
+        return 2
+    if args.fringe and ("classic" in families or args.quick):
+        print("--fringe cuts the masks of the layout families' captures: leave out --family classic and --quick.",
+              file=sys.stderr)
+        return 2
     reference_cases: dict[tuple[str, str], tuple] = {}
     if args.quick:
         solvers = list(args.solvers or ("none", "ceres-ba", "ceres-topba", "joint-lm"))
@@ -829,7 +886,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 if fam == "classic"
                 else (
                     lambda n, tr, fu=args.fusion, fam=fam: build_family_case(
-                        fam, n, workdir, template, args.seed, fu, tr, overrides.get("uv")
+                        fam, n, workdir, template, args.seed, fu, tr, overrides.get("uv"), args.fringe,
+                        not args.fringe_masks_only,
                     )
                 )
             )
