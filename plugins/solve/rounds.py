@@ -145,6 +145,10 @@ def _solve_rounds_once(
 
 DEPTH_LEFT_OUT = "no depth maps in the geometry artifact: the surface term was left out"
 MASKS_LEFT_OUT = "no face masks from the uv stage: the silhouette term was left out"
+COVERED = (
+    "{} vertices lie far outside the face masks in every view but one, taken for covered (hair or a hat that the "
+    "masks cut out): the silhouette term left them alone"
+)
 
 
 def _refined(
@@ -205,6 +209,9 @@ def _refined(
         if params.guard
         else []
     )
+    covered = entry.get("silhouette_vertices_covered", 0)
+    if covered:
+        left_out = "; ".join(([left_out] if left_out else []) + [COVERED.format(covered)])
     if left_out:
         entry["note"] = left_out
     if problems:

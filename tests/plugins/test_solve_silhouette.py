@@ -272,6 +272,12 @@ def test_a_forehead_under_a_fringe_stays_where_it_is(fringe, monkeypatch):
     covered, report_covered = refined(None)  # the face masks alone: the forehead lies far outside them
     assert report_covered["silhouette_vertices_covered"] >= len(hidden)
     assert covered < 0.005 * scale
+    # the plugin says what it took for covered without it
+    with_occluder = ceres_topba(problem.with_(occluder=occluder), CeresTopBAParams(min_inliers=50))
+    face_only = ceres_topba(problem, CeresTopBAParams(min_inliers=50))
+    assert "taken for covered" not in with_occluder.report["refine"].get("note", "")
+    n_covered = face_only.report["refine"]["silhouette_vertices_covered"]
+    assert n_covered > 50 and f"; {n_covered} vertices lie far outside" in face_only.report["refine"]["note"]
     monkeypatch.setattr(silhouette, "REACH", np.inf)  # without that: pulled down onto the skin
     pulled, report_pulled = refined(None)
     assert report_pulled["silhouette_pairs_outside"]["before"] > 100
