@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from vggtface.errors import UserError
-from vggtface.masks.choose import make_masks, view_stems
+from vggtface.masks.choose import make_masks, mask_availability, mask_resources, view_stems
 from vggtface.masks.facer_parser import availability, best_face_per_image, normalise_by_max
 from vggtface.masks.files import read_mask_folder
 from vggtface.masks.labels import CELEBM_LABELS, OCCLUDER_LABELS, keep_indices
@@ -117,6 +117,21 @@ def test_mask_none_and_files(tmp_path):
     np.testing.assert_allclose(m[0], 1.0)
     np.testing.assert_allclose(m[1], 0.25)
     assert [Path(p).name for p in a["mask_files"]] == ["a.png", "b.npy"]
+    # occluder masks beside them (mask=file only), named as the masks; their files enter the fingerprint
+    hair = tmp_path / "hair"
+    hair.mkdir()
+    np.save(hair / "a.npy", np.full((8, 8), 0.75, np.float32))
+    np.save(hair / "b.npy", np.zeros((8, 8), np.float32))
+    with_hair = MaskParams(mask="file", mask_path=str(folder), occluder_path=str(hair))
+    assert mask_availability(with_hair) is None and mask_resources(with_hair)["occluder_files"].startswith("sha256:")
+    _, occluder, a = make_masks(with_hair, imgs, ["x/a.jpg", "y/b.jpg"], 8, "cpu")
+    np.testing.assert_allclose(occluder[:, 0, 0], [0.75, 0.0])
+    assert [Path(p).name for p in a["occluder_files"]] == ["a.npy", "b.npy"]
+    assert mask_availability(MaskParams(mask="none", occluder_path=str(hair))) == (
+        "uv.occluder_path is read with uv.mask=file only (this run has uv.mask=none): leave it empty."
+    )
+    missing = with_hair.model_copy(update={"occluder_path": str(tmp_path / "x")})
+    assert "the occluder folder" in mask_availability(missing)
     # names that do not match: sorted order when the count fits, else an error naming the folder
     m, _ = read_mask_folder(folder, ["v0", "v1"], 8)
     np.testing.assert_allclose(m[:, 0, 0], [1.0, 0.25])

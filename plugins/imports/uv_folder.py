@@ -20,7 +20,14 @@ from pydantic import Field
 from vggtface.errors import UserError
 from vggtface.identity import folder_identity
 from vggtface.plugin import Inputs, Plugin, Result, WeightFile
-from vggtface.masks.choose import make_masks, mask_availability, mask_resources, mask_weights, view_stems
+from vggtface.masks.choose import (
+    make_masks,
+    mask_availability,
+    mask_resources,
+    mask_weights,
+    occluder_availability,
+    view_stems,
+)
 from vggtface.masks.files import match_files, read_mask_folder
 from vggtface.masks.params import MaskParams
 
@@ -53,6 +60,14 @@ def layout_folder(params: FolderUVParams, frames: object | None) -> Path:
     return path
 
 
+def occluder_folder(params: FolderUVParams, folder: Path) -> Path | None:
+    """The occluder masks of the layout's ``mask=file``: ``uv.occluder_path``, else the layout's
+    ``occluder/`` where it has one, else None."""
+    if params.occluder_path:
+        return Path(params.occluder_path).expanduser()
+    return folder / "occluder" if (folder / "occluder").is_dir() else None
+
+
 def read_uv_folder(folder: Path, stems: list[str]) -> tuple[np.ndarray, list[str]]:
     """UV maps [V,H,W,2] float32 in [0,1] from ``folder/<stem>_uv.npy``; errors name the file."""
     paths = match_files(folder, stems, exts=(".npy",), suffix="_uv")
@@ -83,7 +98,7 @@ class FolderUV(Plugin):
     name: ClassVar[str] = "folder"
     version: ClassVar[str] = "1"
     Params = FolderUVParams
-    location_params = ("path", "mask_path")  # the files enter the fingerprint by content (resources)
+    location_params = ("path", "mask_path", "occluder_path")  # the files enter the fingerprint by content (resources)
     summary: ClassVar[str] = "import UV maps + masks of the official VGGTFace preprocessed layout (uv/, mask/)"
     licence: ClassVar[str | None] = (
         "imported UV maps and masks keep the terms of the models that made them (the official scripts: "
@@ -98,7 +113,7 @@ class FolderUV(Plugin):
             )
         if params.mask != "file" or params.mask_path:
             return mask_availability(params)
-        return None
+        return occluder_availability(params)
 
     def weights(self, params: FolderUVParams) -> list[WeightFile]:
         return mask_weights(params)  # mask=facer only
@@ -110,8 +125,9 @@ class FolderUV(Plugin):
             out["uv_files"] = folder_identity(folder / "uv")
             if params.mask == "file" and not params.mask_path and (folder / "mask").is_dir():
                 out["mask_files"] = folder_identity(folder / "mask")
-                if (folder / "occluder").is_dir():
-                    out["occluder_files"] = folder_identity(folder / "occluder")
+                occ = occluder_folder(params, folder)
+                if occ is not None:
+                    out["occluder_files"] = folder_identity(occ)
         if params.mask != "file" or params.mask_path:
             out.update(mask_resources(params))
         return out
@@ -137,10 +153,9 @@ class FolderUV(Plugin):
                 )
             mask, used = read_mask_folder(folder / "mask", stems, size, normalise=True)
             attrs.update({"mask": "file", "mask_files": used})
-            occluder = None
-            if (folder / "occluder").is_dir():
-                occluder, used = read_mask_folder(folder / "occluder", stems, size)
-                attrs["occluder_files"] = used
+            occluder, occ = None, occluder_folder(params, folder)
+            if occ is not None:
+                occluder, attrs["occluder_files"] = read_mask_folder(occ, stems, size)
         else:
             if frames is None and params.mask in ("facer", "ellipse"):
                 raise UserError(f"uv=folder with uv.mask={params.mask} needs the frames stage.")

@@ -221,6 +221,17 @@ def test_uv_folder_reads_an_occluder_folder_where_the_layout_has_one(tmp_path):
     np.save(tmp_path / "pre" / "occluder" / "a.npy", np.full((32, 32), 0.25, np.float32))
     assert p.resources(p.Params(path=str(tmp_path / "pre")))["occluder_files"] != with_path["occluder_files"]
     assert FolderFrames().resources(FolderFrames.Params(input=str(tmp_path / "pre")))["occluder"] != before["occluder"]
+    # uv.occluder_path takes the place of the layout's occluder/
+    other = tmp_path / "hair"
+    other.mkdir()
+    for n in "abc":
+        np.save(other / f"{n}.npy", np.full((32, 32), 0.125, np.float32))
+    res2 = p.run({"frames": frames}, p.Params(occluder_path=str(other)))
+    np.testing.assert_allclose(res2.arrays["occluder"], 0.125)
+    assert p.resources(p.Params(path=str(tmp_path / "pre"), occluder_path=str(other)))["occluder_files"] != (
+        p.resources(p.Params(path=str(tmp_path / "pre")))["occluder_files"]
+    )
+    assert "does not exist" in p.availability(p.Params(occluder_path=str(tmp_path / "nowhere")))
     # an occluder outside [0, 1] breaks the uv stage's contract
     bad = Result(arrays={**res.arrays, "occluder": res.arrays["occluder"] + 2.0})
     with pytest.raises(UserError, match="'occluder' must lie in"):

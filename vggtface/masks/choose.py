@@ -84,6 +84,16 @@ def mask_availability(params: MaskParams) -> str | None:
         return "uv.mask=file needs uv.mask_path, the folder of masks."
     if params.mask == "file" and not Path(params.mask_path).expanduser().is_dir():
         return f"the mask folder {params.mask_path} does not exist: set uv.mask_path to a folder of masks."
+    return occluder_availability(params)
+
+
+def occluder_availability(params: MaskParams) -> str | None:
+    """Why ``occluder_path`` cannot be read (it needs ``mask=file`` and an existing folder), or None."""
+    if params.occluder_path and params.mask != "file":
+        return f"uv.occluder_path is read with uv.mask=file only (this run has uv.mask={params.mask}): leave it empty."
+    if params.occluder_path and not Path(params.occluder_path).expanduser().is_dir():
+        return (f"the occluder folder {params.occluder_path} does not exist: set uv.occluder_path to a folder of "
+                "occluder masks, or leave it empty.")
     return None
 
 
@@ -97,7 +107,11 @@ def mask_resources(params: MaskParams) -> dict[str, str]:
         return {"facer_detector": quick_identity(det), "facer_parser": quick_identity(par)}
     if params.mask == "file":
         folder = Path(params.mask_path).expanduser()
-        return {"mask_files": folder_identity(folder) if folder.is_dir() else "missing"}
+        out = {"mask_files": folder_identity(folder) if folder.is_dir() else "missing"}
+        if params.occluder_path:
+            occ = Path(params.occluder_path).expanduser()
+            out["occluder_files"] = folder_identity(occ) if occ.is_dir() else "missing"
+        return out
     return {}
 
 
@@ -120,8 +134,13 @@ def make_masks(
         if not params.mask_path:
             raise UserError("uv.mask=file needs uv.mask_path, the folder of masks.")
 
-        masks, used = read_mask_folder(Path(params.mask_path).expanduser(), view_stems(sources, v), size)
-        return masks, None, {"mask": "file", "mask_files": used}
+        stems = view_stems(sources, v)
+        masks, used = read_mask_folder(Path(params.mask_path).expanduser(), stems, size)
+        attrs = {"mask": "file", "mask_files": used}
+        occluder = None
+        if params.occluder_path:
+            occluder, attrs["occluder_files"] = read_mask_folder(Path(params.occluder_path).expanduser(), stems, size)
+        return masks, occluder, attrs
 
     device = pick_device(device)
     files = weight_files(params.facer_detector_weights, params.facer_parser_weights)

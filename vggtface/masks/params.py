@@ -23,6 +23,11 @@ class MaskParams(Params):
         description="mask=file: folder of masks (<stem>.npy float, or <stem>.png 8/16-bit), matched to the views "
         "by file stem, else in sorted order",
     )
+    occluder_path: str = Field(
+        default="",
+        description="mask=file: folder of occluder masks in [0,1] named as the masks (what may hide the face: hair, "
+        "a hat, glasses; the solve's silhouette counts them as inside the face); empty: none",
+    )
     facer_detector_weights: str = Field(
         default="", description="mask=facer: local RetinaFace mobilenet weights (default: pyfacer's torch-hub cache)"
     )
