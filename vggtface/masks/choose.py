@@ -119,7 +119,8 @@ def make_masks(
     params: MaskParams, images: np.ndarray, sources: Sequence[Any], size: int, device: str
 ) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """Face masks [V,size,size] float32 in [0,1] for crops ``images`` u8 [V,S,S,3], the occluder masks
-    (same shape; what may hide the face: ``mask=facer`` only, else None) and attrs describing them."""
+    (same shape; what may hide the face: ``mask=facer``, or ``mask=file`` with ``occluder_path``; else None)
+    and attrs describing them."""
     v = images.shape[0]
     warning = fallback_warning(params)
     method = FALLBACK if warning else params.mask
