@@ -324,3 +324,15 @@ def test_batch_reads_a_bom_manifest_dedupes_takes_the_capture_template_and_align
     ws = Workspace(str(root / LONG_NAME))
     assert ws.current("template").attrs["plugin"] == "procedural"  # the capture's template, as `vggtface run` takes it
     assert ws.current("mesh") is not None
+
+
+def test_an_occluder_folder_that_does_not_exist_or_has_no_use_is_refused_before_any_stage(cap, tmp_path):
+    (tmp_path / "pre" / "uv").mkdir(parents=True)
+    layout = ["--set", "geometry=oracle", "--set", "uv=folder", "--set", f"uv.path={tmp_path / 'pre'}"]
+    missing = tmp_path / "hair"
+    refused(cli("run", cap, "-w", tmp_path / "ws", *layout, "--set", f"uv.occluder_path={missing}", "--until", "uv"),
+            f"the occluder folder {missing} does not exist", "uv.occluder_path")
+    missing.mkdir()
+    refused(cli("run", cap, "-w", tmp_path / "ws", *layout, "--set", f"uv.occluder_path={missing}",
+                "--set", "uv.mask=none", "--until", "uv"), "uv.occluder_path is read with uv.mask=file only")
+    assert not (tmp_path / "ws" / "frames").exists()  # refused before any stage ran
