@@ -152,3 +152,8 @@ def test_export_writes_the_occluder_masks_where_the_uv_stage_made_them(tmp_path)
     assert {f"uv/occluder_{i:02d}.png" for i in range(V)} <= rel
     occ = _png(out / "uv/occluder_01.png")
     assert occ[0, 0].tolist() == [255] * 3 and occ[-1, -1].tolist() == [0, 0, 0]
+    from vggtface.report import stage_summary
+
+    assert stage_summary("uv", w.current("uv")) == f"{V} UV maps at {HU} x {HU}, with occluder masks"
+    _put(w, "uv", "u0", {"uv": d["uv"], "mask": d["mask"]}, inputs={"frames": "f0"})
+    assert stage_summary("uv", w.current("uv")) == f"{V} UV maps at {HU} x {HU}"

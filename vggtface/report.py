@@ -70,7 +70,7 @@ def stage_summary(stage: str, art: "Artifact") -> str:
             return f"{v} depth maps at {w} x {h}"
         if stage == "uv":
             v, h, w = art.shape("mask")
-            return f"{v} UV maps at {w} x {h}"
+            return f"{v} UV maps at {w} x {h}" + (", with occluder masks" if "occluder" in art else "")
         if stage == "tracks":
             vis = art["visible"]
             return f"{int(vis.sum())} visible tracks ({100 * vis.mean():.0f} % of views x vertices)"
