@@ -28,7 +28,8 @@ class SolveProblem:
     visible candidate (``fusion=min-reprojection``), so the start check has nothing to do;
     depth, depth_conf [V,h,w] the backbone's; mask [V,hu,wu] in [0,1] the uv stage's face masks
     (None when not known); occluder [V,hu,wu] in [0,1] its masks of what may hide the face (None
-    when it gave none).
+    when it gave none); mask_method: how the uv stage made its masks (``facer``, ``file``,
+    ``ellipse``, ``none``; None when it does not say).
     """
 
     tracks: np.ndarray
@@ -46,6 +47,7 @@ class SolveProblem:
     depth_conf: np.ndarray | None = None
     mask: np.ndarray | None = None
     occluder: np.ndarray | None = None
+    mask_method: str | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -111,6 +113,7 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         depth_conf=ge["depth_conf"] if "depth_conf" in ge else None,
         mask=uv["mask"] if uv is not None and "mask" in uv else None,
         occluder=uv["occluder"] if uv is not None and "occluder" in uv else None,
+        mask_method=(getattr(uv, "attrs", None) or {}).get("mask") if uv is not None else None,
     )
 
 

@@ -145,6 +145,13 @@ def _solve_rounds_once(
 
 DEPTH_LEFT_OUT = "no depth maps in the geometry artifact: the surface term was left out"
 MASKS_LEFT_OUT = "no face masks from the uv stage: the silhouette term was left out"
+ROUGH_MASKS = ("ellipse",)
+"""Mask methods whose masks are no outline of the face (an ellipse around the detected face): the
+silhouette term would pull the mesh into their shape (bench README, fourteenth round)."""
+ROUGH_LEFT_OUT = (
+    "the uv stage's masks are ellipses around the detected face (uv.mask={}), not its outline: the silhouette "
+    "term was left out"
+)
 COVERED = (
     "{} vertices lie far outside the face masks in every view but one, taken for covered (hair or a hat that the "
     "masks cut out): the silhouette term left them alone"
@@ -162,13 +169,15 @@ def _refined(
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
     outline = None
-    if settings.silhouette > 0 and problem.mask is not None:
+    rough = problem.mask_method in ROUGH_MASKS
+    if settings.silhouette > 0 and problem.mask is not None and not rough:
         h, w = problem.image_size[1], problem.image_size[0]
         occluder = None if problem.occluder is None else np.asarray(problem.occluder)
         outline = outline_distance(np.asarray(problem.mask), h, w, occluder)
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
-        + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and outline is None else [])
+        + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and problem.mask is None else [])
+        + ([ROUGH_LEFT_OUT.format(problem.mask_method)] if settings.silhouette > 0 and rough else [])
     )
     obj = solution.objective
     lap, target, mu = obj.lap, obj.target, obj.mu

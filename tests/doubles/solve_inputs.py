@@ -41,5 +41,5 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
         uv = {"mask": np.asarray(problem.mask, np.float32)}
         if problem.occluder is not None:
             uv["occluder"] = np.asarray(problem.occluder, np.float32)
-        inputs["uv"] = ArtifactDouble(uv)
+        inputs["uv"] = ArtifactDouble(uv, {"mask": problem.mask_method} if problem.mask_method else None)
     return inputs

@@ -218,6 +218,13 @@ def test_the_plugin_reads_the_uv_stages_masks_and_goes_without_them(leaning_rim)
         "refine"
     ].get("note", "")
     assert not with_masks.report.get("warnings")
+    # masks that are ellipses around the face (uv.mask=ellipse) are no outline: the term stays out, and says so
+    ellipses = problem.with_(mask_method="ellipse")
+    assert from_inputs(inputs_from_problem(ellipses)).mask_method == "ellipse"
+    rough = ceres_topba(ellipses, CeresTopBAParams(min_inliers=50))
+    assert rough.report["refine"]["silhouette"] == 0.0 and "uv.mask=ellipse" in rough.report["refine"]["note"]
+    assert "no face masks" not in rough.report["refine"]["note"]
+    np.testing.assert_allclose(rough.points, without.points)
     # with the surface term off, a run without masks says only what it lacks
     bare = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50, surface=0.0, unfold=False))
     assert bare.report["refine"]["note"] == "no face masks from the uv stage: the silhouette term was left out"
