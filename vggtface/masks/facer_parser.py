@@ -128,11 +128,11 @@ def best_face_per_image(image_ids: np.ndarray, scores: np.ndarray, n_images: int
     return best
 
 
-def kept_probability(logits: Any, label_names: Sequence[str], kept: frozenset[str] = KEEP_LABELS) -> Any:
-    """Sum of the softmax probabilities of the ``kept`` classes (default: the face's): logits [F,C,H,W] -> [F,H,W]
-    (torch)."""
+def kept_probabilities(logits: Any, label_names: Sequence[str], *kept_sets: frozenset[str]) -> list[Any]:
+    """For each set of classes (default: the face's), the sum of their softmax probabilities: logits
+    [F,C,H,W] -> one [F,H,W] per set (torch); the softmax is taken once."""
     probs = logits.float().softmax(dim=1)
-    return probs[:, keep_indices(label_names, kept)].sum(dim=1)
+    return [probs[:, keep_indices(label_names, kept)].sum(dim=1) for kept in (kept_sets or (KEEP_LABELS,))]
 
 
 def normalise_by_max(mask: np.ndarray) -> np.ndarray:
@@ -196,8 +196,7 @@ class FacerMasker:
                 kw = {"bbox_scale_factor": self.bbox_scale} if self._scale_kw else {}
                 parsed = self.parser(x, one, **kw)
                 logits, names = parsed["seg"]["logits"], parsed["seg"]["label_names"]
-                prob = kept_probability(logits, names).cpu().numpy()
-                cover = kept_probability(logits, names, OCCLUDER_LABELS).cpu().numpy()
+                prob, cover = (t.cpu().numpy() for t in kept_probabilities(logits, names, KEEP_LABELS, OCCLUDER_LABELS))
                 img_ids = one["image_ids"].cpu().numpy().astype(int)
             for p, c, i in zip(prob, cover, img_ids):
                 out[start + i] = normalise_by_max(p)
