@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from vggtface.geometry import project_views
+
 from .laplacian import adjacency
 from .surface import bilinear_cell
 
@@ -93,19 +95,14 @@ def _bilinear(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def _excess(points, extrinsic, intrinsic, distance, margin):
-    """h_ij [V,N] with each vertex's worst view set to 0, and what its rows need (module doc)."""
-    rot = extrinsic[:, :, :3]
-    cam = np.matmul(points[None], np.transpose(rot, (0, 2, 1))) + extrinsic[:, None, :, 3]  # [V,N,3]
-    front = cam[..., 2] > 1e-12
-    z = np.where(front, cam[..., 2], 1.0)
-    xy = cam[..., :2] / z[..., None]
-    px = intrinsic[:, None, :2, :2] @ xy[..., None]
-    px = px[..., 0] + intrinsic[:, None, :2, 2]
+    """(h_ij [V,N] with each vertex's worst view set to 0, the distance maps' gradients [V,N,2] at the
+    projections; module doc)."""
+    px, depth = project_views(points, intrinsic, extrinsic)
     value, grad_px = _bilinear(distance, px)
-    excess = np.where(front, np.maximum(value - margin, 0.0), 0.0)
+    excess = np.where(depth > 1e-12, np.maximum(value - margin, 0.0), 0.0)
     if len(excess) > 1:  # each vertex's worst view is left out
         np.put_along_axis(excess, np.argmax(excess, axis=0)[None], 0.0, axis=0)
-    return excess, rot, z, xy, grad_px
+    return excess, grad_px
 
 
 def far_outside(
@@ -149,7 +146,7 @@ def silhouette_term(
     counted with h_ij > 0) of points [N,3] (module doc); ``distance`` [V,h,w] from
     :func:`outline_distance`, cameras OpenCV camera-from-world, pixels at h x w; ``held`` bool [N]:
     the vertices the term holds (None: all)."""
-    excess, rot, z, xy, grad_px = _excess(points, extrinsic, intrinsic, distance, margin)
+    excess, grad_px = _excess(points, extrinsic, intrinsic, distance, margin)
     if held is not None:
         excess = np.where(held[None], excess, 0.0)
     counted = excess > 0
@@ -161,13 +158,15 @@ def silhouette_term(
     grad = np.zeros((n, 3))
     view, vertex = np.nonzero(counted)
     if len(view):
-        zz = z[view, vertex]
+        rot = extrinsic[view, :, :3]
+        cam = np.einsum("mij,mj->mi", rot, points[vertex]) + extrinsic[view, :, 3]  # the counted pairs only
+        zz = cam[:, 2]
         k = intrinsic[view, :2, :2]
         # d px / d cam = K2 [1/z, 0, -x/z; 0, 1/z, -y/z], then d cam / d p = R
         d_xy = np.zeros((len(view), 2, 3))
         d_xy[:, 0, 0] = d_xy[:, 1, 1] = 1.0 / zz
-        d_xy[:, :, 2] = -xy[view, vertex] / zz[:, None]
-        jac = np.einsum("ma,mab,mbc,mcd->md", grad_px[view, vertex], k, d_xy, rot[view])  # [M,3]
+        d_xy[:, :, 2] = -cam[:, :2] / (zz * zz)[:, None]
+        jac = np.einsum("ma,mab,mbc,mcd->md", grad_px[view, vertex], k, d_xy, rot)  # [M,3]
         h = excess[view, vertex]
         np.add.at(blocks, vertex, weight * jac[:, :, None] * jac[:, None, :])
         np.add.at(grad, vertex, (weight * h)[:, None] * jac)
