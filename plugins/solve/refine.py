@@ -259,7 +259,12 @@ def refine_points(
     outline_on = settings.silhouette > 0 and outline is not None
 
     # the patches the solve's points put far outside are taken for covered (silhouette.py)
-    held = ~far_outside(p, extrinsic, intrinsic, outline, settings.silhouette_margin, faces) if outline_on else None
+    covered = (
+        far_outside(p, extrinsic, intrinsic, outline, settings.silhouette_margin, faces)
+        if outline_on
+        else np.zeros(n, bool)
+    )
+    held = ~covered if covered.any() else None  # None: the term holds every vertex
 
     def silhouette(q: np.ndarray, jacobians: bool = True):
         if not outline_on:
@@ -425,7 +430,7 @@ def refine_points(
         "silhouette": settings.silhouette if outline_on else 0.0,
         "silhouette_margin": settings.silhouette_margin,
         "silhouette_pairs_outside": {"before": outside_before, "after": outside_after},
-        "silhouette_vertices_covered": int((~held).sum()) if held is not None else 0,
+        "silhouette_vertices_covered": int(covered.sum()),
         "tangent_weight": t,
         "iterations": len(history),
         "termination": termination,
