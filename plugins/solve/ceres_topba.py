@@ -144,8 +144,7 @@ class LaplacianBlocks:
         self.bundle = bundle
         self.own = np.array(points, dtype=np.float64, copy=True)  # blocks of vertices outside the BA
         root = np.sqrt(obj.mu)
-        in_ba = bundle.in_ba
-        blocks = [bundle.point_block(j) if in_ba[j] else self.own[j] for j in range(len(points))]
+        blocks = [b if b is not None else self.own[j] for j, b in enumerate(bundle.point_blocks())]
         self.costs = []
         eye = np.eye(3)
         target = root * obj.target

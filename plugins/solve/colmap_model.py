@@ -35,19 +35,26 @@ class CeresBundle:
     active: np.ndarray  # [V] views in the problem
     focal0: np.ndarray  # [V] backbone focal (prior mean)
     keep_alive: list = field(default_factory=list)
+    _blocks: list | None = None
 
     @property
     def in_ba(self) -> np.ndarray:
         return self.point_ids >= 0
 
-    def point_block(self, j: int) -> np.ndarray:
-        return self.rec.points3D[int(self.point_ids[j])].xyz
+    def point_blocks(self) -> list:
+        """Each vertex's parameter block [3] (a view of its point3D.xyz), None outside the BA; looked up once."""
+        if self._blocks is None:
+            points = self.rec.points3D
+            self._blocks = [points[i].xyz if i >= 0 else None for i in self.point_ids.tolist()]
+        return self._blocks
 
     def points(self, fallback: np.ndarray) -> np.ndarray:
         """Solved points [N,3]; vertices outside the BA keep ``fallback``."""
         out = np.array(fallback, dtype=np.float64, copy=True)
-        for j in np.flatnonzero(self.in_ba):
-            out[j] = self.rec.points3D[int(self.point_ids[j])].xyz
+        blocks = self.point_blocks()
+        index = np.flatnonzero(self.in_ba)
+        if len(index):
+            out[index] = np.stack([blocks[j] for j in index.tolist()])
         return out
 
     def cameras(self, extrinsic0: np.ndarray, intrinsic0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -60,13 +61,51 @@ def solve_rounds(
     backend: Backend,
     extra_report: dict | None = None,
     refine: RefineSettings | None = None,
+    outline: Callable[[], np.ndarray | None] | None = None,
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
-    ``refine``: the points refinement after the last round (refine.py), inside the guard."""
+    ``refine``: the points refinement after the last round (refine.py), inside the guard;
+    ``outline``: the masks' outline distance already under way (:func:`_outline_meanwhile`), if any."""
+    if outline is None:
+        outline = _outline_meanwhile(problem, refine)
     return guarded_solve(
-        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine)
+        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, outline)
     )
+
+
+def _outline_meanwhile(problem: SolveProblem, refine: RefineSettings | None) -> Callable[[], np.ndarray | None]:
+    """A call that returns the outline distance of the problem's face masks (silhouette.py), or None
+    where the refinement takes no silhouette term. The distance depends on the masks alone, so it is
+    computed on a worker thread while the solve runs (OpenCV releases the GIL: on two cores it
+    costs the solve no time); the call waits for it."""
+    if (
+        refine is None
+        or not refine.active
+        or refine.silhouette <= 0
+        or problem.mask is None
+        or problem.mask_method in ROUGH_MASKS
+    ):
+        return lambda: None
+    h, w = problem.image_size[1], problem.image_size[0]
+    occluder = None if problem.occluder is None else np.asarray(problem.occluder)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="vggtface-outline")
+    future = pool.submit(_outline_one_thread, np.asarray(problem.mask), h, w, occluder)
+    pool.shutdown(wait=False)
+    return future.result
+
+
+def _outline_one_thread(masks: np.ndarray, h: int, w: int, occluder: np.ndarray | None) -> np.ndarray:
+    """``outline_distance`` with OpenCV on one thread (restored after): beside the solve, its own
+    thread pool would only take the solve's core."""
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return outline_distance(masks, h, w, occluder)
+    finally:
+        cv2.setNumThreads(threads)
 
 
 def _solve_rounds_once(
@@ -76,6 +115,7 @@ def _solve_rounds_once(
     backend: Backend,
     extra_report: dict | None,
     refine: RefineSettings | None = None,
+    outline: Callable[[], np.ndarray | None] | None = None,
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -139,7 +179,7 @@ def _solve_rounds_once(
     )
     solution = Solution(pts, ext, intr, obj.used.copy(), report, obj)
     if refine is not None and refine.active:
-        return _refined(problem, params, solution, refine, t0)
+        return _refined(problem, params, solution, refine, t0, outline or _outline_meanwhile(problem, refine))
     return solution
 
 
@@ -159,21 +199,23 @@ COVERED = (
 
 
 def _refined(
-    problem: SolveProblem, params: BundleParams, solution: Solution, settings: RefineSettings, t0: float
+    problem: SolveProblem,
+    params: BundleParams,
+    solution: Solution,
+    settings: RefineSettings,
+    t0: float,
+    outline_distances: Callable[[], np.ndarray | None],
 ) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
-    report's ``refine`` entry either way, and a warning when the guard kept the solve's points."""
+    report's ``refine`` entry either way, and a warning when the guard kept the solve's points;
+    ``outline_distances`` gives the masks' outline distance (:func:`_outline_meanwhile`)."""
     maps = None
     if settings.surface > 0 and problem.depth is not None:
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
-    outline = None
     rough = problem.mask_method in ROUGH_MASKS
-    if settings.silhouette > 0 and problem.mask is not None and not rough:
-        h, w = problem.image_size[1], problem.image_size[0]
-        occluder = None if problem.occluder is None else np.asarray(problem.occluder)
-        outline = outline_distance(np.asarray(problem.mask), h, w, occluder)
+    outline = outline_distances()
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
         + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and problem.mask is None else [])
@@ -252,6 +294,21 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
     """``solve_rounds`` on the TopBA objective of ``params`` (the report records lam, laplacian and
     weights), from the checked start (start.py) when ``params.start_check``; shared by every
     solver of that objective."""
+    refine = RefineSettings(
+        params.surface,
+        params.surface_scale,
+        params.surface_degree,
+        params.tangent_weight,
+        params.refine_iterations,
+        params.surface_adaptive,
+        params.unfold,
+        params.unfold_angle,
+        params.surface_shift,
+        params.surface_pairs == "facing",
+        params.silhouette,
+        params.silhouette_margin,
+    )
+    outline = _outline_meanwhile(problem, refine)  # from the masks alone, while the start is checked and solved
     moved = 0
     if params.start_check:
         problem, moved = checked_start(problem)
@@ -266,18 +323,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             "weights": params.weights,
             "start_moved_to_candidate": moved,
         },
-        refine=RefineSettings(
-            params.surface,
-            params.surface_scale,
-            params.surface_degree,
-            params.tangent_weight,
-            params.refine_iterations,
-            params.surface_adaptive,
-            params.unfold,
-            params.unfold_angle,
-            params.surface_shift,
-            params.surface_pairs == "facing",
-            params.silhouette,
-            params.silhouette_margin,
-        ),
+        refine=refine,
+        outline=outline,
     )
