@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+import threading
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
-from .threads import blas_threads
+from .threads import Meanwhile, blas_threads, meanwhile
 from .unfold import unfold
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
@@ -61,24 +61,26 @@ def solve_rounds(
     backend: Backend,
     extra_report: dict | None = None,
     refine: RefineSettings | None = None,
-    outline: Callable[[], np.ndarray | None] | None = None,
+    outline: Meanwhile | None = None,
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
     ``refine``: the points refinement after the last round (refine.py), inside the guard;
-    ``outline``: the masks' outline distance already under way (:func:`_outline_meanwhile`), if any."""
+    ``outline``: the masks' outline distance as work beside the solve (:func:`_outline_work`; made here
+    when not given)."""
     if outline is None:
-        outline = _outline_meanwhile(problem, refine)
-    return guarded_solve(
-        problem, params, lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, outline)
-    )
+        outline = _outline_work(problem, refine)
+    with meanwhile(outline):
+        return guarded_solve(
+            problem,
+            params,
+            lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, outline),
+        )
 
 
-def _outline_meanwhile(problem: SolveProblem, refine: RefineSettings | None) -> Callable[[], np.ndarray | None]:
-    """A call that returns the outline distance of the problem's face masks (silhouette.py), or None
-    where the refinement takes no silhouette term. The distance depends on the masks alone, so it is
-    computed on a worker thread while the solve runs (OpenCV releases the GIL: on two cores it
-    costs the solve no time); the call waits for it."""
+def _outline_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhile | None:
+    """The outline distance of the problem's face masks (silhouette.py) as work beside the solve
+    (threads.py: it depends on the masks alone), or None where the refinement takes no silhouette term."""
     if (
         refine is None
         or not refine.active
@@ -86,18 +88,17 @@ def _outline_meanwhile(problem: SolveProblem, refine: RefineSettings | None) -> 
         or problem.mask is None
         or problem.mask_method in ROUGH_MASKS
     ):
-        return lambda: None
+        return None
     h, w = problem.image_size[1], problem.image_size[0]
     occluder = None if problem.occluder is None else np.asarray(problem.occluder)
-    pool = ThreadPoolExecutor(1, thread_name_prefix="vggtface-outline")
-    future = pool.submit(_outline_one_thread, np.asarray(problem.mask), h, w, occluder)
-    pool.shutdown(wait=False)
-    return future.result
+    return Meanwhile(_outline_beside, np.asarray(problem.mask), h, w, occluder)
 
 
-def _outline_one_thread(masks: np.ndarray, h: int, w: int, occluder: np.ndarray | None) -> np.ndarray:
-    """``outline_distance`` with OpenCV on one thread (restored after): beside the solve, its own
-    thread pool would only take the solve's core."""
+def _outline_beside(masks: np.ndarray, h: int, w: int, occluder: np.ndarray | None) -> np.ndarray:
+    """``outline_distance``; on a worker thread with OpenCV on one thread (restored after): beside the
+    solve, its own thread pool would only take the solve's core."""
+    if threading.current_thread() is threading.main_thread():
+        return outline_distance(masks, h, w, occluder)
     import cv2
 
     threads = cv2.getNumThreads()
@@ -115,7 +116,7 @@ def _solve_rounds_once(
     backend: Backend,
     extra_report: dict | None,
     refine: RefineSettings | None = None,
-    outline: Callable[[], np.ndarray | None] | None = None,
+    outline: Meanwhile | None = None,
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -179,7 +180,7 @@ def _solve_rounds_once(
     )
     solution = Solution(pts, ext, intr, obj.used.copy(), report, obj)
     if refine is not None and refine.active:
-        return _refined(problem, params, solution, refine, t0, outline or _outline_meanwhile(problem, refine))
+        return _refined(problem, params, solution, refine, t0, outline)
     return solution
 
 
@@ -204,18 +205,18 @@ def _refined(
     solution: Solution,
     settings: RefineSettings,
     t0: float,
-    outline_distances: Callable[[], np.ndarray | None],
+    outline_work: Meanwhile | None,
 ) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points;
-    ``outline_distances`` gives the masks' outline distance (:func:`_outline_meanwhile`)."""
+    ``outline_work`` gives the masks' outline distance (:func:`_outline_work`; None: no silhouette term)."""
     maps = None
     if settings.surface > 0 and problem.depth is not None:
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
     rough = problem.mask_method in ROUGH_MASKS
-    outline = outline_distances()
+    outline = outline_work.result() if outline_work is not None else None
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
         + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and problem.mask is None else [])
@@ -308,7 +309,7 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params.silhouette,
         params.silhouette_margin,
     )
-    outline = _outline_meanwhile(problem, refine)  # from the masks alone, while the start is checked and solved
+    outline = _outline_work(problem, refine)  # from the masks alone: beside the solve (threads.py)
     moved = 0
     if params.start_check:
         problem, moved = checked_start(problem)

@@ -297,26 +297,28 @@ def test_a_forehead_under_a_fringe_stays_where_it_is(fringe, monkeypatch):
 
 
 def test_the_outline_computed_beside_the_solve_is_the_masks_own_and_leaves_opencv_as_it_was(leaning_rim):
-    """The solve takes the outline distance from a worker thread (rounds.py): the array computed in line, to
-    float32 rounding (OpenCV splits its work otherwise off the main thread), None where no term is taken, and
-    OpenCV's thread count restored afterwards."""
+    """The solve takes the outline distance from a worker thread (rounds.py, threads.py): the array computed in
+    line, to float32 rounding (OpenCV splits its work otherwise off the main thread), None where no term is
+    taken, and OpenCV's thread count restored afterwards."""
     import cv2
 
-    from vggtface.plugins.solve.rounds import _outline_meanwhile
+    from vggtface.plugins.solve.rounds import _outline_work
 
     _case, problem, _rim, _leaning = leaning_rim
     settings = RefineSettings(silhouette=10.0)
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:
-        got = _outline_meanwhile(problem, settings)()
+        work = _outline_work(problem, settings)
+        work.start()
+        got = work.result()
         assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)
     expected = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0])
     assert got.dtype == np.float32 and got.shape == expected.shape and expected.max() > 10.0
     np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
-    assert _outline_meanwhile(problem, RefineSettings(silhouette=0.0))() is None
-    assert _outline_meanwhile(problem.with_(mask=None), settings)() is None
-    assert _outline_meanwhile(problem.with_(mask_method="ellipse"), settings)() is None
-    assert _outline_meanwhile(problem, None)() is None
+    assert _outline_work(problem, RefineSettings(silhouette=0.0)) is None
+    assert _outline_work(problem.with_(mask=None), settings) is None
+    assert _outline_work(problem.with_(mask_method="ellipse"), settings) is None
+    assert _outline_work(problem, None) is None
