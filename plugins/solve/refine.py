@@ -48,7 +48,7 @@ from vggtface.geometry import project_views, vertex_normals
 from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
-from .silhouette import far_outside, silhouette_term
+from .silhouette import excesses, far_outside, silhouette_term
 from .surface import SurfaceMaps, linearise, relative_scales, scale_offsets, surface_cost
 from .tangential import (
     apply_weights,
@@ -110,12 +110,12 @@ def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacob
     w = np.where(used & np.isfinite(s), robust_weight(np.where(np.isfinite(s), s, 0.0), loss, scale), 0.0)
     # vertex-major [N,V,...] so that the blocks are one batched product over the 2V rows of a vertex
     zt, uvt, ft = z.T, np.transpose(uv, (1, 0, 2)), f.T
-    a = np.zeros(zt.shape + (2, 3))
-    a[..., 0, 0] = a[..., 1, 1] = ft / zt
-    a[..., 0, 2] = -ft * uvt[..., 0] / zt
-    a[..., 1, 2] = -ft * uvt[..., 1] / zt
+    # d px / d p = [f/z, 0, -f u/z; 0, f/z, -f v/z] R: each row f/z R_a - f u_a/z R_z, for every view at once
+    scale_xy = (ft / zt)[..., None, None]  # [N,V,1,1]
+    scale_z = (-ft[..., None] * uvt / zt[..., None])[..., None]  # [N,V,2,1]
+    jac = scale_xy * rot[None, :, :2, :] + scale_z * rot[None, :, 2:3, :]  # [N,V,2,3]
     n, v = zt.shape
-    jac = np.matmul(a, rot[None]).reshape(n, 2 * v, 3)  # [N,2V,3]
+    jac = jac.reshape(n, 2 * v, 3)  # [N,2V,3]
     wjac = jac * np.repeat(w.T, 2, axis=1)[..., None]
     blocks = np.matmul(np.transpose(wjac, (0, 2, 1)), jac)
     grad = np.matmul(np.transpose(wjac, (0, 2, 1)), np.transpose(res, (1, 0, 2)).reshape(n, 2 * v, 1))[..., 0]
@@ -258,9 +258,16 @@ def refine_points(
     surface_on = settings.surface > 0 and maps is not None
     outline_on = settings.silhouette > 0 and outline is not None
 
+    last_excess: list = []  # (points, excesses there): each step asks again at the point it accepted
+
+    def excess_at(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not last_excess or not np.array_equal(last_excess[0], q):
+            last_excess[:] = [q.copy(), excesses(q, extrinsic, intrinsic, outline, settings.silhouette_margin)]
+        return last_excess[1]
+
     # the patches the solve's points put far outside are taken for covered (silhouette.py)
     covered = (
-        far_outside(p, extrinsic, intrinsic, outline, settings.silhouette_margin, faces)
+        far_outside(p, extrinsic, intrinsic, outline, settings.silhouette_margin, faces, excess_at(p))
         if outline_on
         else np.zeros(n, bool)
     )
@@ -270,7 +277,15 @@ def refine_points(
         if not outline_on:
             return 0.0, None, None, 0
         return silhouette_term(
-            q, extrinsic, intrinsic, outline, settings.silhouette_margin, settings.silhouette, jacobians, held
+            q,
+            extrinsic,
+            intrinsic,
+            outline,
+            settings.silhouette_margin,
+            settings.silhouette,
+            jacobians,
+            held,
+            excess_at(q),
         )
     gamma = None  # the surface term's weight, set at the first linearisation
     sigma_t = sigma_d = None

@@ -94,9 +94,11 @@ def _bilinear(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return value.reshape(v, n), grad.reshape(v, n, 2)
 
 
-def _excess(points, extrinsic, intrinsic, distance, margin):
-    """(h_ij [V,N] with each vertex's worst view set to 0, the distance maps' gradients [V,N,2] at the
-    projections; module doc)."""
+def excesses(
+    points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, distance: np.ndarray, margin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(h_ij [V,N] px with each vertex's worst view set to 0, the distance maps' gradients [V,N,2] at the
+    projections; module doc) of points [N,3]."""
     px, depth = project_views(points, intrinsic, extrinsic)
     value, grad_px = _bilinear(distance, px)
     excess = np.where(depth > 1e-12, np.maximum(value - margin, 0.0), 0.0)
@@ -112,13 +114,17 @@ def far_outside(
     distance: np.ndarray,
     margin: float,
     faces: np.ndarray,
+    excess: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """bool [N]: the vertices taken for covered (module doc): the patches (connected on the mesh
     ``faces``) of at least ``PATCH`` of the vertices whose h_ij exceeds ``REACH`` px in a view other
-    than their worst, and every vertex within ``RINGS`` edges of them."""
+    than their worst, and every vertex within ``RINGS`` edges of them; ``excess``: :func:`excesses`
+    at ``points``, when already known."""
     from scipy.sparse.csgraph import connected_components
 
-    far = _excess(points, extrinsic, intrinsic, distance, margin)[0].max(axis=0) > REACH
+    if excess is None:
+        excess = excesses(points, extrinsic, intrinsic, distance, margin)
+    far = excess[0].max(axis=0) > REACH
     if far.sum() < PATCH * len(points):
         return np.zeros(len(points), bool)
     adj = adjacency(faces, len(points))
@@ -141,12 +147,13 @@ def silhouette_term(
     weight: float,
     jacobians: bool = True,
     held: np.ndarray | None = None,
+    excess: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[float, np.ndarray | None, np.ndarray | None, int]:
     """(E_o, its Gauss-Newton blocks [N,3,3], gradient [N,3], the number of (view, vertex) pairs
     counted with h_ij > 0) of points [N,3] (module doc); ``distance`` [V,h,w] from
     :func:`outline_distance`, cameras OpenCV camera-from-world, pixels at h x w; ``held`` bool [N]:
-    the vertices the term holds (None: all)."""
-    excess, grad_px = _excess(points, extrinsic, intrinsic, distance, margin)
+    the vertices the term holds (None: all); ``excess``: :func:`excesses` at ``points``, when already known."""
+    excess, grad_px = excesses(points, extrinsic, intrinsic, distance, margin) if excess is None else excess
     if held is not None:
         excess = np.where(held[None], excess, 0.0)
     counted = excess > 0
