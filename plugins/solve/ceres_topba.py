@@ -42,7 +42,7 @@ from .threads import blas_threads
 
 class CeresTopBAParams(TopBAParams, TrustRegionParams):
     tolerance: float = Field(
-        1e-3,
+        2e-3,
         gt=0.0,
         description="relative cost change of a step at which the solver stops (the refinement after the solve moves "
         "the points on)",
@@ -197,7 +197,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "17"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "18"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 

@@ -62,7 +62,7 @@ def test_default_tolerance_agrees_on_the_cost(noisy):
     # flatter too, 0.55 mm)
     a = ceres_topba(noisy.problem, CeresTopBAParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
     b = joint_lm(noisy.problem, JointLMParams(refine_focal=True, shared_intrinsics=True, min_inliers=50, lam=2.0))
-    assert CeresTopBAParams().tolerance == 1e-3 and JointLMParams().tolerance == 3e-4
+    assert CeresTopBAParams().tolerance == 2e-3 and JointLMParams().tolerance == 3e-4
     fa, fb = a.report["costs"]["total"]["final"], b.report["costs"]["total"]["final"]
     assert abs(fa - fb) <= 1e-3 * fb
     # the shape agrees; the points as they lie, within the flat focal/scale valley, where each solver's stop differs
