@@ -8,9 +8,9 @@ reference's ``n_iters_topBA``), and for ``template-delta`` re-aligns the templat
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
-import threading
 
 import numpy as np
 
@@ -61,15 +61,12 @@ def solve_rounds(
     backend: Backend,
     extra_report: dict | None = None,
     refine: RefineSettings | None = None,
-    outline: Meanwhile | None = None,
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
-    ``refine``: the points refinement after the last round (refine.py), inside the guard;
-    ``outline``: the masks' outline distance as work beside the solve (:func:`_outline_work`; made here
-    when not given)."""
-    if outline is None:
-        outline = _outline_work(problem, refine)
+    ``refine``: the points refinement after the last round (refine.py), inside the guard, its outline
+    distance computed beside the solve (:func:`_outline_work`)."""
+    outline = _outline_work(problem, refine)
     with meanwhile(outline):
         return guarded_solve(
             problem,
@@ -309,7 +306,6 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params.silhouette,
         params.silhouette_margin,
     )
-    outline = _outline_work(problem, refine)  # from the masks alone: beside the solve (threads.py)
     moved = 0
     if params.start_check:
         problem, moved = checked_start(problem)
@@ -325,5 +321,4 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
             "start_moved_to_candidate": moved,
         },
         refine=refine,
-        outline=outline,
     )
