@@ -8,7 +8,6 @@ reference's ``n_iters_topBA``), and for ``template-delta`` re-aligns the templat
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 
@@ -27,7 +26,7 @@ from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
-from .threads import Meanwhile, blas_threads, meanwhile
+from .threads import Meanwhile, beside_solver, blas_threads, meanwhile
 from .unfold import unfold
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
@@ -92,9 +91,9 @@ def _outline_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanw
 
 
 def _outline_beside(masks: np.ndarray, h: int, w: int, occluder: np.ndarray | None) -> np.ndarray:
-    """``outline_distance``; on a worker thread with OpenCV on one thread (restored after): beside the
-    solve, its own thread pool would only take the solve's core."""
-    if threading.current_thread() is threading.main_thread():
+    """``outline_distance``; beside the solver (threads.py) with OpenCV on one thread (restored after):
+    there, its own thread pool would only take the solve's core."""
+    if not beside_solver():
         return outline_distance(masks, h, w, occluder)
     import cv2
 

@@ -84,6 +84,15 @@ def blas_threads(n: int) -> Iterator[None]:
             s(o)
 
 
+_WORKER = threading.local()
+"""``on`` is set on the threads :class:`Meanwhile` starts."""
+
+
+def beside_solver() -> bool:
+    """Whether this code runs on a :class:`Meanwhile` worker, beside the solver (not in line)."""
+    return getattr(_WORKER, "on", False)
+
+
 class Meanwhile:
     """A computation on the solve's inputs alone, run on a worker thread while the Ceres solver runs
     (``pyceres.solve`` releases the GIL; started earlier, the worker and the solve's own Python would
@@ -103,10 +112,14 @@ class Meanwhile:
             self._error = error
         self._done = True
 
+    def _run_beside(self) -> None:
+        _WORKER.on = True
+        self._run()
+
     def start(self) -> None:
         """Start it on a worker thread, unless it was started or done already."""
         if self._thread is None and not self._done:
-            self._thread = threading.Thread(target=self._run, name="vggtface-meanwhile", daemon=True)
+            self._thread = threading.Thread(target=self._run_beside, name="vggtface-meanwhile", daemon=True)
             self._thread.start()
 
     def result(self) -> Any:

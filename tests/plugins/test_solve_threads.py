@@ -37,10 +37,11 @@ def test_work_beside_the_solver_starts_with_it_or_is_done_when_asked_for():
 
     import pytest
 
-    seen = []
+    seen, on_worker = [], []
 
     def work(x):
         seen.append(threading.current_thread() is threading.main_thread())
+        on_worker.append(threads.beside_solver())
         return 2 * x
 
     # never started: done in line, on the caller's thread, once
@@ -61,6 +62,8 @@ def test_work_beside_the_solver_starts_with_it_or_is_done_when_asked_for():
     threads.start_meanwhile()
     assert later.result() == 10
     assert seen == [False, True]
+    assert on_worker == [False, True, False]  # in line, on the worker, in line again
+    assert not threads.beside_solver()
 
     # its error reaches the caller when the result is asked for
     def fails():
