@@ -31,5 +31,5 @@ def keep_indices(label_names: Sequence[str], kept: frozenset[str] = KEEP_LABELS)
     """Indices of the ``kept`` classes (default: the face's) in a parser's ``label_names``; errors if none is known."""
     idx = [i for i, n in enumerate(label_names) if n in kept]
     if not idx:
-        raise ValueError(f"no face classes among the parser's labels {list(label_names)}")
+        raise ValueError(f"none of the classes {sorted(kept)} among the parser's labels {list(label_names)}")
     return idx
