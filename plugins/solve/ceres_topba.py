@@ -197,7 +197,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "18"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "19"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -221,7 +221,8 @@ PaperTopBAParams = preset(
     "redescending loss "
     "lets the positions-Laplacian shrink the scene away from views it then stops paying for. No refinement after the "
     "solve "
-    "(surface 0, no silhouette, no unfold): the paper's objective alone, solved to a relative cost change of 3e-4.",
+    "(surface 0, no silhouette, no eye holes, no unfold): the paper's objective alone, solved to a relative cost "
+    "change of 3e-4.",
     laplacian="uniform",
     shared_intrinsics=False,
     refine_focal=True,
@@ -233,6 +234,7 @@ PaperTopBAParams = preset(
     rounds=2,
     surface=0.0,
     silhouette=0.0,
+    eye_holes=False,
     unfold=False,
     tolerance=3e-4,
 )

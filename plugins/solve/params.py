@@ -156,6 +156,12 @@ class TopBAParams(BundleParams):
     silhouette_margin: float = Field(
         5.0, ge=0.0, description="px outside the face mask a vertex may project at no cost (the mask's own error)"
     )
+    eye_holes: bool = Field(
+        True,
+        description="after the refinement, slide the eye region along the surface so that the template's eye rims "
+        "project onto the eye holes of the uv stage's face masks (a smooth field of UV shifts fitted to the holes, "
+        "fading within a few centimetres of the eyes); needs masks with eye holes and a template with eye regions",
+    )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,

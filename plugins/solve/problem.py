@@ -29,7 +29,9 @@ class SolveProblem:
     depth, depth_conf [V,h,w] the backbone's; mask [V,hu,wu] in [0,1] the uv stage's face masks
     (None when not known); occluder [V,hu,wu] in [0,1] its masks of what may hide the face (None
     when it gave none); mask_method: how the uv stage made its masks (``facer``, ``file``,
-    ``ellipse``, ``none``; None when it does not say).
+    ``ellipse``, ``none``; None when it does not say); uvs [N,2] the template's per-vertex UVs and
+    eye_rims int [R] the vertices of its eye holes' rims (its ``left_eye`` and ``right_eye``
+    regions), None when the template has none.
     """
 
     tracks: np.ndarray
@@ -48,6 +50,8 @@ class SolveProblem:
     mask: np.ndarray | None = None
     occluder: np.ndarray | None = None
     mask_method: str | None = None
+    uvs: np.ndarray | None = None
+    eye_rims: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.tracks = np.asarray(self.tracks, dtype=np.float64)
@@ -61,7 +65,18 @@ class SolveProblem:
         self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
         if self.candidates is not None:
             self.candidates = np.asarray(self.candidates, dtype=np.float64)
+        if self.uvs is not None:
+            self.uvs = np.asarray(self.uvs, dtype=np.float64)
+        if self.eye_rims is not None:
+            self.eye_rims = np.asarray(self.eye_rims, dtype=np.int64)
         v, n = self.visible.shape
+        if (self.uvs is not None and self.uvs.shape != (n, 2)) or (
+            self.eye_rims is not None and len(self.eye_rims) and (self.eye_rims.min() < 0 or self.eye_rims.max() >= n)
+        ):
+            raise UserError(
+                f"The template's UVs {list(self.uvs.shape) if self.uvs is not None else None} or eye regions do not "
+                f"match its {n} vertices; re-run the template stage (vggtface stage run template)."
+            )
         bad_candidates = self.candidates is not None and self.candidates.shape != (v, n, 3)
         if (
             self.tracks.shape != (v, n, 2)
@@ -88,6 +103,10 @@ class SolveProblem:
         return replace(self, **changes)
 
 
+EYE_RIMS = ("left_eye", "right_eye")
+"""The template regions whose vertices rim the eye holes (eye_holes.py)."""
+
+
 def from_inputs(inputs: Inputs) -> SolveProblem:
     """Assemble the problem from the stage inputs (tracks, fusion, geometry, template, and uv for
     its face and occluder masks where given); the runner guarantees each is present."""
@@ -97,6 +116,7 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
     h, w = int(depth_shape[-2]), int(depth_shape[-1])
     seen = fu["seen"] if "seen" in fu else tr["visible"].any(0)
     uv = inputs.get("uv")
+    rims = [np.asarray(tmpl[f"regions/{name}"]) for name in EYE_RIMS if f"regions/{name}" in tmpl]
     return SolveProblem(
         tracks=tr["tracks"],
         visible=tr["visible"],
@@ -114,6 +134,8 @@ def from_inputs(inputs: Inputs) -> SolveProblem:
         mask=uv["mask"] if uv is not None and "mask" in uv else None,
         occluder=uv["occluder"] if uv is not None and "occluder" in uv else None,
         mask_method=(getattr(uv, "attrs", None) or {}).get("mask") if uv is not None else None,
+        uvs=tmpl["uvs"] if "uvs" in tmpl else None,
+        eye_rims=np.concatenate(rims).astype(np.int64) if rims else None,
     )
 
 

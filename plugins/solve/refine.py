@@ -73,7 +73,8 @@ MAX_DEPTH_CORRECTION = 0.2
 class RefineSettings:
     """What the refinement minimises (module doc): surface weight gamma, its Cauchy scale (px),
     the per-view correction's degree, the tangential weight t, the step count; ``surface_untracked``:
-    the surface term also takes the views the vertex faces without a used track (surface.py)."""
+    the surface term also takes the views the vertex faces without a used track (surface.py);
+    ``eye_holes``: the eyes' rims are slid onto the face masks' eye holes after it (eye_holes.py)."""
 
     surface: float = 0.0
     surface_scale: float = 1.0
@@ -87,10 +88,11 @@ class RefineSettings:
     surface_untracked: bool = False
     silhouette: float = 0.0
     silhouette_margin: float = 5.0
+    eye_holes: bool = False
 
     @property
     def active(self) -> bool:
-        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold or self.silhouette > 0
+        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold or self.silhouette > 0 or self.eye_holes
 
 
 def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacobians: bool = True):

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
 from vggtface.geometry import apply_similarity, reprojection_errors, umeyama
 from vggtface.progress import progress
 
+from .eye_holes import EyeHoles, eye_slide, hole_distance
 from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
@@ -63,46 +66,69 @@ def solve_rounds(
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
-    ``refine``: the points refinement after the last round (refine.py), inside the guard, its outline
-    distance computed beside the solve (:func:`_outline_work`)."""
-    outline = _outline_work(problem, refine)
-    with meanwhile(outline):
+    ``refine``: the points refinement after the last round (refine.py), inside the guard, the face masks'
+    evidence computed beside the solve (:func:`_mask_work`)."""
+    evidence = _mask_work(problem, refine)
+    with meanwhile(evidence):
         return guarded_solve(
             problem,
             params,
-            lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, outline),
+            lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, evidence),
         )
 
 
-def _outline_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhile | None:
-    """The outline distance of the problem's face masks (silhouette.py) as work beside the solve
-    (threads.py: it depends on the masks alone), or None where the refinement takes no silhouette term."""
-    if (
-        refine is None
-        or not refine.active
-        or refine.silhouette <= 0
-        or problem.mask is None
-        or problem.mask_method in ROUGH_MASKS
-    ):
+class MaskEvidence(NamedTuple):
+    """What the face masks give the refinement: the outline distance [V,h,w] (silhouette.py) and the eye holes
+    (eye_holes.py), each None where it takes no part."""
+
+    outline: np.ndarray | None
+    holes: EyeHoles | None
+
+
+def _mask_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhile | None:
+    """The face masks' evidence (:class:`MaskEvidence`) as work beside the solve (threads.py: it depends on
+    the masks alone), or None where the refinement takes neither the silhouette term nor the eye holes."""
+    if refine is None or not refine.active or problem.mask is None or problem.mask_method in ROUGH_MASKS:
+        return None
+    outline = refine.silhouette > 0
+    holes = refine.eye_holes and problem.uvs is not None and problem.eye_rims is not None and len(problem.eye_rims) > 0
+    if not (outline or holes):
         return None
     h, w = problem.image_size[1], problem.image_size[0]
     occluder = None if problem.occluder is None else np.asarray(problem.occluder)
-    return Meanwhile(_outline_beside, np.asarray(problem.mask), h, w, occluder)
+    rims = (problem.uvs, problem.eye_rims) if holes else None
+    return Meanwhile(_masks_beside, np.asarray(problem.mask), h, w, occluder, outline, rims)
 
 
-def _outline_beside(masks: np.ndarray, h: int, w: int, occluder: np.ndarray | None) -> np.ndarray:
-    """``outline_distance``; beside the solver (threads.py) with OpenCV on one thread (restored after):
-    there, its own thread pool would only take the solve's core."""
+def _masks_beside(
+    masks: np.ndarray,
+    h: int,
+    w: int,
+    occluder: np.ndarray | None,
+    outline: bool,
+    rims: tuple[np.ndarray, np.ndarray] | None,
+) -> MaskEvidence:
+    """The masks' outline distance (when ``outline``) and eye holes (for the template's (uvs, eye rims), when
+    given); beside the solver (threads.py) with OpenCV on one thread (restored after): there, its own
+    thread pool would only take the solve's core."""
     if not beside_solver():
-        return outline_distance(masks, h, w, occluder)
+        return _mask_evidence(masks, h, w, occluder, outline, rims)
     import cv2
 
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return outline_distance(masks, h, w, occluder)
+        return _mask_evidence(masks, h, w, occluder, outline, rims)
     finally:
         cv2.setNumThreads(threads)
+
+
+def _mask_evidence(masks, h, w, occluder, outline: bool, rims) -> MaskEvidence:
+    holes = None
+    if rims is not None:
+        distance, has_hole = hole_distance(masks, h, w, occluder)
+        holes = EyeHoles(distance, has_hole, rims[0], rims[1])
+    return MaskEvidence(outline_distance(masks, h, w, occluder) if outline else None, holes)
 
 
 def _solve_rounds_once(
@@ -112,7 +138,7 @@ def _solve_rounds_once(
     backend: Backend,
     extra_report: dict | None,
     refine: RefineSettings | None = None,
-    outline: Meanwhile | None = None,
+    evidence: Meanwhile | None = None,
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -176,23 +202,43 @@ def _solve_rounds_once(
     )
     solution = Solution(pts, ext, intr, obj.used.copy(), report, obj)
     if refine is not None and refine.active:
-        return _refined(problem, params, solution, refine, t0, outline)
+        return _refined(problem, params, solution, refine, t0, evidence)
     return solution
 
 
 DEPTH_LEFT_OUT = "no depth maps in the geometry artifact: the surface term was left out"
-MASKS_LEFT_OUT = "no face masks from the uv stage: the silhouette term was left out"
+MASKS_LEFT_OUT = "no face masks from the uv stage: {} left out"
 ROUGH_MASKS = ("ellipse",)
 """Mask methods whose masks are no outline of the face (an ellipse around the detected face): the
-silhouette term would pull the mesh into their shape (bench README, fourteenth round)."""
-ROUGH_LEFT_OUT = (
-    "the uv stage's masks are ellipses around the detected face (uv.mask={}), not its outline: the silhouette "
-    "term was left out"
+silhouette term would pull the mesh into their shape (bench README, fourteenth round), and they
+have no eye holes."""
+ROUGH_LEFT_OUT = "the uv stage's masks are ellipses around the detected face (uv.mask={}), not its outline: {} left out"
+NO_EYE_REGIONS = (
+    "the template has no eye regions (regions/left_eye, regions/right_eye) or no UVs: the eye holes were left out"
 )
 COVERED = (
     "{} vertices lie far outside the face masks in every view but one, taken for covered (hair or a hat that the "
     "masks cut out): the silhouette term left them alone"
 )
+
+
+def _mask_terms(settings: RefineSettings) -> str:
+    """What the face masks feed, for the notes that say it was left out ('' when nothing)."""
+    terms = ["the silhouette term"] if settings.silhouette > 0 else []
+    terms += ["the eye holes"] if settings.eye_holes else []
+    if not terms:
+        return ""
+    return " and ".join(terms) + (" was" if terms == ["the silhouette term"] else " were")
+
+
+def _eyes_left_out(problem: SolveProblem, settings: RefineSettings) -> str:
+    """Why the eye holes take no part although the settings ask for them ('' otherwise; missing or rough
+    masks have their own note)."""
+    if not settings.eye_holes or problem.mask is None or problem.mask_method in ROUGH_MASKS:
+        return ""
+    if problem.uvs is None or problem.eye_rims is None or not len(problem.eye_rims):
+        return NO_EYE_REGIONS
+    return ""
 
 
 def _refined(
@@ -201,29 +247,33 @@ def _refined(
     solution: Solution,
     settings: RefineSettings,
     t0: float,
-    outline_work: Meanwhile | None,
+    evidence_work: Meanwhile | None,
 ) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points;
-    ``outline_work`` gives the masks' outline distance (:func:`_outline_work`; None: no silhouette term)."""
+    ``evidence_work`` gives the face masks' evidence (:func:`_mask_work`; None: neither silhouette nor eye holes)."""
     maps = None
     if settings.surface > 0 and problem.depth is not None:
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
     rough = problem.mask_method in ROUGH_MASKS
-    outline = outline_work.result() if outline_work is not None else None
+    outline, eyes = evidence_work.result() if evidence_work is not None else (None, None)
+    terms = _mask_terms(settings)
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])
-        + ([MASKS_LEFT_OUT] if settings.silhouette > 0 and problem.mask is None else [])
-        + ([ROUGH_LEFT_OUT.format(problem.mask_method)] if settings.silhouette > 0 and rough else [])
+        + ([MASKS_LEFT_OUT.format(terms)] if terms and problem.mask is None else [])
+        + ([ROUGH_LEFT_OUT.format(problem.mask_method, terms)] if terms and rough else [])
     )
     obj = solution.objective
     lap, target, mu = obj.lap, obj.target, obj.mu
     if lap is None:
         return solution
+    eyes_left_out = _eyes_left_out(problem, settings)
+    if eyes_left_out:
+        left_out = "; ".join(([left_out] if left_out else []) + [eyes_left_out])
     if (
-        maps is None and outline is None and settings.tangent_weight == 1.0 and not settings.unfold
+        maps is None and outline is None and eyes is None and settings.tangent_weight == 1.0 and not settings.unfold
     ):  # nothing the solve did not already minimise
         report = {
             **solution.report,
@@ -245,7 +295,7 @@ def _refined(
             mu,
             obj.loss,
             obj.loss_scale,
-            settings,
+            replace(settings, unfold=False) if eyes is not None else settings,  # unfolded once, after the slide
             maps,
             outline,
         )
@@ -278,6 +328,13 @@ def _refined(
         report["refine"] = entry
         report["seconds"] = time.perf_counter() - t0
         return Solution(kept, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
+    if eyes is not None:  # after the guard: the slide goes against tracks that share the UV network's error
+        with blas_threads(1):
+            pts, entry["eyes"], untangled = _slid(pts, problem, solution, settings, eyes)
+        if untangled is not None:
+            entry["unfold"] = untangled
+        if entry["eyes"].get("note"):
+            entry["note"] = "; ".join(([entry["note"]] if entry.get("note") else []) + [entry["eyes"]["note"]])
     report["refine"] = entry
     report["rmse_px"] = {
         **report["rmse_px"],
@@ -285,6 +342,19 @@ def _refined(
     }
     report["seconds"] = time.perf_counter() - t0
     return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
+
+
+def _slid(
+    points: np.ndarray, problem: SolveProblem, solution: Solution, settings: RefineSettings, eyes: EyeHoles
+) -> tuple[np.ndarray, dict, dict | None]:
+    """The refined points slid onto the eye holes (eye_holes.py), then their folds untangled when
+    ``settings.unfold`` (the refinement leaves that to here); the slide's report entry and the unfold's (None
+    without)."""
+    pts, entry = eye_slide(points, solution.extrinsic, solution.intrinsic, problem.faces, problem.visible, eyes)
+    if not settings.unfold:
+        return pts, entry, None
+    pts, untangled = unfold(pts, problem.faces, problem.template, solution.inliers.any(0), angle=settings.unfold_angle)
+    return pts, entry, untangled
 
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
@@ -304,6 +374,7 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params.surface_pairs == "facing",
         params.silhouette,
         params.silhouette_margin,
+        params.eye_holes,
     )
     moved = 0
     if params.start_check:

@@ -83,7 +83,7 @@ def outline_distance(
     return out
 
 
-def _bilinear(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def bilinear_gradient(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Values [V,N] and gradients [V,N,2] (per px) of maps [V,h,w] at pixels px [V,N,2] (centres at
     +0.5; clamped to the image)."""
     v, n = px.shape[:2]
@@ -100,7 +100,7 @@ def excesses(
     """(h_ij [V,N] px with each vertex's worst view set to 0, the distance maps' gradients [V,N,2] at the
     projections; module doc) of points [N,3]."""
     px, depth = project_views(points, intrinsic, extrinsic)
-    value, grad_px = _bilinear(distance, px)
+    value, grad_px = bilinear_gradient(distance, px)
     excess = np.where(depth > 1e-12, np.maximum(value - margin, 0.0), 0.0)
     if len(excess) > 1:  # each vertex's worst view is left out
         np.put_along_axis(excess, np.argmax(excess, axis=0)[None], 0.0, axis=0)

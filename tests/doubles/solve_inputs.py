@@ -12,7 +12,9 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
     occluder masks) carrying a SolveProblem (its depth maps, or maps without a surface: depth 0 everywhere)."""
     v, n = problem.visible.shape
     w, h = problem.image_size
-    uvs = template_uvs if template_uvs is not None else np.zeros((n, 2), np.float32)
+    if template_uvs is None:
+        template_uvs = problem.uvs if problem.uvs is not None else np.zeros((n, 2), np.float32)
+    uvs = np.asarray(template_uvs)
     tracks = ArtifactDouble(
         {
             "tracks": problem.tracks.astype(np.float32),
@@ -29,13 +31,14 @@ def inputs_from_problem(problem, template_uvs=None) -> dict:
             "depth": problem.depth.astype(np.float32) if problem.depth is not None else np.zeros((v, h, w), np.float32),
         }
     )
-    template = ArtifactDouble(
-        {
-            "vertices": problem.template.astype(np.float32),
-            "faces": problem.faces.astype(np.int32),
-            "uvs": uvs.astype(np.float32),
-        }
-    )
+    template_arrays = {
+        "vertices": problem.template.astype(np.float32),
+        "faces": problem.faces.astype(np.int32),
+        "uvs": uvs.astype(np.float32),
+    }
+    if problem.eye_rims is not None:  # all the rims as one region: from_inputs joins left_eye and right_eye anyway
+        template_arrays["regions/left_eye"] = np.asarray(problem.eye_rims, np.int32)
+    template = ArtifactDouble(template_arrays)
     inputs = {"tracks": tracks, "fusion": fusion, "geometry": geometry, "template": template}
     if problem.mask is not None:
         uv = {"mask": np.asarray(problem.mask, np.float32)}

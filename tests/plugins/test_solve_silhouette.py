@@ -227,7 +227,13 @@ def test_the_plugin_reads_the_uv_stages_masks_and_goes_without_them(leaning_rim)
     np.testing.assert_allclose(rough.points, without.points)
     # with the surface term off, a run without masks says only what it lacks
     bare = ceres_topba(problem.with_(mask=None), CeresTopBAParams(min_inliers=50, surface=0.0, unfold=False))
-    assert bare.report["refine"]["note"] == "no face masks from the uv stage: the silhouette term was left out"
+    assert bare.report["refine"]["note"] == (
+        "no face masks from the uv stage: the silhouette term and the eye holes were left out"
+    )
+    alone = ceres_topba(
+        problem.with_(mask=None), CeresTopBAParams(min_inliers=50, surface=0.0, unfold=False, eye_holes=False)
+    )
+    assert alone.report["refine"]["note"] == "no face masks from the uv stage: the silhouette term was left out"
 
 
 @pytest.fixture(scope="module")
@@ -302,23 +308,24 @@ def test_the_outline_computed_beside_the_solve_is_the_masks_own_and_leaves_openc
     taken, and OpenCV's thread count restored afterwards."""
     import cv2
 
-    from vggtface.plugins.solve.rounds import _outline_work
+    from vggtface.plugins.solve.rounds import _mask_work
 
     _case, problem, _rim, _leaning = leaning_rim
     settings = RefineSettings(silhouette=10.0)
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:
-        work = _outline_work(problem, settings)
+        work = _mask_work(problem, settings)
         work.start()
-        got = work.result()
+        got = work.result().outline
+        assert work.result().holes is None  # the eye holes are not asked for
         assert cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)
     expected = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0])
     assert got.dtype == np.float32 and got.shape == expected.shape and expected.max() > 10.0
     np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
-    assert _outline_work(problem, RefineSettings(silhouette=0.0)) is None
-    assert _outline_work(problem.with_(mask=None), settings) is None
-    assert _outline_work(problem.with_(mask_method="ellipse"), settings) is None
-    assert _outline_work(problem, None) is None
+    assert _mask_work(problem, RefineSettings(silhouette=0.0)) is None
+    assert _mask_work(problem.with_(mask=None), settings) is None
+    assert _mask_work(problem.with_(mask_method="ellipse"), settings) is None
+    assert _mask_work(problem, None) is None
