@@ -124,6 +124,7 @@ def _masks_beside(
 
 
 def _mask_evidence(masks, h, w, occluder, outline: bool, rims) -> MaskEvidence:
+    """:class:`MaskEvidence` of the masks at h x w (:func:`_masks_beside`'s arguments), on the calling thread."""
     holes = None
     if rims is not None:
         distance, has_hole = hole_distance(masks, h, w, occluder)
