@@ -34,10 +34,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vggtface.geometry import project_views, vertex_normals
+from vggtface.geometry import camera_centers, project_views, vertex_normals
 
 from .laplacian import adjacency
-from .silhouette import THRESHOLD, bilinear_gradient
+from .silhouette import THRESHOLD, bilinear_gradient, projection_jacobians, resampled_mask
 
 GRID = 6
 """Gaussians per side of the field's lattice over the UV atlas."""
@@ -87,21 +87,18 @@ def hole_distance(
     h x w; holes that touch the occluder masks [V,hu,wu] (cut at 0.5) are left out."""
     import cv2
 
-    def resampled(m: np.ndarray) -> np.ndarray:
-        m = np.asarray(m, dtype=np.float32)
-        return m if m.shape == (height, width) else cv2.resize(m, (width, height), interpolation=cv2.INTER_LINEAR)
-
     out = np.full((len(masks), height, width), FAR, np.float32)
     has = np.zeros(len(masks), bool)
     for i, mask in enumerate(masks):
-        background = (resampled(mask) <= THRESHOLD).astype(np.uint8)
+        background = (resampled_mask(mask, height, width) <= THRESHOLD).astype(np.uint8)
         padded = np.pad(background, 1, constant_values=1)
         fill = np.zeros((height + 4, width + 4), np.uint8)
         cv2.floodFill(padded, fill, (0, 0), 2)  # the background the image border reaches
         hole = (padded[1:-1, 1:-1] == 1).astype(np.uint8)
         if occluder is not None and hole.any():
-            near = cv2.dilate((resampled(occluder[i]) > THRESHOLD).astype(np.uint8), np.ones((3, 3), np.uint8))
-            count, label = cv2.connectedComponents(hole, connectivity=8)
+            occluded = resampled_mask(occluder[i], height, width) > THRESHOLD
+            near = cv2.dilate(occluded.astype(np.uint8), np.ones((3, 3), np.uint8))
+            _, label = cv2.connectedComponents(hole, connectivity=8)
             touching = np.unique(label[(near > 0) & (hole > 0)])
             hole[np.isin(label, touching[touching > 0])] = 0
         if not cv2.countNonZero(hole):
@@ -127,7 +124,7 @@ def uv_jacobian(points: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.nd
     e1, e2 = points[f[:, 1]] - points[f[:, 0]], points[f[:, 2]] - points[f[:, 0]]
     d1, d2 = uvs[f[:, 1]] - uvs[f[:, 0]], uvs[f[:, 2]] - uvs[f[:, 0]]
     det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
-    inv_det = np.where(np.abs(det) > 1e-14, 1.0 / np.where(det == 0, 1.0, det), 0.0)
+    inv_det = np.divide(1.0, det, out=np.zeros_like(det), where=np.abs(det) > 1e-14)
     area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
     # [e1 e2] [d1 d2]^-1, the inverse written out: its columns are (d2[1], -d1[1]) and (-d2[0], d1[0]) / det
     du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) * inv_det[:, None]
@@ -149,17 +146,6 @@ def field_basis(uvs: np.ndarray, span: tuple[np.ndarray, np.ndarray], grid: int 
     centres = np.stack([cx.ravel(), cy.ravel()], axis=1)
     width = float(np.mean(hi - lo)) / (grid - 1)
     return np.exp(-0.5 * np.sum((uvs[:, None] - centres[None]) ** 2, axis=-1) / width**2)
-
-
-def _projection_jacobians(points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, view, vertex):
-    """d pi_i / d p [M,2,3] at the pairs (view, vertex), cameras OpenCV camera-from-world."""
-    rot = extrinsic[view, :, :3]
-    cam = np.einsum("mij,mj->mi", rot, points[vertex]) + extrinsic[view, :, 3]
-    z = cam[:, 2]
-    d_xy = np.zeros((len(view), 2, 3))
-    d_xy[:, 0, 0] = d_xy[:, 1, 1] = 1.0 / z
-    d_xy[:, :, 2] = -cam[:, :2] / (z * z)[:, None]
-    return np.einsum("mab,mbc,mcd->mad", intrinsic[view, :2, :2], d_xy, rot)
 
 
 def _pairs(points, extrinsic, intrinsic, jacobian, phi, c, holes: EyeHoles, candidates):
@@ -202,7 +188,7 @@ def fit_field(
         return c, offset, summary
     for _ in range(ITERATIONS):
         m = len(view)
-        d_px = _projection_jacobians(q, extrinsic, intrinsic, view, vertex)
+        d_px = projection_jacobians(q, extrinsic, intrinsic, view, vertex)
         slide = np.einsum("ma,mab,mbc->mc", grad, d_px, jacobian[vertex])
         design = np.zeros((m, 2 * k + n_views))
         design[:, : 2 * k] = (slide[:, None, :] * phi[vertex][:, :, None]).reshape(m, 2 * k)
@@ -245,7 +231,7 @@ def eye_slide(
     jac = uv_jacobian(p, faces, uvs)
     span = (uvs.min(axis=0), uvs.max(axis=0))
     normals = vertex_normals(p, faces)[rims]
-    centres = -np.einsum("vji,vj->vi", extrinsic[:, :, :3], extrinsic[:, :, 3])
+    centres = camera_centers(extrinsic)
     facing = np.einsum("rj,vrj->vr", normals, centres[:, None, :] - p[rims][None]) > 0
     candidates = visible[:, rims] & facing & holes.has_hole[:, None]
     phi = field_basis(uvs[rims], span)

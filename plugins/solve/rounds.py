@@ -91,7 +91,7 @@ def _mask_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhil
     if refine is None or not refine.active or problem.mask is None or problem.mask_method in ROUGH_MASKS:
         return None
     outline = refine.silhouette > 0
-    holes = refine.eye_holes and problem.uvs is not None and problem.eye_rims is not None and len(problem.eye_rims) > 0
+    holes = refine.eye_holes and _has_eye_rims(problem)
     if not (outline or holes):
         return None
     h, w = problem.image_size[1], problem.image_size[0]
@@ -237,9 +237,12 @@ def _eyes_left_out(problem: SolveProblem, settings: RefineSettings) -> str:
     masks have their own note)."""
     if not settings.eye_holes or problem.mask is None or problem.mask_method in ROUGH_MASKS:
         return ""
-    if problem.uvs is None or problem.eye_rims is None or not len(problem.eye_rims):
-        return NO_EYE_REGIONS
-    return ""
+    return "" if _has_eye_rims(problem) else NO_EYE_REGIONS
+
+
+def _has_eye_rims(problem: SolveProblem) -> bool:
+    """Whether the template gives the eye holes what they need: its UVs and its eye rims' vertices."""
+    return problem.uvs is not None and problem.eye_rims is not None and len(problem.eye_rims) > 0
 
 
 def _refined(

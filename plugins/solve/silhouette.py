@@ -51,6 +51,28 @@ RINGS = 6
 """The vertices within this many edges of one taken for covered are taken for covered too."""
 
 
+def resampled_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
+    """A mask [hu,wu] as float32 at h x w, resampled bilinearly (half-pixel centres) where its size differs."""
+    import cv2
+
+    m = np.asarray(mask, dtype=np.float32)
+    return m if m.shape == (height, width) else cv2.resize(m, (width, height), interpolation=cv2.INTER_LINEAR)
+
+
+def projection_jacobians(
+    points: np.ndarray, extrinsic: np.ndarray, intrinsic: np.ndarray, view: np.ndarray, vertex: np.ndarray
+) -> np.ndarray:
+    """d pi_i / d p_j [M,2,3] (px per scene unit) at the pairs (view [M], vertex [M]) of points [N,3], cameras
+    OpenCV camera-from-world: K2 [1/z, 0, -x/z; 0, 1/z, -y/z] R, for these pairs only."""
+    rot = extrinsic[view, :, :3]
+    cam = np.einsum("mij,mj->mi", rot, points[vertex]) + extrinsic[view, :, 3]
+    z = cam[:, 2]
+    d_xy = np.zeros((len(view), 2, 3))
+    d_xy[:, 0, 0] = d_xy[:, 1, 1] = 1.0 / z
+    d_xy[:, :, 2] = -cam[:, :2] / (z * z)[:, None]
+    return np.einsum("mab,mbc,mcd->mad", intrinsic[view, :2, :2], d_xy, rot)
+
+
 def outline_distance(
     masks: np.ndarray, height: int, width: int, occluder: np.ndarray | None = None
 ) -> np.ndarray:
@@ -59,17 +81,13 @@ def outline_distance(
     first, then closed and their holes filled; 0 everywhere in a view whose mask has no face pixel."""
     import cv2
 
-    def resampled(m: np.ndarray) -> np.ndarray:
-        m = np.asarray(m, dtype=np.float32)
-        return m if m.shape == (height, width) else cv2.resize(m, (width, height), interpolation=cv2.INTER_LINEAR)
-
     out = np.zeros((len(masks), height, width), np.float32)
     for i, mask in enumerate(masks):
-        face = resampled(mask) > THRESHOLD
+        face = resampled_mask(mask, height, width) > THRESHOLD
         if not face.any():  # no face found in this view: no evidence, no cost
             continue
         if occluder is not None:
-            face |= resampled(occluder[i]) > THRESHOLD
+            face |= resampled_mask(occluder[i], height, width) > THRESHOLD
         face = face.astype(np.uint8)
         r = CLOSING
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
@@ -164,16 +182,9 @@ def silhouette_term(
     blocks = np.zeros((n, 3, 3))
     grad = np.zeros((n, 3))
     view, vertex = np.nonzero(counted)
-    if len(view):
-        rot = extrinsic[view, :, :3]
-        cam = np.einsum("mij,mj->mi", rot, points[vertex]) + extrinsic[view, :, 3]  # the counted pairs only
-        zz = cam[:, 2]
-        k = intrinsic[view, :2, :2]
-        # d px / d cam = K2 [1/z, 0, -x/z; 0, 1/z, -y/z], then d cam / d p = R
-        d_xy = np.zeros((len(view), 2, 3))
-        d_xy[:, 0, 0] = d_xy[:, 1, 1] = 1.0 / zz
-        d_xy[:, :, 2] = -cam[:, :2] / (zz * zz)[:, None]
-        jac = np.einsum("ma,mab,mbc,mcd->md", grad_px[view, vertex], k, d_xy, rot)  # [M,3]
+    if len(view):  # the counted pairs only
+        d_px = projection_jacobians(points, extrinsic, intrinsic, view, vertex)
+        jac = np.einsum("ma,mad->md", grad_px[view, vertex], d_px)  # [M,3]
         h = excess[view, vertex]
         np.add.at(blocks, vertex, weight * jac[:, :, None] * jac[:, None, :])
         np.add.at(grad, vertex, (weight * h)[:, None] * jac)
