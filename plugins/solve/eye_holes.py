@@ -24,8 +24,9 @@ projects within ``GATE`` px of a hole's boundary (Huber scale ``HUBER`` px; Gaus
 near the eyes only. The displacement is averaged ``SMOOTHING`` times with its 1-ring mean (half
 each). Where fewer than ``MIN_PAIRS`` pairs are found, the fit does not lower E, or the field
 would move a vertex by more than ``MAX_SHIFT`` in UV, the points are left as they are and the
-report says why. The solve slides the refined points once its guard has kept them (the slide
-goes against tracks that share the UV network's error), then untangles their folds (unfold.py).
+report says why (the last two are failures, which the solve warns of). The solve slides the
+refined points once its guard has kept them (the slide goes against tracks that share the UV
+network's error), then untangles their folds (unfold.py).
 """
 
 from __future__ import annotations
@@ -219,7 +220,8 @@ def eye_slide(
     visible: np.ndarray,
     holes: EyeHoles,
 ) -> tuple[np.ndarray, dict]:
-    """(points [N,3] slid along their surface by the eye holes' field, the report entry) (module doc);
+    """(points [N,3] slid along their surface by the eye holes' field, the report entry: ``failed`` where the
+    fit failed or its field is implausible, ``note`` where anything was left out) (module doc);
     ``visible`` bool [V,N] the tracks' visibility (a rejected track still says its vertex is seen), cameras
     OpenCV camera-from-world, pixels at the geometry resolution."""
     from scipy.spatial import cKDTree
@@ -245,7 +247,7 @@ def eye_slide(
         )
         return p, report
     if not fit["energy_after"] <= fit["energy_before"]:  # a fit that did not converge (or NaN) moves nothing
-        report["note"] = "the eye holes' fit did not lower its cost: the eye holes were left out"
+        report.update(failed=True, note="the eye holes' fit did not lower its cost: the eye holes were left out")
         return p, report
     reach, _ = cKDTree(uvs[rims]).query(uvs)
     fade = np.exp(-0.5 * (reach / REACH) ** 2)
@@ -255,6 +257,7 @@ def eye_slide(
     shift = float(np.max(np.linalg.norm(delta, axis=1)))
     report.update(shift_max_uv=shift, offsets_px=[round(float(o), 3) for o in offset])
     if not np.isfinite(shift) or shift > MAX_SHIFT:
+        report["failed"] = True
         report["note"] = (
             f"the eye holes' field would move a vertex {shift:.3g} of the UV atlas (over {MAX_SHIFT}): "
             "the eye holes were left out"

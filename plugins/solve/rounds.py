@@ -339,6 +339,12 @@ def _refined(
             entry["unfold"] = untangled
         if entry["eyes"].get("note"):
             entry["note"] = "; ".join(([entry["note"]] if entry.get("note") else []) + [entry["eyes"]["note"]])
+        if entry["eyes"].get("failed"):
+            report["warnings"] = [
+                *report.get("warnings", []),
+                f"{entry['eyes']['note']}; check the uv stage's face masks around the eyes or set "
+                "solve.eye_holes=false",
+            ]
     report["refine"] = entry
     report["rmse_px"] = {
         **report["rmse_px"],

@@ -123,11 +123,12 @@ def test_the_eye_holes_leave_the_points_alone_where_their_evidence_is_missing_or
     out, report = eye_slide(slid, extrinsic, intrinsic, faces, hidden, EyeHoles(distance, has, uvs, rims))
     np.testing.assert_array_equal(out, slid)
     assert report["pairs"] == 0 and "fewer than" in report["note"] and "eye holes were left out" in report["note"]
+    assert "failed" not in report  # no evidence is no failure: masks without eye holes are common
     monkeypatch.setattr(eye_holes, "MAX_SHIFT", 1e-4)  # a field larger than any misplacement of the eyes
     visible = np.ones((3, len(true)), bool)
     out, report = eye_slide(slid, extrinsic, intrinsic, faces, visible, EyeHoles(distance, has, uvs, rims))
     np.testing.assert_array_equal(out, slid)
-    assert report["shift_max_uv"] > 1e-4 and "would move a vertex" in report["note"]
+    assert report["shift_max_uv"] > 1e-4 and "would move a vertex" in report["note"] and report["failed"]
 
 
 def test_the_solve_takes_the_eye_regions_from_the_template_and_says_when_it_goes_without():
@@ -173,3 +174,24 @@ def test_the_default_solve_slides_the_eyes_after_its_guard_and_reports_it(slid_e
     off = ceres_topba(problem, params.model_copy(update={"eye_holes": False}))
     assert "eyes" not in off.report["refine"]
     assert np.linalg.norm(off.points[rims] - true[rims], axis=1).mean() > 0.8 * before
+
+
+def test_a_failed_eye_fit_warns_and_leaves_the_refined_points(slid_eye, monkeypatch):
+    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
+    px, _ = project_views(slid, intrinsic, extrinsic)
+    from vggtface.plugins.solve.ceres_topba import ceres_topba
+    from vggtface.plugins.solve.problem import SolveProblem
+
+    problem = SolveProblem(
+        tracks=px, visible=np.ones(px.shape[:2], bool), points=slid, seen=np.ones(len(slid), bool),
+        extrinsic=extrinsic, intrinsic=intrinsic, faces=faces, template=true, image_size=(512, 512),
+        mask=masks, uvs=uvs, eye_rims=rims,
+    )  # fmt: skip
+    params = CeresTopBAParams(min_inliers=10, surface=0.0, refine_focal=False, shared_intrinsics=False)
+    monkeypatch.setattr(eye_holes, "MAX_SHIFT", 1e-5)
+    failed = ceres_topba(problem, params)
+    warnings = failed.report.get("warnings", [])
+    assert len(warnings) == 1 and "would move a vertex" in warnings[0] and "solve.eye_holes=false" in warnings[0]
+    off = ceres_topba(problem, params.model_copy(update={"eye_holes": False}))
+    np.testing.assert_allclose(failed.points, off.points, atol=1e-12)
+    assert not off.report.get("warnings")
