@@ -38,7 +38,7 @@ import numpy as np
 from vggtface.geometry import camera_centers, project_views, vertex_normals
 
 from .laplacian import adjacency
-from .silhouette import THRESHOLD, bilinear_gradient, projection_jacobians, resampled_mask
+from .silhouette import THRESHOLD, bilinear_gradient, pixel_distance, projection_jacobians, resampled_mask
 
 GRID = 6
 """Gaussians per side of the field's lattice over the UV atlas."""
@@ -110,8 +110,7 @@ def hole_distance(
         y0, y1 = max(y - pad, 0), min(y + bh + pad, height)
         x0, x1 = max(x - pad, 0), min(x + bw + pad, width)
         box = np.ascontiguousarray(hole[y0:y1, x0:x1])
-        inside = cv2.distanceTransform(box, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        outside = cv2.distanceTransform(1 - box, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        inside, outside = pixel_distance(box), pixel_distance(1 - box)
         out[i, y0:y1, x0:x1] = np.where(box > 0, 0.5 - inside, outside - 0.5)
     return out, has
 

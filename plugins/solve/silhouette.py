@@ -2,7 +2,8 @@
 
 The uv stage's face mask of view i, resampled to the geometry resolution h x w and cut at 0.5,
 joined by its occluder mask where it gives one (cut at 0.5: hair, a hat, glasses, ears, the neck,
-which may hide the face or border it), and closed by a disc of radius ``CLOSING`` px, gives its
+which may hide the face or border it), and closed by an octagon of inradius ``CLOSING`` px (a disc's
+stand-in that is quicker to dilate and erode by, :func:`close_octagon`), gives its
 outline distance D_i(u): the distance (px, pixel centres at +0.5) from pixel u to the nearest
 pixel that is face, occluder or enclosed by them, 0 there. The eye and mouth holes count as
 inside, and the closing seals the thin gaps that would join a hole to the background (the arms of
@@ -40,7 +41,7 @@ from .surface import bilinear_cell
 THRESHOLD = 0.5
 """Mask values above this are face."""
 CLOSING = 12
-"""Radius (px at the geometry resolution) of the disc the face mask is closed by before its holes are filled."""
+"""Inradius (px at the geometry resolution) of the octagon the face mask is closed by before its holes are filled."""
 REACH = 20.0
 """A vertex whose h_ij exceeds this (px) in a view other than its worst, at the solve's points, is taken
 for covered: no error of the UVs carries a vertex that far out, but hair the masks cut out does."""
@@ -88,17 +89,42 @@ def outline_distance(
             continue
         if occluder is not None:
             face |= resampled_mask(occluder[i], height, width) > THRESHOLD
-        face = face.astype(np.uint8)
-        r = CLOSING
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        face = cv2.morphologyEx(np.pad(face, r + 1), cv2.MORPH_CLOSE, disc)[r + 1 : -r - 1, r + 1 : -r - 1]
+        face = close_octagon(face.astype(np.uint8), CLOSING)
         # the background reachable from the image border; what it does not reach is face or a hole in it
         padded = np.pad(1 - face, 1, constant_values=1)
         fill = np.zeros((height + 4, width + 4), np.uint8)
         cv2.floodFill(padded, fill, (0, 0), 2)
         outside = (padded[1:-1, 1:-1] == 2).astype(np.uint8)
-        out[i] = cv2.distanceTransform(outside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        out[i] = pixel_distance(outside)
     return out
+
+
+def pixel_distance(image: np.ndarray) -> np.ndarray:
+    """The Euclidean distance [h,w] float32 (px) from each non-zero pixel of a uint8 image to its nearest
+    zero pixel (0 there). OpenCV's exact transform, snapped to the square root of the integer it
+    approximates (a squared distance between pixel centres): its float rounding changes with its
+    thread count, and the solve would with it."""
+    import cv2
+
+    d = cv2.distanceTransform(image, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.sqrt(np.rint(d * d, out=d), out=d)
+
+
+def close_octagon(image: np.ndarray, radius: int) -> np.ndarray:
+    """The closing of a binary uint8 image by an octagon of inradius ``radius`` px (the image padded so
+    that its border cuts nothing off): a square of half-side a = round((sqrt 2 - 1) r) followed by a
+    diamond of radius r - a, whose sum has the extent r along both axes and both diagonals. The square
+    is separable and the diamond r - a steps of a 3 x 3 cross, several times quicker than a disc's
+    structuring element, within 1 px of its closing."""
+    import cv2
+
+    a = int(round((np.sqrt(2.0) - 1.0) * radius))
+    square = np.ones((2 * a + 1, 2 * a + 1), np.uint8)
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    pad = radius + 1
+    grown = cv2.dilate(cv2.dilate(np.pad(image, pad), square), cross, iterations=radius - a)
+    closed = cv2.erode(cv2.erode(grown, square), cross, iterations=radius - a, borderValue=1)
+    return np.ascontiguousarray(closed[pad:-pad, pad:-pad])
 
 
 def bilinear_gradient(maps: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

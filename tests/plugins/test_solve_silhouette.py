@@ -8,7 +8,14 @@ from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, ceres_topba
 from vggtface.plugins.solve.laplacian import laplacian_matrix
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
-from vggtface.plugins.solve.silhouette import REACH, far_outside, outline_distance, silhouette_term
+from vggtface.plugins.solve.silhouette import (
+    REACH,
+    close_octagon,
+    far_outside,
+    outline_distance,
+    pixel_distance,
+    silhouette_term,
+)
 
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
@@ -62,6 +69,66 @@ def test_a_hole_joined_to_the_background_by_a_thin_gap_is_still_inside():
     notch = mask.copy()
     notch[20:70, 40:80] = 0.0
     assert outline_distance(notch[None], 120, 120)[0][30, 60] == pytest.approx(20.0, abs=0.5)
+
+
+def test_the_distances_are_exact_and_do_not_depend_on_opencvs_threads():
+    """OpenCV's exact transform rounds differently with its thread count (by about 1e-5 px on an
+    ellipse); the solve must not: the outline and the holes' distances are the same bits on 1 and 4
+    threads, and each distance is the square root of an integer, as between pixel centres."""
+    import cv2
+    from scipy.ndimage import distance_transform_edt
+
+    from vggtface.plugins.solve.eye_holes import hole_distance
+
+    yy, xx = np.mgrid[:300, :300]
+    ellipse = ((yy - 150) / 110.0) ** 2 + ((xx - 150) / 80.0) ** 2 <= 1
+    face = ellipse.astype(np.float32)
+    face[120:135, 110:140] = 0.0  # an eye
+    threads = cv2.getNumThreads()
+    try:
+        runs = []
+        for n in (1, 4):
+            cv2.setNumThreads(n)
+            runs.append((outline_distance(face[None], 300, 300)[0], hole_distance(face[None], 300, 300)[0][0]))
+    finally:
+        cv2.setNumThreads(threads)
+    (outline_1, holes_1), (outline_4, holes_4) = runs
+    assert np.array_equal(outline_1, outline_4) and np.array_equal(holes_1, holes_4)
+    assert np.abs(outline_1 - distance_transform_edt(~ellipse)).max() < 1e-4  # convex: the closing adds nothing
+    assert np.array_equal(pixel_distance((~ellipse).astype(np.uint8)), outline_1)
+    squared = outline_1.astype(np.float64) ** 2
+    assert np.abs(squared - np.rint(squared)).max() < 1e-3
+
+
+def test_the_octagon_closes_as_the_disc_does_within_a_pixel():
+    """The closing stands in for a disc's: gaps narrower than its diameter close along the axes and the
+    diagonals, wider ones stay open, and on a face with notches of several widths the outline distances
+    of the two closings differ by at most 1 px."""
+    import cv2
+
+    r = 12
+    sums = np.add.outer(np.arange(160), np.arange(160))  # x + y
+    for gap, sealed in ((21, True), (28, False)):
+        across = np.zeros((160, 160), np.uint8)  # two slabs, the gap between them along x
+        across[40:120, 30:70] = across[40:120, 70 + gap : 150] = 1
+        diagonal = np.zeros((160, 160), np.uint8)  # two slabs, the gap between them along x = y
+        diagonal[(sums > 60) & (sums < 150)] = 1
+        diagonal[(sums > 150 + gap * np.sqrt(2.0)) & (sums < 260)] = 1
+        mid = int(round((150 + gap / np.sqrt(2.0)) / 2))
+        assert bool(close_octagon(across, r)[80, 70 + gap // 2]) == sealed
+        assert bool(close_octagon(diagonal, r)[mid, mid]) == sealed
+    face = np.zeros((200, 200), np.uint8)
+    face[30:170, 30:170] = 1
+    for x0, width in ((40, 6), (70, 14), (100, 34), (150, 8)):
+        face[30:80, x0 : x0 + width] = 0  # notches from the top, sealed below 24 px
+    face[100:110, 20:60] = 0  # a slit from the side
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    by_disc = cv2.morphologyEx(np.pad(face, r + 1), cv2.MORPH_CLOSE, disc)[r + 1 : -r - 1, r + 1 : -r - 1]
+    by_octagon = close_octagon(face, r)
+    assert (by_octagon >= face).all() and by_octagon[50, 43] and by_octagon[105, 40] and not by_octagon[50, 117]
+    d_disc = cv2.distanceTransform(1 - by_disc, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_octagon = cv2.distanceTransform(1 - by_octagon, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    assert (by_octagon != by_disc).any() and np.abs(d_disc - d_octagon).max() <= 1.0
 
 
 def ramp_views(views: int = 3):
