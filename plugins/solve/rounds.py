@@ -24,7 +24,7 @@ from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import SolveProblem
 from .refine import RefineSettings, refine_points, refinement_problems
-from .silhouette import outline_distance
+from .silhouette import outline_distance, resampled_mask
 from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
@@ -125,6 +125,8 @@ def _masks_beside(
 
 def _mask_evidence(masks, h, w, occluder, outline: bool, rims) -> MaskEvidence:
     """:class:`MaskEvidence` of the masks at h x w (:func:`_masks_beside`'s arguments), on the calling thread."""
+    masks = np.stack([resampled_mask(m, h, w) for m in masks])  # once for both
+    occluder = None if occluder is None else np.stack([resampled_mask(m, h, w) for m in occluder])
     holes = None
     if rims is not None:
         distance, has_hole = hole_distance(masks, h, w, occluder)

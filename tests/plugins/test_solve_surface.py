@@ -12,7 +12,7 @@ from vggtface.plugins.solve.laplacian import (
 )
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
-from vggtface.plugins.solve.surface import SurfaceMaps, linearise
+from vggtface.plugins.solve.surface import SurfaceMaps, linearise, robust_fit
 from vggtface.plugins.solve.tangential import tangential_cost, tangential_weights
 from vggtface.plugins.solve.unfold import tilted, unfold
 
@@ -567,3 +567,19 @@ def test_row_entries_are_the_rows_of_the_sparse_matrix_in_storage_order():
     np.testing.assert_array_equal(value, sub.data)
     x = rng.normal(size=(30, 3))
     np.testing.assert_array_equal(row_sums(owner, value, x[cols], len(rows)), m[rows] @ x)
+
+
+def test_the_robust_fit_recovers_a_view_correction_past_gross_outliers():
+    """A scale, tilt and shift correction from 3000 pairs, 5 % of them 0.5 off (a depth edge, a
+    hand): the Cauchy reweighting recovers the coefficients to within the noise, where plain
+    least squares is pulled by the outliers."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    basis = np.stack([np.ones(n), rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), 0.01 * rng.normal(size=n)], axis=1)
+    truth = np.array([0.02, 0.01, -0.005, 0.3])
+    target = basis @ truth + 0.002 * rng.normal(size=n)
+    target[:150] += 0.5
+    coef = robust_fit(basis, target)
+    assert np.abs(coef[:3] - truth[:3]).max() < 5e-4 and abs(coef[3] - truth[3]) < 0.05
+    plain = np.linalg.lstsq(basis, target, rcond=None)[0]
+    assert abs(plain[0] - truth[0]) > 0.02
