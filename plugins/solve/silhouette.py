@@ -5,7 +5,9 @@ joined by its occluder mask where it gives one (cut at 0.5: hair, a hat, glasses
 which may hide the face or border it), and closed by an octagon of inradius ``CLOSING`` px (a disc's
 stand-in that is quicker to dilate and erode by, :func:`close_octagon`), gives its
 outline distance D_i(u): the distance (px, pixel centres at +0.5) from pixel u to the nearest
-pixel that is face, occluder or enclosed by them, 0 there. The eye and mouth holes count as
+pixel that is face, occluder or enclosed by them, 0 there (exact within ``BOX_MARGIN`` px of the
+box around them; beyond that box, D_i(c) + |u - c| for c the nearest pixel of the box, an upper
+bound that still points inwards, so the transform need not cover the whole frame). The eye and mouth holes count as
 inside, and the closing seals the thin gaps that would join a hole to the background (the arms of
 glasses, which a face parser leaves out with the lenses). A forehead under a fringe thus lies
 inside in every view. A vertex p_j that projects to u_ij = pi_i(p_j) in front of camera i lies
@@ -42,6 +44,9 @@ THRESHOLD = 0.5
 """Mask values above this are face."""
 CLOSING = 12
 """Inradius (px at the geometry resolution) of the octagon the face mask is closed by before its holes are filled."""
+BOX_MARGIN = 32
+"""Px around the box of a view's face (and occluder) pixels within which the outline distance is exact
+(at least ``CLOSING`` + 1, so that the closing and the holes are those of the whole frame)."""
 REACH = 20.0
 """A vertex whose h_ij exceeds this (px) in a view other than its worst, at the solve's points, is taken
 for covered: no error of the UVs carries a vertex that far out, but hair the masks cut out does."""
@@ -89,13 +94,35 @@ def outline_distance(
             continue
         if occluder is not None:
             face |= resampled_mask(occluder[i], height, width) > THRESHOLD
-        face = close_octagon(face.astype(np.uint8), CLOSING)
-        # the background reachable from the image border; what it does not reach is face or a hole in it
-        padded = np.pad(1 - face, 1, constant_values=1)
-        fill = np.zeros((height + 4, width + 4), np.uint8)
+        face = face.astype(np.uint8)
+        x, y, bw, bh = cv2.boundingRect(face)
+        y0, y1 = max(y - BOX_MARGIN, 0), min(y + bh + BOX_MARGIN, height)
+        x0, x1 = max(x - BOX_MARGIN, 0), min(x + bw + BOX_MARGIN, width)
+        box = close_octagon(np.ascontiguousarray(face[y0:y1, x0:x1]), CLOSING)
+        # the background reachable from the box's border, which is the image border's or background joined
+        # to it; what it does not reach is face or a hole in it
+        padded = np.pad(1 - box, 1, constant_values=1)
+        fill = np.zeros((y1 - y0 + 4, x1 - x0 + 4), np.uint8)
         cv2.floodFill(padded, fill, (0, 0), 2)
-        outside = (padded[1:-1, 1:-1] == 2).astype(np.uint8)
-        out[i] = pixel_distance(outside)
+        out[i] = beyond_box(pixel_distance((padded[1:-1, 1:-1] == 2).astype(np.uint8)), y0, x0, height, width)
+    return out
+
+
+def beyond_box(inner: np.ndarray, y0: int, x0: int, height: int, width: int) -> np.ndarray:
+    """A map [height,width] float32 that is ``inner`` [hb,wb] on its box (top left corner (y0, x0)) and,
+    at a pixel u outside it, inner(c) + |u - c| with c the box's pixel nearest to u."""
+    hb, wb = inner.shape
+    ys, xs = np.arange(height), np.arange(width)
+    cy, cx = np.clip(ys, y0, y0 + hb - 1), np.clip(xs, x0, x0 + wb - 1)
+    dy, dx = (ys - cy).astype(np.float32), (xs - cx).astype(np.float32)
+    out = np.empty((height, width), np.float32)
+    rows = slice(y0, y0 + hb)
+    out[rows, x0 : x0 + wb] = inner
+    out[rows, :x0] = inner[:, :1] + np.abs(dx[:x0])[None]  # beside the box: along the rows
+    out[rows, x0 + wb :] = inner[:, -1:] + dx[x0 + wb :][None]
+    for band in (slice(0, y0), slice(y0 + hb, height)):  # above and below: from the box's nearest row
+        edge = out[y0] if band.start == 0 else out[y0 + hb - 1]
+        out[band] = (edge - np.abs(dx))[None] + np.sqrt(dy[band, None] ** 2 + dx[None] ** 2)
     return out
 
 

@@ -9,6 +9,7 @@ from vggtface.plugins.solve.laplacian import laplacian_matrix
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings, refine_points
 from vggtface.plugins.solve.silhouette import (
+    BOX_MARGIN,
     REACH,
     close_octagon,
     far_outside,
@@ -94,10 +95,33 @@ def test_the_distances_are_exact_and_do_not_depend_on_opencvs_threads():
         cv2.setNumThreads(threads)
     (outline_1, holes_1), (outline_4, holes_4) = runs
     assert np.array_equal(outline_1, outline_4) and np.array_equal(holes_1, holes_4)
-    assert np.abs(outline_1 - distance_transform_edt(~ellipse)).max() < 1e-4  # convex: the closing adds nothing
-    assert np.array_equal(pixel_distance((~ellipse).astype(np.uint8)), outline_1)
-    squared = outline_1.astype(np.float64) ** 2
+    box = (slice(40 - BOX_MARGIN, 261 + BOX_MARGIN), slice(70 - BOX_MARGIN, 231 + BOX_MARGIN))  # exact there
+    exact = distance_transform_edt(~ellipse)
+    assert np.abs(outline_1 - exact)[box].max() < 1e-4  # convex: the closing adds nothing
+    assert np.array_equal(pixel_distance((~ellipse).astype(np.uint8))[box], outline_1[box])
+    squared = outline_1[box].astype(np.float64) ** 2
     assert np.abs(squared - np.rint(squared)).max() < 1e-3
+
+
+def test_the_outline_distance_is_exact_near_the_face_and_an_upper_bound_beyond():
+    """The transform covers the face's box and ``BOX_MARGIN`` px around it; beyond, the distance goes
+    on from the box's nearest pixel: never below the exact distance, equal on the box, and rising by
+    1 px per px straight out from a side of the box."""
+    from scipy.ndimage import distance_transform_edt
+
+    yy, xx = np.mgrid[:400, :300]
+    disc = np.hypot(yy - 150.0, xx - 120.0) <= 40.0  # its box: rows 110-190, columns 80-160
+    d = outline_distance(disc.astype(np.float32)[None], 400, 300)[0]
+    exact = distance_transform_edt(~disc)
+    near = np.zeros_like(disc)
+    near[110 - BOX_MARGIN : 191 + BOX_MARGIN, 80 - BOX_MARGIN : 161 + BOX_MARGIN] = True
+    assert np.abs(d - exact)[near].max() < 1e-4
+    assert (d >= exact - 1e-4).all() and (d[~near] > exact[~near] + 0.5).any()
+    row = 150  # straight right of the box: the box's edge value plus the way out
+    edge = 160 + BOX_MARGIN
+    np.testing.assert_allclose(d[row, edge + 1 :], d[row, edge] + np.arange(1, 300 - edge), atol=1e-4)
+    corner = (110 - BOX_MARGIN - 30, 80 - BOX_MARGIN - 40)  # above left: along the diagonal from the corner
+    assert d[corner] == pytest.approx(d[110 - BOX_MARGIN, 80 - BOX_MARGIN] + 50.0, abs=1e-3)
 
 
 def test_the_octagon_closes_as_the_disc_does_within_a_pixel():
