@@ -29,7 +29,9 @@ the vertices j of the faces still folded (the third, also the rings around them)
    Each patch is kept only where it leaves fewer of its faces folded. This undoes a cluster of
    folds whose 1-rings are themselves folded.
 
-Passes stop when no fold is left. Lengths in the points' units.
+Passes stop when no fold is left, and passes of the first two kinds once ``STALL`` of them in a row
+have not left fewer faces folded than the fewest so far (the faces left then are the next kind's).
+Lengths in the points' units.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ from .laplacian import adjacency, aligned_template, cotangent_weights
 
 PASSES = 60
 """Passes of each kind at most (each moves the vertices of the faces still folded)."""
+
+STALL = 10
+"""Passes of one kind in a row that leave no fewer faces folded than the fewest so far end that kind."""
 
 PATCH_RINGS = 4
 """Patch passes at most: pass k grows the folded faces' vertices by k rings."""
@@ -280,7 +285,8 @@ def unfold(
     moved = {"tangential": np.zeros(n, bool), "local": np.zeros(n, bool)}
     done = {"tangential": 0, "local": 0}
     for kind in ("tangential", "local"):
-        while folded.any() and done[kind] < limit[kind]:
+        fewest, stalled = int(folded.sum()), 0
+        while folded.any() and done[kind] < limit[kind] and stalled < STALL:
             sel = np.unique(f[folded].ravel())
             if kind == "tangential":
                 owner, cols, value = row_entries(ring, sel)
@@ -298,6 +304,8 @@ def unfold(
             done[kind] += 1
             touched = np.unique(row_entries(incidence, sel)[1])  # only these faces' normals changed
             folded[touched] = tilted(p, f[touched], reference[touched], angle)
+            count = int(folded.sum())
+            fewest, stalled = (count, 0) if count < fewest else (fewest, stalled + 1)
     rings = PATCH_RINGS if patch_passes is None else patch_passes
     p, folded, kept, patched = patch_folds(p, f, aligned, ring, reference, folded, angle, rings)
     return p, {

@@ -272,6 +272,22 @@ def test_the_unfold_untangles_folds_along_the_surface(crumpled):
     np.testing.assert_array_equal(untangled.extrinsic, plain.extrinsic)
 
 
+def test_passes_that_no_longer_untangle_are_cut_short(crumpled, monkeypatch):
+    """On the crumpled mesh the tangential and local passes leave a fold that the patch pass undoes:
+    after STALL passes without fewer folded faces each kind ends, and the patch pass still finishes."""
+    import vggtface.plugins.solve.unfold as unfold_module
+
+    p = crumpled.problem
+    plain = ceres_topba(p, CeresTopBAParams(unfold=False, **COMMON))
+    mask, angle = plain.inliers.any(0), CeresTopBAParams().unfold_angle
+    _, short = unfold(plain.points, p.faces, p.template, mask, angle=angle)
+    monkeypatch.setattr(unfold_module, "STALL", 10**6)
+    _, full = unfold(plain.points, p.faces, p.template, mask, angle=angle)
+    assert full["passes"] == full["local_passes"] == unfold_module.PASSES and full["patch_passes"] > 0
+    assert short["passes"] < 0.5 * unfold_module.PASSES and short["local_passes"] < 0.5 * unfold_module.PASSES
+    assert short["folded_after"] <= full["folded_after"] and short["folded_before"] == full["folded_before"] > 0
+
+
 def test_one_view_whose_depth_is_off_the_cameras_scale_takes_no_part(shifted):
     """One depth map 50 % too deep (a blurred frame's) leaves the surface term; the others refine the
     mesh as before, without a warning."""
