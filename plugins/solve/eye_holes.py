@@ -38,7 +38,14 @@ import numpy as np
 from vggtface.geometry import camera_centers, project_views, vertex_normals
 
 from .laplacian import adjacency
-from .silhouette import THRESHOLD, bilinear_gradient, pixel_distance, projection_jacobians, resampled_mask
+from .silhouette import (
+    THRESHOLD,
+    bilinear_gradient,
+    border_background,
+    pixel_distance,
+    projection_jacobians,
+    resampled_mask,
+)
 
 GRID = 6
 """Gaussians per side of the field's lattice over the UV atlas."""
@@ -91,11 +98,8 @@ def hole_distance(
     out = np.full((len(masks), height, width), FAR, np.float32)
     has = np.zeros(len(masks), bool)
     for i, mask in enumerate(masks):
-        background = (resampled_mask(mask, height, width) <= THRESHOLD).astype(np.uint8)
-        padded = np.pad(background, 1, constant_values=1)
-        fill = np.zeros((height + 4, width + 4), np.uint8)
-        cv2.floodFill(padded, fill, (0, 0), 2)  # the background the image border reaches
-        hole = (padded[1:-1, 1:-1] == 1).astype(np.uint8)
+        background = resampled_mask(mask, height, width) <= THRESHOLD
+        hole = (background & ~border_background(background.astype(np.uint8))).astype(np.uint8)
         if occluder is not None and hole.any():
             occluded = resampled_mask(occluder[i], height, width) > THRESHOLD
             near = cv2.dilate(occluded.astype(np.uint8), np.ones((3, 3), np.uint8))

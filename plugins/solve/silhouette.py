@@ -99,13 +99,22 @@ def outline_distance(
         y0, y1 = max(y - BOX_MARGIN, 0), min(y + bh + BOX_MARGIN, height)
         x0, x1 = max(x - BOX_MARGIN, 0), min(x + bw + BOX_MARGIN, width)
         box = close_octagon(np.ascontiguousarray(face[y0:y1, x0:x1]), CLOSING)
-        # the background reachable from the box's border, which is the image border's or background joined
-        # to it; what it does not reach is face or a hole in it
-        padded = np.pad(1 - box, 1, constant_values=1)
-        fill = np.zeros((y1 - y0 + 4, x1 - x0 + 4), np.uint8)
-        cv2.floodFill(padded, fill, (0, 0), 2)
-        out[i] = beyond_box(pixel_distance((padded[1:-1, 1:-1] == 2).astype(np.uint8)), y0, x0, height, width)
+        # the box's border is the image border's or background joined to it; what the background reached from
+        # it leaves is face or a hole in it
+        outside = border_background(1 - box)
+        out[i] = beyond_box(pixel_distance(outside.astype(np.uint8)), y0, x0, height, width)
     return out
+
+
+def border_background(background: np.ndarray) -> np.ndarray:
+    """bool [h,w]: the pixels of a uint8 background image [h,w] (non-zero: background) that the image border
+    reaches through background (4-connected); the background it does not reach is the holes."""
+    import cv2
+
+    h, w = background.shape
+    padded = np.pad(background, 1, constant_values=1)
+    cv2.floodFill(padded, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2)
+    return padded[1:-1, 1:-1] == 2
 
 
 def beyond_box(inner: np.ndarray, y0: int, x0: int, height: int, width: int) -> np.ndarray:
@@ -120,9 +129,8 @@ def beyond_box(inner: np.ndarray, y0: int, x0: int, height: int, width: int) -> 
     out[rows, x0 : x0 + wb] = inner
     out[rows, :x0] = inner[:, :1] + np.abs(dx[:x0])[None]  # beside the box: along the rows
     out[rows, x0 + wb :] = inner[:, -1:] + dx[x0 + wb :][None]
-    for band in (slice(0, y0), slice(y0 + hb, height)):  # above and below: from the box's nearest row
-        edge = out[y0] if band.start == 0 else out[y0 + hb - 1]
-        out[band] = (edge - np.abs(dx))[None] + np.sqrt(dy[band, None] ** 2 + dx[None] ** 2)
+    for band, edge in ((slice(0, y0), y0), (slice(y0 + hb, height), y0 + hb - 1)):  # above, below: the nearest row
+        out[band] = (out[edge] - np.abs(dx))[None] + np.sqrt(dy[band, None] ** 2 + dx[None] ** 2)
     return out
 
 

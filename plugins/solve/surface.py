@@ -117,8 +117,7 @@ def misfit(basis: np.ndarray, target: np.ndarray, coef: np.ndarray) -> float:
 def robust_fit(basis: np.ndarray, target: np.ndarray, rounds: int = 4) -> np.ndarray:
     """Coefficients c minimising sum w (basis c - target)^2, reweighted ``rounds`` times with a
     Cauchy weight w = 1 / (1 + (r / (2.5 s))^2) at the residuals' MAD scale s. Each round solves
-    the normal equations (k x k, k <= 7 columns) by least squares: half the time of a least-squares
-    solve of the [M,k] system, the same coefficients to rounding."""
+    the k x k normal equations (k <= 7 columns) by least squares."""
     w = np.ones(len(target))
     coef = np.zeros(basis.shape[1])
     for _ in range(rounds):

@@ -153,19 +153,27 @@ def test_the_solve_takes_the_eye_regions_from_the_template_and_says_when_it_goes
     assert CeresTopBAParams().eye_holes and not PaperTopBAParams().eye_holes
 
 
-def test_the_default_solve_slides_the_eyes_after_its_guard_and_reports_it(slid_eye):
-    """Through ceres-topba: the rims' tracks share the slide (every view alike), the masks' holes do not."""
-    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
-    px, _ = project_views(slid, intrinsic, extrinsic)
-    from vggtface.plugins.solve.ceres_topba import ceres_topba
+def slid_problem(slid_eye):
+    """The slid rims' scene as a solve problem: exact tracks of the slid points (every view shares the slide,
+    as the UV network's error), the masks' true holes; and the default solve's params without depth."""
     from vggtface.plugins.solve.problem import SolveProblem
 
+    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
+    px, _ = project_views(slid, intrinsic, extrinsic)
     problem = SolveProblem(
         tracks=px, visible=np.ones(px.shape[:2], bool), points=slid, seen=np.ones(len(slid), bool),
         extrinsic=extrinsic, intrinsic=intrinsic, faces=faces, template=true, image_size=(512, 512),
         mask=masks, uvs=uvs, eye_rims=rims,
     )  # fmt: skip
-    params = CeresTopBAParams(min_inliers=10, surface=0.0, refine_focal=False, shared_intrinsics=False)
+    return problem, CeresTopBAParams(min_inliers=10, surface=0.0, refine_focal=False, shared_intrinsics=False)
+
+
+def test_the_default_solve_slides_the_eyes_after_its_guard_and_reports_it(slid_eye):
+    """Through ceres-topba: the rims' tracks share the slide (every view alike), the masks' holes do not."""
+    from vggtface.plugins.solve.ceres_topba import ceres_topba
+
+    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
+    problem, params = slid_problem(slid_eye)
     sol = ceres_topba(problem, params)
     eyes = sol.report["refine"]["eyes"]
     assert eyes["pairs"] > 100 and eyes["moved"] > 0 and not sol.report.get("warnings")
@@ -177,17 +185,10 @@ def test_the_default_solve_slides_the_eyes_after_its_guard_and_reports_it(slid_e
 
 
 def test_a_failed_eye_fit_warns_and_leaves_the_refined_points(slid_eye, monkeypatch):
-    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
-    px, _ = project_views(slid, intrinsic, extrinsic)
     from vggtface.plugins.solve.ceres_topba import ceres_topba
-    from vggtface.plugins.solve.problem import SolveProblem
 
-    problem = SolveProblem(
-        tracks=px, visible=np.ones(px.shape[:2], bool), points=slid, seen=np.ones(len(slid), bool),
-        extrinsic=extrinsic, intrinsic=intrinsic, faces=faces, template=true, image_size=(512, 512),
-        mask=masks, uvs=uvs, eye_rims=rims,
-    )  # fmt: skip
-    params = CeresTopBAParams(min_inliers=10, surface=0.0, refine_focal=False, shared_intrinsics=False)
+    true, slid, faces, uvs, rims, extrinsic, intrinsic, masks = slid_eye
+    problem, params = slid_problem(slid_eye)
     monkeypatch.setattr(eye_holes, "MAX_SHIFT", 1e-5)
     failed = ceres_topba(problem, params)
     warnings = failed.report.get("warnings", [])
