@@ -197,7 +197,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "20"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "21"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 
@@ -235,6 +235,7 @@ PaperTopBAParams = preset(
     surface=0.0,
     silhouette=0.0,
     eye_holes=False,
+    layout=False,
     unfold=False,
     tolerance=3e-4,
 )

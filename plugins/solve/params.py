@@ -162,6 +162,13 @@ class TopBAParams(BundleParams):
         "project onto the eye holes of the uv stage's face masks (a smooth field of UV shifts fitted to the holes, "
         "fading within a few centimetres of the eyes); needs masks with eye holes and a template with eye regions",
     )
+    layout: bool = Field(
+        True,
+        description="after the refinement and the eye holes, take back part of the vertices' offset along the "
+        "surface from the aligned template: the share that both the person's shape (judged by the offset across "
+        "the surface) and the eye holes' slide say slid (the UV network's error that every view shares); needs "
+        "the eye holes",
+    )
     tangent_weight: float = Field(
         1.0,
         ge=1.0,

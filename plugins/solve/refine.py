@@ -74,7 +74,8 @@ class RefineSettings:
     """What the refinement minimises (module doc): surface weight gamma, its Cauchy scale (px),
     the per-view correction's degree, the tangential weight t, the step count; ``surface_untracked``:
     the surface term also takes the views the vertex faces without a used track (surface.py);
-    ``eye_holes``: the eyes' rims are slid onto the face masks' eye holes after it (eye_holes.py)."""
+    ``eye_holes``: the eyes' rims are slid onto the face masks' eye holes after it (eye_holes.py);
+    ``layout``: then the layout along the surface is shrunk towards the template's (layout.py)."""
 
     surface: float = 0.0
     surface_scale: float = 1.0
@@ -89,10 +90,18 @@ class RefineSettings:
     silhouette: float = 0.0
     silhouette_margin: float = 5.0
     eye_holes: bool = False
+    layout: bool = False
 
     @property
     def active(self) -> bool:
-        return self.surface > 0 or self.tangent_weight != 1.0 or self.unfold or self.silhouette > 0 or self.eye_holes
+        return (
+            self.surface > 0
+            or self.tangent_weight != 1.0
+            or self.unfold
+            or self.silhouette > 0
+            or self.eye_holes
+            or self.layout
+        )
 
 
 def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacobians: bool = True):

@@ -19,6 +19,7 @@ from vggtface.geometry import apply_similarity, reprojection_errors, umeyama
 from vggtface.progress import progress
 
 from .eye_holes import EyeHoles, eye_slide, hole_distance
+from .layout import eye_gain, shrink_layout, tangential_offsets
 from .guard import guarded_solve
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
@@ -279,13 +280,19 @@ def _refined(
     if eyes_left_out:
         left_out = "; ".join(([left_out] if left_out else []) + [eyes_left_out])
     if (
-        maps is None and outline is None and eyes is None and settings.tangent_weight == 1.0 and not settings.unfold
+        maps is None
+        and outline is None
+        and eyes is None
+        and settings.tangent_weight == 1.0
+        and not settings.unfold
+        and not settings.layout
     ):  # nothing the solve did not already minimise
         report = {
             **solution.report,
             "refine": {"surface": 0.0, "silhouette": 0.0, "note": left_out, "surface_pairs": 0},
         }
         return Solution(solution.points, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
+    after = eyes is not None or settings.layout  # what moves the points after the guard: unfolded once, after it
     with blas_threads(1):  # small products: OpenBLAS threads only wait for each other (threads.py)
         pts, entry = refine_points(
             solution.points,
@@ -301,7 +308,7 @@ def _refined(
             mu,
             obj.loss,
             obj.loss_scale,
-            replace(settings, unfold=False) if eyes is not None else settings,  # unfolded once, after the slide
+            replace(settings, unfold=False) if after else settings,
             maps,
             outline,
         )
@@ -334,19 +341,9 @@ def _refined(
         report["refine"] = entry
         report["seconds"] = time.perf_counter() - t0
         return Solution(kept, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
-    if eyes is not None:  # after the guard: the slide goes against tracks that share the UV network's error
+    if after:  # after the guard: the slide and the shrink go against tracks that share the UV network's error
         with blas_threads(1):
-            pts, entry["eyes"], untangled = _slid(pts, problem, solution, settings, eyes)
-        if untangled is not None:
-            entry["unfold"] = untangled
-        if entry["eyes"].get("note"):
-            entry["note"] = "; ".join(([entry["note"]] if entry.get("note") else []) + [entry["eyes"]["note"]])
-        if entry["eyes"].get("failed"):
-            report["warnings"] = [
-                *report.get("warnings", []),
-                f"{entry['eyes']['note']}; check the uv stage's face masks around the eyes or set "
-                "solve.eye_holes=false",
-            ]
+            pts = _after_guard(pts, problem, solution, settings, eyes, entry, report)
     report["refine"] = entry
     report["rmse_px"] = {
         **report["rmse_px"],
@@ -356,17 +353,42 @@ def _refined(
     return Solution(pts, solution.extrinsic, solution.intrinsic, solution.inliers, report, obj)
 
 
-def _slid(
-    points: np.ndarray, problem: SolveProblem, solution: Solution, settings: RefineSettings, eyes: EyeHoles
-) -> tuple[np.ndarray, dict, dict | None]:
-    """The refined points slid onto the eye holes (eye_holes.py), then their folds untangled when
-    ``settings.unfold`` (the refinement leaves that to here); the slide's report entry and the unfold's (None
-    without)."""
-    pts, entry = eye_slide(points, solution.extrinsic, solution.intrinsic, problem.faces, problem.visible, eyes)
-    if not settings.unfold:
-        return pts, entry, None
-    pts, untangled = unfold(pts, problem.faces, problem.template, solution.inliers.any(0), angle=settings.unfold_angle)
-    return pts, entry, untangled
+def _after_guard(
+    points: np.ndarray,
+    problem: SolveProblem,
+    solution: Solution,
+    settings: RefineSettings,
+    eyes: EyeHoles | None,
+    entry: dict,
+    report: dict,
+) -> np.ndarray:
+    """The refined points slid onto the eye holes (eye_holes.py; when ``eyes``), their layout shrunk towards the
+    template's by what both the shape and the eyes' slide say slid (layout.py; when ``settings.layout``), then
+    their folds untangled (when ``settings.unfold``: the refinement leaves that to here); the refinement's
+    report ``entry`` takes the steps' entries, the ``report`` a warning for a failed slide."""
+    pts = points
+    seen = solution.inliers.any(0)
+    evidence = 0.0  # a_eyes (layout.py): none without the eye holes
+    if eyes is not None:
+        cameras = (solution.extrinsic, solution.intrinsic)
+        pts, entry["eyes"] = eye_slide(points, *cameras, problem.faces, problem.visible, eyes)
+        if settings.layout:
+            rims = eyes.rims[seen[eyes.rims]]
+            before = tangential_offsets(points, problem.faces, problem.template, seen)[0][rims]
+            evidence = eye_gain(pts[rims] - points[rims], before)
+        if entry["eyes"].get("note"):
+            entry["note"] = "; ".join(([entry["note"]] if entry.get("note") else []) + [entry["eyes"]["note"]])
+        if entry["eyes"].get("failed"):
+            report["warnings"] = [
+                *report.get("warnings", []),
+                f"{entry['eyes']['note']}; check the uv stage's face masks around the eyes or set "
+                "solve.eye_holes=false",
+            ]
+    if settings.layout:
+        pts, entry["layout"] = shrink_layout(pts, problem.faces, problem.template, seen, evidence)
+    if settings.unfold:
+        pts, entry["unfold"] = unfold(pts, problem.faces, problem.template, seen, angle=settings.unfold_angle)
+    return pts
 
 
 def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: str, backend: Backend) -> Solution:
@@ -387,6 +409,7 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params.silhouette,
         params.silhouette_margin,
         params.eye_holes,
+        params.layout,
     )
     moved = 0
     if params.start_check:

@@ -7,6 +7,7 @@ import pytest
 import vggtface.plugins.solve.eye_holes as eye_holes
 from vggtface.plugins.solve.ceres_topba import CeresTopBAParams, PaperTopBAParams
 from vggtface.plugins.solve.eye_holes import EyeHoles, eye_slide, hole_distance, uv_jacobian
+from vggtface.plugins.solve.layout import MAX_SHRINK
 from vggtface.plugins.solve.problem import from_inputs
 from vggtface.plugins.solve.refine import RefineSettings
 from vggtface.plugins.solve.rounds import NO_EYE_REGIONS, _eyes_left_out, _mask_work
@@ -177,6 +178,8 @@ def test_the_default_solve_slides_the_eyes_after_its_guard_and_reports_it(slid_e
     sol = ceres_topba(problem, params)
     eyes = sol.report["refine"]["eyes"]
     assert eyes["pairs"] > 100 and eyes["moved"] > 0 and not sol.report.get("warnings")
+    layout = sol.report["refine"]["layout"]  # the slide is evidence for the layout's shrink (layout.py)
+    assert layout["eye_gain"] > 0 and layout["gain"] == min(layout["shape_gain"], layout["eye_gain"], MAX_SHRINK)
     before = np.linalg.norm(slid[rims] - true[rims], axis=1).mean()
     assert np.linalg.norm(sol.points[rims] - true[rims], axis=1).mean() < 0.5 * before
     off = ceres_topba(problem, params.model_copy(update={"eye_holes": False}))

@@ -122,6 +122,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-surface0.3": ("ceres-topba", {"surface": 0.3}),
     "topba-surface0.5-tangent2": ("ceres-topba", {"surface": 0.5, "tangent_weight": 2.0}),
     "topba-surface-tracked": ("ceres-topba", {"surface_pairs": "tracked"}),
+    "topba-no-layout": ("ceres-topba", {"layout": False}),
 }
 
 
