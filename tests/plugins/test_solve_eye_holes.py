@@ -14,7 +14,7 @@ from vggtface.plugins.solve.rounds import NO_EYE_REGIONS, _eyes_left_out, _mask_
 
 from tests.doubles.solve_inputs import inputs_from_problem
 from tests.helpers import solve_case
-from vggtface.geometry import project_views, vertex_normals
+from vggtface.geometry import look_at, project_views, vertex_normals
 
 
 def test_the_hole_distance_is_signed_and_ignores_the_background_the_border_reaches():
@@ -76,13 +76,9 @@ def slid_eye():
     rims = np.flatnonzero(np.abs(radius - 0.06) < 0.006)
     size, f = 512, 1500.0
     intrinsic = np.tile(np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]]), (3, 1, 1))
-    extrinsic = np.zeros((3, 3, 4))
-    for i, yaw in enumerate((-0.15, 0.0, 0.15)):
-        c, s = np.cos(yaw), np.sin(yaw)
-        rot = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
-        pivot = np.array([0.0, 0.0, 0.5])
-        extrinsic[i, :, :3] = rot
-        extrinsic[i, :, 3] = pivot - rot @ pivot
+    pivot = np.array([0.0, 0.0, 0.5])  # the cameras 0.5 m from the face's middle, looking at it
+    yawed = (pivot - 0.5 * np.array([np.sin(y), 0.0, np.cos(y)]) for y in (-0.15, 0, 0.15))
+    extrinsic = np.stack([look_at(centre, pivot) for centre in yawed])
     # the hole of each view: the pixels whose ray meets the surface within the true ring
     ys, xs = np.mgrid[0:size, 0:size] + 0.5
     masks = np.ones((3, size, size), np.float32)

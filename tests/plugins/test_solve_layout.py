@@ -90,17 +90,13 @@ def cap_problem(points: np.ndarray, template: np.ndarray, faces: np.ndarray):
     from vggtface.plugins.solve.ceres_topba import CeresTopBAParams
     from vggtface.plugins.solve.problem import SolveProblem
 
-    from vggtface.geometry import project_views
+    from vggtface.geometry import look_at, project_views
 
     size, f = 512, 1500.0
     intrinsic = np.tile(np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]]), (3, 1, 1))
-    extrinsic = np.zeros((3, 3, 4))
-    for i, yaw in enumerate((-0.3, 0.0, 0.3)):
-        c, s = np.cos(yaw), np.sin(yaw)
-        rot = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
-        extrinsic[i, :, :3] = rot
-        centre = np.array([0.0, 0.0, -0.085]) - 0.5 * rot[2]  # 0.5 m from the cap's middle, looking at it
-        extrinsic[i, :, 3] = -rot @ centre
+    middle = np.array([0.0, 0.0, -0.085])  # the cameras 0.5 m from the cap's middle, looking at it
+    yawed = (middle - 0.5 * np.array([np.sin(y), 0.0, np.cos(y)]) for y in (-0.3, 0, 0.3))
+    extrinsic = np.stack([look_at(centre, middle) for centre in yawed])
     px, _ = project_views(points, intrinsic, extrinsic)
     problem = SolveProblem(
         tracks=px, visible=np.ones(px.shape[:2], bool), points=points, seen=np.ones(len(points), bool),
