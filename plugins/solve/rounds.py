@@ -19,8 +19,8 @@ from vggtface.geometry import apply_similarity, reprojection_errors, umeyama
 from vggtface.progress import progress
 
 from .eye_holes import EyeHoles, eye_slide, hole_distance
-from .layout import eye_gain, shrink_layout, tangential_offsets
 from .guard import guarded_solve
+from .layout import eye_gain, shrink_layout, tangential_offsets
 from .objective import Objective, make_objective
 from .params import BundleParams, TopBAParams
 from .problem import SolveProblem
