@@ -197,7 +197,7 @@ class CeresTopBA(SolverPlugin):
     """TopBA: bundle adjustment of cameras and all template vertices with the Laplacian term."""
 
     name = "ceres-topba"
-    version = "21"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "22"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = CeresTopBAParams
     summary = "Topology-Aware Bundle Adjustment (Ceres): cameras + all template vertices + Laplacian"
 

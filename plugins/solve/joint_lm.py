@@ -525,7 +525,7 @@ class JointLM(SolverPlugin):
     """TopBA objective minimised by an independent numpy/scipy trust-region solver (dogleg or Levenberg-Marquardt)."""
 
     name = "joint-lm"
-    version = "18"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
+    version = "19"  # raised whenever the same inputs solve to other points (the cache key; history: git log)
     Params = JointLMParams
     summary = (
         "TopBA objective by a numpy/scipy sparse trust-region solver, dogleg or Levenberg-Marquardt "

@@ -127,6 +127,11 @@ class TopBAParams(BundleParams):
         description="multiply the surface weight by (sigma_tracks / sigma_depth)^2, the robust scales of the tracks' "
         "and the depth's residuals at the solve (each source weighed by its own noise); false: the weight as given",
     )
+    surface_per_view: bool = Field(
+        True,
+        description="with surface_adaptive: sigma_depth of each view's own depth map, so a depth map that fits the "
+        "tracks worse than the others counts for less; false: one sigma_depth pooled over the views",
+    )
     surface_degree: int = Field(
         1,
         ge=0,

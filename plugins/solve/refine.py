@@ -8,13 +8,14 @@ over the vertices and each view's depth correction (surface.py; E_o: the face ma
 silhouette.py, where the uv stage gave masks): the cameras, the used tracks,
 the loss, mu and the Laplacian target b are the solve's last round's (objective.py), so with
 ``surface`` 0 and ``tangent_weight`` 1 it is the solve's own objective with the cameras held.
-The surface weight is gamma = surface * (sigma_t / sigma_d)^2 (``adaptive``; clipped to
-[1/RATIO_CLIP, RATIO_CLIP] times ``surface``): sigma_t and sigma_d are the robust per-coordinate
-scales (1.4826 x median) of the used tracks' reprojection errors and of the tracked surface pairs'
-point-to-plane distances in pixels at the face, both at the solve's points and the first
-correction fit, so each source is weighed by the inverse of its own noise: depth maps that
-disagree with the tracks' reconstruction by more than the tracks disagree with themselves
-count for less. Gauss-Newton with the losses' reweighting
+View i's surface weight is gamma_i = surface * (sigma_t / sigma_d,i)^2 (``adaptive``; clipped to
+[1/RATIO_CLIP, RATIO_CLIP] times ``surface``): sigma_t and sigma_d,i are the robust per-coordinate
+scales (1.4826 x median) of the used tracks' reprojection errors and of view i's tracked surface
+pairs' point-to-plane distances in pixels at the face, both at the solve's points and the first
+correction fit, so each source, and each depth map, is weighed by the inverse of its own noise:
+a depth map that disagrees with the tracks' reconstruction by more than the tracks disagree with
+themselves counts for less. A view with fewer than ``MIN_VIEW_PAIRS`` such pairs, and every view
+without ``per_view``, takes sigma_d pooled over all views' pairs. Gauss-Newton with the losses' reweighting
 (rho'): each step solves (B + mu L^T W L) dx = -g, B the 3 x 3 blocks of the reprojection and
 surface rows per vertex, by conjugate gradients preconditioned with one sparse LU of the scalar
 matrix diag(tr B_j / 3) + mu (1 + 2t)/3 L^T L applied to x, y and z, with the corrections
@@ -49,7 +50,7 @@ from .laplacian import aligned_template
 from .robust_loss import rho as robust_rho
 from .robust_loss import rho_prime as robust_weight
 from .silhouette import excesses, far_outside, silhouette_term
-from .surface import SurfaceMaps, linearise, relative_scales, scale_offsets, surface_cost
+from .surface import SurfaceMaps, cauchy_costs, linearise, relative_scales, scale_offsets, surface_cost
 from .tangential import (
     apply_weights,
     tangential_cost,
@@ -62,6 +63,8 @@ HALVINGS = 4
 REFINE_TOLERANCE = 1e-4
 RATIO_CLIP = 10.0
 """The variance ratio of the adaptive surface weight is clipped to [1/RATIO_CLIP, RATIO_CLIP]."""
+MIN_VIEW_PAIRS = 30
+"""A view with fewer tracked surface pairs than this takes the pooled depth scale for its weight."""
 CG_TOLERANCE = 3e-2
 """Each step's conjugate gradients stop when the residual has fallen by this factor."""
 RMSE_LIMIT = 1.5
@@ -75,7 +78,8 @@ class RefineSettings:
     the per-view correction's degree, the tangential weight t, the step count; ``surface_untracked``:
     the surface term also takes the views the vertex faces without a used track (surface.py);
     ``eye_holes``: the eyes' rims are slid onto the face masks' eye holes after it (eye_holes.py);
-    ``layout``: then the layout along the surface is shrunk towards the template's (layout.py)."""
+    ``layout``: then the layout along the surface is shrunk towards the template's (layout.py);
+    ``per_view``: each view's surface weight from its own depth's residual scale (module doc)."""
 
     surface: float = 0.0
     surface_scale: float = 1.0
@@ -91,6 +95,7 @@ class RefineSettings:
     silhouette_margin: float = 5.0
     eye_holes: bool = False
     layout: bool = False
+    per_view: bool = False
 
     @property
     def active(self) -> bool:
@@ -133,22 +138,45 @@ def _reprojection(points, extrinsic, intrinsic, tracks, used, loss, scale, jacob
     return cost, blocks, grad
 
 
-def _residual_scales(points, extrinsic, intrinsic, tracks, used, lin) -> tuple[float, float]:
-    """(sigma_t, sigma_d) px: robust per-coordinate scales (1.4826 x median) of the used tracks'
-    reprojection errors and of the surface pairs' point-to-plane distances in pixels at the face, over
-    the pairs with a used track (those that fitted the depth corrections)."""
+def _residual_scales(
+    points, extrinsic, intrinsic, tracks, used, lin
+) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(sigma_t, sigma_d px, sigma_d of each view px [V] (NaN below ``MIN_VIEW_PAIRS``), the
+    surface pairs' point-to-plane distances px [M]): robust per-coordinate scales (1.4826 x
+    median) of the used tracks' reprojection errors and of the surface pairs' distances in pixels at
+    the face, the depth's over the pairs with a used track (those that fitted the depth corrections)."""
     px, z = project_views(points, intrinsic, extrinsic)
     err = np.linalg.norm(px - tracks, axis=-1)[used & (z > 0)]
     sigma_t = 1.4826 * float(np.median(err)) / np.sqrt(2.0) if err.size else 0.0
+    n_views = len(extrinsic)
     if not len(lin.residual):
-        return sigma_t, 0.0
+        return sigma_t, 0.0, np.full(n_views, np.nan), np.zeros(0)
     f = 0.5 * (intrinsic[lin.view, 0, 0] + intrinsic[lin.view, 1, 1])
     zs = np.einsum("mi,mi->m", extrinsic[lin.view, 2, :3], points[lin.vertex]) + extrinsic[lin.view, 2, 3]
     dist = np.abs(lin.residual) * f / np.maximum(zs, 1e-12)
-    if lin.tracked is not None and lin.tracked.any():
-        dist = dist[lin.tracked]
-    sigma_d = 1.4826 * float(np.median(dist))
-    return sigma_t, sigma_d
+    tracked = lin.tracked if lin.tracked is not None and lin.tracked.any() else np.ones(len(dist), bool)
+    sigma_d = 1.4826 * float(np.median(dist[tracked]))
+    order = np.argsort(lin.view[tracked], kind="stable")
+    views_sorted, dist_sorted = lin.view[tracked][order], dist[tracked][order]
+    starts = np.searchsorted(views_sorted, np.arange(n_views + 1))
+    sigma_views = np.full(n_views, np.nan)
+    for i in np.flatnonzero(np.diff(starts) >= MIN_VIEW_PAIRS):  # one median per view
+        sigma_views[i] = 1.4826 * float(np.median(dist_sorted[starts[i] : starts[i + 1]]))
+    return sigma_t, sigma_d, sigma_views, dist
+
+
+def _weight_ratios(
+    sigma_t: float, sigma_d: float, sigma_views: np.ndarray, settings: RefineSettings
+) -> np.ndarray:
+    """Each view's factor on the surface weight [V] (module doc): (sigma_t / sigma_d,i)^2 with the
+    view's own depth scale (``per_view``; the pooled sigma_d for a view with too few pairs), or one
+    (sigma_t / sigma_d)^2 for all; clipped to [1/RATIO_CLIP, RATIO_CLIP]; ones without ``adaptive``."""
+    if not settings.adaptive:
+        return np.ones(len(sigma_views))
+    sigma = np.where(np.isfinite(sigma_views), sigma_views, sigma_d) if settings.per_view else np.full(
+        len(sigma_views), sigma_d
+    )
+    return np.clip((sigma_t / np.maximum(sigma, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP)
 
 
 class _SumBy:
@@ -299,7 +327,7 @@ def refine_points(
             excess_at(q),
         )
     gamma = None  # the surface term's weight, set at the first linearisation
-    sigma_t = sigma_d = None
+    sigma_t = sigma_d = sigma_views = None
     lap_scalar = (lap_t @ lap).tocsc() * (mu * (1.0 + 2.0 * t) / 3.0)
 
     def energy(q: np.ndarray, lin, corr) -> tuple[float, float, float, float]:
@@ -366,15 +394,11 @@ def refine_points(
             )
             if gamma is None:  # the first linearisation sets the weight (module doc)
                 off_scale = lin.off_scale
-                sigma_t, sigma_d = _residual_scales(p, extrinsic, intrinsic, tracks, used, lin)
-                ratio = (
-                    float(np.clip((sigma_t / max(sigma_d, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP))
-                    if settings.adaptive
-                    else 1.0
-                )
-                gamma = settings.surface * ratio
-                lin.weight *= gamma
-                lin.cost *= gamma
+                sigma_t, sigma_d, sigma_views, dist = _residual_scales(p, extrinsic, intrinsic, tracks, used, lin)
+                gamma = settings.surface * _weight_ratios(sigma_t, sigma_d, sigma_views, settings)
+                pair_gamma = gamma[lin.view]
+                lin.weight *= pair_gamma
+                lin.cost = float(np.sum(pair_gamma * cauchy_costs(dist * dist, settings.surface_scale)))
             nv = lin.normals[lin.vertex]
             by_vertex = _SumBy(lin.vertex, n)
             blocks += by_vertex(lin.weight[:, None, None] * nv[:, :, None] * nv[:, None, :])
@@ -446,9 +470,13 @@ def refine_points(
     }
     report = {
         "surface": settings.surface if surface_on else 0.0,
-        "surface_weight": gamma if surface_on else 0.0,
+        "surface_weight": float(np.median(gamma)) if surface_on and gamma is not None else 0.0,
+        "surface_weights": [round(float(g), 4) for g in gamma] if surface_on and gamma is not None else [],
         "sigma_tracks_px": sigma_t,
         "sigma_depth_px": sigma_d,
+        "sigma_depth_views_px": (
+            [None if not np.isfinite(x) else round(float(x), 4) for x in sigma_views] if sigma_views is not None else []
+        ),
         "surface_scale": settings.surface_scale,
         "surface_degree": settings.surface_degree,
         "surface_shift": settings.surface_shift,

@@ -410,6 +410,7 @@ def solve_topba_rounds(problem: SolveProblem, params: TopBAParams, solver_name: 
         params.silhouette_margin,
         params.eye_holes,
         params.layout,
+        params.surface_per_view,
     )
     moved = 0
     if params.start_check:

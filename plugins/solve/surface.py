@@ -16,13 +16,14 @@ over the view's tracked pairs, then solved
 with the points (refine.py): a depth map's scale and tilt relative to the tracks' reconstruction
 are its own errors, what the term keeps is its shape beyond them. The term is
 
-    E_s = 1/2 gamma sum_ij s_ij^2 rho_c(r_ij^2),   r_ij = n_j . (p_j - Y_ij)   (scene units)
+    E_s = 1/2 sum_ij gamma_i s_ij^2 rho_c(r_ij^2),   r_ij = n_j . (p_j - Y_ij)   (scene units)
 
 a point-to-plane distance along the mesh's vertex normal n_j (area-weighted, recomputed at each
 linearisation, Y_ij held: an ICP step), s_ij = f_i / z_ij the pixels per scene unit at the vertex,
-rho_c Cauchy of scale ``scale`` px. So ``gamma`` is dimensionless: a vertex d scene units off a
-depth map's surface costs like d s sqrt(gamma) px of reprojection error on one track (the
-refinement sets gamma from the two sources' residual scales, refine.py). Pairs (i, j)
+rho_c Cauchy of scale ``scale`` px. So the weight gamma_i is dimensionless: a vertex d scene units
+off view i's depth surface costs like d s sqrt(gamma_i) px of reprojection error on one track (the
+refinement sets each view's gamma_i from the tracks' and that depth map's residual scales, refine.py;
+one number is the same weight for every view). Pairs (i, j)
 used: the solve's used tracks whose projection falls inside the image with a positive depth on all
 four bilinear neighbours, the vertex facing the view (|cos| of its normal against the ray above
 ``MIN_FACING``), the depth confidence there at least half the view's median over its pairs (where
@@ -59,6 +60,20 @@ SHIFT_GAIN = 0.1
 (relative); otherwise the view's shift stays 0 and its depth keeps the relief's scale."""
 CONF_FLOOR = 0.5
 """Pairs whose depth confidence is below this fraction of the view's median are not used."""
+
+
+def view_weights(gamma: float | np.ndarray, view: np.ndarray) -> float | np.ndarray:
+    """The surface weight of each pair of views ``view`` [M]: ``gamma`` itself when it is one
+    number, ``gamma[view]`` when it holds one weight per view [V]."""
+    g = np.asarray(gamma, dtype=np.float64)
+    return g[view] if g.ndim else float(g)
+
+
+def cauchy_costs(r_px2: np.ndarray, scale: float) -> np.ndarray:
+    """Each pair's cost before its weight, 1/2 a^2 log(1 + r^2 / a^2) [M], of squared distances
+    ``r_px2`` [M] (px^2 at the face) under the Cauchy loss of scale a = ``scale`` px."""
+    a2 = scale * scale
+    return 0.5 * a2 * np.log1p(r_px2 / a2)
 
 
 def bilinear_cell(maps: np.ndarray, view: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -195,7 +210,7 @@ def linearise(
     intrinsic: np.ndarray,
     used: np.ndarray,
     image_size: tuple[int, int],
-    gamma: float,
+    gamma: float | np.ndarray,
     scale: float,
     degree: int,
     correction: np.ndarray | None = None,
@@ -280,8 +295,9 @@ def linearise(
     keep &= tracked | (np.abs(z - corrected) * s < GATE)
     r_px2 = np.where(keep, r_px * r_px, 0.0)
     a2 = scale * scale
-    weight = np.where(keep, gamma * s * s / (1.0 + r_px2 / a2), 0.0)
-    cost = 0.5 * gamma * float(np.sum(np.where(keep, a2 * np.log1p(r_px2 / a2), 0.0)))
+    g = view_weights(gamma, view)
+    weight = np.where(keep, g * s * s / (1.0 + r_px2 / a2), 0.0)
+    cost = float(np.sum(np.where(keep, g * cauchy_costs(r_px2, scale), 0.0)))
     return SurfaceLinearisation(
         view[keep],
         vertex[keep],
@@ -306,7 +322,7 @@ def surface_cost(
     extrinsic: np.ndarray,
     intrinsic: np.ndarray,
     image_size: tuple[int, int],
-    gamma: float,
+    gamma: float | np.ndarray,
     scale: float,
     degree: int,
     correction: np.ndarray | None = None,
@@ -329,5 +345,4 @@ def surface_cost(
     centre = camera_centers(extrinsic)[view]
     y = centre + (p - centre) * (corrected / zs)[:, None]
     r_px = np.einsum("mk,mk->m", lin.normals[vertex], p - y) * f / zs
-    a2 = scale * scale
-    return 0.5 * gamma * float(np.sum(a2 * np.log1p(r_px * r_px / a2)))
+    return float(np.sum(view_weights(gamma, view) * cauchy_costs(r_px * r_px, scale)))

@@ -123,6 +123,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "topba-surface0.5-tangent2": ("ceres-topba", {"surface": 0.5, "tangent_weight": 2.0}),
     "topba-surface-tracked": ("ceres-topba", {"surface_pairs": "tracked"}),
     "topba-no-layout": ("ceres-topba", {"layout": False}),
+    "topba-surface-pooled": ("ceres-topba", {"surface_per_view": False}),
 }
 
 
