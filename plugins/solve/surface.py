@@ -63,8 +63,8 @@ CONF_FLOOR = 0.5
 
 
 def view_weights(gamma: float | np.ndarray, view: np.ndarray) -> float | np.ndarray:
-    """The surface weight of each pair of views ``view`` [M]: ``gamma`` itself when it is one
-    number, ``gamma[view]`` when it holds one weight per view [V]."""
+    """Each pair's surface weight, from the pairs' views ``view`` [M]: ``gamma`` itself when it is
+    one number, ``gamma[view]`` [M] when it holds one weight per view [V]."""
     g = np.asarray(gamma, dtype=np.float64)
     return g[view] if g.ndim else float(g)
 
