@@ -156,12 +156,11 @@ def _residual_scales(
     dist = np.abs(lin.residual) * f / np.maximum(zs, 1e-12)
     tracked = lin.tracked if lin.tracked is not None and lin.tracked.any() else np.ones(len(dist), bool)
     sigma_d = 1.4826 * float(np.median(dist[tracked]))
-    order = np.argsort(lin.view[tracked], kind="stable")
-    views_sorted, dist_sorted = lin.view[tracked][order], dist[tracked][order]
-    starts = np.searchsorted(views_sorted, np.arange(n_views + 1))
+    views, dist_tracked = lin.view[tracked], dist[tracked]  # view-major, as linearise makes the pairs
+    starts = np.searchsorted(views, np.arange(n_views + 1))
     sigma_views = np.full(n_views, np.nan)
     for i in np.flatnonzero(np.diff(starts) >= MIN_VIEW_PAIRS):  # one median per view
-        sigma_views[i] = 1.4826 * float(np.median(dist_sorted[starts[i] : starts[i + 1]]))
+        sigma_views[i] = 1.4826 * float(np.median(dist_tracked[starts[i] : starts[i + 1]]))
     return sigma_t, sigma_d, sigma_views, dist
 
 
@@ -173,9 +172,9 @@ def _weight_ratios(
     (sigma_t / sigma_d)^2 for all; clipped to [1/RATIO_CLIP, RATIO_CLIP]; ones without ``adaptive``."""
     if not settings.adaptive:
         return np.ones(len(sigma_views))
-    sigma = np.where(np.isfinite(sigma_views), sigma_views, sigma_d) if settings.per_view else np.full(
-        len(sigma_views), sigma_d
-    )
+    sigma = np.full(len(sigma_views), sigma_d)
+    if settings.per_view:
+        sigma = np.where(np.isfinite(sigma_views), sigma_views, sigma)
     return np.clip((sigma_t / np.maximum(sigma, 1e-12)) ** 2, 1.0 / RATIO_CLIP, RATIO_CLIP)
 
 

@@ -180,12 +180,13 @@ def scale_offsets(correction: np.ndarray, shift: bool) -> np.ndarray:
 
 @dataclass
 class SurfaceLinearisation:
-    """The term at one state: pairs (view, vertex) [M], residuals r [M] (scene units), weights
-    gamma s^2 rho_c'(r^2 s^2) [M], the vertex normals [N,3], the per-view corrections [V,k], the
-    views that take part [V], the correction basis at the pairs [M,k], dr/d(correction) / basis
-    [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the first fit's scale relative
-    to the views' common one (:func:`relative_scales`) of each view left out for it (``MAX_SCALE_OFF``; NaN for
-    the others) [V], which views kept their shift [V] (with a shift), and which pairs have a used track [M]."""
+    """The term at one state: pairs (view, vertex) [M] (view-major: each view's pairs contiguous),
+    residuals r [M] (scene units), weights gamma s^2 rho_c'(r^2 s^2) [M], the vertex normals [N,3],
+    the per-view corrections [V,k], the views that take part [V], the correction basis at the pairs
+    [M,k], dr/d(correction) / basis [M] (scene units: dr/dc_i = dr_dc * basis), the cost E_s, and the
+    first fit's scale relative to the views' common one (:func:`relative_scales`) of each view left out
+    for it (``MAX_SCALE_OFF``; NaN for the others) [V], which views kept their shift [V] (with a shift),
+    and which pairs have a used track [M]."""
 
     view: np.ndarray
     vertex: np.ndarray
