@@ -372,7 +372,7 @@ def _after_guard(
     if eyes is not None:
         cameras = (solution.extrinsic, solution.intrinsic)
         pts, entry["eyes"] = eye_slide(points, *cameras, problem.faces, problem.visible, eyes)
-        if settings.layout:
+        if settings.layout and entry["eyes"]["moved"]:  # a slide left out moved nothing: a_eyes stays 0
             rims = eyes.rims[seen[eyes.rims]]
             before = tangential_offsets(points, problem.faces, problem.template, seen)[0][rims]
             evidence = eye_gain(pts[rims] - points[rims], before)
