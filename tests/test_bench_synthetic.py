@@ -261,6 +261,20 @@ def test_bench_uv_overrides_reach_the_layout_families_only():
     assert "the classic family's UV comes from the oracle" in why
 
 
+def test_bench_geometry_overrides_reach_the_classic_family_alone():
+    """--set geometry.scene_warp=false benches the classic family without the backbone's scene warp; the layout
+    families' geometry is a file, and the level and seed are the cases' own."""
+    from vggtface.bench.synthetic import check_overrides
+
+    assert check_overrides({"geometry": {"scene_warp": False}}, ["ceres-topba"], ("classic",)) is None
+    assert "run it with --family classic alone" in check_overrides(
+        {"geometry": {"scene_warp": False}}, ["ceres-topba"], ("classic", "bend")
+    )
+    assert "run it with --family classic alone" in check_overrides({"geometry": {"scene_warp": False}}, ["none"], ())
+    assert "the bench sets it for each case" in check_overrides({"geometry": {"level": "low"}}, ["none"], ("classic",))
+    assert "no parameter 'warp'" in check_overrides({"geometry": {"warp": False}}, ["none"], ("classic",))
+
+
 def test_the_bench_counts_the_mesh_stages_fold_warning_on_the_evaluated_faces():
     """A fold inside the evaluated vertices is the mesh stage's warning; the same fold among vertices left out
     of the evaluation (the mouth interior) is not counted; the template itself has none."""

@@ -101,6 +101,34 @@ def test_cameras_agree_with_depth_except_at_stress(cap):
     assert 0.5e-3 < err["typical"] < 3e-3
 
 
+def test_without_the_scene_warp_only_the_warp_is_gone(cap, monkeypatch):
+    """scene_warp=False leaves out the level's stretch and bumps and nothing else: a level made of the warp alone
+    is then exact (as `none`, up to scale), and at `hard` the other errors are the same draws (the focals) while
+    the fused points come nearer the truth."""
+    import vggtface.synth.noise as noise
+
+    warp_only = noise.NoiseLevel(stretch=0.02, bumps=0.0015)
+    monkeypatch.setitem(noise.LEVELS, "low", warp_only)
+    exact = geometry_observation(cap, "none", seed=4)
+    warped = geometry_observation(cap, "low", seed=4)
+    plain = geometry_observation(cap, "low", seed=4, scene_warp=False)
+    surf = cap.depth > 0
+    scale = float(np.median(plain["depth"][surf] / exact["depth"][surf]))
+    assert np.allclose(plain["depth"][surf], exact["depth"][surf] * scale, rtol=1e-5)
+    assert np.allclose(plain["extrinsic"][:, :, :3], exact["extrinsic"][:, :, :3], atol=1e-6)
+    warped_scale = float(np.median(warped["depth"][surf] / exact["depth"][surf]))
+    moved = np.abs(warped["depth"][surf] / warped_scale - exact["depth"][surf]).max()
+    assert moved > 1e-3 * exact["depth"][surf].mean()
+    monkeypatch.undo()
+
+    hard = geometry_observation(cap, "hard", seed=0)
+    hard_plain = geometry_observation(cap, "hard", seed=0, scene_warp=False)
+    assert np.array_equal(hard["intrinsic"], hard_plain["intrinsic"])
+    _, info = geometry_observation(cap, "hard", seed=0, return_info=True, scene_warp=False)
+    assert info["stretch"] == 0.0 and info["bumps"] == 0.0 and info["depth_smooth"] == noise.LEVELS["hard"].depth_smooth
+    assert _fuse(cap, hard_plain)[0] < 0.9 * _fuse(cap, hard)[0]  # 1.5 against 1.8 mm
+
+
 def test_flying_pixels_only_above_none(cap):
     def n_flying(obs):
         d = obs["depth"]
@@ -137,3 +165,21 @@ def test_unknown_level():
 
     with pytest.raises(ValueError, match="none, low, typical, hard, stress"):
         noise_level("medium")
+
+
+def test_the_oracle_geometry_passes_scene_warp_and_records_it(cap, tmp_path):
+    """geometry.scene_warp=false reaches the observation; the artifact's attrs hold the magnitudes used."""
+    from vggtface.plugins.synthetic.oracle import OracleGeometry
+    from vggtface.synth import write_capture
+
+    write_capture(cap, tmp_path / "cap")
+    plugin = OracleGeometry()
+    kept = plugin.run({}, plugin.Params(capture=str(tmp_path / "cap"), level="hard"))
+    left = plugin.run({}, plugin.Params(capture=str(tmp_path / "cap"), level="hard", scene_warp=False))
+    assert kept.attrs["noise"]["bumps"] == 0.0015 and left.attrs["noise"]["bumps"] == 0.0
+    changed = plugin.changed_params(plugin.Params(level="hard", scene_warp=False))
+    assert changed == {"level": "hard", "scene_warp": False}  # the cache key knows it
+    direct = geometry_observation(cap, "hard", 0, scene_warp=False)
+    assert np.array_equal(left.arrays["depth"], direct["depth"]) and not np.array_equal(
+        kept.arrays["depth"], left.arrays["depth"]
+    )

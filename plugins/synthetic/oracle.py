@@ -34,6 +34,14 @@ class OracleParams(Params):
     )
 
 
+class OracleGeometryParams(OracleParams):
+    scene_warp: bool = Field(
+        True,
+        description="The level's scene warp (its stretch and smooth bumps: one distortion of the scene shared by every "
+        "view's depth map and camera); false leaves it out and keeps every other error, to measure what it costs.",
+    )
+
+
 def _capture_folder(inputs: Inputs, params: OracleParams) -> Path:
     if params.capture:
         folder = Path(params.capture).expanduser()
@@ -211,10 +219,13 @@ class OracleGeometry(_Oracle):
     stage = "geometry"
     name = "oracle"
     summary = "synthetic capture's cameras and depth with a seeded VGGT-like noise model"
+    Params = OracleGeometryParams
 
-    def run(self, inputs: Inputs, params: OracleParams) -> Result:
+    def run(self, inputs: Inputs, params: OracleGeometryParams) -> Result:
         folder, capture = _load(inputs, params)
-        arrays, info = geometry_observation(capture, params.level, params.seed, return_info=True)
+        arrays, info = geometry_observation(
+            capture, params.level, params.seed, return_info=True, scene_warp=params.scene_warp
+        )
         attrs = {
             "capture": str(folder),
             "level": params.level,

@@ -249,9 +249,12 @@ def build_case(
     seed: int = 0,
     fusion: str = DEFAULT_PLUGINS["fusion"],
     tracks: dict | None = None,
+    geometry: dict | None = None,
 ):
     """(SolveProblem, ground truth [N,3], faces, keep mask, upstream seconds, info) of a case;
-    ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``)."""
+    ``tracks``: knn-uv params of the upstream (the bench's ``--set tracks.NAME=VALUE``);
+    ``geometry``: the oracle geometry's params besides its level and seed (``--set
+    geometry.scene_warp=false``), run in a workspace of their own."""
     level, views, change = CASES[name]
     tpl, tpl_cfg = _template(template_path, workdir)
     regions = {k.split("/", 1)[1]: v for k, v in tpl.items() if k.startswith("regions/")}
@@ -265,12 +268,13 @@ def build_case(
     cfg = {
         "template": tpl_cfg,
         "frames": {"plugin": "auto", "input": str(cap_dir)},
-        "geometry": {"plugin": "oracle", "level": level, "seed": seed},
+        "geometry": {"plugin": "oracle", "level": level, "seed": seed, **(geometry or {})},
         "uv": {"plugin": "oracle", "level": level, "seed": seed},
         "tracks": {"plugin": "knn-uv", **(tracks or {})},
         "fusion": {"plugin": fusion},
     }
-    pipe = Pipeline(str(workdir / f"ws-{level}-{views}-{seed}"), cfg)
+    changed = "".join(f"-{k}={v}" for k, v in sorted((geometry or {}).items()))
+    pipe = Pipeline(str(workdir / f"ws-{level}-{views}-{seed}{changed}"), cfg)
     outcomes = pipe.run(["fusion"])
     inputs = {s: pipe.workspace.current(s) for s in STAGES["solve"].inputs}
     problem = from_inputs(inputs)
@@ -478,7 +482,8 @@ def quick_cases():
 # ------------------------------------------------------------------------------- running
 def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tuple[str, ...] = ()) -> str | None:
     """Why ``--set`` overrides cannot apply to the solvers run (one sentence), or None: each key
-    names ``tracks``, ``uv`` (the layout families' uv=folder; not the classic family's oracle)
+    names ``tracks``, ``uv`` (the layout families' uv=folder; not the classic family's oracle),
+    ``geometry`` (the classic family's oracle, its params but the level and seed the cases set)
     or a solver plugin the run uses (directly or through a variant), and each parameter one of
     its fields; a silently dropped override would bench the default as the change."""
     from pydantic import ValidationError
@@ -490,8 +495,19 @@ def check_overrides(overrides: dict[str, dict], solvers: list[str], families: tu
                 "--set uv.*: the classic family's UV comes from the oracle, which has no such parameters; "
                 "add --family bend, blobs or drift."
             )
+        if solver == "geometry":
+            if not families or any(f != "classic" for f in families):
+                return (
+                    "--set geometry.*: only the classic family's geometry comes from the oracle (the layout families "
+                    "read their backbone's npz); run it with --family classic alone."
+                )
+            fixed = [k for k in params if k in ("level", "seed", "capture")]
+            if fixed:
+                return f"--set geometry.{fixed[0]}: the bench sets it for each case; set another parameter."
         if solver == "tracks":
             model = load("tracks", "knn-uv").Params
+        elif solver == "geometry":
+            model = load("geometry", "oracle").Params
         elif solver == "uv":
             model = load("uv", "folder").Params
         elif solver in used:
@@ -816,7 +832,8 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
         default=[],
         help="solver param override, e.g. ceres-topba.lam=0.3; tracks.NAME=VALUE sets the upstream's knn-uv "
         "params (tracks.fit=affine); uv.NAME=VALUE the layout families' uv=folder params (uv.mask=none "
-        "instead of the layout's masks)",
+        "instead of the layout's masks); geometry.NAME=VALUE the classic family's oracle geometry "
+        "(geometry.scene_warp=false: without the backbone's scene warp)",
     )
     args = ap.parse_args(argv)
 
@@ -884,7 +901,11 @@ def _main(argv: list[str] | None, made: list[Path]) -> int:
                 if c in (CASES if fam == "classic" else FAMILY_CASES[fam])
             ]
             build = (
-                (lambda n, tr, fu=args.fusion: build_case(n, workdir, template, args.seed, fu, tr))
+                (
+                    lambda n, tr, fu=args.fusion: build_case(
+                        n, workdir, template, args.seed, fu, tr, overrides.get("geometry")
+                    )
+                )
                 if fam == "classic"
                 else (
                     lambda n, tr, fu=args.fusion, fam=fam: build_family_case(

@@ -70,7 +70,7 @@ Everything is deterministic given (capture seed, level, seed).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -191,14 +191,20 @@ def _edge_band(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (hi - lo) > _EDGE_JUMP * lo, lo, hi
 
 
-def geometry_observation(capture, level: str = "typical", seed: int = 0, return_info: bool = False):
+def geometry_observation(
+    capture, level: str = "typical", seed: int = 0, return_info: bool = False, scene_warp: bool = True
+):
     """Backbone-like observation of a capture: dict of float32 arrays exactly as the geometry
     contract (depth [V,h,w], depth_conf [V,h,w], points [V,h,w,3], extrinsic [V,3,4],
     intrinsic [V,3,3]; world = noisy view 0; lengths in an arbitrary unit). With
-    ``return_info`` also a dict with ``metres_per_unit`` and the level's magnitudes."""
+    ``return_info`` also a dict with ``metres_per_unit`` and the magnitudes used. Without
+    ``scene_warp`` the scene warp (step 1: ``stretch`` and ``bumps``) is left out and every other
+    error is the same draw as with it."""
     from scipy.ndimage import distance_transform_edt
 
     lv = noise_level(level)
+    if not scene_warp:
+        lv = replace(lv, stretch=0.0, bumps=0.0)
     rng = _rng(capture, level, seed, 1)
     size = capture.size
     center = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
