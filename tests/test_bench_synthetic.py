@@ -145,6 +145,11 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     assert a2["per_vertex_ratio"] == pytest.approx(1.0) and a2["per_vertex_ratio_worst"] == pytest.approx(1.5)
     assert a2["flipped_percent"] == pytest.approx(2.0)
     assert summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
+    assert a2["flipped_smooth_percent_worst"] is None  # rows without the truth's folds
+    rows[7]["flipped_truth_folded_percent"], rows[6]["flipped_truth_folded_percent"] = 2.5, 0.0
+    rows[8]["flipped_truth_folded_percent"] = 0.0
+    again = {(r["family"], r["solver"]): r for r in family_summary(rows)}
+    assert again[("a", "s2")]["flipped_smooth_percent_worst"] == pytest.approx(1.0)  # 1.0 - 0 against 3.0 - 2.5
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
@@ -259,6 +264,35 @@ def test_bench_uv_overrides_reach_the_layout_families_only():
     assert "no parameter 'mask_kind'" in check_overrides({"uv": {"mask_kind": "none"}}, ["ceres-topba"], ("bend",))
     why = check_overrides({"uv": {"mask": "none"}}, ["ceres-topba"], ("classic", "bend"))
     assert "the classic family's UV comes from the oracle" in why
+
+
+def test_the_bench_counts_the_flips_where_the_truth_itself_is_folded():
+    """A ground truth with a fold: a smooth solution is flipped against it there, and the row says that those flips
+    are the truth's folds; a fold of the solution where the truth is smooth is not counted among them."""
+    from vggtface.bench.synthetic import evaluate_points
+    from vggtface.demo import load_template_arrays
+
+    a = load_template_arrays({"plugin": "procedural", "spacing": 0.01})
+    v, f = a["vertices"].astype(np.float64), a["faces"].astype(np.int64)
+    keep = np.ones(len(v), bool)
+    counts = np.bincount(f.ravel(), minlength=len(v))
+    inner = np.flatnonzero(counts == 6)
+    j, m = int(inner[len(inner) // 3]), int(inner[2 * len(inner) // 3])
+
+    def fold(x, i):
+        out = x.copy()
+        k = int(next(y for y in f[(f == i).any(1)][0] if y != i))
+        out[i] = x[i] + 2.5 * (x[k] - x[i])
+        return out
+
+    truth = fold(v, j)
+    smooth = evaluate_points(v, truth, f, keep, {}, 2000)
+    assert smooth["flipped_percent"] > 0
+    assert smooth["flipped_truth_folded_percent"] == pytest.approx(smooth["flipped_percent"])
+    both = evaluate_points(fold(v, m), truth, f, keep, {}, 2000)
+    assert both["flipped_percent"] > both["flipped_truth_folded_percent"] == pytest.approx(
+        smooth["flipped_truth_folded_percent"]
+    )
 
 
 def test_bench_geometry_overrides_reach_the_classic_family_alone():

@@ -15,6 +15,7 @@ from vggtface.evaluation import (
     closest_points_on_mesh,
     evaluate,
     flipped_faces,
+    folded_faces,
     icp_align,
     per_vertex_error_mm,
     similarity_align,
@@ -165,6 +166,29 @@ def test_flipped_faces_are_the_faces_a_fold_turns_over(face, tmp_path):
     (tmp_path / "folded.obj").write_bytes(obj_bytes(_similar(folded), f, uv))
     row = evaluate(tmp_path / "folded.obj", tmp_path / "gt.ply", samples=2000)
     assert row["flipped_faces_percent"] == pytest.approx(100.0 * got.sum() / len(f))
+    assert row["flipped_faces_gt_folded_percent"] == 0.0  # the ground truth is smooth: every flip is the mesh's
+    (tmp_path / "gt_folded.ply").write_bytes(ply_bytes(folded, f, uvs=uv))
+    (tmp_path / "smooth.obj").write_bytes(obj_bytes(_similar(v), f, uv))
+    row = evaluate(tmp_path / "smooth.obj", tmp_path / "gt_folded.ply", samples=2000)
+    assert row["flipped_faces_percent"] > 0.0
+    assert row["flipped_faces_gt_folded_percent"] == pytest.approx(row["flipped_faces_percent"])
+
+
+def test_folded_faces_are_the_faces_turned_against_an_edge_neighbour(face):
+    """A smooth surface folds nowhere; a vertex dragged past a neighbour turns faces of its fan and their edge
+    neighbours' pairs, and nothing far away; a surface that is flipped as a whole is not folded."""
+    v, f = face["vertices"].astype(np.float64), face["faces"]
+    assert not folded_faces(v, f).any() and not folded_faces(_similar(v), f[:, ::-1]).any()
+    counts = np.bincount(f.ravel(), minlength=len(v))
+    j = int(np.flatnonzero(counts == 6)[len(np.flatnonzero(counts == 6)) // 2])
+    fan = np.flatnonzero((f == j).any(1))
+    k = int(next(x for x in f[fan[0]] if x != j))
+    bent = v.copy()
+    bent[j] = v[j] + 2.5 * (v[k] - v[j])
+    got = folded_faces(bent, f)
+    near = np.flatnonzero(np.isin(f, f[fan].ravel()).any(1))  # the fan and the faces sharing a vertex with it
+    assert got[fan].any() and set(np.flatnonzero(got)) <= set(near)
+    assert set(np.flatnonzero(flipped_faces(bent, v, f))) <= set(np.flatnonzero(got))
 
 
 def test_evaluate_user_errors(face, tmp_path):

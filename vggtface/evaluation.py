@@ -219,6 +219,25 @@ def flipped_faces(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray) -> np.nda
     return np.einsum("ij,ij->i", n_p, n_g) <= 0.0
 
 
+def folded_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces [F] (bool) folded against a neighbour: a face whose normal points against that of a
+    face sharing one of its edges (their dot product <= 0; a face of zero area counts)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(len(f)), 3)
+    key = edges[:, 0] * (int(f.max(initial=0)) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    shared = key[order][1:] == key[order][:-1]  # an interior edge: two faces in a row of the sorted keys
+    a, b = owner[order][:-1][shared], owner[order][1:][shared]
+    against = np.einsum("ij,ij->i", normals[a], normals[b]) <= 0.0
+    out = np.zeros(len(f), dtype=bool)
+    out[a[against]] = True
+    out[b[against]] = True
+    return out
+
+
 def chamfer_mm(
     pred_vertices: np.ndarray,
     pred_faces: np.ndarray,
@@ -540,8 +559,10 @@ def evaluate(
     the matched vertices only (so removed regions do not count as missing surface).
 
     Returns a flat, JSON-serialisable dict: ``correspondence``, vertex counts, ``scale`` (of
-    the alignment), ``per_vertex_{mean,median,std,rmse,max}_mm`` and ``flipped_faces_percent``
-    (faces whose normal points against the ground truth's; with correspondences) or
+    the alignment), ``per_vertex_{mean,median,std,rmse,max}_mm``, ``flipped_faces_percent``
+    (faces whose normal points against the ground truth's) and ``flipped_faces_gt_folded_percent``
+    (those of them that the ground truth folds against a neighbour: :func:`folded_faces`), with
+    correspondences; or
     ``icp_rms_mm``, and ``chamfer_*_mm`` (see :func:`chamfer_mm`). ``return_errors`` adds
     ``per_vertex_errors_mm`` (array [N'], None for icp).
     """
@@ -607,7 +628,9 @@ def evaluate(
         out["scale"] = float(sim[0])
         out.update({f"per_vertex_{k}_mm": v for k, v in _stats(errors).items()})
         if len(pf):
-            out["flipped_faces_percent"] = float(100.0 * flipped_faces(aligned, gv[match], pf).mean())
+            flipped = flipped_faces(aligned, gv[match], pf)
+            out["flipped_faces_percent"] = float(100.0 * flipped.mean())
+            out["flipped_faces_gt_folded_percent"] = float(100.0 * (flipped & folded_faces(gv[match], pf)).mean())
     else:
         aligned, sim, rms = icp_align(pv, gv, gf)
         gt_faces_eval = gf

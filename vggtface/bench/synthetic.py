@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from vggtface.evaluation import chamfer_mm, flipped_faces, similarity_transform
+from vggtface.evaluation import chamfer_mm, flipped_faces, folded_faces, similarity_transform
 from vggtface.geometry import apply_similarity, fill_from_template
 from vggtface.min_reprojection import min_reprojection_fusion
 from vggtface.errors import UserError
@@ -154,8 +154,10 @@ def evaluate_points(
 ) -> dict[str, float]:
     """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m), and
     the percentage of the evaluated faces flipped against the ground truth's
-    (``flipped_percent``); for each named vertex group (bool [N]), its size and the mean
-    per-vertex error inside (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
+    (``flipped_percent``) and of those that the ground truth itself folds against a neighbour
+    (``flipped_truth_folded_percent``: the flips a smooth mesh cannot avoid); for each named
+    vertex group (bool [N]), its size and the mean per-vertex error inside
+    (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
     sim = similarity_transform(points[keep], gt[keep])
     aligned = apply_similarity(points, *sim)
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
@@ -166,8 +168,13 @@ def evaluate_points(
         "chamfer_mean_mm": float(ch["mean"]),
         "chamfer_median_mm": float(ch["median"]),
         "chamfer_std_mm": float(ch["std"]),
-        "flipped_percent": float(100.0 * flipped_faces(aligned, gt, fk).mean()) if len(fk) else float("nan"),
     }
+    if len(fk):
+        flipped = flipped_faces(aligned, gt, fk)
+        out["flipped_percent"] = float(100.0 * flipped.mean())
+        out["flipped_truth_folded_percent"] = float(100.0 * (flipped & folded_faces(gt, fk)).mean())
+    else:
+        out["flipped_percent"] = out["flipped_truth_folded_percent"] = float("nan")
     for name, mask in groups.items():
         inside, outside = mask & keep, ~mask & keep
         out[f"{name}_vertices"] = int(inside.sum())
@@ -582,6 +589,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_median_mm", "{:.3f}"),
         ("chamfer_std_mm", "{:.3f}"),
         ("flipped_percent", "{:.2f}"),
+        ("flipped_truth_folded_percent", "{:.2f}"),
         ("unseen2_vertices", "{}"),
         ("unseen2_per_vertex_mm", "{:.3f}"),
         ("unseen2_ring_per_vertex_mm", "{:.3f}"),
@@ -604,6 +612,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         "median",
         "std",
         "flipped %",
+        "truth folded %",
         "n <2 views",
         "<2 views",
         "1-ring",
@@ -633,8 +642,10 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -> list[dict[str, Any]]:
     """Per family and solver (and ``all``): mean chamfer and per-vertex error (mm), the mean and
-    worst per-case ratio of each to ``reference``'s on the same case, and the mean and worst
-    percentage of faces flipped against the ground truth."""
+    worst per-case ratio of each to ``reference``'s on the same case, the mean and worst
+    percentage of faces flipped against the ground truth, and the worst percentage of faces
+    flipped where the ground truth is not folded (``flipped_smooth_percent_worst``; None for rows
+    without ``flipped_truth_folded_percent``)."""
     ref = {(r.get("family", "classic"), r["case"]): r for r in rows if r["solver"] == reference}
     out = []
     fams = sorted({r.get("family", "classic") for r in rows})
@@ -650,6 +661,11 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
             ratio = [r["chamfer_mean_mm"] / q["chamfer_mean_mm"] for r, q in zip(rs, refs)]
             pv = [r["per_vertex_mm"] / q["per_vertex_mm"] for r, q in zip(rs, refs)]
             flipped = [r.get("flipped_percent", float("nan")) for r in rs]
+            smooth = [
+                r["flipped_percent"] - r["flipped_truth_folded_percent"]
+                for r in rs
+                if r.get("flipped_truth_folded_percent") is not None and r.get("flipped_percent") is not None
+            ]
             out.append(
                 {
                     "family": fam,
@@ -663,6 +679,7 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
                     "per_vertex_ratio_worst": float(np.max(pv)),
                     "flipped_percent": float(np.mean(flipped)),
                     "flipped_percent_worst": float(np.max(flipped)),
+                    "flipped_smooth_percent_worst": float(np.max(smooth)) if smooth else None,
                     "warned": sum(bool(r.get("warnings")) for r in rs),
                     "fold_warned": sum(bool(r.get("fold_warning")) for r in rs)
                     if any("fold_warning" in r for r in rs)
@@ -708,15 +725,19 @@ def format_summary(summary: list[dict[str, Any]]) -> str:
     """The per-family table of :func:`family_summary` (markdown)."""
     lines = [
         "| family | solver | cases | chamfer mm | ratio to alternating (mean) | worst case | per-vertex mm "
-        "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | warned | fold warned | s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| per-vertex ratio (mean) | worst case | flipped % (mean) | worst case | where the truth is smooth, worst "
+        "| warned | fold warned | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in summary:
+        smooth = r.get("flipped_smooth_percent_worst")
         lines.append(
             f"| {r['family']} | {r['solver']} | {r['cases']} | {r['chamfer_mean_mm']:.3f} "
             f"| {r['ratio_mean']:.3f} | {r['ratio_worst']:.3f} | {r['per_vertex_mm']:.3f} "
             f"| {r['per_vertex_ratio']:.3f} | {r['per_vertex_ratio_worst']:.3f} | {r['flipped_percent']:.2f} "
-            f"| {r['flipped_percent_worst']:.2f} | {r['warned']} "
+            f"| {r['flipped_percent_worst']:.2f} "
+            f"| {'-' if smooth is None else format(smooth, '.2f')} "
+            f"| {r['warned']} "
             f"| {'-' if r.get('fold_warned') is None else r['fold_warned']} "
             f"| {r['seconds']:.2f} |"
         )
