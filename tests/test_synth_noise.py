@@ -119,6 +119,15 @@ def test_without_the_scene_warp_only_the_warp_is_gone(cap, monkeypatch):
     warped_scale = float(np.median(warped["depth"][surf] / exact["depth"][surf]))
     moved = np.abs(warped["depth"][surf] / warped_scale - exact["depth"][surf]).max()
     assert moved > 1e-3 * exact["depth"][surf].mean()
+    # the per-pixel depth noise is the same draw with the warp and without it (no focal error here to keep the
+    # pose fit, and so the random stream, in step by chance)
+    monkeypatch.setitem(noise.LEVELS, "low", noise.NoiseLevel(stretch=0.02, bumps=0.0015, depth_pixel=0.001))
+    noisy_warped = geometry_observation(cap, "low", seed=4)
+    noisy_plain = geometry_observation(cap, "low", seed=4, scene_warp=False)
+    for i in range(cap.views):
+        drawn_warped = noisy_warped["depth"][i][surf[i]] / warped["depth"][i][surf[i]]
+        drawn_plain = noisy_plain["depth"][i][surf[i]] / plain["depth"][i][surf[i]]
+        assert drawn_plain.std() > 5e-4 and np.corrcoef(drawn_warped, drawn_plain)[0, 1] > 0.99
     monkeypatch.undo()
 
     hard = geometry_observation(cap, "hard", seed=0)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from vggtface.geometry import apply_similarity, rotation_from_vector, umeyama
+from vggtface.geometry import apply_similarity, half_edges, rotation_from_vector, umeyama
 from vggtface.errors import UserError
 
 Similarity = tuple[float, np.ndarray, np.ndarray]
@@ -225,7 +225,7 @@ def folded_faces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    edges = np.sort(half_edges(f), axis=1)
     owner = np.tile(np.arange(len(f)), 3)
     key = edges[:, 0] * (int(f.max(initial=0)) + 1) + edges[:, 1]
     order = np.argsort(key, kind="stable")

@@ -202,9 +202,8 @@ def geometry_observation(
     error is the same draw as with it."""
     from scipy.ndimage import distance_transform_edt
 
-    lv = noise_level(level)
-    if not scene_warp:
-        lv = replace(lv, stretch=0.0, bumps=0.0)
+    named = noise_level(level)
+    lv = named if scene_warp else replace(named, stretch=0.0, bumps=0.0)
     rng = _rng(capture, level, seed, 1)
     size = capture.size
     center = np.asarray(capture.vertices_gt, dtype=np.float64).mean(0)
@@ -212,7 +211,7 @@ def geometry_observation(
     sym = rng.normal(size=(3, 3)) * lv.stretch
     a_mat = np.eye(3) + (sym + sym.T) / np.sqrt(2.0)
     bumps = fourier_field(rng, 3, 3, 0.06, terms=16)
-    warped = lv.stretch > 0 or lv.bumps > 0
+    warped = named.stretch > 0 or named.bumps > 0  # the named level's: the draws do not depend on scene_warp
     verts = np.asarray(capture.vertices_gt, dtype=np.float64)
     faces = np.asarray(capture.faces, dtype=np.int64)
     # the smooth displacement is evaluated at the vertices and interpolated inside triangles
