@@ -283,6 +283,14 @@ def test_bench_synthetic_refuses_a_bad_set_value_before_preparing(tmp_path):
     assert "[bench] preparing" not in proc.stderr and time.perf_counter() - t0 < 10
 
 
+def test_bench_synthetic_refuses_geometry_sets_outside_the_classic_family(tmp_path):
+    """--set geometry.* reaches the classic family's oracle alone: with a layout family it is one sentence, exit 2."""
+    proc = cli("bench", "synthetic", "--family", "bend", "--solvers", "ceres-topba", "--set",
+               "geometry.scene_warp=false", "--workdir", tmp_path / "b")
+    assert proc.returncode == 2 and "run it with --family classic alone" in proc.stderr
+    assert "Traceback" not in proc.stderr and "[bench] preparing" not in proc.stderr
+
+
 def test_the_oracle_names_frames_views_when_the_view_count_differs(cap, tmp_path):
     proc = cli("run", cap, "-w", tmp_path / "ws", *ORACLE, "--set", "frames.views=4", "--until", "geometry")
     err = refused(proc, "frames.views")
