@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cameras import start_intrinsics
-from .threads import start_meanwhile
 
 
 @dataclass
@@ -252,7 +251,6 @@ def run_solver(bundle: CeresBundle, options) -> dict:
     recorder = CostHistory()
     options.callbacks = [recorder]
     summary = pyceres.SolverSummary()
-    start_meanwhile()  # the work waiting for a GIL-free stretch (threads.py)
     pyceres.solve(options, bundle.problem, summary)
     if not history or history[-1] != float(summary.final_cost):
         history.append(float(summary.final_cost))

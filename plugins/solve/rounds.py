@@ -8,6 +8,7 @@ reference's ``n_iters_topBA``), and for ``template-delta`` re-aligns the templat
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -30,7 +31,7 @@ from .report import make_report, reprojection_rmse
 from .solution import Solution
 from .start import checked_start
 from .surface import SurfaceMaps
-from .threads import Meanwhile, beside_solver, blas_threads, meanwhile
+from .threads import blas_threads, opencv_threads
 from .unfold import unfold
 
 Backend = Callable[[Objective, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, dict]]
@@ -67,15 +68,14 @@ def solve_rounds(
 ) -> Solution:
     """Run ``params.rounds`` rounds of ``backend`` on the objective of ``params`` (objective.py)
     under the degeneracy guard (guard.py) and build the Solution with its report and last objective;
-    ``refine``: the points refinement after the last round (refine.py), inside the guard, the face masks'
-    evidence computed beside the solve (:func:`_mask_work`)."""
+    ``refine``: the points refinement after the last round (refine.py), inside the guard, with the face masks'
+    evidence (:func:`_mask_work`) computed once, when the refinement first asks for it."""
     evidence = _mask_work(problem, refine)
-    with meanwhile(evidence):
-        return guarded_solve(
-            problem,
-            params,
-            lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, evidence),
-        )
+    return guarded_solve(
+        problem,
+        params,
+        lambda p: _solve_rounds_once(problem, p, solver_name, backend, extra_report, refine, evidence),
+    )
 
 
 class MaskEvidence(NamedTuple):
@@ -86,9 +86,10 @@ class MaskEvidence(NamedTuple):
     holes: EyeHoles | None
 
 
-def _mask_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhile | None:
-    """The face masks' evidence (:class:`MaskEvidence`) as work beside the solve (threads.py: it depends on
-    the masks alone), or None where the refinement takes neither the silhouette term nor the eye holes."""
+def _mask_work(problem: SolveProblem, refine: RefineSettings | None) -> Callable[[], MaskEvidence] | None:
+    """The face masks' evidence (:class:`MaskEvidence`) as a call that computes it once and then returns the same
+    (it depends on the masks alone, so the guard's second solve reuses it), or None where the refinement takes
+    neither the silhouette term nor the eye holes."""
     if refine is None or not refine.active or problem.mask is None or problem.mask_method in ROUGH_MASKS:
         return None
     outline = refine.silhouette > 0
@@ -98,41 +99,20 @@ def _mask_work(problem: SolveProblem, refine: RefineSettings | None) -> Meanwhil
     h, w = problem.image_size[1], problem.image_size[0]
     occluder = None if problem.occluder is None else np.asarray(problem.occluder)
     rims = (problem.uvs, problem.eye_rims) if holes else None
-    return Meanwhile(_masks_beside, np.asarray(problem.mask), h, w, occluder, outline, rims)
-
-
-def _masks_beside(
-    masks: np.ndarray,
-    h: int,
-    w: int,
-    occluder: np.ndarray | None,
-    outline: bool,
-    rims: tuple[np.ndarray, np.ndarray] | None,
-) -> MaskEvidence:
-    """The masks' outline distance (when ``outline``) and eye holes (for the template's (uvs, eye rims), when
-    given); beside the solver (threads.py) with OpenCV on one thread (restored after): there, its own
-    thread pool would only take the solve's core."""
-    if not beside_solver():
-        return _mask_evidence(masks, h, w, occluder, outline, rims)
-    import cv2
-
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        return _mask_evidence(masks, h, w, occluder, outline, rims)
-    finally:
-        cv2.setNumThreads(threads)
+    return functools.cache(functools.partial(_mask_evidence, np.asarray(problem.mask), h, w, occluder, outline, rims))
 
 
 def _mask_evidence(masks, h, w, occluder, outline: bool, rims) -> MaskEvidence:
-    """:class:`MaskEvidence` of the masks at h x w (:func:`_masks_beside`'s arguments), on the calling thread."""
-    masks = np.stack([resampled_mask(m, h, w) for m in masks])  # once for both
-    occluder = None if occluder is None else np.stack([resampled_mask(m, h, w) for m in occluder])
-    holes = None
-    if rims is not None:
-        distance, has_hole = hole_distance(masks, h, w, occluder)
-        holes = EyeHoles(distance, has_hole, rims[0], rims[1])
-    return MaskEvidence(outline_distance(masks, h, w, occluder) if outline else None, holes)
+    """:class:`MaskEvidence` of the masks at h x w: the outline distance (when ``outline``) and the eye holes (for
+    the template's (uvs, eye rims), when given), with OpenCV on one thread, as the rest of the solve (threads.py)."""
+    with opencv_threads(1):
+        masks = np.stack([resampled_mask(m, h, w) for m in masks])  # once for both
+        occluder = None if occluder is None else np.stack([resampled_mask(m, h, w) for m in occluder])
+        holes = None
+        if rims is not None:
+            distance, has_hole = hole_distance(masks, h, w, occluder)
+            holes = EyeHoles(distance, has_hole, rims[0], rims[1])
+        return MaskEvidence(outline_distance(masks, h, w, occluder) if outline else None, holes)
 
 
 def _solve_rounds_once(
@@ -142,7 +122,7 @@ def _solve_rounds_once(
     backend: Backend,
     extra_report: dict | None,
     refine: RefineSettings | None = None,
-    evidence: Meanwhile | None = None,
+    evidence: Callable[[], MaskEvidence] | None = None,
 ) -> Solution:
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -254,18 +234,18 @@ def _refined(
     solution: Solution,
     settings: RefineSettings,
     t0: float,
-    evidence_work: Meanwhile | None,
+    evidence: Callable[[], MaskEvidence] | None,
 ) -> Solution:
     """The solution with its points refined (refine.py) when its guard lets them through; the
     report's ``refine`` entry either way, and a warning when the guard kept the solve's points;
-    ``evidence_work`` gives the face masks' evidence (:func:`_mask_work`; None: neither silhouette nor eye holes)."""
+    ``evidence`` gives the face masks' evidence (:func:`_mask_work`; None: neither silhouette nor eye holes)."""
     maps = None
     if settings.surface > 0 and problem.depth is not None:
         depth = np.asarray(problem.depth)
         if (depth > 0).any():
             maps = SurfaceMaps(depth, None if problem.depth_conf is None else np.asarray(problem.depth_conf))
     rough = problem.mask_method in ROUGH_MASKS
-    outline, eyes = evidence_work.result() if evidence_work is not None else (None, None)
+    outline, eyes = evidence() if evidence is not None else (None, None)
     terms = _mask_terms(settings)
     left_out = "; ".join(
         ([DEPTH_LEFT_OUT] if settings.surface > 0 and maps is None else [])

@@ -138,9 +138,9 @@ def test_the_solve_takes_the_eye_regions_from_the_template_and_says_when_it_goes
     assert read.uvs.shape == (p.num_points, 2)
     assert from_inputs(inputs_from_problem(p)).eye_rims is None
     on = RefineSettings(eye_holes=True)
-    work = _mask_work(read, on)  # the holes are computed beside the solve, the outline only when asked for
-    holes = work.result().holes
-    assert isinstance(holes, EyeHoles) and work.result().outline is None and not holes.has_hole.any()
+    work = _mask_work(read, on)  # the holes are computed, the outline only when asked for
+    holes = work().holes
+    assert isinstance(holes, EyeHoles) and work().outline is None and not holes.has_hole.any()
     assert _eyes_left_out(read, on) == ""
     assert _mask_work(p, on) is None and _eyes_left_out(p, on) == NO_EYE_REGIONS  # no eye regions
     assert _mask_work(read.with_(mask=None), on) is None and _eyes_left_out(read.with_(mask=None), on) == ""

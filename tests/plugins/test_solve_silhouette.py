@@ -393,29 +393,37 @@ def test_a_forehead_under_a_fringe_stays_where_it_is(fringe, monkeypatch):
     assert from_inputs(inputs_from_problem(problem)).occluder is None
 
 
-def test_the_outline_computed_beside_the_solve_is_the_masks_own_and_leaves_opencv_as_it_was(leaning_rim):
-    """The solve takes the outline distance from a worker thread (rounds.py, threads.py): the array computed in
-    line, to float32 rounding (OpenCV splits its work otherwise off the main thread), None where no term is
+def test_the_solves_outline_is_the_masks_own_computed_once_and_leaves_opencv_as_it_was(leaning_rim, monkeypatch):
+    """The solve's mask evidence (rounds._mask_work): the outline distance of the masks, computed at the first call
+    with OpenCV on one thread and the same array at the next (the guard's second solve), None where no term is
     taken, and OpenCV's thread count restored afterwards."""
     import cv2
 
+    from vggtface.plugins.solve import rounds
     from vggtface.plugins.solve.rounds import _mask_work
 
     _case, problem, _rim, _leaning = leaning_rim
     settings = RefineSettings(silhouette=10.0)
     before = cv2.getNumThreads()
+    seen_threads = []
+    outline = rounds.outline_distance
+
+    def recorded(*args):
+        seen_threads.append(cv2.getNumThreads())
+        return outline(*args)
+
+    monkeypatch.setattr(rounds, "outline_distance", recorded)
     cv2.setNumThreads(2)
     try:
         work = _mask_work(problem, settings)
-        work.start()
-        got = work.result().outline
-        assert work.result().holes is None  # the eye holes are not asked for
-        assert cv2.getNumThreads() == 2
+        got = work().outline
+        assert work().outline is got and work().holes is None  # once; the eye holes are not asked for
+        assert seen_threads == [1] and cv2.getNumThreads() == 2
     finally:
         cv2.setNumThreads(before)
     expected = outline_distance(problem.mask, problem.image_size[1], problem.image_size[0])
     assert got.dtype == np.float32 and got.shape == expected.shape and expected.max() > 10.0
-    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
+    np.testing.assert_array_equal(got, expected)
     assert _mask_work(problem, RefineSettings(silhouette=0.0)) is None
     assert _mask_work(problem.with_(mask=None), settings) is None
     assert _mask_work(problem.with_(mask_method="ellipse"), settings) is None

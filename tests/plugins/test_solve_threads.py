@@ -1,4 +1,4 @@
-"""The threads around a solve (plugins/solve/threads.py): the OpenBLAS limit and the work beside the solver."""
+"""The threads around a solve (plugins/solve/threads.py): the OpenBLAS and OpenCV limits."""
 
 from __future__ import annotations
 
@@ -32,54 +32,25 @@ def test_blas_threads_limits_and_restores_every_openblas():
     assert [int(get()) for _, get in libs] == before
 
 
-def test_work_beside_the_solver_starts_with_it_or_is_done_when_asked_for():
+def test_opencv_threads_limits_and_restores_opencvs_pool():
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(3)
+    try:
+        with threads.opencv_threads(1):
+            assert cv2.getNumThreads() == 1
+        assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_the_ceres_solve_computes_the_outline_once_on_its_own_thread_with_opencv_on_one(monkeypatch):
+    """With masks, the default solve computes the outline distance once, on the caller's thread, with OpenCV's
+    pool at one thread; the solve's CPU time is then its wall time's."""
     import threading
 
-    import pytest
-
-    seen, on_worker = [], []
-
-    def work(x):
-        seen.append(threading.current_thread() is threading.main_thread())
-        on_worker.append(threads.beside_solver())
-        return 2 * x
-
-    # never started: done in line, on the caller's thread, once
-    alone = threads.Meanwhile(work, 3)
-    threads.start_meanwhile()  # registered nowhere: nothing starts it
-    assert seen == []
-    assert alone.result() == 6 and alone.result() == 6 and seen == [True]
-    alone.start()  # done already: not run again
-    assert alone.result() == 6 and seen == [True]
-
-    # registered: the solver's start runs it on a worker; outside the block, nothing is started any more
-    seen.clear()
-    beside, later = threads.Meanwhile(work, 4), threads.Meanwhile(work, 5)
-    with threads.meanwhile(beside, None):
-        threads.start_meanwhile()
-        threads.start_meanwhile()  # a second solver run (a later round, the guard's fallback): not again
-        assert beside.result() == 8
-    threads.start_meanwhile()
-    assert later.result() == 10
-    assert seen == [False, True]
-    assert on_worker == [False, True, False]  # in line, on the worker, in line again
-    assert not threads.beside_solver()
-
-    # its error reaches the caller when the result is asked for
-    def fails():
-        raise ValueError("no masks")
-
-    failing = threads.Meanwhile(fails)
-    with threads.meanwhile(failing):
-        threads.start_meanwhile()
-    with pytest.raises(ValueError, match="no masks"):
-        failing.result()
-
-
-def test_the_ceres_solve_starts_the_outline_beside_it(monkeypatch):
-    """With masks, the default solve computes the outline on a worker thread, started by the Ceres run."""
-    import threading
-
+    import cv2
     import numpy as np
 
     from tests.helpers import solve_case
@@ -89,14 +60,14 @@ def test_the_ceres_solve_starts_the_outline_beside_it(monkeypatch):
     case = solve_case(views=4, rows=12, cols=10, noise_px=0.3, seed=1, size=128)
     masks = np.ones((4, 128, 128), np.float32)
     masks[:, :4] = 0.0
-    on_main = []
+    calls = []
     outline = rounds.outline_distance
 
     def recorded(*args):
-        on_main.append(threading.current_thread() is threading.main_thread())
+        calls.append((threading.current_thread() is threading.main_thread(), cv2.getNumThreads()))
         return outline(*args)
 
     monkeypatch.setattr(rounds, "outline_distance", recorded)
     solution = ceres_topba(case.problem.with_(mask=masks), CeresTopBAParams(min_inliers=20))
-    assert on_main == [False]
+    assert calls == [(True, 1)]
     assert solution.report["refine"]["silhouette"] == 10.0
