@@ -146,10 +146,10 @@ def test_family_summary_ratios_and_the_worst_family_choice():
     assert a2["flipped_percent"] == pytest.approx(2.0)
     assert summary[("all", "s2")]["flipped_percent_worst"] == pytest.approx(3.0)
     assert a2["flipped_smooth_percent_worst"] is None  # rows without the truth's folds
-    rows[7]["flipped_truth_folded_percent"], rows[6]["flipped_truth_folded_percent"] = 2.5, 0.0
-    rows[8]["flipped_truth_folded_percent"] = 0.0
+    for i, smooth_share in ((6, 1.0), (7, 0.5), (8, 0.0)):
+        rows[i]["flipped_smooth_percent"] = smooth_share
     again = {(r["family"], r["solver"]): r for r in family_summary(rows)}
-    assert again[("a", "s2")]["flipped_smooth_percent_worst"] == pytest.approx(1.0)  # 1.0 - 0 against 3.0 - 2.5
+    assert again[("a", "s2")]["flipped_smooth_percent_worst"] == pytest.approx(1.0)
     # s1 has the better mean over all cases, s2 the better worst family: the choice is s2
     assert summary[("all", "s1")]["ratio_mean"] < summary[("all", "s2")]["ratio_mean"]
     assert choose(list(summary.values()), ["a", "b"]) == "s2"
@@ -286,13 +286,45 @@ def test_the_bench_counts_the_flips_where_the_truth_itself_is_folded():
         return out
 
     truth = fold(v, j)
-    smooth = evaluate_points(v, truth, f, keep, {}, 2000)
+    smooth = evaluate_points(v, truth, f, keep, {}, 2000, template=v)
     assert smooth["flipped_percent"] > 0
     assert smooth["flipped_truth_folded_percent"] == pytest.approx(smooth["flipped_percent"])
-    both = evaluate_points(fold(v, m), truth, f, keep, {}, 2000)
+    assert smooth["flipped_smooth_percent"] == 0.0
+    both = evaluate_points(fold(v, m), truth, f, keep, {}, 2000, template=v)
     assert both["flipped_percent"] > both["flipped_truth_folded_percent"] == pytest.approx(
         smooth["flipped_truth_folded_percent"]
     )
+    folded = both["flipped_truth_folded_percent"]
+    assert both["flipped_smooth_percent"] == pytest.approx(both["flipped_percent"] - folded)
+    assert "flipped_truth_turned_percent" not in evaluate_points(v, truth, f, keep, {}, 2000)
+
+
+def test_the_bench_counts_the_flips_where_the_truth_turns_a_patch_over_against_the_template():
+    """A ground truth whose disc of faces is mirrored within the surface: inside the disc its faces point against the
+    template's and against no neighbour's, so only the disc's border is folded. A solution that keeps the
+    template's side is flipped on the whole disc, and the row puts every such flip at the truth's door."""
+    from vggtface.bench.synthetic import evaluate_points
+    from vggtface.demo import load_template_arrays
+    from vggtface.geometry import vertex_normals
+
+    a = load_template_arrays({"plugin": "procedural", "spacing": 0.01})
+    v, f = a["vertices"].astype(np.float64), a["faces"].astype(np.int64)
+    keep = np.ones(len(v), bool)
+    centre = int(np.argmin(np.linalg.norm(v[:, :2] - v[:, :2].mean(0), axis=1)))
+    normal = vertex_normals(v, f)[centre]
+    side = np.cross(normal, [0.0, 1.0, 0.0])
+    side /= np.linalg.norm(side)
+    disc = np.linalg.norm(v - v[centre], axis=1) < 0.035
+    truth = v.copy()
+    across = (v[disc] - v[centre]) @ side
+    truth[disc] -= 2.0 * across[:, None] * side  # mirrored about the plane through the centre, across the surface
+    row = evaluate_points(v, truth, f, keep, {}, 2000, template=v)
+    assert row["flipped_percent"] > 2.0
+    assert row["flipped_truth_turned_percent"] == pytest.approx(row["flipped_percent"])
+    assert row["flipped_truth_folded_percent"] < 0.7 * row["flipped_percent"]  # the border alone
+    assert row["flipped_smooth_percent"] == 0.0
+    # without the template, the disc's inside counts as smooth
+    assert evaluate_points(v, truth, f, keep, {}, 2000)["flipped_smooth_percent"] > 0.3 * row["flipped_percent"]
 
 
 def test_bench_geometry_overrides_reach_the_classic_family_alone():

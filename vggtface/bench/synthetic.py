@@ -150,14 +150,23 @@ def _known() -> list[str]:
 
 # ------------------------------------------------------------------------------- evaluation
 def evaluate_points(
-    points: np.ndarray, gt: np.ndarray, faces: np.ndarray, keep: np.ndarray, groups: dict[str, np.ndarray], samples: int
+    points: np.ndarray,
+    gt: np.ndarray,
+    faces: np.ndarray,
+    keep: np.ndarray,
+    groups: dict[str, np.ndarray],
+    samples: int,
+    template: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Per-vertex and chamfer errors (mm) of solved points against ground truth vertices (m), and
     the percentage of the evaluated faces flipped against the ground truth's
-    (``flipped_percent``) and of those that the ground truth itself folds against a neighbour
-    (``flipped_truth_folded_percent``: the flips a smooth mesh cannot avoid); for each named
-    vertex group (bool [N]), its size and the mean per-vertex error inside
-    (``<name>_per_vertex_mm``) and outside (``<name>_rest_per_vertex_mm``)."""
+    (``flipped_percent``), of those that the ground truth itself folds against a neighbour
+    (``flipped_truth_folded_percent``), of those that it turns over against the ``template``
+    [N,3] similarity-aligned to it (``flipped_truth_turned_percent``; a patch turned over whole
+    folds against its neighbours only along its border), and of the rest
+    (``flipped_smooth_percent``: flips where the truth does neither); for each named vertex
+    group (bool [N]), its size and the mean per-vertex error inside (``<name>_per_vertex_mm``)
+    and outside (``<name>_rest_per_vertex_mm``)."""
     sim = similarity_transform(points[keep], gt[keep])
     aligned = apply_similarity(points, *sim)
     err = np.linalg.norm(aligned - gt, axis=1) * 1000.0
@@ -169,12 +178,21 @@ def evaluate_points(
         "chamfer_median_mm": float(ch["median"]),
         "chamfer_std_mm": float(ch["std"]),
     }
+    nan = float("nan")
+    out["flipped_percent"] = out["flipped_truth_folded_percent"] = out["flipped_smooth_percent"] = nan
+    if template is not None:
+        out["flipped_truth_turned_percent"] = nan
     if len(fk):
         flipped = flipped_faces(aligned, gt, fk)
+        own = folded_faces(gt, fk)
         out["flipped_percent"] = float(100.0 * flipped.mean())
-        out["flipped_truth_folded_percent"] = float(100.0 * (flipped & folded_faces(gt, fk)).mean())
-    else:
-        out["flipped_percent"] = out["flipped_truth_folded_percent"] = float("nan")
+        out["flipped_truth_folded_percent"] = float(100.0 * (flipped & own).mean())
+        if template is not None:
+            t = np.asarray(template, dtype=np.float64)
+            turned = flipped_faces(apply_similarity(t, *similarity_transform(t[keep], gt[keep])), gt, fk)
+            out["flipped_truth_turned_percent"] = float(100.0 * (flipped & turned).mean())
+            own |= turned
+        out["flipped_smooth_percent"] = float(100.0 * (flipped & ~own).mean())
     for name, mask in groups.items():
         inside, outside = mask & keep, ~mask & keep
         out[f"{name}_vertices"] = int(inside.sum())
@@ -562,7 +580,7 @@ def run_solver(
         "rmse_px": sol.report["rmse_px"]["after"],
     }
     groups = {**sparse_groups(problem, keep), **(groups or {})}
-    row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples))
+    row.update(evaluate_points(sol.points, gt, faces, keep, groups, samples, problem.template))
     row["iterations"] = sol.report["iterations"]
     row["final_cost"] = sol.report["costs"]["total"]["final"]
     row["warnings"] = list(sol.report.get("warnings", []))
@@ -590,6 +608,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         ("chamfer_std_mm", "{:.3f}"),
         ("flipped_percent", "{:.2f}"),
         ("flipped_truth_folded_percent", "{:.2f}"),
+        ("flipped_truth_turned_percent", "{:.2f}"),
         ("unseen2_vertices", "{}"),
         ("unseen2_per_vertex_mm", "{:.3f}"),
         ("unseen2_ring_per_vertex_mm", "{:.3f}"),
@@ -613,6 +632,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         "std",
         "flipped %",
         "truth folded %",
+        "truth turned %",
         "n <2 views",
         "<2 views",
         "1-ring",
@@ -644,8 +664,8 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
     """Per family and solver (and ``all``): mean chamfer and per-vertex error (mm), the mean and
     worst per-case ratio of each to ``reference``'s on the same case, the mean and worst
     percentage of faces flipped against the ground truth, and the worst percentage of faces
-    flipped where the ground truth is not folded (``flipped_smooth_percent_worst``; None for rows
-    without ``flipped_truth_folded_percent``)."""
+    flipped where the ground truth neither folds nor turns them (``flipped_smooth_percent_worst``, from the
+    rows' ``flipped_smooth_percent``: :func:`evaluate_points`; None for rows without it)."""
     ref = {(r.get("family", "classic"), r["case"]): r for r in rows if r["solver"] == reference}
     out = []
     fams = sorted({r.get("family", "classic") for r in rows})
@@ -661,11 +681,7 @@ def family_summary(rows: list[dict[str, Any]], reference: str = "alternating") -
             ratio = [r["chamfer_mean_mm"] / q["chamfer_mean_mm"] for r, q in zip(rs, refs)]
             pv = [r["per_vertex_mm"] / q["per_vertex_mm"] for r, q in zip(rs, refs)]
             flipped = [r.get("flipped_percent", float("nan")) for r in rs]
-            smooth = [
-                r["flipped_percent"] - r["flipped_truth_folded_percent"]
-                for r in rs
-                if r.get("flipped_truth_folded_percent") is not None and r.get("flipped_percent") is not None
-            ]
+            smooth = [r["flipped_smooth_percent"] for r in rs if r.get("flipped_smooth_percent") is not None]
             out.append(
                 {
                     "family": fam,
